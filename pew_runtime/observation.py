@@ -1,0 +1,149 @@
+"""Observation code shared by training, PEW labels and the onboard runtime (numpy only).
+
+Everything a policy or the PEW model sees is computed here, once, and imported by training and
+by the runtime, so the robot cannot behave differently on board than in training
+(train/deploy skew is designed out, and tested).
+
+Frames: robot frame x forward, y left; a pose is ``(x, y, yaw)`` in the world/odom frame.
+Occupancy view: ``view[i, j]`` with ``i`` along the robot's x axis (forward grows with ``i``) and
+``j`` along its y axis (left grows with ``j``); cell centres sit at
+``((i + 0.5 - N/2) * res, (j + 0.5 - N/2) * res)``, so the robot is at the view's centre.
+``1`` marks free cells, ``0`` occupied or unknown.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+
+from pew_runtime.spec import LidarSpec, OccupancySpec, Spec
+
+
+class ObservationError(ValueError):
+    """Input that cannot be turned into an observation (wrong shape, wrong size)."""
+
+
+def clean_ranges(ranges: np.ndarray, lidar: LidarSpec) -> np.ndarray:
+    """NaN, inf and readings beyond ``range_max`` mean "no return": treat them as ``range_max``.
+
+    Readings below ``range_min`` are kept at ``range_min``: the obstacle is closer than the
+    sensor can resolve, which is the last thing a policy should mistake for free space.
+    """
+    r = np.asarray(ranges, dtype=np.float32)
+    if r.shape[-1] != lidar.beams:
+        raise ObservationError(f"scan has {r.shape[-1]} beams, spec expects {lidar.beams}")
+    r = np.where(np.isfinite(r), r, np.float32(lidar.range_max))
+    return np.clip(r, lidar.range_min, lidar.range_max)
+
+
+def policy_beams(ranges: np.ndarray, lidar: LidarSpec) -> np.ndarray:
+    """Full scan (..., beams) -> min-pooled, normalised beams (..., policy_beams) in [0, 1].
+
+    Min-pooling keeps the nearest obstacle in each sector, so thin obstacles never vanish.
+    """
+    r = clean_ranges(ranges, lidar)
+    group = lidar.beams // lidar.policy_beams
+    pooled = r.reshape(*r.shape[:-1], lidar.policy_beams, group).min(axis=-1)
+    return (pooled / np.float32(lidar.range_max)).astype(np.float32)
+
+
+@lru_cache(maxsize=8)
+def _view_geometry(lidar: LidarSpec, occ: OccupancySpec) -> tuple[np.ndarray, np.ndarray]:
+    """Per cell of the view: the beam that passes through its centre and its radius."""
+    n, res = occ.cells, occ.resolution
+    centres = (np.arange(n) + 0.5 - n / 2) * res
+    x, y = np.meshgrid(centres, centres, indexing="ij")
+    radius = np.hypot(x, y).astype(np.float32)
+    angle = np.arctan2(y, x)
+    beam = np.floor((angle - lidar.angle_min) / lidar.angle_increment + 0.5).astype(np.int64)
+    in_fov = (beam >= 0) & (beam < lidar.beams)
+    if lidar.fov_deg >= 360.0:
+        beam %= lidar.beams
+        in_fov[:] = True
+    # Cells outside a narrower field of view get an index that can never be free.
+    beam = np.where(in_fov, beam, lidar.beams)
+    return beam, radius
+
+
+def occupancy_view(ranges: np.ndarray, lidar: LidarSpec, occ: OccupancySpec) -> np.ndarray:
+    """Scan (..., beams) -> robot-centred view (..., N, N) uint8, 1 = free (paper eq. 4).
+
+    A cell is free when it lies along a beam closer than that beam's hit; everything else
+    (behind a hit, outside the field of view) is occupied or unknown. A beam with no return is
+    free out to ``range_max``.
+    """
+    r = clean_ranges(ranges, lidar)
+    beam, radius = _view_geometry(lidar, occ)
+    # A sentinel beam of range 0 makes cells outside the field of view never free.
+    padded = np.concatenate([r, np.zeros((*r.shape[:-1], 1), dtype=np.float32)], axis=-1)
+    return (radius < padded[..., beam]).astype(np.uint8)
+
+
+def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
+    """Wrap to [-pi, pi)."""
+    return (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi
+
+
+def to_robot_frame(pose: np.ndarray, points_xy: np.ndarray) -> np.ndarray:
+    """World points (..., 2) -> robot-frame points for a pose ``(x, y, yaw)``."""
+    pose = np.asarray(pose, dtype=np.float64)
+    d = np.asarray(points_xy, dtype=np.float64) - pose[..., None, :2]
+    c, s = np.cos(pose[..., 2])[..., None], np.sin(pose[..., 2])[..., None]
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+
+
+def to_world_frame(pose: np.ndarray, points_local: np.ndarray) -> np.ndarray:
+    """Robot-frame points (..., 2) -> world points for a pose ``(x, y, yaw)``."""
+    pose = np.asarray(pose, dtype=np.float64)
+    p = np.asarray(points_local, dtype=np.float64)
+    c, s = np.cos(pose[..., 2])[..., None], np.sin(pose[..., 2])[..., None]
+    x = c * p[..., 0] - s * p[..., 1] + pose[..., None, 0]
+    y = s * p[..., 0] + c * p[..., 1] + pose[..., None, 1]
+    return np.stack([x, y], axis=-1)
+
+
+def polar(pose: np.ndarray, target_xy: np.ndarray) -> np.ndarray:
+    """Target in world frame -> ``(distance m, bearing rad in [-pi, pi))`` in the robot frame."""
+    local = to_robot_frame(np.asarray(pose), np.asarray(target_xy)[..., None, :])[..., 0, :]
+    dist = np.hypot(local[..., 0], local[..., 1])
+    bearing = np.arctan2(local[..., 1], local[..., 0])
+    return np.stack([dist, bearing], axis=-1).astype(np.float32)
+
+
+def grid_subgoals(spec: Spec) -> np.ndarray:
+    """(n_grid, 2) grid subgoal positions in the robot frame, action order."""
+    return np.asarray(spec.subgoals.grid_points(), dtype=np.float64)
+
+
+def rotation_angles(spec: Spec) -> np.ndarray:
+    """(n_rotations,) relative heading changes of the rotation actions, action order."""
+    return np.asarray(spec.subgoals.rotation_angles(), dtype=np.float64)
+
+
+def ll_observation(
+    ranges: np.ndarray, subgoal_polar: np.ndarray, wheel_speeds: np.ndarray, spec: Spec
+) -> np.ndarray:
+    """``[policy beams || subgoal (m, rad) || wheel speeds (rad/s)]`` (..., ll_obs_dim) float32.
+
+    Physical units on purpose: the exported graph holds the normalisation, so the runtime
+    never re-implements it.
+    """
+    beams = policy_beams(ranges, spec.lidar)
+    parts = [beams, np.asarray(subgoal_polar, np.float32), np.asarray(wheel_speeds, np.float32)]
+    return np.concatenate(parts, axis=-1).astype(np.float32)
+
+
+def hl_observation(
+    ranges: np.ndarray, goal_polar: np.ndarray, pew_values: np.ndarray, spec: Spec
+) -> np.ndarray:
+    """``[policy beams || goal (m, rad) || flattened PEW (9x5)]`` (..., hl_obs_dim) float32."""
+    beams = policy_beams(ranges, spec.lidar)
+    pew = np.asarray(pew_values, np.float32)
+    pew = pew.reshape(*pew.shape[:-2], -1) if pew.shape[-2:] == (spec.subgoals.n_grid, 5) else pew
+    if pew.shape[-1] != spec.pew_dim:
+        raise ObservationError(f"PEW values have {pew.shape[-1]} entries, expected {spec.pew_dim}")
+    return np.concatenate([beams, np.asarray(goal_polar, np.float32), pew], axis=-1).astype(
+        np.float32
+    )
