@@ -13,6 +13,7 @@ import sys
 # name -> (module with a ``main(argv) -> int``, extra it needs, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "world": ("sim_bridge.world_cli", "sim", "show, draw and list worlds"),
+    "train": ("training.cli", "train", "generate data, train and evaluate the learned models"),
 }
 
 

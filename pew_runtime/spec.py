@@ -90,7 +90,8 @@ class LidarSpec:
         _check(self.policy_beams > 0, f"lidar.policy_beams must be > 0, got {self.policy_beams}")
         _check(
             self.beams % self.policy_beams == 0,
-            f"lidar.policy_beams ({self.policy_beams}) must divide lidar.beams ({self.beams}) evenly",
+            f"lidar.policy_beams ({self.policy_beams}) must divide "
+            f"lidar.beams ({self.beams}) evenly",
         )
         _check(self.rate_hz > 0, f"lidar.rate_hz must be > 0, got {self.rate_hz}")
 
@@ -192,9 +193,18 @@ class ControlSpec:
 
     def __post_init__(self) -> None:
         for name in ("ll_rate_hz", "hl_rate_hz", "pew_rate_hz"):
-            _check(getattr(self, name) > 0, f"control.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("goal_radius", "subgoal_radius", "subgoal_timeout_s", "rotation_tolerance_rad"):
-            _check(getattr(self, name) > 0, f"control.{name} must be > 0, got {getattr(self, name)}")
+            _check(
+                getattr(self, name) > 0, f"control.{name} must be > 0, got {getattr(self, name)}"
+            )
+        for name in (
+            "goal_radius",
+            "subgoal_radius",
+            "subgoal_timeout_s",
+            "rotation_tolerance_rad",
+        ):
+            _check(
+                getattr(self, name) > 0, f"control.{name} must be > 0, got {getattr(self, name)}"
+            )
 
     @property
     def ll_period_s(self) -> float:

@@ -1,0 +1,119 @@
+"""One checkpoint format for every trained network, so export and evaluation load any of them.
+
+A checkpoint is a ``torch.save`` dict:
+
+``role``      what the network is (see ``ROLES``);
+``model``     state_dict of the deployable network (the actor for DDPG, the online Q-net for DQN);
+``net``       keyword arguments that rebuild that network's shape;
+``spec``      the spec dict it was trained for;
+``config``    the resolved training config; ``step`` and ``wall_s`` how far it got;
+``train_state`` (optional) whatever else resuming needs (critic, targets, optimisers, replay).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from pew_runtime.spec import Spec
+from training.pew_net import PewNet, PewNetConfig, PewOnly
+from training.policy_nets import Actor, QNet, hl_obs_scale, ll_obs_scale
+
+# role -> what it is
+ROLES = {
+    "pew": "PEW perception model (RGB + occupancy view -> 9x5 PEW values)",
+    "ll": "low-level DDPG actor (beams, subgoal, wheel speeds -> wheel speeds)",
+    "hl": "high-level DQN with PEW (beams, goal, PEW -> 23 Q-values)",
+    "hl-lidar": "ablation: high-level DQN without PEW",
+    "hl-lidar-rgb": "ablation: high-level DQN with ResNet18 RGB features",
+    "ddpg-flat": "baseline (Tai et al. 2017): flat DDPG to the final target",
+    "ddqn-discrete": "baseline (Marchesini & Farinelli 2020): Double DQN, 5 discrete actions",
+}
+
+
+def build_network(role: str, spec: Spec, net: dict[str, Any]) -> torch.nn.Module:
+    """Rebuild the deployable network of a role from its ``net`` keyword arguments."""
+    if role == "pew":
+        cfg = dict(net)
+        ablation = cfg.pop("ablation", "none")
+        if "resnet_blocks" in cfg:
+            cfg["resnet_blocks"] = tuple(cfg["resnet_blocks"])
+        model = PewNet(spec, PewNetConfig(**cfg))
+        if ablation == "occupancy-only":
+            return PewOnly(model, keep="occupancy")
+        if ablation == "rgb-only":
+            return PewOnly(model, keep="rgb")
+        return model
+    if role in ("ll", "ddpg-flat"):
+        return Actor(ll_obs_scale(spec), hidden=net.get("hidden", 512))
+    if role in ("hl", "hl-lidar", "hl-lidar-rgb"):
+        extra = {"hl": None, "hl-lidar": 0, "hl-lidar-rgb": net.get("rgb_features", 0)}[role]
+        hidden = tuple(net.get("hidden", (512, 256)))
+        return QNet(hl_obs_scale(spec, extra), spec.subgoals.n_actions, hidden)  # type: ignore[arg-type]
+    if role == "ddqn-discrete":
+        hidden = tuple(net.get("hidden", (512, 256)))
+        return QNet(hl_obs_scale(spec, 0), net.get("n_actions", 5), hidden)  # type: ignore[arg-type]
+    raise ValueError(f"unknown role {role!r}; known: {', '.join(ROLES)}")
+
+
+def save_checkpoint(
+    path: Path,
+    *,
+    role: str,
+    model: torch.nn.Module,
+    net: dict[str, Any],
+    spec: Spec,
+    config: dict[str, Any],
+    step: int,
+    wall_s: float,
+    **extra: Any,
+) -> Path:
+    if role not in ROLES:
+        raise ValueError(f"unknown role {role!r}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    torch.save(
+        {
+            "role": role,
+            "model": model.state_dict(),
+            "net": net,
+            "spec": spec.to_dict(),
+            "config": config,
+            "step": step,
+            "wall_s": wall_s,
+            **extra,
+        },
+        tmp,
+    )
+    tmp.replace(path)  # atomic: an interrupted save never leaves a half-written checkpoint
+    return path
+
+
+def load_checkpoint(path: Path) -> tuple[torch.nn.Module, Spec, dict[str, Any]]:
+    """(network in eval mode, its spec, the checkpoint dict)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    try:
+        state = torch.load(path, weights_only=False, map_location="cpu")
+    except Exception as exc:  # torch raises several types for a damaged file
+        raise ValueError(f"{path} is not a readable checkpoint: {exc}") from exc
+    for key in ("role", "model", "net", "spec"):
+        if key not in state:
+            raise ValueError(f"{path} is not a pew-nav checkpoint (no '{key}')")
+    spec = Spec.from_dict(state["spec"])
+    model = build_network(state["role"], spec, state["net"])
+    model.load_state_dict(state["model"])
+    return model.eval(), spec, state
+
+
+def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()

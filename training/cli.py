@@ -1,0 +1,71 @@
+"""``pew-nav train ...``: data generation, training and evaluation of the learned parts."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from training.cli_util import add_dataclass_options, build_config
+
+
+def _parser() -> argparse.ArgumentParser:
+    from training.pew_data import PewDataConfig
+    from training.pew_train import PRESETS, PewTrainConfig
+
+    parser = argparse.ArgumentParser(prog="pew-nav train", description=__doc__)
+    sub = parser.add_subparsers(dest="what", required=True, metavar="WHAT")
+
+    data = sub.add_parser("pew-data", help="generate the PEW data set (resumable)")
+    data.add_argument("--preset", choices=["ci", "default", "paper"], default="default")
+    add_dataclass_options(data, PewDataConfig)
+
+    pew = sub.add_parser("pew", help="train the PEW model (resumable)")
+    pew.add_argument("--preset", choices=sorted(PRESETS), default="default")
+    add_dataclass_options(pew, PewTrainConfig)
+
+    ev = sub.add_parser("pew-eval", help="held-out accuracy of a PEW checkpoint")
+    ev.add_argument("--data", default="data/pew", help="PEW data set directory")
+    ev.add_argument("--checkpoint", default="models/pew_lite.pt", help="PEW checkpoint")
+    ev.add_argument("--occupancy-only", type=Path, help="checkpoint of the occupancy-only ablation")
+    ev.add_argument("--rgb-only", type=Path, help="checkpoint of the RGB-only ablation")
+    ev.add_argument("--limit", type=int, help="evaluate on at most this many held-out samples")
+    ev.add_argument("--json", type=Path, help="write the report here")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return _run(args)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"pew-nav train {args.what}: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.what == "pew-data":
+        from training.pew_data import DATA_PRESETS, PewDataConfig, generate
+
+        generate(build_config(PewDataConfig, args, DATA_PRESETS[args.preset]))
+        return 0
+    if args.what == "pew":
+        from training.pew_train import PRESETS, PewTrainConfig, train
+
+        path = train(build_config(PewTrainConfig, args, PRESETS[args.preset]))
+        print(f"checkpoint: {path}")
+        return 0
+    if args.what == "pew-eval":
+        from training.pew_eval import evaluate_checkpoints, format_report, write_report
+
+        ablations = {
+            name: path
+            for name, path in (("occupancy-only", args.occupancy_only), ("rgb-only", args.rgb_only))
+            if path
+        }
+        report = evaluate_checkpoints(Path(args.data), Path(args.checkpoint), ablations, args.limit)
+        print(format_report(report))
+        if args.json:
+            write_report(report, args.json)
+        return 0
+    raise AssertionError(args.what)

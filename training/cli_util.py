@@ -1,0 +1,47 @@
+"""Turn a config dataclass into argparse options and back, so every entry point has one config
+dataclass (DESIGN.md section 6) and the CLI never drifts from it."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import types
+from typing import Any, Union, get_args, get_origin, get_type_hints
+
+
+def _base_type(hint: Any) -> Any:
+    """``int | None`` -> ``int``; anything else unchanged."""
+    if get_origin(hint) in (Union, types.UnionType):
+        args = [a for a in get_args(hint) if a is not type(None)]
+        return args[0] if len(args) == 1 else str
+    return hint
+
+
+def add_dataclass_options(parser: argparse.ArgumentParser, cls: type) -> None:
+    """One ``--kebab-name`` option per field; defaults stay None so presets can fill them."""
+    hints = get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        flag = "--" + f.name.replace("_", "-")
+        base = _base_type(hints[f.name])
+        if base is bool:
+            parser.add_argument(
+                flag,
+                dest=f.name,
+                action=argparse.BooleanOptionalAction,
+                default=None,
+                help=f"(default: {f.default})",
+            )
+        elif base in (int, float, str):
+            parser.add_argument(
+                flag, dest=f.name, type=base, default=None, help=f"(default: {f.default})"
+            )
+
+
+def build_config(cls: type, args: argparse.Namespace, preset: dict[str, Any] | None = None) -> Any:
+    """Dataclass defaults <- preset <- explicit CLI options."""
+    values = dict(preset or {})
+    for f in dataclasses.fields(cls):
+        given = getattr(args, f.name, None)
+        if given is not None:
+            values[f.name] = given
+    return cls(**values)

@@ -1,0 +1,214 @@
+"""PEW data set generation: ``pew-nav train pew-data``.
+
+Each sample is a random collision-free robot pose in a training world with
+* the robot's RGB image (pybullet TinyRenderer, as the bridge renders it),
+* its own occupancy view, from the pybullet lidar scan (what the robot will see), and
+* the 9x5 PEW labels, from the fast grid lidar cast at each subgoal (paper section III-A).
+
+Held-out samples come from worlds no training sample saw. Shards are seeded by
+``(seed, world seed, shard index)``, so a resumed run produces the same data as an
+uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sim_bridge.world import TRAIN_SEEDS, generate_world
+from tqdm import tqdm
+
+from pew_runtime.observation import occupancy_view
+from pew_runtime.spec import DEFAULT_SPEC, Spec
+from sim_bridge.fast_backend import GridWorldBackend
+from sim_bridge.floorplan import World
+from sim_bridge.sim import PybulletSim
+from training.pew_dataset import (
+    MANIFEST,
+    pack_views,
+    read_manifest,
+    write_manifest,
+    write_shard,
+)
+from training.pew_labels import pew_labels
+
+
+@dataclass
+class PewDataConfig:
+    out: str = "data/pew"
+    samples: int = 40000  # training samples (the paper: 40,000 from 8 worlds)
+    worlds: int = 8
+    val_samples: int = 4000
+    val_worlds: int = 4
+    shard_size: int = 500
+    seed: int = 0
+    # Training worlds are the first seeds of the training range; held-out worlds are taken from
+    # the far end of it, so policies trained on the start of the range never see them either.
+    first_world_seed: int = TRAIN_SEEDS.start
+    first_val_world_seed: int = TRAIN_SEEDS.stop - 1000
+    clearance: float = 0.05  # extra margin around the robot disc for a sampled pose
+
+    def __post_init__(self) -> None:
+        for name in ("samples", "worlds", "val_samples", "val_worlds", "shard_size"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ("first_world_seed", "first_val_world_seed"):
+            if getattr(self, name) not in TRAIN_SEEDS:
+                raise ValueError(
+                    f"{name} {getattr(self, name)} is outside the training seed "
+                    f"range {TRAIN_SEEDS.start}..{TRAIN_SEEDS.stop - 1}"
+                )
+        train = set(range(self.first_world_seed, self.first_world_seed + self.worlds))
+        val = set(range(self.first_val_world_seed, self.first_val_world_seed + self.val_worlds))
+        if train & val:
+            raise ValueError("training and held-out worlds overlap; move first_val_world_seed")
+
+
+DATA_PRESETS: dict[str, dict[str, Any]] = {
+    "ci": dict(samples=120, worlds=2, val_samples=40, val_worlds=1, shard_size=40),
+    "default": {},
+    "paper": dict(samples=40000, worlds=8, val_samples=4000, val_worlds=4),
+}
+
+
+@dataclass(frozen=True)
+class ShardPlan:
+    split: str
+    world_seed: int
+    index: int  # shard index within this world
+    count: int
+
+    @property
+    def file(self) -> str:
+        return f"{self.split}-w{self.world_seed}-{self.index:03d}.npz"
+
+
+def plan_shards(cfg: PewDataConfig) -> list[ShardPlan]:
+    plans = []
+    for split, total, n_worlds, first in (
+        ("train", cfg.samples, cfg.worlds, cfg.first_world_seed),
+        ("val", cfg.val_samples, cfg.val_worlds, cfg.first_val_world_seed),
+    ):
+        per_world = [total // n_worlds + (k < total % n_worlds) for k in range(n_worlds)]
+        for k, n in enumerate(per_world):
+            for index, start in enumerate(range(0, n, cfg.shard_size)):
+                plans.append(ShardPlan(split, first + k, index, min(cfg.shard_size, n - start)))
+    return plans
+
+
+def sample_free_poses(
+    backend: GridWorldBackend, world: World, rng: np.random.Generator, n: int, clearance: float
+) -> np.ndarray:
+    """Uniform collision-free poses by rejection, in batches (most of a home is free)."""
+    width, height = world.size_m
+    out: list[np.ndarray] = []
+    have = 0
+    for _ in range(1000):
+        cand = np.column_stack(
+            [
+                rng.uniform(0, width, 4 * n),
+                rng.uniform(0, height, 4 * n),
+                rng.uniform(-math.pi, math.pi, 4 * n),
+            ]
+        )
+        ok = cand[~backend.collides(cand[:, :2], margin=clearance)]
+        out.append(ok)
+        have += len(ok)
+        if have >= n:
+            return np.concatenate(out)[:n]
+    raise ValueError(f"world {world.name!r} has too little free space to sample {n} poses")
+
+
+class WorldSampler:
+    """Everything needed to make samples in one world, built once per world."""
+
+    def __init__(self, world_seed: int, spec: Spec) -> None:
+        self.world = generate_world(world_seed)
+        self.spec = spec
+        self.backend = GridWorldBackend.from_world(self.world, spec)
+        self.sim = PybulletSim(self.world, spec)
+        grid = self.backend.grid
+        rows, cols = grid.shape
+
+        def blocked(xy: np.ndarray) -> np.ndarray:
+            cell = grid.world_to_cell(xy)
+            inside = (
+                (cell[:, 0] >= 0) & (cell[:, 0] < rows) & (cell[:, 1] >= 0) & (cell[:, 1] < cols)
+            )
+            out = np.ones(len(xy), dtype=bool)
+            out[inside] = grid.occupied[cell[inside, 0], cell[inside, 1]]
+            return out
+
+        self.blocked = blocked
+
+    def close(self) -> None:
+        self.sim.close()
+
+    def make(self, rng: np.random.Generator, n: int, clearance: float) -> dict[str, np.ndarray]:
+        spec = self.spec
+        poses = sample_free_poses(self.backend, self.world, rng, n, clearance)
+        rgb = np.empty((n, spec.camera.height, spec.camera.width, 3), dtype=np.uint8)
+        scans = np.empty((n, spec.lidar.beams), dtype=np.float32)
+        for k, pose in enumerate(poses):
+            self.sim.reset(tuple(pose))
+            rgb[k] = self.sim.camera()
+            scans[k] = self.sim.scan()
+        views = occupancy_view(scans, spec.lidar, spec.occupancy)
+        labels = pew_labels(poses, self.backend.cast, self.blocked, spec)
+        return {
+            "rgb": rgb,
+            "occupancy": pack_views(views),
+            "labels": labels,
+            "poses": poses.astype(np.float32),
+            "world_seed": np.full(n, self.world.seed, dtype=np.int64),
+        }
+
+
+def generate(cfg: PewDataConfig, spec: Spec = DEFAULT_SPEC, progress: bool = True) -> Path:
+    """Generate (or finish) the data set described by ``cfg``; returns its directory."""
+    root = Path(cfg.out)
+    root.mkdir(parents=True, exist_ok=True)
+    config = dataclasses.asdict(cfg)
+    if (root / MANIFEST).exists():
+        manifest = read_manifest(root)
+        if manifest["config"] != config or Spec.from_dict(manifest["spec"]) != spec:
+            raise ValueError(
+                f"{root} holds a data set made with another config or spec; choose a new --out"
+            )
+    else:
+        manifest = {"spec": spec.to_dict(), "config": config, "shards": [], "counts": {}}
+    done = {s["file"] for s in manifest["shards"]}
+    todo = [p for p in plan_shards(cfg) if p.file not in done or not (root / p.file).exists()]
+    total = sum(p.count for p in todo)
+    bar = tqdm(total=total, desc="pew-data", unit="sample", disable=not progress)
+    sampler: WorldSampler | None = None
+    t0, made = time.perf_counter(), 0
+    try:
+        for plan in todo:
+            if sampler is None or sampler.world.seed != plan.world_seed:
+                if sampler is not None:
+                    sampler.close()
+                sampler = WorldSampler(plan.world_seed, spec)
+            rng = np.random.default_rng([cfg.seed, plan.world_seed, plan.index])
+            arrays = sampler.make(rng, plan.count, cfg.clearance)
+            write_shard(root / plan.file, **arrays)
+            manifest["shards"] = [s for s in manifest["shards"] if s["file"] != plan.file]
+            manifest["shards"].append(dataclasses.asdict(plan) | {"file": plan.file})
+            manifest["counts"] = {
+                split: sum(s["count"] for s in manifest["shards"] if s["split"] == split)
+                for split in ("train", "val")
+            }
+            write_manifest(root, manifest)
+            made += plan.count
+            bar.update(plan.count)
+            bar.set_postfix(rate=f"{made / (time.perf_counter() - t0):.0f}/s")
+    finally:
+        bar.close()
+        if sampler is not None:
+            sampler.close()
+    return root

@@ -1,0 +1,105 @@
+"""Policy networks (paper sections III-B-4 and III-C-3) with the input normalisation inside.
+
+Observation vectors come from ``pew_runtime.observation`` in physical units (beams already in
+[0, 1], distances in m, angles in rad, wheel speeds in rad/s). Each network starts with a fixed
+:class:`ObsScale` built from the spec, so the exported graph normalises by itself and the
+runtime never re-implements it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from pew_runtime.spec import Spec
+
+GOAL_DISTANCE_SCALE_M = 10.0  # the longest start-goal distance in the paper's tests
+SUBGOAL_DISTANCE_SCALE_M = 3.0  # LL subgoals lie within a 4 m square around the robot
+
+
+class ObsScale(nn.Module):
+    """``x * scale``: fixed per-element scaling (a buffer, exported as a constant)."""
+
+    def __init__(self, scale: torch.Tensor) -> None:
+        super().__init__()
+        self.register_buffer("scale", scale.to(torch.float32))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.scale
+
+
+def ll_obs_scale(spec: Spec) -> torch.Tensor:
+    """``[beams || subgoal (m, rad) || wheel speeds]`` -> roughly [-1, 1]."""
+    beams = torch.ones(spec.lidar.policy_beams)
+    polar = torch.tensor([1.0 / SUBGOAL_DISTANCE_SCALE_M, 1.0 / math.pi])
+    wheels = torch.full((2,), 1.0 / spec.robot.max_wheel_speed)
+    return torch.cat([beams, polar, wheels])
+
+
+def hl_obs_scale(spec: Spec, extra_dim: int | None = None) -> torch.Tensor:
+    """``[beams || goal (m, rad) || extra]``; extra is the 45 PEW values (angles / pi) unless
+    ``extra_dim`` says otherwise (0 for the Lidar+Target ablation, feature size for RGB)."""
+    beams = torch.ones(spec.lidar.policy_beams)
+    polar = torch.tensor([1.0 / GOAL_DISTANCE_SCALE_M, 1.0 / math.pi])
+    if extra_dim is None:
+        per_subgoal = torch.tensor([1.0, 1.0, 1.0, 1.0 / math.pi, 1.0 / math.pi])
+        extra = per_subgoal.repeat(spec.subgoals.n_grid)
+    else:
+        extra = torch.ones(extra_dim)
+    return torch.cat([beams, polar, extra])
+
+
+def mlp(sizes: list[int], out_act: nn.Module | None = None) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for k in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[k], sizes[k + 1]))
+        if k < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    if out_act is not None:
+        layers.append(out_act)
+    return nn.Sequential(*layers)
+
+
+class Actor(nn.Module):
+    """DDPG actor: three ReLU layers (512 in the paper), tanh output in [-1, 1] per wheel."""
+
+    def __init__(self, scale: torch.Tensor, hidden: int = 512, act_dim: int = 2) -> None:
+        super().__init__()
+        self.norm = ObsScale(scale)
+        self.body = mlp([len(scale), hidden, hidden, hidden, act_dim], nn.Tanh())
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.body(self.norm(obs))
+
+
+class Critic(nn.Module):
+    """DDPG critic: 512 -> (512 + action) -> 512 -> 1, the action joining at the second layer."""
+
+    def __init__(self, scale: torch.Tensor, hidden: int = 512, act_dim: int = 2) -> None:
+        super().__init__()
+        self.norm = ObsScale(scale)
+        self.first = nn.Sequential(nn.Linear(len(scale), hidden), nn.ReLU())
+        self.rest = mlp([hidden + act_dim, hidden, 1])
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        h = self.first(self.norm(obs))
+        return self.rest(torch.cat([h, action], dim=-1)).squeeze(-1)
+
+
+class QNet(nn.Module):
+    """HL Q-network: 512 -> 256 -> n_actions, ReLU after the first layer only (III-B-4)."""
+
+    def __init__(self, scale: torch.Tensor, n_actions: int, hidden: tuple[int, int] = (512, 256)):
+        super().__init__()
+        self.norm = ObsScale(scale)
+        self.body = nn.Sequential(
+            nn.Linear(len(scale), hidden[0]),
+            nn.ReLU(),
+            nn.Linear(hidden[0], hidden[1]),
+            nn.Linear(hidden[1], n_actions),
+        )
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.body(self.norm(obs))
