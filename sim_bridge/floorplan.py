@@ -117,7 +117,10 @@ class OccupancyGrid:
 def rasterize(world: World, resolution: float = 0.05) -> OccupancyGrid:
     """Mark every cell whose centre lies inside a box. Everything outside the plan is occupied."""
     width, height = world.size_m
-    cols, rows = int(math.ceil(width / resolution)), int(math.ceil(height / resolution))
+    # The epsilon keeps float noise (3 * 0.05 / 0.05 = 3.0000000000000004) from adding a
+    # wall-less strip of cells beyond the plan.
+    cols = math.ceil(width / resolution - 1e-9)
+    rows = math.ceil(height / resolution - 1e-9)
     occupied = np.zeros((rows, cols), dtype=bool)
     xs = (np.arange(cols) + 0.5) * resolution
     ys = (np.arange(rows) + 0.5) * resolution

@@ -1,0 +1,120 @@
+"""``pew-nav world``: show, draw and list worlds.
+
+    pew-nav world show NAME | --seed N [--png FILE] [--json]
+    pew-nav world list [--json]
+
+NAME is a named test world (``test-a``), a seed (``123``) or a ROS map YAML path. Usage errors
+print one ``pew-nav world: error: ...`` line on stderr and return 2; a world that cannot be
+loaded or a picture that cannot be written returns 1, also with one line and no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any, NoReturn
+
+from sim_bridge.world import TEST_WORLDS, TRAIN_SEEDS, describe, draw_world, load_world
+
+PROG = "pew-nav world"
+
+
+class _UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that raises instead of printing usage and exiting, so main() owns the message."""
+
+    def error(self, message: str) -> NoReturn:
+        raise _UsageError(message)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog=PROG, description="Show, draw and list pew-nav worlds.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    show = sub.add_parser("show", help="summarise one world, optionally draw it")
+    show.add_argument("name", nargs="?", help="test world name, seed, or ROS map .yaml path")
+    show.add_argument("--seed", type=int, help="generate the world of this seed")
+    show.add_argument("--png", metavar="FILE", help="write a picture of the world here")
+    show.add_argument("--json", action="store_true", help="print describe() as JSON")
+    listing = sub.add_parser("list", help="named test worlds and the train/test seed split")
+    listing.add_argument("--json", action="store_true", help="print as JSON")
+    return parser
+
+
+def _summary(info: dict[str, Any]) -> str:
+    width, height = info["size_m"]
+    seed = "none" if info["seed"] is None else info["seed"]
+    kinds = ", ".join(f"{k} {n}" for k, n in info["obstacles_by_kind"].items()) or "none"
+    rooms = ", ".join(info["room_names"]) or "none marked"
+    lines = [
+        f"{info['name']} ({info['split']}, seed {seed})",
+        f"  free floor  {info['area_m2']:.1f} m^2 in a {width:g} x {height:g} m plan",
+        f"  rooms       {info['rooms']} ({rooms})",
+        f"  obstacles   {info['obstacles']} ({kinds}), {info['boxes']} boxes in all",
+    ]
+    return "\n".join(lines)
+
+
+def _show(args: argparse.Namespace) -> int:
+    if (args.name is None) == (args.seed is None):
+        raise _UsageError("show needs exactly one of NAME or --seed N")
+    try:
+        world = load_world(args.seed if args.seed is not None else args.name)
+    except (ValueError, OSError) as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 1
+    info = describe(world)
+    if args.png is not None:
+        try:
+            draw_world(world, args.png)
+        except OSError as exc:
+            print(f"{PROG}: error: cannot write {args.png}: {exc.strerror or exc}", file=sys.stderr)
+            return 1
+    print(json.dumps(info, indent=2) if args.json else _summary(info))
+    if args.png is not None and not args.json:
+        print(f"  picture     {args.png}")
+    return 0
+
+
+def _list(args: argparse.Namespace) -> int:
+    named = []
+    for name, spec in TEST_WORLDS.items():
+        info = describe(load_world(name))
+        named.append({**info, "target_area_m2": spec.area_m2, "mirrors": spec.mirrors})
+    split = {
+        "train_seeds": [TRAIN_SEEDS.start, TRAIN_SEEDS.stop - 1],
+        "test_seeds": sorted(spec.seed for spec in TEST_WORLDS.values()),
+    }
+    if args.json:
+        print(json.dumps({"named": named, "split": split}, indent=2))
+        return 0
+    print(f"{'name':8} {'seed':>5} {'area m^2':>9} {'target':>7} {'rooms':>5}  mirrors")
+    for w in named:
+        print(
+            f"{w['name']:8} {w['seed']:>5} {w['area_m2']:>9.1f} {w['target_area_m2']:>7.0f} "
+            f"{w['rooms']:>5}  {w['mirrors']}"
+        )
+    print(
+        f"training worlds: seeds {TRAIN_SEEDS.start}..{TRAIN_SEEDS.stop - 1}; "
+        f"test worlds use seeds {', '.join(map(str, split['test_seeds']))} (outside that range)"
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point for ``pew-nav world``; returns the exit status."""
+    try:
+        args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+        return _show(args) if args.command == "show" else _list(args)
+    except _UsageError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
