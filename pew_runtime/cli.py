@@ -14,6 +14,7 @@ import sys
 SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "world": ("sim_bridge.world_cli", "sim", "show, draw and list worlds"),
     "train": ("training.cli", "train", "generate data, train and evaluate the learned models"),
+    "export": ("export.cli", "export", "export checkpoints to ONNX with the runtime's contract"),
 }
 
 

@@ -187,6 +187,18 @@ class PewNet(nn.Module):
         self.map_cells = n // 4
         self.register_buffer("sample", subgoal_sampling_matrix(spec, self.map_cells))
 
+    def normalise_rgb(self, rgb: torch.Tensor) -> torch.Tensor:
+        """(B, H, W, 3) uint8 -> normalised (B, 3, H', W') float, downsampled for lite nets."""
+        img = rgb.permute(0, 3, 1, 2).to(torch.float32)
+        img = (img - self.rgb_mean) / self.rgb_std
+        if self.cfg.rgb_downsample > 1:
+            img = F.avg_pool2d(img, self.cfg.rgb_downsample)
+        return img
+
+    def rgb_features(self, rgb: torch.Tensor) -> torch.Tensor:
+        """(B, C) global-average-pooled ResNet features: the hl-lidar-rgb ablation's input."""
+        return self.resnet(self.normalise_rgb(rgb)).mean(dim=(2, 3))
+
     def forward(self, rgb: torch.Tensor, occupancy: torch.Tensor) -> torch.Tensor:
         # Occupancy encoder; keep each level's features for the merges and skips.
         x = occupancy.to(torch.float32).unsqueeze(1) * 2.0 - 1.0
@@ -195,11 +207,7 @@ class PewNet(nn.Module):
             x = F.max_pool2d(block(x), 2)
             levels.append(x)
 
-        img = rgb.permute(0, 3, 1, 2).to(torch.float32)
-        img = (img - self.rgb_mean) / self.rgb_std
-        if self.cfg.rgb_downsample > 1:
-            img = F.avg_pool2d(img, self.cfg.rgb_downsample)
-        feat = self.rgb_in(self.resnet(img))
+        feat = self.rgb_in(self.resnet(self.normalise_rgb(rgb)))
         scale = self.rgb_level_cells // feat.shape[-1]
         if scale > 1:
             feat = F.interpolate(feat, scale_factor=scale, mode="bilinear", align_corners=False)
@@ -223,6 +231,8 @@ def decode(raw: torch.Tensor) -> torch.Tensor:
     # Python-style modulo written out: exporters differ on remainder/fmod semantics.
     th = torch.stack([th1, th2], dim=-1)
     th = th - torch.floor(th / math.pi) * math.pi
+    # Rounding can land exactly on pi for an angle just below 0; keep the documented [0, pi).
+    th = torch.where(th >= math.pi, th - math.pi, th)
     return torch.cat([sdd, th], dim=-1)
 
 
