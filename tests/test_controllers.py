@@ -19,7 +19,8 @@ def test_rotation_task_reaches_target_with_ideal_kinematics(relative):
     dt, yaw = DEFAULT_SPEC.control.ll_period_s, 0.3
     task = RotationTask(yaw, relative, DEFAULT_SPEC)
     turned = 0.0
-    for tick in range(200):
+    ticks = 0
+    for ticks in range(1, 201):  # noqa: B007  (the count is the result)
         wheels, done = task.command(yaw)
         if done:
             break
@@ -28,4 +29,4 @@ def test_rotation_task_reaches_target_with_ideal_kinematics(relative):
         turned += w * dt
     assert done, "rotation did not finish"
     assert turned == pytest.approx(relative, abs=DEFAULT_SPEC.control.rotation_tolerance_rad + 0.01)
-    assert tick < 60  # a half turn takes a few seconds, not a crawl
+    assert ticks < 60  # a half turn takes a few seconds, not a crawl

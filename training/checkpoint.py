@@ -47,16 +47,25 @@ def build_network(role: str, spec: Spec, net: dict[str, Any]) -> torch.nn.Module
         if ablation == "rgb-only":
             return PewOnly(model, keep="rgb")
         return model
+    # The input scale is a buffer in the state dict, so the saved one wins at load; building
+    # from the spec only fixes its size (``obs_dim`` overrides it for non-navigation tasks).
     if role in ("ll", "ddpg-flat"):
-        return Actor(ll_obs_scale(spec), hidden=net.get("hidden", 512))
+        scale = _scale(net, ll_obs_scale(spec))
+        return Actor(scale, hidden=net.get("hidden", 512))
     if role in ("hl", "hl-lidar", "hl-lidar-rgb"):
         extra = {"hl": None, "hl-lidar": 0, "hl-lidar-rgb": net.get("rgb_features", 0)}[role]
         hidden = tuple(net.get("hidden", (512, 256)))
-        return QNet(hl_obs_scale(spec, extra), spec.subgoals.n_actions, hidden)  # type: ignore[arg-type]
+        n_actions = net.get("n_actions", spec.subgoals.n_actions)
+        return QNet(_scale(net, hl_obs_scale(spec, extra)), n_actions, hidden)  # type: ignore[arg-type]
     if role == "ddqn-discrete":
         hidden = tuple(net.get("hidden", (512, 256)))
-        return QNet(hl_obs_scale(spec, 0), net.get("n_actions", 5), hidden)  # type: ignore[arg-type]
+        scale = _scale(net, hl_obs_scale(spec, 0))
+        return QNet(scale, net.get("n_actions", 5), hidden)  # type: ignore[arg-type]
     raise ValueError(f"unknown role {role!r}; known: {', '.join(ROLES)}")
+
+
+def _scale(net: dict[str, Any], default: torch.Tensor) -> torch.Tensor:
+    return torch.ones(net["obs_dim"]) if "obs_dim" in net else default
 
 
 def save_checkpoint(

@@ -24,6 +24,33 @@ def _parser() -> argparse.ArgumentParser:
     pew.add_argument("--preset", choices=sorted(PRESETS), default="default")
     add_dataclass_options(pew, PewTrainConfig)
 
+    ll = sub.add_parser("ll", help="train the low-level DDPG policy (resumable)")
+    ll.add_argument("--preset", choices=["ci", "default", "paper"], default="default")
+    ll.add_argument("--out", help="run directory (default runs/ll)")
+    ll.add_argument("--seed", type=int, help="random seed (default 0)")
+
+    from training.methods import HL_METHODS, METHODS
+
+    for method in METHODS:
+        m = sub.add_parser(method, help=f"train {method} (resumable)")
+        m.add_argument("--preset", choices=["ci", "default", "paper"], default="default")
+        m.add_argument("--out", help=f"run directory (default runs/{method})")
+        m.add_argument("--seed", type=int, default=0)
+        if method in HL_METHODS:
+            m.add_argument("--ll", type=Path, default=Path("models/ll.pt"), help="LL checkpoint")
+            m.add_argument(
+                "--pew",
+                type=Path,
+                default=Path("models/pew_lite.pt"),
+                help="PEW checkpoint (pew-hrl, hl-lidar-rgb)",
+            )
+            m.add_argument(
+                "--pew-source",
+                choices=["model", "labels"],
+                default="model",
+                help="PEW values from the model (paper) or ground truth (faster)",
+            )
+
     ev = sub.add_parser("pew-eval", help="held-out accuracy of a PEW checkpoint")
     ev.add_argument("--data", default="data/pew", help="PEW data set directory")
     ev.add_argument("--checkpoint", default="models/pew_lite.pt", help="PEW checkpoint")
@@ -54,6 +81,28 @@ def _run(args: argparse.Namespace) -> int:
 
         path = train(build_config(PewTrainConfig, args, PRESETS[args.preset]))
         print(f"checkpoint: {path}")
+        return 0
+    if args.what == "ll":
+        from training.ll_train import resolve, run
+
+        print(f"checkpoint: {run(resolve(args.preset, args.out, args.seed))}")
+        return 0
+    from training.methods import FLAT_METHODS, HL_METHODS, train_flat, train_hl
+
+    if args.what in HL_METHODS:
+        path = train_hl(
+            args.what,
+            args.preset,
+            args.ll,
+            args.pew,
+            args.out,
+            args.seed,
+            pew_source=args.pew_source,
+        )
+        print(f"checkpoint: {path}")
+        return 0
+    if args.what in FLAT_METHODS:
+        print(f"checkpoint: {train_flat(args.what, args.preset, args.out, args.seed)}")
         return 0
     if args.what == "pew-eval":
         from training.pew_eval import evaluate_checkpoints, format_report, write_report

@@ -13,21 +13,19 @@ uninterrupted one.
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from sim_bridge.world import TRAIN_SEEDS, generate_world
 from tqdm import tqdm
 
 from pew_runtime.observation import occupancy_view
 from pew_runtime.spec import DEFAULT_SPEC, Spec
-from sim_bridge.fast_backend import GridWorldBackend
-from sim_bridge.floorplan import World
 from sim_bridge.sim import PybulletSim
+from sim_bridge.world import TRAIN_SEEDS
+from training.nav_worlds import NavWorld
 from training.pew_dataset import (
     MANIFEST,
     pack_views,
@@ -42,9 +40,9 @@ from training.pew_labels import pew_labels
 class PewDataConfig:
     out: str = "data/pew"
     samples: int = 40000  # training samples (the paper: 40,000 from 8 worlds)
-    worlds: int = 8
+    worlds: int = 40  # more worlds than the paper: procedural homes are cheap, diversity is not
     val_samples: int = 4000
-    val_worlds: int = 4
+    val_worlds: int = 8
     shard_size: int = 500
     seed: int = 0
     # Training worlds are the first seeds of the training range; held-out worlds are taken from
@@ -101,57 +99,21 @@ def plan_shards(cfg: PewDataConfig) -> list[ShardPlan]:
     return plans
 
 
-def sample_free_poses(
-    backend: GridWorldBackend, world: World, rng: np.random.Generator, n: int, clearance: float
-) -> np.ndarray:
-    """Uniform collision-free poses by rejection, in batches (most of a home is free)."""
-    width, height = world.size_m
-    out: list[np.ndarray] = []
-    have = 0
-    for _ in range(1000):
-        cand = np.column_stack(
-            [
-                rng.uniform(0, width, 4 * n),
-                rng.uniform(0, height, 4 * n),
-                rng.uniform(-math.pi, math.pi, 4 * n),
-            ]
-        )
-        ok = cand[~backend.collides(cand[:, :2], margin=clearance)]
-        out.append(ok)
-        have += len(ok)
-        if have >= n:
-            return np.concatenate(out)[:n]
-    raise ValueError(f"world {world.name!r} has too little free space to sample {n} poses")
-
-
 class WorldSampler:
     """Everything needed to make samples in one world, built once per world."""
 
     def __init__(self, world_seed: int, spec: Spec) -> None:
-        self.world = generate_world(world_seed)
+        self.nav = NavWorld.from_seed(world_seed, spec)
+        self.world = self.nav.world
         self.spec = spec
-        self.backend = GridWorldBackend.from_world(self.world, spec)
         self.sim = PybulletSim(self.world, spec)
-        grid = self.backend.grid
-        rows, cols = grid.shape
-
-        def blocked(xy: np.ndarray) -> np.ndarray:
-            cell = grid.world_to_cell(xy)
-            inside = (
-                (cell[:, 0] >= 0) & (cell[:, 0] < rows) & (cell[:, 1] >= 0) & (cell[:, 1] < cols)
-            )
-            out = np.ones(len(xy), dtype=bool)
-            out[inside] = grid.occupied[cell[inside, 0], cell[inside, 1]]
-            return out
-
-        self.blocked = blocked
 
     def close(self) -> None:
         self.sim.close()
 
     def make(self, rng: np.random.Generator, n: int, clearance: float) -> dict[str, np.ndarray]:
         spec = self.spec
-        poses = sample_free_poses(self.backend, self.world, rng, n, clearance)
+        poses = self.nav.sample_free_poses(rng, n, clearance)
         rgb = np.empty((n, spec.camera.height, spec.camera.width, 3), dtype=np.uint8)
         scans = np.empty((n, spec.lidar.beams), dtype=np.float32)
         for k, pose in enumerate(poses):
@@ -159,7 +121,7 @@ class WorldSampler:
             rgb[k] = self.sim.camera()
             scans[k] = self.sim.scan()
         views = occupancy_view(scans, spec.lidar, spec.occupancy)
-        labels = pew_labels(poses, self.backend.cast, self.blocked, spec)
+        labels = pew_labels(poses, self.nav.backend.cast, self.nav.is_blocked, spec)
         return {
             "rgb": rgb,
             "occupancy": pack_views(views),
@@ -185,7 +147,7 @@ def generate(cfg: PewDataConfig, spec: Spec = DEFAULT_SPEC, progress: bool = Tru
     done = {s["file"] for s in manifest["shards"]}
     todo = [p for p in plan_shards(cfg) if p.file not in done or not (root / p.file).exists()]
     total = sum(p.count for p in todo)
-    bar = tqdm(total=total, desc="pew-data", unit="sample", disable=not progress)
+    bar = tqdm(total=total, desc="pew-data", unit="sample", disable=not progress, mininterval=2.0)
     sampler: WorldSampler | None = None
     t0, made = time.perf_counter(), 0
     try:

@@ -65,7 +65,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         warmup_steps=5,
         lr=3e-3,
     ),
-    "default": dict(variant="lite", steps=6000, batch_size=64),
+    "default": dict(variant="lite", steps=4000, batch_size=32),
     "paper": dict(variant="full", steps=20000, batch_size=64, lr=1e-3),
 }
 
@@ -225,7 +225,9 @@ def train(cfg: PewTrainConfig) -> Path:
 
     grid_y = spec.subgoals.grid_y
     symmetric = tuple(sorted(grid_y)) == tuple(sorted(-y for y in grid_y))
-    bar = tqdm(total=cfg.steps, initial=step, desc=f"pew {cfg.variant}", unit="step")
+    bar = tqdm(
+        total=cfg.steps, initial=step, desc=f"pew {cfg.variant}", unit="step", mininterval=2.0
+    )
     while step < cfg.steps:
         t0 = time.perf_counter()
         model.train()
@@ -243,7 +245,7 @@ def train(cfg: PewTrainConfig) -> Path:
         step += 1
         wall += time.perf_counter() - t0
         history["step"].append(step)
-        history["loss"].append(float(loss))
+        history["loss"].append(loss.item())
         bar.update(1)
         bar.set_postfix(loss=f"{float(loss):.4f}")
         if step % cfg.eval_every == 0 or step == cfg.steps:

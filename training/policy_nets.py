@@ -75,17 +75,25 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """DDPG critic: 512 -> (512 + action) -> 512 -> 1, the action joining at the second layer."""
+    """DDPG critic: 512 -> (512 + action) -> 512 -> 1, the action joining at the second layer.
+
+    The output layer always runs in fp32, even under bf16 autocast: a bf16 Q-value carries only
+    ~3 significant digits, and that rounding alone stopped DDPG from solving Pendulum-v1 here
+    (returns stayed near -1400; fp32 reached -130 on the same budget).
+    """
 
     def __init__(self, scale: torch.Tensor, hidden: int = 512, act_dim: int = 2) -> None:
         super().__init__()
         self.norm = ObsScale(scale)
         self.first = nn.Sequential(nn.Linear(len(scale), hidden), nn.ReLU())
-        self.rest = mlp([hidden + act_dim, hidden, 1])
+        self.mid = nn.Sequential(nn.Linear(hidden + act_dim, hidden), nn.ReLU())
+        self.head = nn.Linear(hidden, 1)
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         h = self.first(self.norm(obs))
-        return self.rest(torch.cat([h, action], dim=-1)).squeeze(-1)
+        h = self.mid(torch.cat([h, action.to(h.dtype)], dim=-1))
+        with torch.autocast("cpu", enabled=False):
+            return self.head(h.float()).squeeze(-1)
 
 
 class QNet(nn.Module):

@@ -1,0 +1,199 @@
+"""The algorithms learn: tiny-budget runs on toy tasks (fast) and the standard Gymnasium tasks
+within stated budgets (slow)."""
+
+import numpy as np
+import pytest
+import torch
+
+from pew_runtime.spec import DEFAULT_SPEC
+from training.checkpoint import load_checkpoint
+from training.ddpg import DDPGConfig
+from training.ddpg import train as train_ddpg
+from training.dqn import DQNConfig
+from training.dqn import train as train_dqn
+
+
+class ReachTarget:
+    """Contextual bandit: observe a target in [-1, 1]^2, reward -|a - target|^2, one-step episodes.
+    The optimal actor is the identity, so how close the actor gets measures learning."""
+
+    obs_dim = 2
+
+    def __init__(self, n: int = 8, seed: int = 0):
+        self.n, self.rng = n, np.random.default_rng(seed)
+
+    def reset(self, seed=None):
+        self.target = self.rng.uniform(-0.9, 0.9, (self.n, 2)).astype(np.float32)
+        return self.target.copy()
+
+    def step(self, actions):
+        reward = -((actions - self.target) ** 2).sum(1).astype(np.float32)
+        final = self.target.copy()
+        done = np.ones(self.n, dtype=bool)
+        obs = self.reset()
+        info = {"done_idx": np.arange(self.n), "final_obs": final, "arrived": done}
+        return obs, reward, done, np.zeros(self.n, dtype=bool), info
+
+
+class Chain:
+    """Walk a 1-D chain of 8 cells to the right end (+1) before 20 steps; 3 actions, one good."""
+
+    obs_dim = 8
+
+    def __init__(self, n: int = 8):
+        self.n = n
+        self.pos = np.zeros(n, dtype=np.int64)
+        self.t = np.zeros(n, dtype=np.int64)
+
+    def _obs(self):
+        return np.eye(8, dtype=np.float32)[self.pos]
+
+    def reset(self, seed=None):
+        self.pos[:] = 0
+        self.t[:] = 0
+        return self._obs()
+
+    def step(self, actions):
+        self.pos = np.clip(self.pos + np.asarray(actions) - 1, 0, 7)
+        self.t += 1
+        term = self.pos == 7
+        trunc = (self.t >= 20) & ~term
+        reward = np.where(term, 1.0, -0.01).astype(np.float32)
+        obs = self._obs()
+        info = {}
+        done = np.flatnonzero(term | trunc)
+        if len(done):
+            info = {
+                "done_idx": done,
+                "final_obs": obs[done].copy(),
+                "outcome": np.where(term, "arrived", "timeout"),
+            }
+            self.pos[done] = 0
+            self.t[done] = 0
+            obs = self._obs()
+        return obs, reward, term, trunc, info
+
+
+def test_ddpg_learns_reach_target(tmp_path):
+    cfg = DDPGConfig(
+        out=str(tmp_path),
+        total_steps=4000,
+        hidden=64,
+        learning_starts=400,
+        batch_size=64,
+        buffer_size=5000,
+        updates_per_env_step=0.5,
+        exploration_noise=0.3,
+        actor_lr=1e-3,
+        critic_lr=1e-3,
+        save_every=10**9,
+        bf16=False,
+    )
+    ckpt = train_ddpg(cfg, ReachTarget(), DEFAULT_SPEC, torch.ones(2), progress=False)
+    actor, _, state = load_checkpoint(ckpt)
+    x = torch.rand(500, 2) * 1.6 - 0.8
+    with torch.no_grad():
+        err = (actor(x) - x).abs().mean().item()
+    # An untrained actor is off by ~0.4 on average; the optimum is 0.
+    assert err < 0.12, f"actor error {err:.3f} after {state['step']} steps"
+
+
+def test_dqn_learns_chain(tmp_path):
+    cfg = DQNConfig(
+        out=str(tmp_path),
+        role="ddqn-discrete",
+        total_steps=6000,
+        hidden=(64, 32),
+        learning_starts=500,
+        buffer_size=6000,
+        batch_size=64,
+        lr=1e-3,
+        eps_decay_fraction=0.5,
+        save_every=10**9,
+        double=True,
+    )
+    ckpt = train_dqn(cfg, Chain(), DEFAULT_SPEC, torch.ones(8), n_actions=3, progress=False)
+    q, _, _ = load_checkpoint(ckpt)
+    with torch.no_grad():
+        greedy = q(torch.eye(8)[:7]).argmax(1)
+    assert (greedy == 2).all(), f"greedy actions {greedy.tolist()} (2 = right)"
+
+
+@pytest.mark.slow
+def test_ddpg_solves_pendulum(tmp_path):
+    """Budget: 30k env steps, 128-unit nets; solved = mean return > -300 over 20 test episodes."""
+    from training.gym_adapter import GymVecAdapter
+
+    cfg = DDPGConfig(
+        out=str(tmp_path),
+        total_steps=30000,
+        hidden=128,
+        learning_starts=2000,
+        batch_size=128,
+        buffer_size=50000,
+        updates_per_env_step=1.0,
+        exploration_noise=0.1,
+        actor_lr=1e-3,
+        critic_lr=1e-3,
+        bf16=False,
+        save_every=10**9,
+    )
+    ckpt = train_ddpg(
+        cfg, GymVecAdapter("Pendulum-v1", n=4), DEFAULT_SPEC, torch.ones(3), progress=False
+    )
+    assert evaluate_gym(ckpt, "Pendulum-v1", 20) > -300
+
+
+@pytest.mark.slow
+def test_dqn_solves_cartpole(tmp_path):
+    """Budget: 40k env steps; solved = mean return >= 195 over 20 test episodes."""
+    from training.gym_adapter import GymVecAdapter
+
+    cfg = DQNConfig(
+        out=str(tmp_path),
+        role="ddqn-discrete",
+        total_steps=40000,
+        hidden=(128, 64),
+        learning_starts=1000,
+        buffer_size=40000,
+        batch_size=64,
+        lr=5e-4,
+        eps_decay_fraction=0.3,
+        updates_per_env_step=0.5,
+        save_every=10**9,
+        double=True,
+        gamma=0.99,
+    )
+    ckpt = train_dqn(
+        cfg,
+        GymVecAdapter("CartPole-v1", n=4),
+        DEFAULT_SPEC,
+        torch.ones(4),
+        n_actions=2,
+        progress=False,
+    )
+    assert evaluate_gym(ckpt, "CartPole-v1", 20) >= 195
+
+
+def evaluate_gym(ckpt, env_id: str, episodes: int) -> float:
+    import gymnasium as gym
+
+    net, _, state = load_checkpoint(ckpt)
+    env = gym.make(env_id)
+    returns = []
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=10_000 + ep)
+        total, done = 0.0, False
+        while not done:
+            with torch.no_grad():
+                out = net(torch.as_tensor(obs, dtype=torch.float32)[None])[0].numpy()
+            if state["role"] == "ddqn-discrete":
+                action = int(out.argmax())
+            else:
+                low, high = env.action_space.low, env.action_space.high
+                action = low + (out + 1) * 0.5 * (high - low)
+            obs, r, term, trunc, _ = env.step(action)
+            total += r
+            done = term or trunc
+        returns.append(total)
+    return float(np.mean(returns))

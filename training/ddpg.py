@@ -1,0 +1,221 @@
+"""DDPG (Lillicrap et al. 2015) for the low-level policy and the flat baseline, cleanrl-style.
+
+Reads top to bottom: config, the two update functions, the loop. ``train(cfg, env) -> Path``
+is importable (tests call it with tiny budgets); the env is any vectorised env with
+``reset(seed) -> obs`` and ``step(actions in [-1, 1]) -> obs, reward, terminated, truncated,
+info`` that auto-resets finished slots and puts their terminal observations in
+``info["final_obs"]`` at ``info["done_idx"]`` (``LLVecEnv`` and ``GymVecAdapter`` do).
+
+Speed on this CPU (measured, see the issue notes): bf16 autocast for the forward passes on the
+AMX units, fused Adam, and several updates per vectorised env step.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from pew_runtime.spec import Spec
+from training.checkpoint import save_checkpoint
+from training.curves import EpisodeLog, plot_learning_curve
+from training.policy_nets import Actor, Critic
+from training.replay import ReplayBuffer
+
+
+@dataclass
+class DDPGConfig:
+    out: str = "runs/ll"
+    role: str = "ll"
+    total_steps: int = 300_000  # environment steps summed over the parallel envs
+    hidden: int = 512
+    buffer_size: int = 300_000
+    batch_size: int = 256
+    gamma: float = 0.99
+    tau: float = 0.005
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    exploration_noise: float = 0.2  # gaussian std on the [-1, 1] action
+    learning_starts: int = 5_000
+    updates_per_env_step: float = 0.25  # gradient updates per environment step (UTD ratio)
+    policy_delay: int = 2
+    bf16: bool = (
+        False  # bf16 autocast is 3.3x faster per update here but DDPG then failed Pendulum-v1
+    )
+    seed: int = 0
+    save_every: int = 50_000
+    threads: int = 1  # 2 torch threads on shared cores ran 15-40x slower (measured)
+
+
+class VecEnv(Protocol):
+    obs_dim: int
+
+    def reset(self, seed: int | None = None) -> np.ndarray: ...
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]: ...
+
+
+def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    with torch.no_grad():
+        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
+
+
+def critic_update(
+    batch: dict[str, torch.Tensor],
+    actor_t: nn.Module,
+    critic: nn.Module,
+    critic_t: nn.Module,
+    opt: torch.optim.Optimizer,
+    bf16: bool,
+) -> float:
+    with torch.no_grad(), torch.autocast("cpu", torch.bfloat16, enabled=bf16):
+        next_q = critic_t(batch["next_obs"], actor_t(batch["next_obs"]))
+    target = batch["rewards"] + batch["discount"] * next_q.float()
+    with torch.autocast("cpu", torch.bfloat16, enabled=bf16):
+        q = critic(batch["obs"], batch["actions"])
+    loss = nn.functional.mse_loss(q.float(), target)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    opt.step()
+    return loss.item()
+
+
+def actor_update(
+    batch: dict[str, torch.Tensor],
+    actor: nn.Module,
+    critic: nn.Module,
+    opt: torch.optim.Optimizer,
+    bf16: bool,
+) -> float:
+    with torch.autocast("cpu", torch.bfloat16, enabled=bf16):
+        loss = -critic(batch["obs"], actor(batch["obs"])).float().mean()
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    opt.step()
+    return loss.item()
+
+
+def train(
+    cfg: DDPGConfig, env: VecEnv, spec: Spec, obs_scale: torch.Tensor, progress: bool = True
+) -> Path:
+    """Train (resuming from ``cfg.out/checkpoint.pt`` when present); returns the checkpoint."""
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt = out / "checkpoint.pt"
+
+    actor, critic = Actor(obs_scale, cfg.hidden), Critic(obs_scale, cfg.hidden)
+    actor_t, critic_t = copy.deepcopy(actor), copy.deepcopy(critic)
+    opt_a = torch.optim.Adam(actor.parameters(), lr=cfg.actor_lr, fused=True)
+    opt_c = torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr, fused=True)
+    buffer = ReplayBuffer(cfg.buffer_size, env.obs_dim, (2,))
+    log = EpisodeLog()
+    step, updates, wall = 0, 0, 0.0
+    if ckpt.exists():
+        state = torch.load(ckpt, weights_only=False)
+        actor.load_state_dict(state["model"])
+        ts = state["train_state"]
+        for module, key in (
+            (critic, "critic"),
+            (actor_t, "actor_t"),
+            (critic_t, "critic_t"),
+            (opt_a, "opt_a"),
+            (opt_c, "opt_c"),
+        ):
+            module.load_state_dict(ts[key])
+        buffer.load(ts["buffer"])
+        log = EpisodeLog.from_state(ts["log"])
+        step, updates, wall = state["step"], ts["updates"], state["wall_s"]
+        rng = np.random.default_rng([cfg.seed, step])
+
+    def save() -> None:
+        save_checkpoint(
+            ckpt,
+            role=cfg.role,
+            model=actor,
+            net={"hidden": cfg.hidden, "obs_dim": len(obs_scale)},
+            spec=spec,
+            config=dataclasses.asdict(cfg),
+            step=step,
+            wall_s=wall,
+            train_state={
+                "critic": critic.state_dict(),
+                "actor_t": actor_t.state_dict(),
+                "critic_t": critic_t.state_dict(),
+                "opt_a": opt_a.state_dict(),
+                "opt_c": opt_c.state_dict(),
+                "buffer": buffer.state(),
+                "updates": updates,
+                "log": log.state(),
+            },
+        )
+        plot_learning_curve(log, out / "learning_curve.png", f"DDPG {cfg.role}")
+
+    obs = env.reset(seed=int(rng.integers(2**31)))
+    n_envs = len(obs)
+    ep_return = np.zeros(n_envs)
+    bar = tqdm(
+        total=cfg.total_steps,
+        initial=step,
+        desc=f"ddpg {cfg.role}",
+        unit="step",
+        disable=not progress,
+        mininterval=2.0,
+    )
+    next_save = (step // cfg.save_every + 1) * cfg.save_every
+    while step < cfg.total_steps:
+        t0 = time.perf_counter()
+        if step < cfg.learning_starts:
+            actions = rng.uniform(-1, 1, (n_envs, 2))
+        else:
+            with torch.no_grad():
+                actions = actor(torch.from_numpy(obs)).numpy()
+            actions = np.clip(actions + rng.normal(0, cfg.exploration_noise, actions.shape), -1, 1)
+        next_obs, reward, term, trunc, info = env.step(actions)
+        stored_next = next_obs.copy()
+        if "done_idx" in info:
+            stored_next[info["done_idx"]] = info["final_obs"]
+        buffer.add(obs, actions, reward, stored_next, cfg.gamma * (1.0 - term.astype(np.float32)))
+        ep_return += reward
+        for k in np.flatnonzero(term | trunc):
+            outcome = (
+                "arrived"
+                if info.get("arrived", term)[k]
+                else ("collision" if info.get("collided", np.zeros_like(term))[k] else "timeout")
+            )
+            log.add(step, float(ep_return[k]), outcome)
+            ep_return[k] = 0.0
+        obs = next_obs
+        step += n_envs
+
+        if step >= cfg.learning_starts:
+            n_updates = int((step * cfg.updates_per_env_step) - updates)
+            for _ in range(max(n_updates, 0)):
+                b = {k: torch.from_numpy(v) for k, v in buffer.sample(rng, cfg.batch_size).items()}
+                critic_update(b, actor_t, critic, critic_t, opt_c, cfg.bf16)
+                if updates % cfg.policy_delay == 0:
+                    actor_update(b, actor, critic, opt_a, cfg.bf16)
+                    soft_update(actor_t, actor, cfg.tau)
+                    soft_update(critic_t, critic, cfg.tau)
+                updates += 1
+        wall += time.perf_counter() - t0
+        bar.update(n_envs)
+        if log.returns:
+            bar.set_postfix(ret=f"{log.recent_mean():.2f}", success=f"{log.recent_success():.2f}")
+        if step >= next_save:
+            save()
+            next_save += cfg.save_every
+    bar.close()
+    save()
+    return ckpt

@@ -1,0 +1,262 @@
+"""High-level navigation task (paper III-B): pick one of 23 subgoals per decision.
+
+A grid action (0..8) hands the subgoal to the frozen LL policy, which drives until the subgoal
+is reached, the robot collides, or the subgoal timeout T passes; a rotation action (9..22)
+turns in place with the deterministic controller the runtime also uses. Reward eq. 6:
+``r_arrive`` at the final target, ``r_collision`` on contact (episode ends), ``r_overtime`` when
+the LL misses T, else the approach ``d_{t-1} - d_t`` to the final target for grid actions and
+``-c_r |7 theta / pi|`` for rotations. State ``[beams || goal polar || perception]``.
+
+One ``step`` is one decision for every robot. Robots execute their subgoals in lockstep on the
+grid backend; a robot that finishes early waits for the others (simple, and the waste is
+bounded by T). Every method gets the same episode limit in simulated seconds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from pew_runtime.controllers import RotationTask
+from pew_runtime.observation import (
+    grid_subgoals,
+    ll_observation,
+    polar,
+    policy_beams,
+    to_world_frame,
+)
+from pew_runtime.spec import DEFAULT_SPEC, Spec
+from sim_bridge.world import WorldMap, sample_start_goal
+from training.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
+from training.perception import NoPerception, Perception
+
+LLPolicy = Callable[[np.ndarray], np.ndarray]  # LL observations (n, 44) -> actions in [-1, 1]
+
+
+@dataclass
+class HLEnvConfig:
+    n_envs: int = 16
+    world_seeds: tuple[int, ...] = field(default_factory=lambda: policy_world_seeds(10))
+    distance_band: tuple[float, float] = (2.0, 10.0)
+    episode_time_s: float = 120.0
+    r_arrive: float = 20.0
+    r_collision: float = -3.0
+    r_overtime: float = -3.0
+    c_r: float = 0.05
+
+
+@dataclass
+class Task:
+    """One episode: start pose and goal (for evaluation, a fixed list of these)."""
+
+    world: int
+    start: tuple[float, float, float]
+    goal: tuple[float, float]
+    geodesic: float = float("nan")
+
+
+class HLVecEnv:
+    def __init__(
+        self,
+        cfg: HLEnvConfig,
+        ll_policy: LLPolicy,
+        perception: Perception | None = None,
+        spec: Spec = DEFAULT_SPEC,
+        seed: int = 0,
+        worlds: list[NavWorld] | None = None,
+    ) -> None:
+        self.cfg, self.spec, self.ll_policy = cfg, spec, ll_policy
+        self.perception = perception or NoPerception()
+        self.worlds = worlds if worlds is not None else load_nav_worlds(cfg.world_seeds, spec)
+        self.maps = [WorldMap(w.world, spec.robot.body_radius) for w in self.worlds]
+        self.rng = np.random.default_rng(seed)
+        n = cfg.n_envs
+        self.n_actions = spec.subgoals.n_actions
+        self.obs_dim = spec.lidar.policy_beams + 2 + self.perception.dim
+        self.world_of = np.arange(n) % len(self.worlds)
+        self.poses = np.zeros((n, 3))
+        self.goals = np.zeros((n, 2))
+        self.wheels = np.zeros((n, 2))
+        self.scans = np.zeros((n, spec.lidar.beams), dtype=np.float32)
+        self.time = np.zeros(n)
+        self.path = np.zeros(n)
+        self.geodesic = np.zeros(n)
+        self.tasks: list[Task] | None = None
+        # False for slots left idle once an evaluation's task list runs dry.
+        self.alive = np.ones(n, dtype=bool)
+        self._grid = grid_subgoals(spec)
+        self._angles = np.asarray(spec.subgoals.rotation_angles())
+        self.trajectories: list[list[tuple[float, float]]] = [[] for _ in range(n)]
+        self.subgoal_log: list[list[tuple[float, float]]] = [[] for _ in range(n)]
+
+    # ------------------------------------------------------------------------------- episodes
+    def draw_task(self, world: int) -> Task:
+        pair = sample_start_goal(self.maps[world], self.rng, self.cfg.distance_band, n=1)[0]
+        return Task(world, (*pair.start, pair.yaw), pair.goal, pair.geodesic)
+
+    def _begin(self, k: int, task: Task) -> None:
+        self.world_of[k] = task.world
+        self.poses[k] = task.start
+        self.goals[k] = task.goal
+        self.geodesic[k] = task.geodesic
+        self.wheels[k] = 0.0
+        self.time[k] = 0.0
+        self.path[k] = 0.0
+        self.scans[k] = self.worlds[task.world].backend.cast(self.poses[k])
+        self.trajectories[k] = [tuple(task.start[:2])]
+        self.subgoal_log[k] = []
+
+    def _next_task(self, k: int) -> Task:
+        if self.tasks is not None:
+            return self.tasks.pop(0)
+        return self.draw_task(int(self.world_of[k]))
+
+    def observe(self, idx: np.ndarray | None = None) -> np.ndarray:
+        idx = np.arange(self.cfg.n_envs) if idx is None else idx
+        beams = policy_beams(self.scans[idx], self.spec.lidar)
+        goal = polar(self.poses[idx], self.goals[idx])
+        extra = self.perception(self.world_of[idx], self.poses[idx], self.scans[idx])
+        return np.concatenate([beams, goal, extra], axis=1).astype(np.float32)
+
+    def reset(self, seed: int | None = None, tasks: list[Task] | None = None) -> np.ndarray:
+        """Start every slot; with ``tasks`` (evaluation), slots take tasks from the list in order
+        and the env reports ``info["exhausted"]`` once it runs dry."""
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self.tasks = list(tasks) if tasks is not None else None
+        self.alive[:] = True
+        for k in range(self.cfg.n_envs):
+            if self.tasks is not None and not self.tasks:
+                self.alive[k:] = False
+                break
+            self._begin(k, self._next_task(k))
+        return self.observe()
+
+    # ---------------------------------------------------------------------------------- steps
+    def _move(self, idx: np.ndarray, wheels: np.ndarray) -> np.ndarray:
+        """Advance ``idx`` robots one control period; returns their collision flags."""
+        dt = self.spec.control.ll_period_s
+        collided = np.zeros(len(idx), dtype=bool)
+        for w, nav in enumerate(self.worlds):
+            sel = np.flatnonzero(self.world_of[idx] == w)
+            if not len(sel):
+                continue
+            rows = idx[sel]
+            before = self.poses[rows, :2].copy()
+            self.poses[rows] = nav.backend.step_diff_drive(self.poses[rows], wheels[sel], dt)
+            self.scans[rows] = nav.backend.cast(self.poses[rows])
+            collided[sel] = nav.backend.collides(self.poses[rows, :2])
+            self.path[rows] += np.hypot(*(self.poses[rows, :2] - before).T)
+        self.wheels[idx] = wheels
+        self.time[idx] += dt
+        return collided
+
+    def step(self, actions: np.ndarray):
+        cfg, spec = self.cfg, self.spec
+        n = cfg.n_envs
+        actions = np.asarray(actions, dtype=np.int64)
+        d_before = np.hypot(*(self.goals - self.poses[:, :2]).T)
+        is_grid = actions < spec.subgoals.n_grid
+        subgoal_xy = np.zeros((n, 2))
+        for k in np.flatnonzero(is_grid):
+            subgoal_xy[k] = to_world_frame(self.poses[k], self._grid[actions[k]][None])[0]
+            self.subgoal_log[k].append(tuple(subgoal_xy[k]))
+        rotations = {
+            k: RotationTask(self.poses[k, 2], self._angles[actions[k] - spec.subgoals.n_grid], spec)
+            for k in np.flatnonzero(~is_grid)
+        }
+        outcome = np.array([""] * n, dtype=object)
+        active = self.alive.copy()
+        max_ticks = round(spec.control.subgoal_timeout_s / spec.control.ll_period_s)
+        for _ in range(max_ticks):
+            idx = np.flatnonzero(active)
+            if not len(idx):
+                break
+            wheels = np.zeros((len(idx), 2))
+            grid_rows = np.flatnonzero(is_grid[idx])
+            if len(grid_rows):
+                g = idx[grid_rows]
+                obs = ll_observation(
+                    self.scans[g], polar(self.poses[g], subgoal_xy[g]), self.wheels[g], spec
+                )
+                wheels[grid_rows] = np.clip(self.ll_policy(obs), -1, 1) * spec.robot.max_wheel_speed
+            for r in np.flatnonzero(~is_grid[idx]):
+                k = idx[r]
+                cmd, done = rotations[k].command(self.poses[k, 2])
+                if done:
+                    outcome[k], active[k] = "rotated", False
+                wheels[r] = cmd
+            idx_move = idx[active[idx]]
+            wheels = wheels[active[idx]]
+            if not len(idx_move):
+                break
+            collided = self._move(idx_move, wheels)
+            for k in idx_move:
+                self.trajectories[k].append((self.poses[k, 0], self.poses[k, 1]))
+            d_goal = np.hypot(*(self.goals[idx_move] - self.poses[idx_move, :2]).T)
+            d_sub = np.hypot(*(subgoal_xy[idx_move] - self.poses[idx_move, :2]).T)
+            for j, k in enumerate(idx_move):
+                if collided[j]:
+                    outcome[k] = "collision"
+                elif d_goal[j] <= spec.control.goal_radius:
+                    outcome[k] = "arrived"
+                elif is_grid[k] and d_sub[j] <= spec.control.subgoal_radius:
+                    outcome[k] = "reached"
+                elif self.time[k] >= cfg.episode_time_s:
+                    outcome[k] = "episode-timeout"
+                if outcome[k]:
+                    active[k] = False
+        outcome[active] = np.where(is_grid[active], "overtime", "rotated")
+        outcome[~self.alive] = "idle"
+
+        d_after = np.hypot(*(self.goals - self.poses[:, :2]).T)
+        reward = np.where(is_grid, d_before - d_after, 0.0)
+        rot_k = np.where(is_grid, 0, actions - spec.subgoals.n_grid) // 2 + 1  # k of +-k pi/7
+        reward = np.where(~is_grid, -cfg.c_r * rot_k, reward)
+        reward = np.where(outcome == "overtime", cfg.r_overtime, reward)
+        reward = np.where(outcome == "collision", cfg.r_collision, reward)
+        reward = np.where(outcome == "arrived", cfg.r_arrive, reward)
+        # An episode that hits its time limit mid-subgoal ends too (truncated, not terminal).
+        over_time = (
+            (self.time >= cfg.episode_time_s) & (outcome != "arrived") & (outcome != "collision")
+        )
+        terminated = ((outcome == "arrived") | (outcome == "collision")) & self.alive
+        truncated = over_time & ~terminated & self.alive
+        obs = self.observe()
+        done = np.flatnonzero(terminated | truncated)
+        episode_outcome = np.where(
+            outcome == "collision",
+            "collision",
+            np.where(outcome == "arrived", "arrived", "timeout"),
+        )
+        info: dict[str, Any] = {"outcome": episode_outcome, "step_outcome": outcome}
+        if len(done):
+            info["done_idx"] = done
+            info["final_obs"] = obs[done].copy()
+            info["episodes"] = [self._episode_record(k, episode_outcome[k]) for k in done]
+            restarted = []
+            for k in done:
+                if self.tasks is not None and not self.tasks:
+                    self.alive[k] = False
+                    continue
+                self._begin(k, self._next_task(k))
+                restarted.append(k)
+            if restarted:
+                obs[restarted] = self.observe(np.asarray(restarted))
+            info["exhausted"] = self.tasks is not None and not self.tasks
+        return obs, reward.astype(np.float32), terminated, truncated, info
+
+    def _episode_record(self, k: int, outcome: str) -> dict[str, Any]:
+        return {
+            "world": int(self.world_of[k]),
+            "outcome": str(outcome),
+            "time_s": float(self.time[k]),
+            "path_length_m": float(self.path[k]),
+            "geodesic_m": float(self.geodesic[k]),
+            "goal": tuple(self.goals[k]),
+            "trajectory": list(self.trajectories[k]),
+            "subgoals": list(self.subgoal_log[k]),
+        }

@@ -1,0 +1,174 @@
+"""``pew-nav train METHOD``: the paper's method, its baselines and its ablations, by name.
+
+* ``pew-hrl``      HL DQN with PEW + the LL DDPG (the paper's method);
+* ``hl-lidar``     ablation: HL without PEW (Lidar + Target);
+* ``hl-lidar-rgb`` ablation: HL with ResNet18 RGB features (the PEW model's encoder, frozen);
+* ``ddpg-flat``    baseline, Tai et al. 2017: flat DDPG to the final target;
+* ``ddqn-discrete`` baseline, Marchesini & Farinelli 2020: Double DQN over 5 discrete actions.
+
+The HL methods need a trained LL checkpoint (``pew-nav train ll``) and, for ``pew-hrl`` and
+``hl-lidar-rgb``, a trained PEW checkpoint (``pew-nav train pew``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pew_runtime.spec import DEFAULT_SPEC, Spec
+from training.checkpoint import load_checkpoint
+from training.ddpg import DDPGConfig
+from training.ddpg import train as train_ddpg
+from training.dqn import DQNConfig
+from training.dqn import train as train_dqn
+from training.flat_env import FlatEnvConfig, FlatNavVecEnv
+from training.hl_env import HLEnvConfig, HLVecEnv
+from training.nav_worlds import load_nav_worlds, policy_world_seeds
+from training.perception import (
+    NoPerception,
+    PewLabelPerception,
+    PewModelPerception,
+    Renderer,
+    RgbFeaturePerception,
+)
+from training.policy_nets import hl_obs_scale, ll_obs_scale
+
+HL_METHODS = {
+    "pew-hrl": ("hl", "pew"),
+    "hl-lidar": ("hl-lidar", "lidar"),
+    "hl-lidar-rgb": ("hl-lidar-rgb", "lidar-rgb"),
+}
+FLAT_METHODS = {"ddpg-flat": "continuous", "ddqn-discrete": "discrete"}
+METHODS = (*HL_METHODS, *FLAT_METHODS)
+
+# Budgets: decisions for the HL (the paper: 60,000 episodes), env steps for the flat baselines.
+HL_PRESETS: dict[str, dict[str, Any]] = {
+    "ci": dict(
+        dqn=dict(
+            total_steps=64,
+            hidden=(32, 16),
+            learning_starts=16,
+            batch_size=16,
+            buffer_size=500,
+            save_every=10**9,
+        ),
+        env=dict(n_envs=4),
+        worlds=1,
+    ),
+    "default": dict(dqn=dict(total_steps=40_000), env=dict(n_envs=16), worlds=10),
+    "paper": dict(
+        dqn=dict(total_steps=600_000, buffer_size=300_000), env=dict(n_envs=16), worlds=10
+    ),
+}
+FLAT_PRESETS: dict[str, dict[str, Any]] = {
+    "ci": dict(
+        algo=dict(
+            total_steps=400, learning_starts=100, batch_size=16, buffer_size=1000, save_every=10**9
+        ),
+        hidden_small=True,
+        env=dict(n_envs=4),
+        worlds=1,
+    ),
+    "default": dict(algo=dict(total_steps=600_000), env=dict(n_envs=16), worlds=10),
+    "paper": dict(
+        algo=dict(total_steps=2_000_000, buffer_size=1_000_000), env=dict(n_envs=16), worlds=10
+    ),
+}
+
+
+def flat_obs_scale(spec: Spec) -> torch.Tensor:
+    """LL layout, but the target lies up to 10 m away instead of a subgoal within 2.8 m."""
+    scale = ll_obs_scale(spec)
+    scale[spec.lidar.policy_beams] = hl_obs_scale(spec, 0)[spec.lidar.policy_beams]
+    return scale
+
+
+def actor_policy(path: Path) -> Any:
+    actor, _, _ = load_checkpoint(path)
+
+    @torch.no_grad()
+    def act(obs: np.ndarray) -> np.ndarray:
+        return actor(torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))).numpy()
+
+    return act
+
+
+def train_hl(
+    method: str,
+    preset: str,
+    ll_checkpoint: Path,
+    pew_checkpoint: Path | None,
+    out: str | None = None,
+    seed: int = 0,
+    spec: Spec = DEFAULT_SPEC,
+    pew_source: str = "model",
+    progress: bool = True,
+) -> Path:
+    role, state = HL_METHODS[method]
+    p = HL_PRESETS[preset]
+    worlds = load_nav_worlds(policy_world_seeds(p["worlds"]), spec)
+    perception: Any = NoPerception()
+    extra_dim: int | None = 0
+    net_extra: dict[str, Any] = {}
+    if state in ("pew", "lidar-rgb"):
+        if state == "pew" and pew_source == "labels":
+            perception, extra_dim = PewLabelPerception(worlds, spec), None
+        else:
+            if pew_checkpoint is None:
+                raise ValueError(f"{method} needs a PEW checkpoint (--pew)")
+            pew_model, pew_spec, _ = load_checkpoint(pew_checkpoint)
+            if pew_spec != spec:
+                raise ValueError(
+                    "PEW checkpoint spec differs: " + "; ".join(spec.differences(pew_spec))
+                )
+            renderer = Renderer(worlds, spec)
+            if state == "pew":
+                perception, extra_dim = PewModelPerception(pew_model, renderer, spec), None
+            else:
+                perception = RgbFeaturePerception(pew_model, renderer)
+                extra_dim = perception.dim
+                net_extra = {"rgb_features": perception.dim}
+    env_cfg = HLEnvConfig(**{**p["env"], "world_seeds": tuple(w.world.seed for w in worlds)})
+    env = HLVecEnv(env_cfg, actor_policy(ll_checkpoint), perception, spec, seed, worlds)
+    cfg = DQNConfig(
+        **{
+            "out": out or f"runs/{method}",
+            "role": role,
+            "seed": seed,
+            "net_extra": net_extra,
+            **p["dqn"],
+        }
+    )
+    scale = hl_obs_scale(spec, extra_dim)
+    return train_dqn(cfg, env, spec, scale, spec.subgoals.n_actions, progress=progress)
+
+
+def train_flat(
+    method: str,
+    preset: str,
+    out: str | None = None,
+    seed: int = 0,
+    spec: Spec = DEFAULT_SPEC,
+    progress: bool = True,
+) -> Path:
+    mode = FLAT_METHODS[method]
+    p = FLAT_PRESETS[preset]
+    seeds = policy_world_seeds(p["worlds"])
+    env = FlatNavVecEnv(
+        FlatEnvConfig(**{**p["env"], "world_seeds": seeds, "action_mode": mode}), spec, seed
+    )
+    common = {"out": out or f"runs/{method}", "role": method, "seed": seed, **p["algo"]}
+    if mode == "continuous":
+        cfg = DDPGConfig(**common, hidden=32 if p.get("hidden_small") else 256)
+        return train_ddpg(cfg, env, spec, flat_obs_scale(spec), progress=progress)
+    fields = {f.name for f in dataclasses.fields(DQNConfig)}
+    cfg = DQNConfig(
+        **{k: v for k, v in common.items() if k in fields},
+        double=True,
+        hidden=(32, 16) if p.get("hidden_small") else (512, 256),
+    )
+    return train_dqn(cfg, env, spec, hl_obs_scale(spec, 0), env.n_actions, progress=progress)

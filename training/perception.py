@@ -1,0 +1,115 @@
+"""What the HL state adds after ``[beams || goal polar]``, one provider per state configuration:
+
+* ``pew``: the PEW model's 45 values from the rendered RGB image and the scan's occupancy view
+  (the paper's method);
+* ``pew-labels``: ground-truth PEW values (no render, no network; for fast experiments only);
+* ``lidar``: nothing (the Lidar + Target ablation);
+* ``lidar-rgb``: ResNet18 features of the RGB image, from the trained PEW model's encoder,
+  global-average-pooled and frozen (no ImageNet weights can be fetched here).
+
+The image is rendered from the same floor plan at the robot's pose with pybullet's TinyRenderer,
+exactly as the sim bridge renders it for the robot.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from pew_runtime.observation import occupancy_view
+from pew_runtime.spec import Spec
+from sim_bridge.sim import PybulletSim
+from training.nav_worlds import NavWorld
+from training.pew_labels import pew_labels
+from training.pew_net import PewNet, PewOnly, decode
+
+STATES = ("pew", "pew-labels", "lidar", "lidar-rgb")
+
+
+class Perception(Protocol):
+    dim: int
+
+    def __call__(self, world_idx: np.ndarray, poses: np.ndarray, scans: np.ndarray) -> np.ndarray:
+        """(n, dim) float32 features for robots in ``worlds[world_idx]`` at ``poses``."""
+        ...
+
+
+class NoPerception:
+    dim = 0
+
+    def __call__(self, world_idx: np.ndarray, poses: np.ndarray, scans: np.ndarray) -> np.ndarray:
+        return np.zeros((len(poses), 0), dtype=np.float32)
+
+
+class Renderer:
+    """One pybullet scene per world, used only to render the camera at arbitrary poses."""
+
+    def __init__(self, worlds: list[NavWorld], spec: Spec) -> None:
+        self.sims = [PybulletSim(w.world, spec) for w in worlds]
+        self.spec = spec
+        self.renders = 0
+
+    def __call__(self, world_idx: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        cam = self.spec.camera
+        out = np.empty((len(poses), cam.height, cam.width, 3), dtype=np.uint8)
+        for k, (w, pose) in enumerate(zip(world_idx, poses, strict=True)):
+            sim = self.sims[int(w)]
+            sim.reset(tuple(pose))
+            out[k] = sim.camera()
+        self.renders += len(poses)
+        return out
+
+    def close(self) -> None:
+        for sim in self.sims:
+            sim.close()
+
+
+class PewModelPerception:
+    """The paper's HL input: PEW predicted from RGB + occupancy view."""
+
+    def __init__(self, model: torch.nn.Module, renderer: Renderer, spec: Spec) -> None:
+        self.model, self.renderer, self.spec = model.eval(), renderer, spec
+        self.dim = spec.pew_dim
+
+    @torch.no_grad()
+    def __call__(self, world_idx: np.ndarray, poses: np.ndarray, scans: np.ndarray) -> np.ndarray:
+        if not len(poses):
+            return np.zeros((0, self.dim), dtype=np.float32)
+        rgb = torch.from_numpy(self.renderer(world_idx, poses))
+        views = torch.from_numpy(occupancy_view(scans, self.spec.lidar, self.spec.occupancy))
+        return decode(self.model(rgb, views)).reshape(len(poses), -1).numpy()
+
+
+class PewLabelPerception:
+    def __init__(self, worlds: list[NavWorld], spec: Spec) -> None:
+        self.worlds, self.spec = worlds, spec
+        self.dim = spec.pew_dim
+
+    def __call__(self, world_idx: np.ndarray, poses: np.ndarray, scans: np.ndarray) -> np.ndarray:
+        out = np.zeros((len(poses), self.dim), dtype=np.float32)
+        for w, nav in enumerate(self.worlds):
+            sel = np.flatnonzero(world_idx == w)
+            if len(sel):
+                labels = pew_labels(poses[sel], nav.backend.cast, nav.is_blocked, self.spec)
+                out[sel] = labels.reshape(len(sel), -1)
+        return out
+
+
+class RgbFeaturePerception:
+    """Frozen ResNet18 trunk of the trained PEW model, global-average-pooled."""
+
+    def __init__(self, pew_model: torch.nn.Module, renderer: Renderer) -> None:
+        net = pew_model.net if isinstance(pew_model, PewOnly) else pew_model
+        if not isinstance(net, PewNet):
+            raise TypeError("lidar-rgb needs a PEW model to take its ResNet encoder from")
+        self.net, self.renderer = net.eval(), renderer
+        self.dim = net.resnet.out_channels
+
+    @torch.no_grad()
+    def __call__(self, world_idx: np.ndarray, poses: np.ndarray, scans: np.ndarray) -> np.ndarray:
+        if not len(poses):
+            return np.zeros((0, self.dim), dtype=np.float32)
+        rgb = torch.from_numpy(self.renderer(world_idx, poses))
+        return self.net.rgb_features(rgb).numpy()
