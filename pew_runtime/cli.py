@@ -13,6 +13,7 @@ import sys
 # name -> (module with a ``main(argv) -> int``, extra it needs, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "world": ("sim_bridge.world_cli", "sim", "show, draw and list worlds"),
+    "eval": ("training.eval_cli", "train", "evaluate methods on held-out worlds (Tables I, II)"),
     "train": ("training.cli", "train", "generate data, train and evaluate the learned models"),
     "export": ("export.cli", "export", "export checkpoints to ONNX with the runtime's contract"),
 }
