@@ -96,3 +96,11 @@ def test_pew_eval_cli_writes_json_and_rejects_missing(dataset, tmp_path, capsys)
     assert json.loads(out.read_text())["model"] == str(ckpt)
     assert train_cli(["pew-eval", "--data", str(dataset), "--checkpoint", "nope.pt"]) == 2
     assert "no checkpoint" in capsys.readouterr().err
+
+
+def test_parallel_workers_make_the_same_data(dataset, tmp_path):
+    generate(PewDataConfig(out=str(tmp_path), **DATA_PRESETS["ci"]), progress=False, workers=2)
+    for shard in read_manifest(dataset)["shards"]:
+        a, b = np.load(dataset / shard["file"]), np.load(tmp_path / shard["file"])
+        np.testing.assert_array_equal(a["labels"], b["labels"])
+        np.testing.assert_array_equal(a["rgb"], b["rgb"])

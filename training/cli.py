@@ -19,6 +19,7 @@ def _parser() -> argparse.ArgumentParser:
     data = sub.add_parser("pew-data", help="generate the PEW data set (resumable)")
     data.add_argument("--preset", choices=["ci", "default", "paper"], default="default")
     add_dataclass_options(data, PewDataConfig)
+    data.add_argument("--workers", type=int, default=1, help="processes making shards")
 
     pew = sub.add_parser("pew", help="train the PEW model (resumable)")
     pew.add_argument("--preset", choices=sorted(PRESETS), default="default")
@@ -74,7 +75,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.what == "pew-data":
         from training.pew_data import DATA_PRESETS, PewDataConfig, generate
 
-        generate(build_config(PewDataConfig, args, DATA_PRESETS[args.preset]))
+        generate(build_config(PewDataConfig, args, DATA_PRESETS[args.preset]), workers=args.workers)
         return 0
     if args.what == "pew":
         from training.pew_train import PRESETS, PewTrainConfig, train

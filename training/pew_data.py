@@ -13,6 +13,7 @@ uninterrupted one.
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -131,8 +132,30 @@ class WorldSampler:
         }
 
 
-def generate(cfg: PewDataConfig, spec: Spec = DEFAULT_SPEC, progress: bool = True) -> Path:
-    """Generate (or finish) the data set described by ``cfg``; returns its directory."""
+_WORKER_SAMPLER: WorldSampler | None = None
+
+
+def _make_shard(job: tuple[str, dict, ShardPlan, int, float]) -> ShardPlan:
+    """Worker: make and write one shard, keeping the last world's sampler between calls."""
+    global _WORKER_SAMPLER
+    root, spec_dict, plan, seed, clearance = job
+    if _WORKER_SAMPLER is None or _WORKER_SAMPLER.world.seed != plan.world_seed:
+        if _WORKER_SAMPLER is not None:
+            _WORKER_SAMPLER.close()
+        _WORKER_SAMPLER = WorldSampler(plan.world_seed, Spec.from_dict(spec_dict))
+    rng = np.random.default_rng([seed, plan.world_seed, plan.index])
+    write_shard(Path(root) / plan.file, **_WORKER_SAMPLER.make(rng, plan.count, clearance))
+    return plan
+
+
+def generate(
+    cfg: PewDataConfig, spec: Spec = DEFAULT_SPEC, progress: bool = True, workers: int = 1
+) -> Path:
+    """Generate (or finish) the data set described by ``cfg``; returns its directory.
+
+    ``workers`` > 1 makes shards in that many processes; the data are the same either way,
+    since each shard is seeded by itself.
+    """
     root = Path(cfg.out)
     root.mkdir(parents=True, exist_ok=True)
     config = dataclasses.asdict(cfg)
@@ -146,31 +169,42 @@ def generate(cfg: PewDataConfig, spec: Spec = DEFAULT_SPEC, progress: bool = Tru
         manifest = {"spec": spec.to_dict(), "config": config, "shards": [], "counts": {}}
     done = {s["file"] for s in manifest["shards"]}
     todo = [p for p in plan_shards(cfg) if p.file not in done or not (root / p.file).exists()]
-    total = sum(p.count for p in todo)
-    bar = tqdm(total=total, desc="pew-data", unit="sample", disable=not progress, mininterval=2.0)
-    sampler: WorldSampler | None = None
+    jobs = [(str(root), spec.to_dict(), p, cfg.seed, cfg.clearance) for p in todo]
+    bar = tqdm(
+        total=sum(p.count for p in todo),
+        desc="pew-data",
+        unit="sample",
+        disable=not progress,
+        mininterval=2.0,
+    )
     t0, made = time.perf_counter(), 0
+
+    def record(plan: ShardPlan) -> None:
+        nonlocal made
+        manifest["shards"] = [s for s in manifest["shards"] if s["file"] != plan.file]
+        manifest["shards"].append(dataclasses.asdict(plan) | {"file": plan.file})
+        manifest["counts"] = {
+            split: sum(s["count"] for s in manifest["shards"] if s["split"] == split)
+            for split in ("train", "val")
+        }
+        write_manifest(root, manifest)
+        made += plan.count
+        bar.update(plan.count)
+        bar.set_postfix(rate=f"{made / (time.perf_counter() - t0):.0f}/s")
+
+    global _WORKER_SAMPLER
     try:
-        for plan in todo:
-            if sampler is None or sampler.world.seed != plan.world_seed:
-                if sampler is not None:
-                    sampler.close()
-                sampler = WorldSampler(plan.world_seed, spec)
-            rng = np.random.default_rng([cfg.seed, plan.world_seed, plan.index])
-            arrays = sampler.make(rng, plan.count, cfg.clearance)
-            write_shard(root / plan.file, **arrays)
-            manifest["shards"] = [s for s in manifest["shards"] if s["file"] != plan.file]
-            manifest["shards"].append(dataclasses.asdict(plan) | {"file": plan.file})
-            manifest["counts"] = {
-                split: sum(s["count"] for s in manifest["shards"] if s["split"] == split)
-                for split in ("train", "val")
-            }
-            write_manifest(root, manifest)
-            made += plan.count
-            bar.update(plan.count)
-            bar.set_postfix(rate=f"{made / (time.perf_counter() - t0):.0f}/s")
+        if workers > 1:
+            # spawn, not fork: pybullet and numba state must not be shared across processes.
+            with multiprocessing.get_context("spawn").Pool(workers) as pool:
+                for plan in pool.imap(_make_shard, jobs):
+                    record(plan)
+        else:
+            for job in jobs:
+                record(_make_shard(job))
     finally:
         bar.close()
-        if sampler is not None:
-            sampler.close()
+        if _WORKER_SAMPLER is not None:
+            _WORKER_SAMPLER.close()
+            _WORKER_SAMPLER = None
     return root

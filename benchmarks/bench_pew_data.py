@@ -1,0 +1,68 @@
+"""PEW data generation throughput (target: >= 50 samples/s on this machine), with a breakdown.
+
+    python benchmarks/bench_pew_data.py [--samples 400]
+
+Prints the machine load too: figures from a busy machine are not comparable to a quiet one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+
+import numpy as np
+
+from pew_runtime.observation import occupancy_view
+from pew_runtime.spec import DEFAULT_SPEC
+from training.pew_data import PewDataConfig, WorldSampler, generate
+from training.pew_labels import pew_labels
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--samples", type=int, default=400)
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args()
+    spec = DEFAULT_SPEC
+    print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+
+    sampler = WorldSampler(1000, spec)
+    rng = np.random.default_rng(0)
+    poses = sampler.nav.sample_free_poses(rng, 100, 0.05)
+    t = {"render": [], "scan": [], "labels": []}
+    for pose in poses:
+        t0 = time.perf_counter()
+        sampler.sim.reset(tuple(pose))
+        sampler.sim.camera()
+        t1 = time.perf_counter()
+        scan = sampler.sim.scan()
+        occupancy_view(scan, spec.lidar, spec.occupancy)
+        t2 = time.perf_counter()
+        pew_labels(pose[None], sampler.nav.backend.cast, sampler.nav.is_blocked, spec)
+        t3 = time.perf_counter()
+        t["render"].append(t1 - t0)
+        t["scan"].append(t2 - t1)
+        t["labels"].append(t3 - t2)
+    sampler.close()
+    for k, v in t.items():
+        print(f"{k:>7}: median {1e3 * np.median(v):6.2f} ms per sample")
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = PewDataConfig(
+            out=tmp, samples=args.samples, worlds=2, val_samples=40, val_worlds=1, shard_size=200
+        )
+        t0 = time.perf_counter()
+        generate(cfg, spec, progress=False, workers=args.workers)
+        dt = time.perf_counter() - t0
+    total = args.samples + 40
+    print(
+        f"end to end, {args.workers} worker(s) (worlds built, shards compressed and written): "
+        f"{total / dt:.1f} samples/s"
+    )
+    print(f"load average after: {os.getloadavg()[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
