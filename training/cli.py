@@ -52,6 +52,11 @@ def _parser() -> argparse.ArgumentParser:
                 help="PEW values from the model (paper) or ground truth (faster)",
             )
 
+    pub = sub.add_parser("publish", help="ship a checkpoint into models/ and update the card")
+    pub.add_argument("source", type=Path, help="run checkpoint, e.g. runs/ll/checkpoint.pt")
+    pub.add_argument("target", type=Path, help="e.g. models/ll.pt")
+    pub.add_argument("--summary", type=Path, help="JSON object of figures to put on the card")
+
     ev = sub.add_parser("pew-eval", help="held-out accuracy of a PEW checkpoint")
     ev.add_argument("--data", default="data/pew", help="PEW data set directory")
     ev.add_argument("--checkpoint", default="models/pew_lite.pt", help="PEW checkpoint")
@@ -104,6 +109,14 @@ def _run(args: argparse.Namespace) -> int:
         return 0
     if args.what in FLAT_METHODS:
         print(f"checkpoint: {train_flat(args.what, args.preset, args.out, args.seed)}")
+        return 0
+    if args.what == "publish":
+        import json
+
+        from training.publish import publish
+
+        summary = json.loads(args.summary.read_text()) if args.summary else None
+        print(f"published: {publish(args.source, args.target, summary)}")
         return 0
     if args.what == "pew-eval":
         from training.pew_eval import evaluate_checkpoints, format_report, write_report
