@@ -10,12 +10,16 @@ from __future__ import annotations
 import importlib
 import sys
 
+OWN_PACKAGES = ("pew_runtime", "sim_bridge", "training", "export")
+
 # name -> (module with a ``main(argv) -> int``, extra it needs, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "world": ("sim_bridge.world_cli", "sim", "show, draw and list worlds"),
+    "sim": ("sim_bridge.bridge_cli", "sim", "run the pybullet robot bridge over zenoh"),
     "eval": ("training.eval_cli", "train", "evaluate methods on held-out worlds (Tables I, II)"),
     "train": ("training.cli", "train", "generate data, train and evaluate the learned models"),
     "export": ("export.cli", "export", "export checkpoints to ONNX with the runtime's contract"),
+    "run": ("pew_runtime.run_cli", "runtime", "run the onboard runtime"),
 }
 
 
@@ -42,6 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:
+        if exc.name and exc.name.split(".")[0] in OWN_PACKAGES:
+            raise  # our own module is missing: a packaging bug, not a missing extra
         print(
             f"pew-nav {name}: needs the '{extra}' extra ({exc.name} is not installed): "
             f"pip install 'pew-nav[{extra}]'",

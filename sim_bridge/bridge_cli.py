@@ -1,0 +1,146 @@
+"""``pew-nav sim``: run the pybullet robot bridge over zenoh (protocol: docs/bridge.md).
+
+    pew-nav sim --world NAME | --seed N [--ns NS] [--lockstep] [--gui] [--port 7447]
+                [--zenoh-config FILE] [--start x,y,yaw --goal x,y | --goal x,y]
+
+Runs until SIGINT or SIGTERM, then stops the robot and closes its session. Usage errors print
+one ``pew-nav sim: error: ...`` line and return 2; a world, task or zenoh session that cannot be
+set up returns 1, also with one line and no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import signal
+import sys
+from collections.abc import Iterator
+from typing import NoReturn
+
+import zenoh
+
+from pew_runtime.transport import BRIDGE_PORT
+from sim_bridge.bridge import Bridge, BridgeConfig
+from sim_bridge.episode_protocol import DEFAULT_TIME_LIMIT_S
+
+PROG = "pew-nav sim"
+
+
+class _UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that raises instead of exiting, so main() owns the message and the code."""
+
+    def error(self, message: str) -> NoReturn:
+        raise _UsageError(message)
+
+
+def _numbers(text: str, sizes: tuple[int, ...], what: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) not in sizes:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+    return values
+
+
+def _pose(text: str) -> tuple[float, float, float]:
+    """``x,y,yaw`` (or ``x,y``, facing +x)."""
+    x, y, *yaw = _numbers(text, (2, 3), "x,y[,yaw]")
+    return x, y, yaw[0] if yaw else 0.0
+
+
+def _point(text: str) -> tuple[float, float]:
+    x, y = _numbers(text, (2,), "x,y")
+    return x, y
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description="Run the pybullet robot bridge over zenoh.")
+    world = p.add_mutually_exclusive_group(required=True)
+    world.add_argument("--world", help="test world name, seed, or ROS map .yaml path")
+    world.add_argument("--seed", type=int, help="generate the world of this seed")
+    p.add_argument("--ns", default="robot0", help="key namespace (default robot0)")
+    p.add_argument(
+        "--lockstep", action="store_true", help="advance one control period per answered scan"
+    )
+    p.add_argument("--gui", action="store_true", help="open the pybullet GUI")
+    p.add_argument("--port", type=int, default=BRIDGE_PORT, help="listen on 127.0.0.1:PORT")
+    p.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config (wins over ours)")
+    p.add_argument("--start", type=_pose, help="episode start pose (with --goal)")
+    p.add_argument("--goal", type=_point, help="start an episode to this goal")
+    p.add_argument("--time-limit", type=float, default=DEFAULT_TIME_LIMIT_S, help="sim s")
+    p.add_argument("--cmd-timeout", type=float, default=0.5, help="wall s without a command")
+    p.add_argument("--lockstep-timeout", type=float, default=1.0, help="wall s for an answer")
+    p.add_argument("--odom-noise", type=float, default=0.0, help="odometry noise std")
+    return p
+
+
+def _config(args: argparse.Namespace) -> BridgeConfig:
+    if args.start is not None and args.goal is None:
+        raise _UsageError("--start needs --goal")
+    if not 0 < args.port < 65536:
+        raise _UsageError(f"--port must be 1-65535, got {args.port}")
+    try:
+        return BridgeConfig(
+            world=args.seed if args.seed is not None else args.world,
+            ns=args.ns,
+            port=args.port,
+            zenoh_config_file=args.zenoh_config,
+            lockstep=args.lockstep,
+            gui=args.gui,
+            start=args.start,
+            goal=args.goal,
+            time_limit_s=args.time_limit,
+            cmd_timeout_s=args.cmd_timeout,
+            lockstep_timeout_s=args.lockstep_timeout,
+            odom_noise=args.odom_noise,
+        )
+    except ValueError as exc:
+        raise _UsageError(str(exc)) from None
+
+
+@contextlib.contextmanager
+def _stop_on_signals(bridge: Bridge) -> Iterator[None]:
+    """SIGINT/SIGTERM end the loop; the handler only flips a flag (no locks in a handler)."""
+    handler = lambda signum, frame: bridge.request_stop()  # noqa: E731
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        config = _config(_parser().parse_args(argv))
+    except _UsageError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        bridge = Bridge(config)
+    except (ValueError, OSError) as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 1
+    try:
+        with _stop_on_signals(bridge), bridge:
+            mode = config.mode.value
+            print(
+                f"{PROG}: world {bridge.world.name}, {mode}, namespace {config.ns!r}, "
+                f"listening on tcp/127.0.0.1:{config.port}",
+                file=sys.stderr,
+                flush=True,
+            )
+            bridge.run()
+    except zenoh.ZError as exc:
+        print(f"{PROG}: error: zenoh: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
