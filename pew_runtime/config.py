@@ -1,0 +1,254 @@
+"""``pew-nav run`` configuration: one dataclass, nested one level, read from TOML.
+
+Every field has a default that works for the spec's robot on loopback, so a config file only
+lists what differs. Values the models were trained with (rates of the LL loop, arrival radii,
+the subgoal timeout) are not here: they come from the spec, which the models carry and the
+runtime checks. ``docs/runtime.md`` is the reference for every field; a test keeps it complete.
+
+Unknown sections or keys are errors, not warnings: a misspelt ``scan_timout_s`` silently
+falling back to its default is exactly the kind of mistake a robot should refuse to start with.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, get_type_hints
+
+from pew_runtime.messages import validate_namespace
+from pew_runtime.spec import DEFAULT_SPEC, Spec, SpecError
+from pew_runtime.transport import BRIDGE_ENDPOINT, EPHEMERAL_ENDPOINT
+
+
+class ConfigError(ValueError):
+    """A config file or value the runtime will not start with; the message names the key."""
+
+
+def _positive(section: str, obj: object, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise ConfigError(f"{section}.{name} must be a finite number > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class ModelsConfig:
+    """How the model set is opened (``--models DIR`` names the directory)."""
+
+    threads: int = 1  # intra-op threads per InferenceSession: loops run side by side already
+    dtype: str | None = None  # "fp32" or "int8" when the manifest lists both for a role
+    spin: bool = False  # onnxruntime worker spinning: lower latency, but burns a core per model
+
+    def __post_init__(self) -> None:
+        if self.threads < 1:
+            raise ConfigError(f"models.threads must be >= 1, got {self.threads}")
+        if self.dtype not in (None, "fp32", "int8"):
+            raise ConfigError(f"models.dtype must be 'fp32' or 'int8', got {self.dtype!r}")
+
+
+@dataclass(frozen=True)
+class LoopsConfig:
+    """Loop rates and LL phase alignment. The LL rate is the spec's (the LL was trained at it)."""
+
+    pew_rate_hz: float | None = None  # None: the spec's control.pew_rate_hz (5 Hz)
+    hl_rate_hz: float | None = None  # None: the spec's control.hl_rate_hz (5 Hz)
+    diagnostics_rate_hz: float = 1.0
+    align_early_s: float = 0.025  # a scan this long before an LL deadline may start the tick
+    align_slack_s: float = 0.02  # an LL tick waits this long past its deadline for a late scan
+    stats_window: int = 1000  # samples behind each p50/p99 in diagnostics
+    gil_switch_interval_s: float = 0.001  # sys.setswitchinterval: bounds GIL hand-over delay
+
+    def __post_init__(self) -> None:
+        _positive("loops", self, "pew_rate_hz", "hl_rate_hz", "diagnostics_rate_hz")
+        _positive("loops", self, "gil_switch_interval_s")
+        if not 0 <= self.align_early_s < 0.5 or not 0 <= self.align_slack_s < 0.5:
+            raise ConfigError("loops.align_early_s and loops.align_slack_s must be in [0, 0.5) s")
+        if self.stats_window < 2:
+            raise ConfigError(f"loops.stats_window must be >= 2, got {self.stats_window}")
+
+
+@dataclass(frozen=True)
+class WatchdogConfig:
+    """When the LL commands zero wheel speeds whatever the policies say."""
+
+    scan_timeout_s: float = 0.5  # newest valid scan older than this: stop
+    odom_timeout_s: float = 0.5  # newest valid odometry older than this: stop
+    image_timeout_s: float = 1.0  # PEW skips its tick when the newest valid image is older
+    stall_timeout_s: float = 0.25  # no LL command for this long (LL thread stuck): send zero
+
+    def __post_init__(self) -> None:
+        _positive("watchdog", self, *(f.name for f in dataclasses.fields(self)))
+
+
+@dataclass(frozen=True)
+class NavigationConfig:
+    """HL decisions and the commands the runtime publishes."""
+
+    pew_max_age_s: float = 1.0  # the HL decides only with PEW values at most this old
+    contact_distance_m: float | None = None  # a return nearer than this is contact: stop and
+    # fail the goal (as a collision ends a training episode). None: the robot's body radius;
+    # 0 turns the check off.
+    odom_frame: str = "odom"  # goals must be in this frame (or have an empty frame_id)
+    publish_cmd_vel: bool = False  # also publish geometry_msgs/Twist on cmd_vel
+
+    def __post_init__(self) -> None:
+        _positive("navigation", self, "pew_max_age_s")
+        if self.contact_distance_m is not None and not (
+            math.isfinite(self.contact_distance_m) and self.contact_distance_m >= 0
+        ):
+            raise ConfigError(
+                f"navigation.contact_distance_m must be >= 0, got {self.contact_distance_m!r}"
+            )
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Lockstep simulation time (``--sim-time``)."""
+
+    enabled: bool = False  # time from the clock topic; one LL tick per scan; deterministic
+    sync_timeout_s: float = 0.5  # wall seconds a step waits for the odometry of its scan
+
+    def __post_init__(self) -> None:
+        _positive("sim", self, "sync_timeout_s")
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    """The zenoh session. Defaults obey the network rule: loopback only, no multicast."""
+
+    mode: str = "peer"
+    connect: tuple[str, ...] = (BRIDGE_ENDPOINT,)  # the bridge / robot router
+    listen: tuple[str, ...] = (EPHEMERAL_ENDPOINT,)
+    config_file: str | None = None  # a zenoh JSON5 file; its values win over these
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "connect", tuple(self.connect))
+        object.__setattr__(self, "listen", tuple(self.listen))
+        if self.mode not in ("peer", "client", "router"):
+            raise ConfigError(f"zenoh.mode must be peer, client or router, got {self.mode!r}")
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    namespace: str = "robot0"  # key prefix, as zenoh-bridge-ros2dds namespaces topics
+    spec_file: str | None = None  # the robot's spec as JSON; None: the default spec
+    models: ModelsConfig = field(default_factory=ModelsConfig)
+    loops: LoopsConfig = field(default_factory=LoopsConfig)
+    watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
+    navigation: NavigationConfig = field(default_factory=NavigationConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+
+    def __post_init__(self) -> None:
+        try:
+            validate_namespace(self.namespace)
+        except ValueError as exc:
+            raise ConfigError(f"namespace: {exc}") from exc
+
+    # ------------------------------------------------------------------------ (de)serialise
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RuntimeConfig:
+        return _build(cls, data, "")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_toml(self) -> str:
+        """The resolved config as TOML (None values, which TOML cannot hold, are left out)."""
+        top, sections = [], []
+        for key, value in self.to_dict().items():
+            if isinstance(value, dict):
+                lines = [f"{k} = {_toml_value(v)}" for k, v in value.items() if v is not None]
+                sections.append(f"[{key}]\n" + "\n".join(lines))
+            elif value is not None:
+                top.append(f"{key} = {_toml_value(value)}")
+        return "\n".join(top) + "\n\n" + "\n\n".join(sections) + "\n"
+
+    def spec(self) -> Spec:
+        """The spec the models must match: ``spec_file`` or the default."""
+        if self.spec_file is None:
+            return DEFAULT_SPEC
+        path = Path(self.spec_file)
+        try:
+            return Spec.from_json(path.read_text())
+        except OSError as exc:
+            raise ConfigError(f"spec_file {path}: {exc.strerror or exc}") from exc
+        except SpecError as exc:
+            raise ConfigError(f"spec_file {path}: {exc}") from exc
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, str):
+        return json.dumps(value)  # a JSON string is a valid TOML basic string
+    return repr(value)
+
+
+def _check_type(where: str, value: Any, hint: Any) -> Any:
+    """Coerce TOML values to the field's type (int -> float, list -> tuple) or refuse."""
+    text = str(hint)
+    optional = "None" in text
+    if value is None and optional:
+        return None
+    if "bool" in text:
+        if isinstance(value, bool):
+            return value
+    elif "float" in text:
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+    elif "int" in text:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif "tuple" in text:
+        if isinstance(value, list | tuple) and all(isinstance(v, str) for v in value):
+            return tuple(value)
+    elif "str" in text and isinstance(value, str):
+        return value
+    name = hint.__name__ if isinstance(hint, type) else text.replace("typing.", "")
+    raise ConfigError(f"{where} must be {name}, got {value!r}")
+
+
+def _build(cls: type, data: Any, prefix: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix.rstrip('.') or 'config'} must be a table, got {data!r}")
+    hints = get_type_hints(cls)
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        names = ", ".join(prefix + k for k in unknown)
+        raise ConfigError(f"unknown config key(s): {names} (known: {', '.join(sorted(known))})")
+    kwargs = {}
+    for name, value in data.items():
+        hint = hints[name]
+        if dataclasses.is_dataclass(hint):
+            kwargs[name] = _build(hint, value, f"{prefix}{name}.")
+        else:
+            kwargs[name] = _check_type(prefix + name, value, hint)
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        raise ConfigError(f"{prefix or 'config'}: {exc}") from exc
+
+
+def load_config(path: str | Path | None) -> RuntimeConfig:
+    """Read a TOML file (None: all defaults). Raises :class:`ConfigError` with the reason."""
+    if path is None:
+        return RuntimeConfig()
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"cannot read config {path}: {exc.strerror or exc}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config {path} is not valid TOML: {exc}") from exc
+    try:
+        return RuntimeConfig.from_dict(data)
+    except ConfigError as exc:
+        raise ConfigError(f"config {path}: {exc}") from exc

@@ -1,0 +1,404 @@
+"""Fixed-rate loops on absolute deadlines, with overrun and jitter statistics (LeRobot-style).
+
+A loop that sleeps ``period`` after its work drifts by the work time every tick; these loops
+schedule tick ``k`` at ``t0 + k * period`` instead, so the rate holds whatever the work costs,
+and a tick whose work runs past the next deadline is counted as an overrun and the deadlines it
+missed are skipped (never bunched up to "catch up", which would send a burst of commands).
+
+The time source is injectable (:class:`Clock`): :class:`MonotonicClock` on the robot,
+:class:`FakeClock` in tests, a discrete-event clock that runs scheduled callbacks (a sensor
+sample arriving, say) as time advances, so loop timing is tested exactly and instantly.
+
+Phase alignment (:class:`Alignment`): the LL loop keeps its fixed period but starts each tick
+just after a scan arrives, instead of acting on data up to one period old. The tick's window
+opens ``early_s`` before its deadline and closes ``slack_s`` after it; a scan arriving in that
+window starts the tick at once and re-phases the following deadlines to that arrival. A stream
+that runs ahead of the grid (its scan came before the window opened) moves the next window onto
+its predicted next arrival, never less than half a period after the current tick, so the loop
+locks on within two ticks and never bursts. When the stream stops, the loop carries on at its
+own rate, ticking at deadline + slack (the watchdog decides what to command).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+# ----------------------------------------------------------------------------------------------
+# Clocks
+# ----------------------------------------------------------------------------------------------
+
+
+class Clock(Protocol):
+    """Seconds on a monotonic time line, and the two ways a loop waits on it."""
+
+    def now(self) -> float: ...
+
+    def sleep_until(self, t: float, interrupt: threading.Event | None = None) -> bool:
+        """Return once ``now() >= t``, or early (True) when ``interrupt`` is set."""
+        ...
+
+    def wait_for(
+        self, cond: threading.Condition, predicate: Callable[[], bool], until: float
+    ) -> bool:
+        """Wait on ``cond`` until ``predicate()`` holds (True) or the clock reaches ``until``."""
+        ...
+
+
+class MonotonicClock:
+    """``time.monotonic`` (CLOCK_MONOTONIC, shared by every process on Linux)."""
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    def sleep_until(self, t: float, interrupt: threading.Event | None = None) -> bool:
+        # Loop: Event.wait/time.sleep may return a little early; the deadline is absolute.
+        while True:
+            remaining = t - time.monotonic()
+            if remaining <= 0:
+                return False
+            if interrupt is None:
+                time.sleep(remaining)
+            elif interrupt.wait(remaining):
+                return True
+
+    def wait_for(
+        self, cond: threading.Condition, predicate: Callable[[], bool], until: float
+    ) -> bool:
+        with cond:
+            return cond.wait_for(predicate, max(0.0, until - time.monotonic()))
+
+
+class FakeClock:
+    """A discrete-event clock for tests: time moves only when a loop waits or ``advance`` runs.
+
+    ``call_at(t, fn)`` schedules ``fn()`` at time ``t``; waiting runs due callbacks in time
+    order (setting ``now()`` to each one's time first), so "a scan arrives at 0.31 s" is a
+    callback and a loop waiting for it wakes at exactly 0.31 s. ``oversleep_s`` makes every
+    ``sleep_until`` wake that much late, to test jitter statistics. Single-threaded only.
+    """
+
+    def __init__(self, start: float = 0.0, oversleep_s: float | Callable[[], float] = 0.0) -> None:
+        self._t = float(start)
+        self._events: list[tuple[float, int, Callable[[], None]]] = []
+        self._seq = 0
+        self._oversleep = oversleep_s if callable(oversleep_s) else (lambda: float(oversleep_s))
+
+    def now(self) -> float:
+        return self._t
+
+    def call_at(self, t: float, fn: Callable[[], None]) -> None:
+        heapq.heappush(self._events, (float(t), self._seq, fn))
+        self._seq += 1
+
+    def _run_until(self, t: float, predicate: Callable[[], bool] | None = None) -> bool:
+        while self._events and self._events[0][0] <= t:
+            when, _, fn = heapq.heappop(self._events)
+            self._t = max(self._t, when)
+            fn()
+            if predicate is not None and predicate():
+                return True
+        self._t = max(self._t, t)
+        return False
+
+    def advance(self, dt: float) -> None:
+        """Let ``dt`` seconds pass (work taking time), running the callbacks due meanwhile."""
+        self._run_until(self._t + dt)
+
+    def sleep_until(self, t: float, interrupt: threading.Event | None = None) -> bool:
+        if interrupt is not None and interrupt.is_set():
+            return True
+        self._run_until(max(t, self._t) + self._oversleep())
+        return interrupt is not None and interrupt.is_set()
+
+    def wait_for(
+        self, cond: threading.Condition, predicate: Callable[[], bool], until: float
+    ) -> bool:
+        # No lock: single-threaded, and the callbacks take ``cond`` themselves.
+        if predicate():
+            return True
+        return self._run_until(until, predicate) or predicate()
+
+
+# ----------------------------------------------------------------------------------------------
+# Statistics
+# ----------------------------------------------------------------------------------------------
+
+
+class RollingStats:
+    """The last ``window`` samples of one quantity, for percentiles in diagnostics.
+
+    Writes are one float store (atomic under the GIL), so a loop records without a lock and a
+    diagnostics thread may read at any time (at worst it sees one sample early or late).
+    """
+
+    def __init__(self, window: int = 1000) -> None:
+        if window < 1:
+            raise ValueError(f"window must be >= 1, got {window}")
+        self._buf = np.zeros(window, dtype=np.float64)
+        self._n = 0  # samples ever recorded
+
+    def add(self, value: float) -> None:
+        self._buf[self._n % len(self._buf)] = value
+        self._n += 1
+
+    @property
+    def count(self) -> int:
+        return self._n
+
+    def values(self) -> np.ndarray:
+        """The samples in the window (not in time order once it has wrapped)."""
+        return self._buf[: min(self._n, len(self._buf))].copy()
+
+    def percentile(self, q: float) -> float:
+        v = self.values()
+        return float(np.percentile(v, q)) if len(v) else math.nan
+
+    def max(self) -> float:
+        v = self.values()
+        return float(v.max()) if len(v) else math.nan
+
+
+@dataclass(frozen=True)
+class LoopStats:
+    """A snapshot of one loop's timing. Jitter = how late a tick started after it was due."""
+
+    name: str
+    period_s: float
+    ticks: int
+    overruns: int  # ticks whose work ended past the next deadline
+    missed: int  # deadlines skipped because of overruns
+    aligned: int  # ticks started by a trigger (phase alignment)
+    rate_hz: float  # achieved, over the stats window
+    jitter_p50_s: float
+    jitter_p99_s: float
+    jitter_max_s: float
+    work_p50_s: float
+    work_p99_s: float
+
+
+# ----------------------------------------------------------------------------------------------
+# The loop
+# ----------------------------------------------------------------------------------------------
+
+
+class Trigger(Protocol):
+    """An event stream a loop can align its phase to (a sensor topic)."""
+
+    @property
+    def arrivals(self) -> int:
+        """Events so far (monotonic count)."""
+        ...
+
+    @property
+    def last_arrival(self) -> float:
+        """Arrival time of the newest event (clock seconds)."""
+        ...
+
+    def wait_arrival(self, after: int, until: float) -> float | None:
+        """Wait until more than ``after`` events have arrived or the clock reaches ``until``;
+        returns the newest event's arrival time, or None on timeout."""
+        ...
+
+
+@dataclass(frozen=True)
+class Alignment:
+    trigger: Trigger
+    early_s: float  # how long before its deadline an event may start a tick
+    slack_s: float  # how long past its deadline a tick waits for a late event
+
+    def __post_init__(self) -> None:
+        if self.early_s < 0 or self.slack_s < 0:
+            raise ValueError("alignment early_s and slack_s must be >= 0")
+
+
+@dataclass(frozen=True)
+class Tick:
+    index: int
+    deadline: float  # the scheduled time on the loop's grid
+    due: float  # when the tick should have started (an aligned tick: its event's arrival)
+    start: float  # when it did start
+    aligned: bool  # started by a trigger event
+    anchor: float | None = None  # the event the next deadlines are phased to, if any
+
+    @property
+    def lateness(self) -> float:
+        return self.start - self.due
+
+
+class RateLoop:
+    """Tick at a fixed period on absolute deadlines; ``run(step)`` or ``wait()``/``finish()``.
+
+    ``wait`` blocks until the next tick is due and returns it (None once stopped); ``finish``
+    records the work time and schedules the next deadline. A stopped loop wakes at once.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        period_s: float,
+        clock: Clock,
+        *,
+        alignment: Alignment | None = None,
+        window: int = 1000,
+    ) -> None:
+        if not period_s > 0:
+            raise ValueError(f"{name}: period must be > 0, got {period_s}")
+        if alignment is not None and alignment.early_s >= period_s:
+            raise ValueError(f"{name}: alignment early_s must be below the period")
+        self.name, self.period_s, self.clock, self.alignment = name, period_s, clock, alignment
+        self._stop = threading.Event()
+        self._next: float | None = None
+        self._consumed = 0  # trigger events seen by the previous tick
+        self._index = 0
+        self.ticks = self.overruns = self.missed = self.aligned_ticks = 0
+        self.jitter = RollingStats(window)
+        self.work = RollingStats(window)
+        self._starts = RollingStats(window)
+
+    # ------------------------------------------------------------------------------ control
+    def start(self, at: float | None = None) -> None:
+        """Put the first deadline at ``at`` (default: now). Implicit on the first ``wait``."""
+        self._next = self.clock.now() if at is None else float(at)
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    @property
+    def stopped(self) -> bool:
+        return self._stop.is_set()
+
+    # -------------------------------------------------------------------------------- ticks
+    def wait(self) -> Tick | None:
+        if self._next is None:
+            self.start()
+        assert self._next is not None
+        deadline = self._next
+        if self.alignment is None:
+            if self.clock.sleep_until(deadline, self._stop) or self.stopped:
+                return None
+            return self._tick(deadline, deadline, aligned=False)
+        align = self.alignment
+        if self.clock.sleep_until(deadline - align.early_s, self._stop) or self.stopped:
+            return None
+        seen = align.trigger.arrivals
+        # An event that came after the previous tick but before this window opened: the
+        # stream runs ahead of the grid. Only an event inside the window starts a tick early.
+        pending = align.trigger.last_arrival if seen > self._consumed else None
+        until = deadline + align.slack_s
+        arrival = align.trigger.wait_arrival(seen, until)
+        if self.stopped:
+            return None
+        self._consumed = align.trigger.arrivals
+        if arrival is not None:
+            return self._tick(deadline, arrival, aligned=True, anchor=arrival)
+        return self._tick(deadline, until, aligned=False, anchor=pending)
+
+    def _tick(
+        self, deadline: float, due: float, *, aligned: bool, anchor: float | None = None
+    ) -> Tick:
+        start = self.clock.now()
+        tick = Tick(self._index, deadline, due, start, aligned, anchor)
+        self._index += 1
+        self.jitter.add(max(0.0, start - due))
+        self._starts.add(start)
+        return tick
+
+    def finish(self, tick: Tick) -> None:
+        """Record the tick's work and schedule the next deadline (skipping any it overran)."""
+        end = self.clock.now()
+        self.ticks += 1
+        self.aligned_ticks += tick.aligned
+        self.work.add(end - tick.start)
+        nxt = self._next_deadline(tick)
+        if end > nxt:
+            self.overruns += 1
+            skipped = math.floor((end - nxt) / self.period_s) + 1
+            self.missed += skipped
+            nxt += skipped * self.period_s
+        self._next = nxt
+
+    def _next_deadline(self, tick: Tick) -> float:
+        period = self.period_s
+        if tick.anchor is None:
+            return tick.deadline + period  # no events: the grid stays put
+        if tick.aligned:
+            return tick.anchor + period  # re-phase the grid to the event that started the tick
+        # The stream leads the grid: move the next window onto the event's next predicted
+        # arrival, but never open it sooner than half a period after this tick (no bursts).
+        assert self.alignment is not None
+        nxt = tick.anchor + period
+        while nxt - self.alignment.early_s < tick.start + period / 2:
+            nxt += period
+        return nxt
+
+    def run(self, step: Callable[[Tick], None]) -> None:
+        """Call ``step(tick)`` every period until ``stop()``; an exception ends the loop."""
+        while (tick := self.wait()) is not None:
+            try:
+                step(tick)
+            finally:
+                self.finish(tick)
+
+    # -------------------------------------------------------------------------------- stats
+    def achieved_rate_hz(self) -> float:
+        starts = self._starts.values()
+        if len(starts) < 2:
+            return math.nan
+        span = float(starts.max() - starts.min())
+        return (len(starts) - 1) / span if span > 0 else math.nan
+
+    def stats(self) -> LoopStats:
+        return LoopStats(
+            name=self.name,
+            period_s=self.period_s,
+            ticks=self.ticks,
+            overruns=self.overruns,
+            missed=self.missed,
+            aligned=self.aligned_ticks,
+            rate_hz=self.achieved_rate_hz(),
+            jitter_p50_s=self.jitter.percentile(50),
+            jitter_p99_s=self.jitter.percentile(99),
+            jitter_max_s=self.jitter.max(),
+            work_p50_s=self.work.percentile(50),
+            work_p99_s=self.work.percentile(99),
+        )
+
+
+class SimSchedule:
+    """Fixed-period due times on a simulated time line (PEW/HL in lockstep mode).
+
+    ``due(now)`` is True at most once per period; missed periods are skipped, like
+    :class:`RateLoop` skips overrun deadlines. A tolerance absorbs float noise in sim stamps
+    accumulated as ``t += 0.1``.
+    """
+
+    TOLERANCE_S = 1e-6
+
+    def __init__(self, period_s: float) -> None:
+        if not period_s > 0:
+            raise ValueError(f"period must be > 0, got {period_s}")
+        self.period_s = period_s
+        self._next: float | None = None
+        self.ticks = 0
+
+    def restart(self) -> None:
+        """Make the next ``due`` call true and phase the following periods to it."""
+        self._next = None
+
+    def due(self, now: float) -> bool:
+        if self._next is None:
+            self._next = now
+        if now + self.TOLERANCE_S < self._next:
+            return False
+        skipped = math.floor((now + self.TOLERANCE_S - self._next) / self.period_s) + 1
+        self._next += skipped * self.period_s
+        self.ticks += 1
+        return True

@@ -1,0 +1,199 @@
+"""``pew-nav run``: load the model set, open zenoh, run the runtime until SIGINT or SIGTERM.
+
+    pew-nav run --models models/ [--config FILE.toml] [--ns NS] [--sim-time]
+                [--connect tcp/127.0.0.1:7447 ...] [--listen EP ...] [--zenoh-config FILE]
+                [--duration S] [--print-config]
+
+The models are loaded and checked against the spec before any zenoh session opens, so a robot
+given the wrong models publishes nothing at all and exits 1 with the reason. Command-line
+options override the config file. On SIGINT, SIGTERM, ``--duration`` or any failure the loops
+stop and a zero wheel command is the last message sent before the session closes.
+
+Exit status: 0 after a clean stop, 1 when the models are refused or the runtime failed,
+2 for a bad command line or config.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import zenoh
+
+from pew_runtime.config import ConfigError, RuntimeConfig, load_config
+from pew_runtime.models import LoadedModel, ModelError, load_model_set
+from pew_runtime.runtime import ROLES, zenoh_runtime
+from pew_runtime.spec import Spec
+from pew_runtime.transport import check_network_rule, open_session, zenoh_config
+
+PROG = "pew-nav run"
+
+
+class UsageError(Exception):
+    """Bad command line or config: one line for the user, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UsageError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description="Run the onboard runtime (PEW -> HL -> LL over zenoh).")
+    p.add_argument("--models", type=Path, help="model directory written by 'pew-nav export'")
+    p.add_argument("--config", type=Path, help="runtime config (TOML); see docs/runtime.md")
+    p.add_argument("--ns", help="namespace of the robot's keys (default: config, robot0)")
+    p.add_argument("--sim-time", action="store_true", help="lockstep: time from the clock topic")
+    p.add_argument(
+        "--connect", action="append", metavar="EP", help="zenoh endpoint to connect to (repeat)"
+    )
+    p.add_argument(
+        "--listen", action="append", metavar="EP", help="zenoh endpoint to listen on (repeat)"
+    )
+    p.add_argument("--zenoh-config", type=Path, help="zenoh JSON5 config; its values win")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument(
+        "--print-config", action="store_true", help="print the resolved config as TOML and exit"
+    )
+    return p
+
+
+def resolve_config(args: argparse.Namespace) -> RuntimeConfig:
+    """The config file (or defaults) with the command line's overrides applied."""
+    try:
+        cfg = load_config(args.config)
+        zenoh_cfg = cfg.zenoh
+        if args.connect:
+            zenoh_cfg = dataclasses.replace(zenoh_cfg, connect=tuple(args.connect))
+        if args.listen:
+            zenoh_cfg = dataclasses.replace(zenoh_cfg, listen=tuple(args.listen))
+        if args.zenoh_config:
+            zenoh_cfg = dataclasses.replace(zenoh_cfg, config_file=str(args.zenoh_config))
+        changes: dict[str, Any] = {"zenoh": zenoh_cfg}
+        if args.ns is not None:
+            changes["namespace"] = args.ns
+        if args.sim_time:
+            changes["sim"] = dataclasses.replace(cfg.sim, enabled=True)
+        return dataclasses.replace(cfg, **changes)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from exc
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = resolve_config(args)
+    if args.print_config:
+        print(cfg.to_toml(), end="")
+        return 0
+    if args.models is None:
+        raise UsageError("--models DIR is required")
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError(f"--duration must be > 0, got {args.duration}")
+    try:
+        spec = cfg.spec()
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from exc
+    try:
+        models = load_model_set(
+            args.models,
+            spec,
+            ROLES,
+            threads=cfg.models.threads,
+            dtype=cfg.models.dtype,
+            spin=cfg.models.spin,
+        )
+    except ModelError as exc:
+        print(f"{PROG}: error: models refused, nothing started: {exc}", file=sys.stderr)
+        return 1
+
+    conf = zenoh_config(cfg.zenoh.mode, cfg.zenoh.listen, cfg.zenoh.connect, cfg.zenoh.config_file)
+    for problem in check_network_rule(conf):
+        print(f"{PROG}: note: zenoh config leaves loopback: {problem}", file=sys.stderr)
+    stop = threading.Event()
+    reason = ["duration elapsed"]
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        reason[0] = signal.Signals(signum).name
+        stop.set()
+
+    files = ", ".join(f"{role}={m.path.name}" for role, m in models.items())
+    print(
+        f"{PROG}: namespace {cfg.namespace!r}, models {files}, connect {list(cfg.zenoh.connect)}"
+        f", sim-time {'on' if cfg.sim.enabled else 'off'}",
+        file=sys.stderr,
+        flush=True,
+    )
+    # Restored on the way out, so an in-process caller (tests) gets its process back as it was.
+    previous_interval = sys.getswitchinterval()
+    previous_handlers: dict[int, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            previous_handlers[signum] = signal.signal(signum, on_signal)
+    # A shorter GIL switch interval bounds how long a Python-busy thread (a zenoh callback,
+    # diagnostics) can hold up the LL thread once its scan has arrived.
+    sys.setswitchinterval(cfg.loops.gil_switch_interval_s)
+    try:
+        status, snap = _serve(conf, models, spec, cfg, stop, reason, args.duration)
+    except zenoh.ZError as exc:  # e.g. a listen endpoint already taken
+        print(f"{PROG}: error: zenoh session failed: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        sys.setswitchinterval(previous_interval)
+        for signum, handler in previous_handlers.items():
+            signal.signal(signum, handler)
+    print(
+        f"{PROG}: stopped ({reason[0]}); state {snap['navigation']['state']}, "
+        f"{snap['counts']['commands']} commands, {snap['counts']['errors']} errors",
+        file=sys.stderr,
+    )
+    return status
+
+
+def _serve(
+    conf: zenoh.Config,
+    models: dict[str, LoadedModel],
+    spec: Spec,
+    cfg: RuntimeConfig,
+    stop: threading.Event,
+    reason: list[str],
+    duration: float | None,
+) -> tuple[int, dict[str, Any]]:
+    """Run until ``stop``, ``duration`` or a dead loop; the final zero goes out on every path."""
+    status = 0
+    with open_session(conf) as session:
+        runtime = zenoh_runtime(session, models, spec, cfg)
+        try:
+            runtime.start()
+            end = math.inf if duration is None else time.monotonic() + duration
+            while not stop.wait(min(0.2, max(0.0, end - time.monotonic()))):
+                if not runtime.alive:
+                    reason[0], status = "a loop thread died", 1
+                    break
+                if time.monotonic() >= end:
+                    break
+        except BaseException as exc:  # KeyboardInterrupt before the handlers, anything else
+            reason[0], status = f"{type(exc).__name__}: {exc}", 1
+        finally:
+            runtime.stop()  # the final zero command goes out before the session closes
+    return status, runtime.snapshot()
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        return run(build_parser().parse_args(argv))
+    except UsageError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

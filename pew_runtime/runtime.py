@@ -1,0 +1,1008 @@
+"""The onboard runtime: sensor streams in, PEW -> HL -> LL, wheel commands out.
+
+Threads (real time), each on its own :class:`~pew_runtime.loops.RateLoop`:
+
+* **LL** at the spec's control rate, phase-aligned to the scan stream: newest valid scan and
+  odometry -> LL observation -> LL network (or the shared ``RotationTask`` while a rotation
+  subgoal runs) -> ``cmd_wheels`` stamped with the scan's stamp. It is also the watchdog for
+  its inputs: with a stale or missing scan or odometry, or nothing to do, it commands zero, so a
+  stop goes out within one control period of the data going stale.
+* **PEW** (5 Hz): newest valid image + occupancy view of the newest valid scan -> PEW values.
+* **HL** (5 Hz): when the subgoal is reached, turned, or timed out, pick the next of the 23
+  subgoals from ``[beams || goal polar || PEW values]``.
+* **watchdog** (LL rate): if the LL thread itself stalls, command zero.
+* **diagnostics** (1 Hz): state, loop rates/jitter/overruns, inference and data-age
+  percentiles, message counts.
+
+onnxruntime releases the GIL while it runs and every session has one intra-op thread, so a
+slow PEW model never delays an LL tick. Locks are held for a few assignments only, never
+around inference.
+
+Lockstep simulation (``sim.enabled``): one thread handles one scan at a time, in a fixed order
+(PEW if due, HL if due, then LL) on simulated time, so the same message sequence gives the
+same commands. Each scan is answered by exactly one ``cmd_wheels`` carrying its stamp.
+
+Bad input never crashes a loop: undecodable bytes and messages that fail validation are
+counted per stream and reported; an invalid scan counts as no scan. Every error inside a loop
+is caught and counted; one in the LL or HL also commands zero and fails the goal (a PEW error
+only starves the HL of fresh values, which stops it deciding). :meth:`Runtime.stop` ends with a
+zero command as the last message published.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, Generic, Protocol, TypeVar
+
+import numpy as np
+import zenoh
+
+from pew_runtime.config import RuntimeConfig
+from pew_runtime.controllers import RotationTask, body_to_wheels, wheels_to_body
+from pew_runtime.loops import Alignment, Clock, MonotonicClock, RateLoop, RollingStats, SimSchedule
+from pew_runtime.messages import Clock as ClockMsg
+from pew_runtime.messages import (
+    DecodeError,
+    DiagnosticLevel,
+    Diagnostics,
+    DiagnosticStatus,
+    GoalPose,
+    Image,
+    Keys,
+    Message,
+    Odometry,
+    PewValues,
+    Scan,
+    Subgoal,
+    Twist,
+    WheelCommand,
+    decode,
+    keys,
+    validate_image,
+    validate_odometry,
+    validate_scan,
+)
+from pew_runtime.observation import (
+    clean_ranges,
+    grid_subgoals,
+    hl_observation,
+    ll_observation,
+    occupancy_view,
+    polar,
+    rotation_angles,
+    to_world_frame,
+)
+from pew_runtime.spec import Spec
+from pew_runtime.transport import Publisher
+
+M = TypeVar("M")
+ROLES = ("pew", "hl", "ll")
+DIAGNOSTIC_PREFIX = "pew_runtime: "
+
+
+class ModelLike(Protocol):
+    """What the runtime needs of a model (``pew_runtime.models.LoadedModel``; stubs in tests)."""
+
+    def run(self, **inputs: np.ndarray) -> dict[str, np.ndarray]: ...
+
+
+# ----------------------------------------------------------------------------------------------
+# Inputs: latest valid sample per topic, with counts of what was refused
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Sample(Generic[M]):
+    value: M
+    received: float  # runtime clock seconds when it arrived
+    seq: int  # 1 for the first valid sample, +1 for each after
+
+
+class Stream(Generic[M]):
+    """Keep the newest valid sample of one topic; count undecodable and invalid ones.
+
+    Decoding and validation run in zenoh's callback (tens of microseconds) so every bad
+    message is counted when it arrives, and a bad one never replaces the last good one. Any
+    arrival, good or bad, wakes a loop aligned to this stream (:class:`~pew_runtime.loops.
+    Trigger`): the LL then ticks and treats a bad scan as no new scan.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        kind: type[M],
+        clock: Clock,
+        validate: Callable[[M], list[str]] | None = None,
+    ) -> None:
+        self.name, self.kind, self._clock, self._validate = name, kind, clock, validate
+        self._cond = threading.Condition(threading.Lock())
+        self._latest: Sample[M] | None = None
+        self._last_decoded: M | None = None
+        self._last_arrival = math.nan
+        self._arrivals = 0
+        self.valid = 0
+        self.decode_errors = 0
+        self.invalid = 0
+        self.last_problem = ""
+
+    # Called from zenoh's threads (or a test) ---------------------------------------------
+    def offer_bytes(self, payload: bytes | bytearray | memoryview) -> None:
+        now = self._clock.now()
+        try:
+            value = decode(self.kind, payload)
+        except DecodeError as exc:
+            self._store(None, now, [f"undecodable: {exc}"])
+            return
+        self._offer(value, now)
+
+    def offer(self, value: M) -> None:
+        """An already decoded message (in-process feeds, tests)."""
+        self._offer(value, self._clock.now())
+
+    def _offer(self, value: M, now: float) -> None:
+        try:
+            problems = self._validate(value) if self._validate else []
+        except Exception as exc:  # a validator tripping on odd content is still bad input
+            problems = [f"validation failed: {exc}"]
+        self._store(value, now, problems)
+
+    def _store(self, value: M | None, now: float, problems: list[str]) -> None:
+        with self._cond:
+            self._arrivals += 1
+            self._last_arrival = now
+            if value is None:
+                self.decode_errors += 1
+                self.last_problem = problems[0]
+            else:
+                self._last_decoded = value
+                if problems:
+                    self.invalid += 1
+                    self.last_problem = "; ".join(problems)
+                else:
+                    self.valid += 1
+                    self._latest = Sample(value, now, self.valid)
+            self._cond.notify_all()
+
+    # Read by the loops ----------------------------------------------------------------------
+    def latest(self) -> Sample[M] | None:
+        with self._cond:
+            return self._latest
+
+    @property
+    def last_decoded(self) -> M | None:
+        """The newest decodable message, valid or not (its stamp answers a lockstep step)."""
+        with self._cond:
+            return self._last_decoded
+
+    @property
+    def arrivals(self) -> int:
+        return self._arrivals
+
+    @property
+    def last_arrival(self) -> float:
+        return self._last_arrival
+
+    def wait_arrival(self, after: int, until: float) -> float | None:
+        if self._clock.wait_for(self._cond, lambda: self._arrivals > after, until):
+            return self._last_arrival
+        return None
+
+    def wait_valid(self, predicate: Callable[[Sample[M]], bool], until: float) -> bool:
+        """Wait until the newest valid sample satisfies ``predicate`` (or ``until``)."""
+
+        def ok() -> bool:
+            return self._latest is not None and predicate(self._latest)
+
+        return self._clock.wait_for(self._cond, ok, until)
+
+    def counts(self) -> dict[str, int]:
+        return {
+            "received": self._arrivals,
+            "valid": self.valid,
+            "undecodable": self.decode_errors,
+            "invalid": self.invalid,
+        }
+
+
+def _goal_validator(odom_frame: str) -> Callable[[GoalPose], list[str]]:
+    def validate(goal: GoalPose) -> list[str]:
+        problems = []
+        if not (math.isfinite(goal.x) and math.isfinite(goal.y)):
+            problems.append("goal position not finite")
+        if goal.frame_id not in ("", odom_frame):
+            problems.append(f"goal frame {goal.frame_id!r}, expected {odom_frame!r}")
+        return problems
+
+    return validate
+
+
+@dataclass
+class Inputs:
+    """The runtime's input streams; ``subscribe`` binds them to zenoh keys."""
+
+    scan: Stream[Scan]
+    image: Stream[Image]
+    odom: Stream[Odometry]
+    goal: Stream[GoalPose]
+    clock: Stream[ClockMsg]
+    _subscribers: list[Any] = field(default_factory=list)
+
+    @classmethod
+    def create(cls, spec: Spec, config: RuntimeConfig, clock: Clock) -> Inputs:
+        return cls(
+            scan=Stream("scan", Scan, clock, lambda m: validate_scan(m, spec)),
+            image=Stream("image", Image, clock, lambda m: validate_image(m, spec)),
+            odom=Stream("odom", Odometry, clock, validate_odometry),
+            goal=Stream("goal", GoalPose, clock, _goal_validator(config.navigation.odom_frame)),
+            clock=Stream("clock", ClockMsg, clock),
+        )
+
+    def streams(self) -> dict[str, Stream[Any]]:
+        return {s.name: s for s in (self.scan, self.image, self.odom, self.goal, self.clock)}
+
+    def subscribe(self, session: zenoh.Session, k: Keys) -> None:
+        for name, stream in self.streams().items():
+            key = getattr(k, name)
+
+            def on_sample(sample: zenoh.Sample, stream: Stream[Any] = stream) -> None:
+                stream.offer_bytes(sample.payload.to_bytes())
+
+            self._subscribers.append(session.declare_subscriber(key, on_sample))
+
+    def close(self) -> None:
+        for sub in self._subscribers:
+            try:
+                sub.undeclare()
+            except zenoh.ZError:  # the session went first; nothing left to undeclare
+                pass
+        self._subscribers.clear()
+
+
+# ----------------------------------------------------------------------------------------------
+# Outputs
+# ----------------------------------------------------------------------------------------------
+
+OUTPUT_TOPICS = ("cmd_wheels", "cmd_vel", "subgoal", "pew_values", "diagnostics")
+
+
+class Outputs(Protocol):
+    def put(self, topic: str, msg: Message) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class ZenohOutputs:
+    """One :class:`~pew_runtime.transport.Publisher` per output topic."""
+
+    def __init__(self, session: zenoh.Session, k: Keys) -> None:
+        self._publishers = {t: Publisher(session, getattr(k, t)) for t in OUTPUT_TOPICS}
+
+    def put(self, topic: str, msg: Message) -> None:
+        self._publishers[topic].put(msg)
+
+    def close(self) -> None:
+        for pub in self._publishers.values():
+            try:
+                pub.close()
+            except zenoh.ZError:
+                pass
+
+
+# ----------------------------------------------------------------------------------------------
+# Navigation state machine (pure; guarded by the runtime's lock)
+# ----------------------------------------------------------------------------------------------
+
+
+class NavState(StrEnum):
+    IDLE = "idle"
+    NAVIGATING = "navigating"
+    ARRIVED = "arrived"
+    FAILED = "failed"
+    STALE = "stopped-stale"  # reported while navigating with stale inputs; never stored
+
+
+@dataclass
+class ActiveSubgoal:
+    action: int
+    xy: np.ndarray  # odom frame; for a rotation, where the turn started
+    started: float  # runtime time (sim time in lockstep) of the decision
+    rotation: RotationTask | None = None
+    rotated: bool = False  # set by the LL when the turn is done
+
+    @property
+    def kind(self) -> str:
+        return "grid" if self.rotation is None else "rotation"
+
+
+class Navigator:
+    """Goal, current subgoal and state; the runtime's threads call it under one lock."""
+
+    def __init__(self, spec: Spec, contact_distance: float) -> None:
+        self.spec = spec
+        self.contact_distance = contact_distance
+        self.state = NavState.IDLE
+        self.reason = ""
+        self.goal: np.ndarray | None = None
+        self.goal_version = 0
+        self.subgoal: ActiveSubgoal | None = None
+        self.last_subgoal: ActiveSubgoal | None = None
+        self.counts = dict.fromkeys(
+            (
+                "goals",
+                "decisions",
+                "grid_decisions",
+                "rotation_decisions",
+                "reached",
+                "rotated",
+                "timed_out",
+                "arrivals",
+                "contacts",
+            ),
+            0,
+        )
+
+    def set_goal(self, xy: np.ndarray) -> None:
+        self.goal = np.asarray(xy, dtype=np.float64)
+        self.goal_version += 1
+        self.state, self.reason, self.subgoal = NavState.NAVIGATING, "", None
+        self.counts["goals"] += 1
+
+    def fail(self, reason: str) -> None:
+        if self.state == NavState.NAVIGATING:
+            self.state, self.reason, self.subgoal = NavState.FAILED, reason, None
+
+    def check_terminal(self, pose: np.ndarray, ranges: np.ndarray) -> bool:
+        """Arrival or contact (as in training, a collision ends the goal); True if it stopped."""
+        if self.state != NavState.NAVIGATING or self.goal is None:
+            return False
+        distance = math.hypot(self.goal[0] - pose[0], self.goal[1] - pose[1])
+        if distance <= self.spec.control.goal_radius:
+            self.state, self.reason, self.subgoal = NavState.ARRIVED, f"{distance:.2f} m", None
+            self.counts["arrivals"] += 1
+            return True
+        if self.contact_distance > 0:
+            nearest = float(clean_ranges(ranges, self.spec.lidar).min())
+            if nearest < self.contact_distance:
+                self.fail(f"contact: obstacle at {nearest:.2f} m")
+                self.counts["contacts"] += 1
+                return True
+        return False
+
+    def end_subgoal(self, pose: np.ndarray, now: float) -> str | None:
+        """Why the current subgoal is over (reached, rotated, timed_out), or None if not."""
+        sg = self.subgoal
+        if sg is None:
+            return None
+        outcome = None
+        if sg.rotation is not None:
+            outcome = "rotated" if sg.rotated else None
+        elif math.hypot(sg.xy[0] - pose[0], sg.xy[1] - pose[1]) <= self.spec.control.subgoal_radius:
+            outcome = "reached"
+        if outcome is None and now - sg.started >= self.spec.control.subgoal_timeout_s:
+            outcome = "timed_out"
+        if outcome is not None:
+            self.counts[outcome] += 1
+            self.subgoal = None
+        return outcome
+
+    def start_subgoal(self, subgoal: ActiveSubgoal) -> None:
+        self.subgoal = self.last_subgoal = subgoal
+        self.counts["decisions"] += 1
+        self.counts[f"{subgoal.kind}_decisions"] += 1
+
+
+def _pose(odom: Odometry) -> np.ndarray:
+    return np.array([odom.x, odom.y, odom.yaw], dtype=np.float64)
+
+
+# ----------------------------------------------------------------------------------------------
+# The runtime
+# ----------------------------------------------------------------------------------------------
+
+_ZERO = np.zeros(2)
+
+
+class Runtime:
+    """Run the three models over ``inputs``/``outputs``; ``with Runtime(...) as rt:`` or
+    ``start()``/``stop()``. Tick methods (``ll_tick``, ``pew_tick``, ``hl_tick``,
+    ``ll_iteration``, ``sim_step``) are public so tests drive them under a fake clock."""
+
+    def __init__(
+        self,
+        models: Mapping[str, ModelLike],
+        inputs: Inputs,
+        outputs: Outputs,
+        spec: Spec,
+        config: RuntimeConfig,
+        *,
+        clock: Clock | None = None,
+    ) -> None:
+        missing = [r for r in ROLES if r not in models]
+        if missing:
+            raise ValueError(f"runtime needs models for roles {list(ROLES)}; missing {missing}")
+        self.models, self.inputs, self.outputs = models, inputs, outputs
+        self.spec, self.config = spec, config
+        self.clock: Clock = clock or MonotonicClock()
+        self.sim = config.sim.enabled
+        loops, window = config.loops, config.loops.stats_window
+        contact = config.navigation.contact_distance_m
+        self.nav = Navigator(spec, spec.robot.body_radius if contact is None else contact)
+        self._grid = grid_subgoals(spec)
+        self._angles = rotation_angles(spec)
+
+        ll_period = spec.control.ll_period_s
+        pew_period = 1.0 / (loops.pew_rate_hz or spec.control.pew_rate_hz)
+        hl_period = 1.0 / (loops.hl_rate_hz or spec.control.hl_rate_hz)
+        align = Alignment(inputs.scan, loops.align_early_s, loops.align_slack_s)
+        self.ll_loop = RateLoop("ll", ll_period, self.clock, alignment=align, window=window)
+        self.pew_loop = RateLoop("pew", pew_period, self.clock, window=window)
+        self.hl_loop = RateLoop("hl", hl_period, self.clock, window=window)
+        self.watchdog_loop = RateLoop("watchdog", ll_period, self.clock, window=window)
+        self.diagnostics_loop = RateLoop(
+            "diagnostics", 1.0 / loops.diagnostics_rate_hz, self.clock, window=window
+        )
+        self._pew_schedule, self._hl_schedule = SimSchedule(pew_period), SimSchedule(hl_period)
+
+        self.inference = {role: RollingStats(window) for role in ROLES}
+        self.data_age = RollingStats(window)
+        self.counts = dict.fromkeys(
+            (
+                "commands",
+                "zero_commands",
+                "goal_repeats",
+                "stale_stops",
+                "ll_ticks_without_new_scan",
+                "scans_skipped",
+                "images_skipped",
+                "pew_skipped",
+                "hl_waiting_for_pew",
+                "stalls",
+                "errors",
+                "sim_steps",
+                "sim_odom_unsynced",
+                "sim_undecodable_scans",
+            ),
+            0,
+        )
+        self.last_error = ""
+        self.stale_reason = "no valid scan yet"
+        self._lock = threading.Lock()  # navigation state and PEW values
+        self._cmd_lock = threading.Lock()  # cmd_wheels order, and nothing after the final zero
+        self._pew: tuple[np.ndarray, float] | None = None  # values (9, 5) and when computed
+        self._goal_seq = 0
+        self._goal_key: tuple[float, float, float] | None = None
+        self._ll_scan_seq = 0
+        self._pew_image_seq = 0
+        self._last_cmd_time = self.clock.now()
+        self._last_stamp = 0.0
+        self._sim_consumed = 0
+        self._sim_zeroed_at = -math.inf
+        self._sim_first_clock: float | None = None
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._started = False
+        self._closed = False
+
+    # ------------------------------------------------------------------------ time and data
+    def _age(self, sample: Sample[Any], now: float) -> float:
+        # Lockstep: message stamps are the sim time line; real time: arrival on our clock
+        # (a robot's clock may be offset from ours, so its stamps are not ages).
+        return now - (sample.value.stamp if self.sim else sample.received)
+
+    def _inputs_now(self, now: float) -> tuple[Sample[Scan] | None, Sample[Odometry] | None, str]:
+        """Newest valid scan and odometry, and why they cannot be used ('' if they can)."""
+        wd = self.config.watchdog
+        scan, odom = self.inputs.scan.latest(), self.inputs.odom.latest()
+        problem = ""
+        if scan is None:
+            problem = "no valid scan yet"
+        elif (age := self._age(scan, now)) > wd.scan_timeout_s:
+            problem = f"scan {age:.2f} s old"
+        if odom is None:
+            problem = problem or "no valid odometry yet"
+        elif (age := self._age(odom, now)) > wd.odom_timeout_s:
+            problem = problem or f"odometry {age:.2f} s old"
+        return scan, odom, problem
+
+    def _poll_goal(self) -> bool:
+        """Take a new goal_pose (caller holds the lock); a new goal replaces the old one.
+
+        A goal is new when its stamp or position changes: the sim bridge re-sends the
+        episode's goal every second (with its original stamp) for runtimes started late, and
+        a repeat must not restart navigation or throw away the current subgoal.
+        """
+        goal = self.inputs.goal.latest()
+        if goal is None or goal.seq == self._goal_seq:
+            return False
+        self._goal_seq = goal.seq
+        key = (goal.value.stamp, goal.value.x, goal.value.y)
+        if key == self._goal_key:
+            self.counts["goal_repeats"] += 1
+            return False
+        self._goal_key = key
+        self.nav.set_goal(np.array([goal.value.x, goal.value.y]))
+        return True
+
+    def _infer(self, role: str, **inputs: np.ndarray) -> dict[str, np.ndarray]:
+        t0 = time.perf_counter()
+        out = self.models[role].run(**inputs)
+        self.inference[role].add(time.perf_counter() - t0)
+        return out
+
+    # ------------------------------------------------------------------------------- output
+    def _publish_wheels(self, stamp: float, wheels: np.ndarray) -> None:
+        left, right = float(wheels[0]), float(wheels[1])
+        with self._cmd_lock:
+            if self._closed:
+                return  # after the final zero nothing else may reach the wheels
+            self.outputs.put("cmd_wheels", WheelCommand(stamp=stamp, left=left, right=right))
+            if self.config.navigation.publish_cmd_vel:
+                v, w = wheels_to_body(np.array([left, right]), self.spec)
+                self.outputs.put("cmd_vel", Twist(vx=float(v), wz=float(w)))
+            self._last_cmd_time = self.clock.now()
+            self.counts["commands"] += 1
+            self.counts["zero_commands"] += left == 0.0 and right == 0.0
+
+    def _fault(self, where: str, exc: BaseException, *, stop_robot: bool) -> None:
+        """Count an error; for the LL/HL also stop (fail the goal) and command zero."""
+        self.counts["errors"] += 1
+        self.last_error = f"{where}: {type(exc).__name__}: {exc}"
+        if not stop_robot:
+            return
+        with self._lock:
+            self.nav.fail(f"error in {where}: {exc}")
+        try:
+            self._publish_wheels(self._last_stamp, _ZERO)
+        except Exception as publish_exc:  # the session is gone; nothing more can be sent
+            self.last_error += f" (and zero command failed: {publish_exc})"
+
+    def _guarded(
+        self, where: str, fn: Callable[[float], None], now: float, stop_robot: bool
+    ) -> None:
+        try:
+            fn(now)
+        except Exception as exc:  # a loop must survive anything its inputs or models do
+            self._fault(where, exc, stop_robot=stop_robot)
+
+    # ------------------------------------------------------------------------------ LL tick
+    def ll_tick(self, now: float, stamp: float | None = None) -> None:
+        """One control period: a wheel command from the newest valid scan and odometry.
+
+        ``stamp`` is the scan stamp to answer (lockstep); by default the newest valid scan's.
+        """
+        scan, odom, problem = self._inputs_now(now)
+        new_scan = scan is not None and scan.seq != self._ll_scan_seq
+        if new_scan and scan is not None:
+            self.counts["scans_skipped"] += max(0, scan.seq - self._ll_scan_seq - 1)
+        else:
+            self.counts["ll_ticks_without_new_scan"] += 1
+        if stamp is None:
+            stamp = scan.value.stamp if scan is not None else self._last_stamp
+        self._last_stamp = stamp
+        subgoal = None
+        with self._lock:
+            self._poll_goal()
+            if problem and not self.stale_reason:
+                self.counts["stale_stops"] += self.nav.state == NavState.NAVIGATING
+            self.stale_reason = problem
+            if not problem and self.nav.state == NavState.NAVIGATING:
+                assert scan is not None and odom is not None
+                if not self.nav.check_terminal(_pose(odom.value), scan.value.ranges):
+                    subgoal = self.nav.subgoal
+        wheels = _ZERO
+        if subgoal is not None:
+            assert scan is not None and odom is not None
+            wheels = self._ll_command(subgoal, scan.value, odom.value)
+        self._publish_wheels(stamp, wheels)
+        if new_scan and scan is not None:
+            self._ll_scan_seq = scan.seq
+            self.data_age.add(self.clock.now() - scan.received)
+
+    def _ll_command(self, sg: ActiveSubgoal, scan: Scan, odom: Odometry) -> np.ndarray:
+        pose = _pose(odom)
+        if sg.rotation is not None:
+            if sg.rotated:
+                return _ZERO  # turned; the HL picks the next subgoal at its next tick
+            wheels, done = sg.rotation.command(float(pose[2]))
+            if done:
+                with self._lock:
+                    sg.rotated = True
+            return np.asarray(wheels, dtype=np.float64)
+        target = polar(pose, sg.xy)
+        measured = body_to_wheels(odom.vx, odom.wz, self.spec)
+        obs = ll_observation(scan.ranges, target, measured, self.spec)[None]
+        out = np.asarray(self._infer("ll", obs=obs)["wheel_speeds"], dtype=np.float64).reshape(-1)
+        if out.shape != (2,) or not np.all(np.isfinite(out)):
+            raise ValueError(f"LL model gave wheel speeds {out!r}")
+        limit = self.spec.robot.max_wheel_speed
+        return np.clip(out, -limit, limit)
+
+    def ll_iteration(self) -> bool:
+        """Wait for the next LL tick and run it; False once stopped."""
+        tick = self.ll_loop.wait()
+        if tick is None:
+            return False
+        try:
+            self._guarded("ll", self.ll_tick, self.clock.now(), True)
+        finally:
+            self.ll_loop.finish(tick)
+        return True
+
+    # ----------------------------------------------------------------------------- PEW tick
+    def pew_tick(self, now: float) -> None:
+        image, scan = self.inputs.image.latest(), self.inputs.scan.latest()
+        wd = self.config.watchdog
+        if image is None or self._age(image, now) > wd.image_timeout_s:
+            self.counts["pew_skipped"] += 1
+            return
+        if scan is None or self._age(scan, now) > wd.scan_timeout_s:
+            self.counts["pew_skipped"] += 1
+            return
+        if self._pew_image_seq:
+            self.counts["images_skipped"] += max(0, image.seq - self._pew_image_seq - 1)
+        self._pew_image_seq = image.seq
+        occupancy = occupancy_view(scan.value.ranges, self.spec.lidar, self.spec.occupancy)
+        rgb = np.ascontiguousarray(image.value.data)[None]
+        values = np.asarray(self._infer("pew", rgb=rgb, occupancy=occupancy[None])["pew"][0])
+        if values.shape != (self.spec.subgoals.n_grid, 5) or not np.all(np.isfinite(values)):
+            raise ValueError(f"PEW model gave values of shape {values.shape} (or not finite)")
+        values = values.astype(np.float32)
+        with self._lock:
+            self._pew = (values, now)
+        self.outputs.put("pew_values", PewValues(values=values))
+
+    # ------------------------------------------------------------------------------ HL tick
+    def hl_tick(self, now: float) -> None:
+        """Pick the next subgoal when there is a goal and the current one is over."""
+        scan, odom, problem = self._inputs_now(now)
+        with self._lock:
+            self._poll_goal()
+            if problem or self.nav.state != NavState.NAVIGATING or self.nav.goal is None:
+                return
+            assert scan is not None and odom is not None
+            pose = _pose(odom.value)
+            if self.nav.check_terminal(pose, scan.value.ranges):
+                return
+            self.nav.end_subgoal(pose, now)
+            if self.nav.subgoal is not None:
+                return
+            if self._pew is None or now - self._pew[1] > self.config.navigation.pew_max_age_s:
+                self.counts["hl_waiting_for_pew"] += 1
+                return
+            pew, goal, version = self._pew[0], self.nav.goal.copy(), self.nav.goal_version
+        obs = hl_observation(scan.value.ranges, polar(pose, goal), pew, self.spec)[None]
+        action = int(np.asarray(self._infer("hl", obs=obs)["action"]).reshape(-1)[0])
+        n_grid = self.spec.subgoals.n_grid
+        if not 0 <= action < self.spec.subgoals.n_actions:
+            raise ValueError(f"HL model chose action {action}, outside the action space")
+        if action < n_grid:
+            xy = to_world_frame(pose, self._grid[action][None])[0]
+            subgoal = ActiveSubgoal(action, xy, now)
+        else:
+            turn = RotationTask(float(pose[2]), float(self._angles[action - n_grid]), self.spec)
+            subgoal = ActiveSubgoal(action, pose[:2].copy(), now, rotation=turn)
+        with self._lock:
+            if self.nav.state != NavState.NAVIGATING or self.nav.goal_version != version:
+                return  # a new goal (or a stop) came in while the HL ran
+            self.nav.start_subgoal(subgoal)
+        frame = odom.value.frame_id or self.config.navigation.odom_frame
+        x, y = float(subgoal.xy[0]), float(subgoal.xy[1])
+        self.outputs.put("subgoal", Subgoal(stamp=odom.value.stamp, x=x, y=y, frame_id=frame))
+
+    # ------------------------------------------------------------------------ watchdog tick
+    def watchdog_tick(self, now: float) -> None:
+        """The LL thread itself stuck (inference hang, GIL hog): stop the wheels anyway."""
+        if now - self._last_cmd_time > self.config.watchdog.stall_timeout_s:
+            self.counts["stalls"] += 1
+            self._publish_wheels(self._last_stamp, _ZERO)
+
+    # ----------------------------------------------------------------------------- lockstep
+    def sim_step(self, wait_s: float = 0.1) -> bool:
+        """Handle the next scan in lockstep (or, with none within ``wait_s``, the sim-time
+        watchdog). Returns False once stopped."""
+        arrival = self.inputs.scan.wait_arrival(self._sim_consumed, self.clock.now() + wait_s)
+        if self._stop.is_set():
+            return False
+        if arrival is None:
+            self._guarded("sim watchdog", self._sim_watchdog, 0.0, True)
+            return True
+        self._sim_consumed = self.inputs.scan.arrivals
+        scan = self.inputs.scan.last_decoded
+        if scan is None:  # garbage with no stamp to answer
+            self.counts["sim_undecodable_scans"] += 1
+            return True
+        now = scan.stamp
+        self._last_stamp = now  # so that even a fault's zero command answers this scan
+        self.counts["sim_steps"] += 1
+        sync_until = self.clock.now() + self.config.sim.sync_timeout_s
+        # The bridge publishes a step's odometry (and image) before its scan; wait for them in
+        # case they travel slower, so what a step sees never depends on arrival timing.
+        if self.inputs.odom.arrivals and not self.inputs.odom.wait_valid(
+            lambda s: s.value.stamp >= now - 1e-9, sync_until
+        ):
+            self.counts["sim_odom_unsynced"] += 1
+        with self._lock:
+            new_goal = self._poll_goal()
+        if new_goal:
+            # Phase PEW and HL to the goal's first step, so an episode replayed from the same
+            # start gets its decisions at the same steps (and PEW values of this episode).
+            self._pew_schedule.restart()
+            self._hl_schedule.restart()
+        if self._pew_schedule.due(now):
+            if self.inputs.image.arrivals:
+                camera_period = 1.0 / self.spec.camera.rate_hz
+                self.inputs.image.wait_valid(
+                    lambda s: s.value.stamp > now - camera_period + 1e-9, sync_until
+                )
+            self._guarded("pew", self.pew_tick, now, False)
+        if self._hl_schedule.due(now):
+            self._guarded("hl", self.hl_tick, now, True)
+        try:
+            self.ll_tick(now, stamp=scan.stamp)
+        except Exception as exc:
+            self._fault("ll", exc, stop_robot=True)
+        return True
+
+    def _sim_watchdog(self, _: float) -> None:
+        """No scan for a while: stop if sim time (the clock topic) ran past the timeouts, which
+        only happens when the bridge runs free instead of waiting for our answers."""
+        clock = self.inputs.clock.latest()
+        if clock is None or clock.value.stamp <= self._sim_zeroed_at:
+            return
+        now = clock.value.stamp
+        if self._sim_first_clock is None:
+            self._sim_first_clock = now
+        _, _, problem = self._inputs_now(now)
+        never = problem.startswith("no valid")
+        timeout = min(self.config.watchdog.scan_timeout_s, self.config.watchdog.odom_timeout_s)
+        if never and now - self._sim_first_clock <= timeout:
+            return  # the bridge has not sent its first step yet
+        if problem:
+            self._sim_zeroed_at = now
+            with self._lock:
+                self.stale_reason = problem
+            self._publish_wheels(self._last_stamp, _ZERO)
+
+    # ------------------------------------------------------------------------- diagnostics
+    def state(self) -> NavState:
+        """idle, navigating, arrived, failed, or stopped-stale (navigating, inputs stale)."""
+        with self._lock:
+            return self._state_locked()
+
+    def snapshot(self) -> dict[str, Any]:
+        """Everything diagnostics report, as numbers (seconds, counts)."""
+        with self._lock:
+            nav = self.nav
+            sg = nav.subgoal or nav.last_subgoal
+            navigation: dict[str, Any] = {
+                "state": str(self._state_locked()),
+                "reason": nav.reason or (self.stale_reason if nav.goal is not None else ""),
+                **nav.counts,
+                "goal": None if nav.goal is None else tuple(float(v) for v in nav.goal),
+                "subgoal_action": None if sg is None else sg.action,
+                "subgoal_kind": None if sg is None else sg.kind,
+                "subgoal_active": nav.subgoal is not None,
+                "pew_age_s": math.nan if self._pew is None else self._now() - self._pew[1],
+            }
+            if sg is not None and sg.rotation is not None:
+                navigation["subgoal_rotation_rad"] = sg.rotation.relative
+        loops = [self.ll_loop, self.pew_loop, self.hl_loop] if not self.sim else []
+        return {
+            "navigation": navigation,
+            "loops": {loop.name: loop.stats() for loop in loops},
+            "inference": {
+                role: (s.percentile(50), s.percentile(99)) for role, s in self.inference.items()
+            },
+            "data_age": (self.data_age.percentile(50), self.data_age.percentile(99)),
+            "inputs": {name: s.counts() for name, s in self.inputs.streams().items()},
+            "last_problem": {n: s.last_problem for n, s in self.inputs.streams().items()},
+            "counts": dict(self.counts),
+            "last_error": self.last_error,
+            "sim": {
+                "enabled": self.sim,
+                "pew_ticks": self._pew_schedule.ticks,
+                "hl_ticks": self._hl_schedule.ticks,
+            },
+        }
+
+    def _state_locked(self) -> NavState:
+        state = self.nav.state
+        return NavState.STALE if state == NavState.NAVIGATING and self.stale_reason else state
+
+    def _now(self) -> float:
+        if not self.sim:
+            return self.clock.now()
+        clock = self.inputs.clock.latest()
+        return clock.value.stamp if clock is not None else self._last_stamp
+
+    def diagnostics_message(self) -> Diagnostics:
+        snap = self.snapshot()
+        nav = snap["navigation"]
+        state = nav["state"]
+        level = {
+            NavState.FAILED.value: DiagnosticLevel.ERROR,
+            NavState.STALE.value: DiagnosticLevel.WARN,
+        }.get(state, DiagnosticLevel.OK)
+        statuses = [
+            DiagnosticStatus(
+                name=DIAGNOSTIC_PREFIX + "navigation",
+                level=level,
+                message=state + (f": {nav['reason']}" if nav["reason"] else ""),
+                values={k: _fmt(v) for k, v in nav.items()},
+            )
+        ]
+        for name, stats in snap["loops"].items():
+            values = {
+                "rate_hz": _fmt(stats.rate_hz),
+                "target_hz": _fmt(1.0 / stats.period_s),
+                "ticks": str(stats.ticks),
+                "overruns": str(stats.overruns),
+                "missed": str(stats.missed),
+                "jitter_p50_ms": _ms(stats.jitter_p50_s),
+                "jitter_p99_ms": _ms(stats.jitter_p99_s),
+                "jitter_max_ms": _ms(stats.jitter_max_s),
+                "work_p50_ms": _ms(stats.work_p50_s),
+                "work_p99_ms": _ms(stats.work_p99_s),
+            }
+            if name == "ll":
+                values["aligned_ticks"] = str(stats.aligned)
+                values["data_age_p50_ms"] = _ms(snap["data_age"][0])
+                values["data_age_p99_ms"] = _ms(snap["data_age"][1])
+            warn = stats.overruns > 0
+            statuses.append(
+                DiagnosticStatus(
+                    name=f"{DIAGNOSTIC_PREFIX}{name} loop",
+                    level=DiagnosticLevel.WARN if warn else DiagnosticLevel.OK,
+                    message=f"{stats.rate_hz:.1f} Hz, {stats.overruns} overruns",
+                    values=values,
+                )
+            )
+        statuses.append(
+            DiagnosticStatus(
+                name=DIAGNOSTIC_PREFIX + "inference",
+                values={
+                    f"{role}_{q}_ms": _ms(v)
+                    for role, (p50, p99) in snap["inference"].items()
+                    for q, v in (("p50", p50), ("p99", p99))
+                },
+            )
+        )
+        inputs: dict[str, str] = {}
+        bad = 0
+        for name, counts in snap["inputs"].items():
+            for key, value in counts.items():
+                inputs[f"{name}_{key}"] = str(value)
+            bad += counts["undecodable"] + counts["invalid"]
+            if snap["last_problem"][name]:
+                inputs[f"{name}_last_problem"] = snap["last_problem"][name]
+        inputs.update({k: str(v) for k, v in snap["counts"].items()})
+        if snap["last_error"]:
+            inputs["last_error"] = snap["last_error"]
+        statuses.append(
+            DiagnosticStatus(
+                name=DIAGNOSTIC_PREFIX + "inputs",
+                level=DiagnosticLevel.WARN
+                if bad or snap["counts"]["errors"]
+                else DiagnosticLevel.OK,
+                message=f"{bad} bad messages, {snap['counts']['errors']} errors",
+                values=inputs,
+            )
+        )
+        stamp = self._now() if self.sim else time.time()
+        return Diagnostics(stamp=max(0.0, stamp), status=statuses)
+
+    def diagnostics_tick(self, _: float) -> None:
+        self.outputs.put("diagnostics", self.diagnostics_message())
+
+    # --------------------------------------------------------------------------- lifecycle
+    def _thread(self, name: str, body: Callable[[], None]) -> None:
+        t = threading.Thread(target=body, name=f"pew-{name}", daemon=True)
+        self._threads.append(t)
+        t.start()
+
+    def _loop_body(
+        self, loop: RateLoop, fn: Callable[[float], None], stop_robot: bool
+    ) -> Callable[[], None]:
+        def body() -> None:
+            while (tick := loop.wait()) is not None:
+                try:
+                    self._guarded(loop.name, fn, tick.start, stop_robot)
+                finally:
+                    loop.finish(tick)
+
+        return body
+
+    def start(self) -> None:
+        if self._started:
+            raise RuntimeError("runtime already started")
+        self._started = True
+        self._last_cmd_time = self.clock.now()
+        if self.sim:
+            self._thread("sim", self._run_sim)
+        else:
+
+            def ll_body() -> None:
+                while self.ll_iteration():
+                    pass
+
+            self._thread("ll", ll_body)
+            self._thread("pew", self._loop_body(self.pew_loop, self.pew_tick, False))
+            self._thread("hl", self._loop_body(self.hl_loop, self.hl_tick, True))
+            watchdog = self._loop_body(self.watchdog_loop, self.watchdog_tick, False)
+            self._thread("watchdog", watchdog)
+        self._thread(
+            "diagnostics", self._loop_body(self.diagnostics_loop, self.diagnostics_tick, False)
+        )
+
+    def _run_sim(self) -> None:
+        while self.sim_step():
+            pass
+
+    def stop(self, join_timeout_s: float = 2.0) -> None:
+        """Stop every loop, then send the final zero command (the last message published)."""
+        if self._closed:
+            return
+        self._stop.set()
+        for loop in (self.ll_loop, self.pew_loop, self.hl_loop, self.watchdog_loop):
+            loop.stop()
+        self.diagnostics_loop.stop()
+        deadline = time.monotonic() + join_timeout_s
+        for t in self._threads:
+            t.join(max(0.0, deadline - time.monotonic()))
+        self.inputs.close()
+        try:
+            self._publish_wheels(self._last_stamp, _ZERO)
+        finally:
+            with self._cmd_lock:
+                self._closed = True
+            self.outputs.close()
+
+    @property
+    def stopped(self) -> bool:
+        return self._closed
+
+    @property
+    def alive(self) -> bool:
+        """False if a loop thread died (it should not: loops catch everything)."""
+        return all(t.is_alive() for t in self._threads)
+
+    def __enter__(self) -> Runtime:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return "nan" if math.isnan(value) else f"{value:.4g}"
+    if isinstance(value, tuple):
+        return ", ".join(_fmt(v) for v in value)
+    return "" if value is None else str(value)
+
+
+def _ms(seconds: float) -> str:
+    return "nan" if math.isnan(seconds) else f"{seconds * 1e3:.3f}"
+
+
+def zenoh_runtime(
+    session: zenoh.Session,
+    models: Mapping[str, ModelLike],
+    spec: Spec,
+    config: RuntimeConfig,
+    *,
+    clock: Clock | None = None,
+) -> Runtime:
+    """A runtime bound to ``session`` under ``config.namespace`` (not started yet)."""
+    clock = clock or MonotonicClock()
+    k = keys(config.namespace)
+    inputs = Inputs.create(spec, config, clock)
+    outputs = ZenohOutputs(session, k)
+    inputs.subscribe(session, k)
+    return Runtime(models, inputs, outputs, spec, config, clock=clock)

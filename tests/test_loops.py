@@ -1,0 +1,157 @@
+"""Fixed-rate loops under a fake clock: absolute deadlines, overruns, jitter, phase alignment."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from pew_runtime.loops import (
+    Alignment,
+    FakeClock,
+    MonotonicClock,
+    RateLoop,
+    RollingStats,
+    SimSchedule,
+)
+
+pytestmark = pytest.mark.timeout(30)
+
+
+class Events:
+    """A Trigger fed by the fake clock: each scheduled time is one arrival."""
+
+    def __init__(self, clock: FakeClock, times: list[float]) -> None:
+        self.clock = clock
+        self.cond = threading.Condition()
+        self._arrivals = 0
+        self.last = float("nan")
+        for t in times:
+            clock.call_at(t, self._arrive)
+
+    def _arrive(self) -> None:
+        self._arrivals += 1
+        self.last = self.clock.now()
+
+    @property
+    def arrivals(self) -> int:
+        return self._arrivals
+
+    @property
+    def last_arrival(self) -> float:
+        return self.last
+
+    def wait_arrival(self, after: int, until: float) -> float | None:
+        ok = self.clock.wait_for(self.cond, lambda: self._arrivals > after, until)
+        return self.last if ok else None
+
+
+def run_ticks(loop: RateLoop, n: int, work=lambda tick: None) -> list:
+    ticks = []
+    for _ in range(n):
+        tick = loop.wait()
+        assert tick is not None
+        work(tick)
+        loop.finish(tick)
+        ticks.append(tick)
+    return ticks
+
+
+def test_deadlines_are_absolute_so_work_never_drifts_the_rate() -> None:
+    clock = FakeClock(start=5.0)
+    loop = RateLoop("t", 0.1, clock)
+    # Work of 60 % of the period every tick: a sleep(period)-after-work loop would run at
+    # 6.25 Hz; deadlines on the grid keep 10 Hz exactly.
+    ticks = run_ticks(loop, 10_000, lambda tick: clock.advance(0.06))
+    starts = np.array([t.start for t in ticks])
+    np.testing.assert_allclose(starts, 5.0 + 0.1 * np.arange(10_000), atol=1e-9)
+    assert loop.overruns == 0 and loop.missed == 0
+    assert loop.stats().rate_hz == pytest.approx(10.0, rel=1e-6)
+    assert loop.stats().jitter_p99_s == pytest.approx(0.0, abs=1e-9)
+    assert loop.stats().work_p50_s == pytest.approx(0.06)
+
+
+def test_overrun_is_counted_and_missed_deadlines_skipped_not_bunched() -> None:
+    clock = FakeClock()
+    loop = RateLoop("t", 0.1, clock)
+    durations = iter([0.01, 0.25, 0.01, 0.01, 0.12, 0.01])
+    ticks = run_ticks(loop, 6, lambda tick: clock.advance(next(durations)))
+    starts = [round(t.start, 9) for t in ticks]
+    # 0.25 s of work from 0.1 overruns 0.2 and 0.3: the next tick is at 0.4 (not 0.2 and 0.3
+    # back to back); 0.12 s of work from 0.6 overruns 0.7: next at 0.8.
+    assert starts == [0.0, 0.1, 0.4, 0.5, 0.6, 0.8]
+    assert loop.overruns == 2 and loop.missed == 3
+    assert all(t.lateness == pytest.approx(0.0, abs=1e-9) for t in ticks)
+
+
+def test_jitter_statistics_measure_late_wakes() -> None:
+    lateness = iter([0.0005] * 98 + [0.004, 0.004] + [0.0] * 10)
+    clock = FakeClock(oversleep_s=lambda: next(lateness))
+    loop = RateLoop("t", 0.1, clock)
+    loop.start(at=0.0)
+    run_ticks(loop, 100)
+    stats = loop.stats()
+    assert stats.jitter_p50_s == pytest.approx(0.0005)
+    assert stats.jitter_p99_s == pytest.approx(0.004)
+    assert stats.jitter_max_s == pytest.approx(0.004)
+    assert stats.overruns == 0
+    # Late wakes do not shift the grid: the last tick is due at 9.9 s.
+    assert loop.wait().deadline == pytest.approx(10.0)  # type: ignore[union-attr]
+
+
+def test_phase_aligns_to_the_event_stream() -> None:
+    clock = FakeClock()
+    # Events at 10 Hz, phase 0.037 s, with +-4 ms of jitter.
+    rng = np.random.default_rng(0)
+    times = 0.037 + 0.1 * np.arange(50) + rng.uniform(-0.004, 0.004, 50)
+    events = Events(clock, list(times))
+    loop = RateLoop("ll", 0.1, clock, alignment=Alignment(events, early_s=0.025, slack_s=0.02))
+    loop.start(at=0.0)
+    ticks = run_ticks(loop, 50)
+    # The grid starts 37 ms behind the stream. Tick 0 (nothing yet) and tick 1 (the event came
+    # before its window) fire at deadline + slack; tick 1 re-phases the grid to the stream, and
+    # from tick 2 on every tick starts the moment its event arrives.
+    assert [t.aligned for t in ticks[:3]] == [False, False, True]
+    assert ticks[1].start - ticks[0].start >= 0.1 and ticks[2].start - ticks[1].start >= 0.05
+    starts = np.array([t.start for t in ticks[2:]])
+    np.testing.assert_allclose(starts, times[2:50], atol=1e-9)
+    assert loop.stats().jitter_p99_s == pytest.approx(0.0, abs=1e-9)
+
+
+def test_alignment_keeps_the_rate_when_the_stream_stops_or_is_faster() -> None:
+    clock = FakeClock()
+    # 20 Hz events for 1 s, then silence.
+    events = Events(clock, list(0.01 + 0.05 * np.arange(20)))
+    loop = RateLoop("ll", 0.1, clock, alignment=Alignment(events, early_s=0.025, slack_s=0.02))
+    loop.start(at=0.0)
+    ticks = run_ticks(loop, 30)
+    starts = np.array([t.start for t in ticks])
+    assert np.all(np.diff(starts) >= 0.1 - 0.025 - 1e-9)  # never faster than the period allows
+    late = starts[starts > 1.2]
+    # After the stream stops: one tick per period at deadline + slack, on a fixed grid.
+    np.testing.assert_allclose(np.diff(late), 0.1, atol=1e-9)
+    assert not any(t.aligned for t in ticks if t.start > 1.2)
+    assert loop.stats().rate_hz == pytest.approx(10.0, rel=0.1)
+
+
+def test_stop_wakes_a_waiting_loop() -> None:
+    loop = RateLoop("t", 10.0, MonotonicClock())
+    loop.start()
+    run_ticks(loop, 1)
+    threading.Timer(0.05, loop.stop).start()
+    assert loop.wait() is None
+
+
+def test_rolling_stats_window_and_sim_schedule() -> None:
+    stats = RollingStats(window=10)
+    for v in range(100):
+        stats.add(float(v))
+    assert stats.count == 100 and sorted(stats.values()) == list(range(90, 100))
+    assert stats.percentile(50) == pytest.approx(94.5)
+    sched = SimSchedule(0.2)
+    t, due = 0.0, []
+    for _ in range(10):
+        due.append(sched.due(t))
+        t += 0.1  # float noise: 0.30000000000000004 etc.
+    assert due == [True, False] * 5

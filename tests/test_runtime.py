@@ -1,0 +1,764 @@
+"""The onboard runtime: watchdog and alignment under a fake clock, lockstep determinism, and the
+real thing over loopback zenoh with freshly initialised exported models (bad input, stopped
+streams, a goal, SIGTERM, refused models).
+
+Every zenoh session here obeys the network rule (multicast off, 127.0.0.1 only) and uses its
+own free port, never 7447.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+
+from pew_runtime import run_cli
+from pew_runtime.config import ConfigError, RuntimeConfig, load_config
+from pew_runtime.controllers import wheels_to_body
+from pew_runtime.loops import FakeClock
+from pew_runtime.messages import (
+    Clock,
+    Diagnostics,
+    GoalPose,
+    Image,
+    Message,
+    Odometry,
+    PewValues,
+    Scan,
+    Subgoal,
+    WheelCommand,
+    decode,
+    encode,
+    keys,
+)
+from pew_runtime.models import load_model_set
+from pew_runtime.runtime import Inputs, NavState, Runtime, zenoh_runtime
+from pew_runtime.spec import DEFAULT_SPEC, Spec
+from pew_runtime.transport import (
+    LatestValue,
+    Publisher,
+    bridge_listen,
+    check_network_rule,
+    free_loopback_port,
+    open_session,
+    peer_connect,
+    zenoh_config,
+)
+
+pytestmark = pytest.mark.timeout(90)
+
+REPO = Path(__file__).resolve().parent.parent
+SPEC = DEFAULT_SPEC
+OPEN_ROOM = np.full(SPEC.lidar.beams, 3.0, dtype=np.float32)  # walls 3 m away all round
+
+
+def wait_until(predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()
+
+
+# ----------------------------------------------------------------------------------------------
+# Fixtures: models, sessions, a fake robot
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def models_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Freshly initialised pew (tiny), hl and ll networks, exported as 'pew-nav export' does."""
+    import torch
+
+    from export.manifest import write_manifest
+    from export.pipeline import ExportOptions, export_network
+    from training.checkpoint import build_network, load_checkpoint, save_checkpoint
+    from training.pew_net import PewNetConfig
+
+    root = tmp_path_factory.mktemp("models")
+    nets = {
+        "pew": PewNetConfig.preset("tiny").to_dict(),
+        "ll": {"hidden": 32},
+        "hl": {"hidden": [32, 16]},
+    }
+    done = []
+    for role, net in nets.items():
+        torch.manual_seed(0)
+        ckpt = save_checkpoint(
+            root / f"{role}.pt",
+            role=role,
+            model=build_network(role, SPEC, net),
+            net=net,
+            spec=SPEC,
+            config={},
+            step=0,
+            wall_s=0.0,
+        )
+        module, spec, state = load_checkpoint(ckpt)
+        out = root / f"{role}.onnx"
+        # Few parity samples: these tests are about the runtime, test_export checks parity.
+        options = ExportOptions(samples=8)
+        done.append(export_network(module, state, role=role, spec=spec, source=ckpt,
+                                   out_path=out, options=options))  # fmt: skip
+        ckpt.unlink()
+    write_manifest(root, done)
+    return root
+
+
+@pytest.fixture(scope="module")
+def models(models_dir: Path) -> dict[str, Any]:
+    return load_model_set(models_dir, SPEC)
+
+
+@pytest.fixture()
+def port() -> int:
+    return free_loopback_port()
+
+
+@pytest.fixture()
+def bridge(port: int) -> Iterator[zenoh.Session]:
+    """The test's session in the bridge role (everyone else connects to its port)."""
+    conf = zenoh_config(listen=bridge_listen(port), connect=[])
+    assert check_network_rule(conf) == []
+    with open_session(conf) as session:
+        yield session
+
+
+def runtime_config(port: int, ns: str, **sections: Any) -> RuntimeConfig:
+    cfg = RuntimeConfig(namespace=ns)
+    cfg = dataclasses.replace(
+        cfg, zenoh=dataclasses.replace(cfg.zenoh, connect=(f"tcp/127.0.0.1:{port}",))
+    )
+    return dataclasses.replace(cfg, **sections)
+
+
+@pytest.fixture()
+def peer(port: int) -> Iterator[zenoh.Session]:
+    conf = zenoh_config(connect=peer_connect(port))
+    assert check_network_rule(conf) == []
+    with open_session(conf) as session:
+        yield session
+
+
+class Recorder:
+    """Every message on some keys, decoded, with its arrival time."""
+
+    def __init__(self, session: zenoh.Session, topics: dict[str, tuple[str, type]]) -> None:
+        self.got: dict[str, list[tuple[float, Any]]] = {name: [] for name in topics}
+        self._lock = threading.Lock()
+        self._subs = []
+        for name, (key, kind) in topics.items():
+
+            def on_sample(sample: zenoh.Sample, name: str = name, kind: type = kind) -> None:
+                msg = decode(kind, sample.payload.to_bytes())
+                with self._lock:
+                    self.got[name].append((time.monotonic(), msg))
+
+            self._subs.append(session.declare_subscriber(key, on_sample))
+
+    def __getitem__(self, name: str) -> list[tuple[float, Any]]:
+        with self._lock:
+            return list(self.got[name])
+
+
+class FakeRobot:
+    """Publishes scans (10 Hz), odometry (50 Hz) and images (5 Hz) like a robot, and drives a
+    kinematic unicycle with the wheel commands it receives."""
+
+    def __init__(self, session: zenoh.Session, ns: str, spec: Spec = SPEC) -> None:
+        k = keys(ns)
+        self.spec = spec
+        self.pubs = {
+            n: Publisher(session, getattr(k, n)) for n in ("scan", "odom", "image", "goal")
+        }
+        self.cmd = LatestValue(session, k.cmd_wheels, WheelCommand)
+        self.pose = np.zeros(3)
+        self.scans = True  # publish scans at all
+        self.scan_fn: Callable[[float], Message | bytes] = lambda t: Scan.for_spec(
+            t, OPEN_ROOM, spec
+        )
+        self.image_fn: Callable[[float], Message | bytes] = lambda t: Image(
+            t, np.full((spec.camera.height, spec.camera.width, 3), 90, np.uint8)
+        )
+        self.scan_times: list[tuple[float, float]] = []  # (stamp, publish time)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def put(self, name: str, msg: Message | bytes) -> None:
+        pub = self.pubs[name]
+        pub.put_bytes(msg) if isinstance(msg, bytes) else pub.put(msg)
+
+    def goal(self, x: float, y: float) -> None:
+        # Sent three times with one stamp, as the sim bridge repeats goals: a copy that races a
+        # subscription still being declared is not lost, and repeats are not new goals.
+        goal = GoalPose(stamp=time.time(), x=x, y=y)
+        for _ in range(3):
+            self.put("goal", goal)
+            time.sleep(0.03)
+
+    def _run(self) -> None:
+        dt, k, t0 = 0.02, 0, time.monotonic()
+        while not self._stop.wait(max(0.0, t0 + k * dt - time.monotonic())):
+            latest = self.cmd.latest()
+            wheels = np.array(latest.value.velocity if latest else (0.0, 0.0))
+            v, w = wheels_to_body(wheels, self.spec)
+            x, y, yaw = self.pose
+            self.pose = np.array(
+                [x + v * math.cos(yaw) * dt, y + v * math.sin(yaw) * dt, yaw + w * dt]
+            )
+            stamp = round(k * dt, 6)
+            self.put("odom", Odometry(stamp, *self.pose, vx=float(v), wz=float(w)))
+            if k % 5 == 0 and self.scans:
+                self.scan_times.append((stamp, time.monotonic()))
+                self.put("scan", self.scan_fn(stamp))
+            if k % 10 == 0:
+                self.put("image", self.image_fn(stamp))
+            k += 1
+
+    def __enter__(self) -> FakeRobot:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(2)
+
+
+OUT_TOPICS = {
+    "cmd_wheels": WheelCommand,
+    "subgoal": Subgoal,
+    "pew_values": PewValues,
+    "diagnostics": Diagnostics,
+}
+
+
+def recorder(session: zenoh.Session, ns: str) -> Recorder:
+    k = keys(ns)
+    return Recorder(session, {n: (getattr(k, n), kind) for n, kind in OUT_TOPICS.items()})
+
+
+def nonzero(cmd: WheelCommand) -> bool:
+    return cmd.left != 0.0 or cmd.right != 0.0
+
+
+# ----------------------------------------------------------------------------------------------
+# Fake clock: watchdog and phase alignment exactly
+# ----------------------------------------------------------------------------------------------
+
+
+class StubModel:
+    def __init__(self, fn: Callable[..., dict[str, np.ndarray]]) -> None:
+        self.fn, self.calls = fn, 0
+
+    def run(self, **inputs: np.ndarray) -> dict[str, np.ndarray]:
+        self.calls += 1
+        return self.fn(**inputs)
+
+
+def stub_models(action: int = 4) -> dict[str, StubModel]:
+    return {
+        "pew": StubModel(lambda rgb, occupancy: {"pew": np.full((1, 9, 5), 0.5, np.float32)}),
+        "hl": StubModel(lambda obs: {"action": np.array([action]), "q_values": np.zeros((1, 23))}),
+        "ll": StubModel(lambda obs: {"wheel_speeds": np.array([[3.0, 3.0]], np.float32)}),
+    }
+
+
+class MemoryOutputs:
+    def __init__(self, clock: FakeClock) -> None:
+        self.clock, self.sent = clock, []
+
+    def put(self, topic: str, msg: Message) -> None:
+        self.sent.append((topic, msg, self.clock.now()))
+
+    def close(self) -> None:
+        pass
+
+    def of(self, topic: str) -> list[tuple[Any, float]]:
+        return [(m, t) for name, m, t in self.sent if name == topic]
+
+
+def fake_runtime(
+    clock: FakeClock, cfg: RuntimeConfig | None = None
+) -> tuple[Runtime, MemoryOutputs]:
+    cfg = cfg or RuntimeConfig()
+    outputs = MemoryOutputs(clock)
+    inputs = Inputs.create(SPEC, cfg, clock)
+    return Runtime(stub_models(), inputs, outputs, SPEC, cfg, clock=clock), outputs
+
+
+def test_watchdog_stops_within_one_period_of_stale_scans_under_a_fake_clock() -> None:
+    clock = FakeClock()
+    rt, out = fake_runtime(clock)
+    inputs = rt.inputs
+    scan_times = [0.043 + 0.1 * i for i in range(20)]  # 10 Hz, last at 1.943 s, then silence
+    for t in scan_times:
+        clock.call_at(t, lambda t=t: inputs.scan.offer(Scan.for_spec(t, OPEN_ROOM, SPEC)))
+    for i in range(200):  # odometry keeps flowing at 50 Hz
+        clock.call_at(0.02 * i, lambda i=i: inputs.odom.offer(Odometry(0.02 * i, 0.0, 0.0, 0.0)))
+        clock.call_at(
+            0.02 * i,
+            lambda i=i: inputs.image.offer(Image(0.02 * i, np.zeros((128, 128, 3), np.uint8))),
+        )
+    clock.call_at(0.0, lambda: inputs.goal.offer(GoalPose(0.0, 5.0, 0.0)))
+    for i in range(20):  # PEW and HL at 5 Hz, driven by the same clock
+        clock.call_at(0.01 + 0.2 * i, lambda: rt.pew_tick(clock.now()))
+        clock.call_at(0.015 + 0.2 * i, lambda: rt.hl_tick(clock.now()))
+    rt.ll_loop.start(at=0.0)
+    while clock.now() < 3.5:
+        assert rt.ll_iteration()
+
+    cmds = out.of("cmd_wheels")
+    moving = [(c, t) for c, t in cmds if nonzero(c)]
+    assert moving, "the stub LL should have driven"
+    # Phase alignment: once locked, each scan is answered the moment it arrives (zero work
+    # time under the fake clock), stamped with that scan's stamp. (Ticks after the stream
+    # stops re-use the newest scan while it is fresh, so later answers repeat a stamp.)
+    first_answer: dict[float, float] = {}
+    for c, t in moving:
+        first_answer.setdefault(c.stamp, t)
+    assert len(first_answer) >= 15
+    for stamp, t in first_answer.items():
+        assert t == pytest.approx(stamp, abs=1e-9)
+    last_scan = scan_times[-1]
+    stale_at = last_scan + rt.config.watchdog.scan_timeout_s
+    first_zero = min(t for c, t in cmds if t > last_scan and not nonzero(c))
+    assert stale_at < first_zero <= stale_at + SPEC.control.ll_period_s
+    assert all(not nonzero(c) for c, t in cmds if t >= first_zero)
+    assert rt.state() == NavState.STALE
+    # The loop kept its rate with no scans: one command per period.
+    gaps = np.diff([t for _, t in cmds if t > last_scan])
+    np.testing.assert_allclose(gaps, SPEC.control.ll_period_s, atol=1e-9)
+    snap = rt.snapshot()
+    assert snap["counts"]["stale_stops"] == 1 and snap["navigation"]["decisions"] >= 1
+
+
+def test_arrival_contact_and_new_goal_under_a_fake_clock() -> None:
+    clock = FakeClock()
+    rt, out = fake_runtime(clock)
+    inputs = rt.inputs
+
+    def feed(t: float, x: float, ranges: np.ndarray = OPEN_ROOM) -> None:
+        inputs.odom.offer(Odometry(t, x, 0.0, 0.0))
+        inputs.scan.offer(Scan.for_spec(t, ranges, SPEC))
+        inputs.image.offer(Image(t, np.zeros((128, 128, 3), np.uint8)))
+
+    inputs.goal.offer(GoalPose(0.0, 1.0, 0.0))
+    feed(0.0, 0.0)
+    rt.pew_tick(0.0)
+    rt.hl_tick(0.0)
+    rt.ll_tick(0.0)
+    assert rt.state() == NavState.NAVIGATING and nonzero(out.of("cmd_wheels")[-1][0])
+    sub = out.of("subgoal")[-1][0]
+    assert (sub.x, sub.y) == pytest.approx((1.0, 0.0))  # action 4: the grid centre, 1 m ahead
+    feed(0.1, 0.8)  # within goal_radius (0.30 m) of the goal
+    rt.ll_tick(0.1)
+    assert rt.state() == NavState.ARRIVED and not nonzero(out.of("cmd_wheels")[-1][0])
+    inputs.goal.offer(GoalPose(0.0, 1.0, 0.0))  # the same goal re-sent: not a new goal
+    rt.ll_tick(0.1)
+    assert rt.state() == NavState.ARRIVED and rt.snapshot()["counts"]["goal_repeats"] == 1
+    inputs.goal.offer(GoalPose(0.2, 5.0, 0.0))  # a new goal replaces the old
+    close = OPEN_ROOM.copy()
+    close[100] = 0.1  # something inside the robot's body radius
+    feed(0.2, 0.8, close)
+    rt.ll_tick(0.2)
+    snap = rt.snapshot()
+    assert rt.state() == NavState.FAILED and "contact" in snap["navigation"]["reason"]
+    assert not nonzero(out.of("cmd_wheels")[-1][0])
+    assert snap["navigation"]["goals"] == 2 and snap["navigation"]["arrivals"] == 1
+
+
+def test_rotation_subgoal_runs_the_rotation_controller() -> None:
+    clock = FakeClock()
+    cfg = RuntimeConfig()
+    outputs = MemoryOutputs(clock)
+    models = stub_models(action=SPEC.subgoals.n_grid)  # the first rotation: +pi/7
+    rt = Runtime(models, Inputs.create(SPEC, cfg, clock), outputs, SPEC, cfg, clock=clock)
+    inputs = rt.inputs
+    inputs.goal.offer(GoalPose(0.0, 5.0, 0.0))
+    yaw, t = 0.0, 0.0
+    for step in range(40):
+        inputs.odom.offer(Odometry(t, 0.0, 0.0, yaw))
+        inputs.scan.offer(Scan.for_spec(t, OPEN_ROOM, SPEC))
+        inputs.image.offer(Image(t, np.zeros((128, 128, 3), np.uint8)))
+        if step % 2 == 0:
+            rt.pew_tick(t)
+            rt.hl_tick(t)
+        rt.ll_tick(t)
+        cmd = outputs.of("cmd_wheels")[-1][0]
+        yaw += wheels_to_body(np.array(cmd.velocity), SPEC)[1] * 0.1
+        t = round(t + 0.1, 6)
+        clock.advance(0.1)
+    assert models["ll"].calls == 0  # the LL network never ran during turns
+    assert models["hl"].calls >= 2  # each finished turn made room for a new decision
+    assert rt.snapshot()["navigation"]["rotated"] >= 1
+    sub = outputs.of("subgoal")[0][0]
+    assert (sub.x, sub.y) == (0.0, 0.0)  # a rotation publishes the current position
+
+
+# ----------------------------------------------------------------------------------------------
+# Lockstep (sim time): one answer per scan, deterministic
+# ----------------------------------------------------------------------------------------------
+
+
+def lockstep_episode(models: dict[str, Any], steps: int = 40) -> tuple[list, dict]:
+    clock = FakeClock()
+    cfg = dataclasses.replace(
+        RuntimeConfig(), sim=dataclasses.replace(RuntimeConfig().sim, enabled=True)
+    )
+    outputs = MemoryOutputs(clock)
+    rt = Runtime(models, Inputs.create(SPEC, cfg, clock), outputs, SPEC, cfg, clock=clock)
+    inputs, pose, rng = rt.inputs, np.zeros(3), np.random.default_rng(3)
+    inputs.goal.offer(GoalPose(0.0, 4.0, 1.0))
+    for step in range(steps):
+        t = round(step * 0.1, 6)
+        inputs.clock.offer(Clock(t))
+        inputs.odom.offer(Odometry(t, *pose))
+        if step % 2 == 0:
+            inputs.image.offer(Image(t, rng.integers(0, 255, (128, 128, 3), dtype=np.uint8)))
+        inputs.scan.offer(Scan.for_spec(t, OPEN_ROOM - 0.01 * step, SPEC))
+        assert rt.sim_step(wait_s=0.0)
+        cmd = outputs.of("cmd_wheels")[-1][0]
+        v, w = wheels_to_body(np.array(cmd.velocity), SPEC)
+        pose = pose + np.array([v * math.cos(pose[2]), v * math.sin(pose[2]), w]) * 0.1
+    return [(topic, encode(msg)) for topic, msg, _ in outputs.sent], rt.snapshot()
+
+
+def test_lockstep_answers_every_scan_once_and_is_deterministic(models: dict[str, Any]) -> None:
+    first, snap = lockstep_episode(models)
+    second, _ = lockstep_episode(models)
+    assert first == second  # byte for byte, subgoals and PEW values included
+    cmds = [decode(WheelCommand, b) for topic, b in first if topic == "cmd_wheels"]
+    assert [c.stamp for c in cmds] == [round(i * 0.1, 6) for i in range(40)]
+    assert any(nonzero(c) for c in cmds)
+    assert snap["sim"]["hl_ticks"] == 20 and snap["sim"]["pew_ticks"] == 20  # every 2 LL ticks
+    assert snap["counts"]["sim_odom_unsynced"] == 0 and snap["counts"]["errors"] == 0
+
+
+# ----------------------------------------------------------------------------------------------
+# Over loopback zenoh with exported models
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.fixture()
+def live(
+    models: dict[str, Any], bridge: zenoh.Session, port: int
+) -> Iterator[tuple[Runtime, FakeRobot, Recorder]]:
+    ns = f"t{port}"
+    cfg = runtime_config(port, ns)
+    conf = zenoh_config(listen=cfg.zenoh.listen, connect=cfg.zenoh.connect)
+    assert check_network_rule(conf) == []
+    rec = recorder(bridge, ns)
+    with open_session(conf) as session:
+        rt = zenoh_runtime(session, models, SPEC, cfg)
+        with FakeRobot(bridge, ns) as robot, rt:
+            # Declarations propagate asynchronously: wait until both directions are up, or a
+            # goal published at once could reach nobody.
+            assert wait_until(lambda: rt.inputs.goal.arrivals or rt.inputs.odom.valid, 10)
+            assert wait_until(lambda: rec["cmd_wheels"], 10)
+            yield rt, robot, rec
+        assert rt.stopped
+
+
+def test_goal_gives_subgoals_and_wheel_commands(live: tuple[Runtime, FakeRobot, Recorder]) -> None:
+    rt, robot, rec = live
+    assert wait_until(lambda: len(rec["cmd_wheels"]) >= 3)
+    assert all(not nonzero(c) for _, c in rec["cmd_wheels"])  # idle: no goal, zero wheels
+    robot.goal(4.0, 1.0)
+    assert wait_until(lambda: rec["subgoal"] and any(nonzero(c) for _, c in rec["cmd_wheels"]))
+    assert wait_until(lambda: np.hypot(*robot.pose[:2]) > 0.02 or abs(robot.pose[2]) > 0.05)
+    assert rec["pew_values"] and rec["pew_values"][-1][1].values.shape == (9, 5)
+    assert rt.state() == NavState.NAVIGATING
+    # Every command answers a scan that was sent, and most of them within a few ms of it.
+    sent = dict(robot.scan_times)
+    cmds = rec["cmd_wheels"]
+    assert all(c.stamp in sent or c.stamp == 0.0 for _, c in cmds)
+    assert wait_until(lambda: rec["diagnostics"], timeout=3)
+    names = {s.name for s in rec["diagnostics"][-1][1].status}
+    assert {"pew_runtime: navigation", "pew_runtime: ll loop", "pew_runtime: inputs"} <= names
+    snap = rt.snapshot()
+    assert snap["loops"]["ll"].aligned >= 0.5 * snap["loops"]["ll"].ticks
+    assert snap["data_age"][0] < 0.05  # phase-aligned: the LL acts on fresh scans
+    assert snap["counts"]["errors"] == 0
+
+
+def test_bad_input_is_counted_and_stale_scans_stop_the_wheels(
+    live: tuple[Runtime, FakeRobot, Recorder],
+) -> None:
+    rt, robot, rec = live
+    robot.goal(4.0, 0.0)
+    assert wait_until(lambda: any(nonzero(c) for _, c in rec["cmd_wheels"]))
+    garbage = b"\x00\x01\x00\x00not a message at all"
+    nan = np.full(SPEC.lidar.beams, np.nan, np.float32)
+    bad = [
+        *((name, garbage) for name in ("scan", "odom", "image", "goal")),
+        ("scan", Scan.for_spec(0.0, nan, SPEC)),
+        ("scan", Scan.for_spec(0.0, np.ones(100, np.float32), SPEC)),  # short scan
+        ("image", Image(0.0, np.zeros((64, 64, 3), np.uint8))),  # wrong size
+        ("image", Image(0.0, np.zeros((128, 128, 3), np.uint8), encoding="bgr8")),
+        ("odom", Odometry(0.0, math.nan, 0.0, 0.0)),
+    ]
+    counts = lambda: rt.snapshot()["inputs"]  # noqa: E731
+
+    def all_counted() -> bool:
+        c = counts()
+        return (
+            c["image"]["invalid"] >= 2
+            and c["scan"]["invalid"] >= 2
+            and c["odom"]["invalid"] >= 1
+            and all(c[n]["undecodable"] >= 1 for n in ("scan", "odom", "image", "goal"))
+        )
+
+    # Publishers drop under congestion (a loaded machine), so inject until all were counted.
+    for _ in range(20):
+        for name, msg in bad:
+            robot.put(name, msg)
+        if wait_until(all_counted, timeout=0.5):
+            break
+    assert all_counted()
+    assert rt.alive and rt.snapshot()["counts"]["errors"] == 0
+    assert wait_until(lambda: any(nonzero(c) for _, c in rec["cmd_wheels"][-3:]))  # still driving
+
+    # Only NaN scans from now on: invalid is no scan, so the watchdog stops the wheels.
+    robot.scan_fn = lambda t: Scan.for_spec(t, nan, SPEC)
+    t_bad = time.monotonic()
+    assert wait_until(lambda: rt.state() == NavState.STALE, timeout=3)
+
+    def zeros_since_stale() -> list[float]:
+        return [t for t, c in rec["cmd_wheels"] if t > t_bad + 0.4 and not nonzero(c)]
+
+    assert wait_until(zeros_since_stale, timeout=1)
+    # threshold + one period + scheduling noise on a loaded machine
+    assert zeros_since_stale()[0] - t_bad < 0.5 + 0.1 + 0.25
+    # Stopped scan stream: still zero, still ticking at its rate.
+    robot.scans = False
+    time.sleep(0.5)
+    tail = [(t, c) for t, c in rec["cmd_wheels"] if t > time.monotonic() - 0.4]
+    assert len(tail) >= 2 and all(not nonzero(c) for _, c in tail)
+    # Good scans again: it drives again.
+    robot.scan_fn = lambda t: Scan.for_spec(t, OPEN_ROOM, SPEC)
+    robot.scans = True
+    assert wait_until(lambda: rt.state() == NavState.NAVIGATING, timeout=3)
+    diag = rec["diagnostics"][-1][1]
+    inputs = next(s for s in diag.status if s.name == "pew_runtime: inputs")
+    assert int(inputs.values["scan_invalid"]) >= 2 and "scan_last_problem" in inputs.values
+
+
+def test_runtime_stop_sends_zero_last(live: tuple[Runtime, FakeRobot, Recorder]) -> None:
+    rt, robot, rec = live
+    robot.goal(4.0, 0.0)
+    assert wait_until(lambda: any(nonzero(c) for _, c in rec["cmd_wheels"]))
+    rt.stop()
+    time.sleep(0.3)
+    assert not nonzero(rec["cmd_wheels"][-1][1])
+
+
+def test_lockstep_over_zenoh_answers_each_scan(
+    models: dict[str, Any], bridge: zenoh.Session, port: int
+) -> None:
+    ns = f"s{port}"
+    cfg = runtime_config(port, ns, sim=dataclasses.replace(RuntimeConfig().sim, enabled=True))
+    k = keys(ns)
+    block = zenoh.CongestionControl.BLOCK  # as the bridge in lockstep: never drop a step
+    pubs = {
+        n: Publisher(bridge, getattr(k, n), congestion_control=block)
+        for n in ("clock", "odom", "image", "scan", "goal")
+    }
+    answers = LatestValue(bridge, k.cmd_wheels, WheelCommand)
+
+    def step(t: float, image: bool) -> None:
+        pubs["clock"].put(Clock(t))
+        pubs["odom"].put(Odometry(t, 0.0, 0.0, 0.0))
+        if image:
+            pubs["image"].put(Image(t, np.zeros((128, 128, 3), np.uint8)))
+        pubs["scan"].put(Scan.for_spec(t, OPEN_ROOM, SPEC))
+
+    with (
+        open_session(zenoh_config(connect=cfg.zenoh.connect)) as session,
+        zenoh_runtime(session, models, SPEC, cfg) as rt,
+    ):
+        # Declarations propagate asynchronously in both directions: repeat the first step
+        # until it is answered (as an evaluation harness waits for the runtime).
+        assert wait_until(lambda: step(0.0, True) or answers.latest(), timeout=10)
+        assert wait_until(
+            lambda: pubs["goal"].put(GoalPose(0.0, 3.0, 0.0)) or rt.inputs.goal.latest()
+        )
+        time.sleep(0.2)
+        base, steps_before = answers.latest().seq, rt.snapshot()["counts"]["sim_steps"]
+        for i in range(1, 21):
+            t = round(0.1 * i, 6)
+            seq = answers.latest().seq
+            step(t, image=i % 2 == 0)
+            got = answers.wait_newer(seq, timeout=5.0)
+            assert got is not None and got.value.stamp == t
+        time.sleep(0.1)
+        assert answers.latest().seq == base + 20  # exactly one answer per scan, none extra
+        assert rt.snapshot()["counts"]["sim_steps"] == steps_before + 20
+        assert rt.snapshot()["navigation"]["decisions"] >= 1
+
+
+# ----------------------------------------------------------------------------------------------
+# The CLI: refused models, SIGTERM
+# ----------------------------------------------------------------------------------------------
+
+
+def nothing_published(session: zenoh.Session, run: Callable[[], int]) -> tuple[int, list[str]]:
+    heard: list[str] = []
+    sub = session.declare_subscriber("**", lambda s: heard.append(str(s.key_expr)))
+    rc = run()
+    time.sleep(0.3)
+    sub.undeclare()
+    return rc, heard
+
+
+def test_refused_models_exit_nonzero_and_publish_nothing(
+    models_dir: Path,
+    bridge: zenoh.Session,
+    port: int,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    connect = ["--connect", f"tcp/127.0.0.1:{port}", "--ns", f"r{port}"]
+    rc, heard = nothing_published(
+        bridge, lambda: run_cli.main(["--models", str(tmp_path / "none"), *connect])
+    )
+    assert rc == 1 and not heard
+    assert "no manifest.json" in capsys.readouterr().err
+
+    # A robot whose lidar differs from the one the models were trained for.
+    spec_file = tmp_path / "spec.json"
+    spec_file.write_text(
+        dataclasses.replace(SPEC, lidar=dataclasses.replace(SPEC.lidar, policy_beams=20)).to_json()
+    )
+    config = tmp_path / "robot.toml"
+    config.write_text(f'spec_file = "{spec_file}"\n')
+    rc, heard = nothing_published(
+        bridge,
+        lambda: run_cli.main(["--models", str(models_dir), "--config", str(config), *connect]),
+    )
+    err = capsys.readouterr().err
+    assert rc == 1 and not heard
+    assert "different spec" in err and "lidar.policy_beams: 20 != 40" in err
+
+    # A model file that does not match its manifest (damaged copy).
+    damaged = tmp_path / "damaged"
+    shutil.copytree(models_dir, damaged)
+    with open(damaged / "ll.onnx", "ab") as fh:
+        fh.write(b"\0")
+    rc, heard = nothing_published(
+        bridge, lambda: run_cli.main(["--models", str(damaged), *connect])
+    )
+    assert rc == 1 and not heard and "does not match manifest.json" in capsys.readouterr().err
+
+
+def test_sigterm_sends_zero_as_the_last_command(
+    models_dir: Path, bridge: zenoh.Session, port: int
+) -> None:
+    ns = f"p{port}"
+    rec = recorder(bridge, ns)
+    cmd = [sys.executable, "-m", "pew_runtime.cli", "run", "--models", str(models_dir),
+           "--connect", f"tcp/127.0.0.1:{port}", "--ns", ns]  # fmt: skip
+    proc = subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip
+    try:
+        with FakeRobot(bridge, ns) as robot:
+            assert wait_until(lambda: rec["cmd_wheels"], timeout=30), "runtime never started"
+            robot.goal(4.0, 1.0)
+            assert wait_until(lambda: any(nonzero(c) for _, c in rec["cmd_wheels"]), timeout=10)
+            proc.send_signal(signal.SIGTERM)
+            _, err = proc.communicate(timeout=15)
+            time.sleep(0.3)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "stopped (SIGTERM)" in err
+    # The zero command is the last message of all, on every topic the runtime publishes.
+    everything = [(t, name, m) for name in OUT_TOPICS for t, m in rec[name]]
+    everything.sort(key=lambda e: e[0])
+    assert everything[-1][1] == "cmd_wheels" and not nonzero(everything[-1][2])
+    assert any(nonzero(c) for _, c in rec["cmd_wheels"])
+
+
+# ----------------------------------------------------------------------------------------------
+# Config
+# ----------------------------------------------------------------------------------------------
+
+
+def test_config_reads_toml_and_refuses_mistakes(tmp_path: Path) -> None:
+    path = tmp_path / "c.toml"
+    path.write_text(
+        'namespace = "fleet/robot3"\n[watchdog]\nscan_timeout_s = 1\n'
+        '[zenoh]\nconnect = ["tcp/127.0.0.1:7500"]\n[navigation]\ncontact_distance_m = 0\n'
+    )
+    cfg = load_config(path)
+    assert cfg.namespace == "fleet/robot3" and cfg.watchdog.scan_timeout_s == 1.0
+    assert cfg.zenoh.connect == ("tcp/127.0.0.1:7500",) and cfg.navigation.contact_distance_m == 0
+    again = tmp_path / "again.toml"
+    again.write_text(cfg.to_toml())
+    assert load_config(again) == cfg
+    for text, message in [
+        ("[watchdog]\nscan_timout_s = 1\n", "unknown config key(s): watchdog.scan_timout_s"),
+        ("[watchdog]\nscan_timeout_s = -1\n", "watchdog.scan_timeout_s must be"),
+        ('[loops]\nstats_window = "big"\n', "loops.stats_window must be int"),
+        ("namespace = 'a b'\n", "namespace"),
+        ("[models\n", "not valid TOML"),
+    ]:
+        path.write_text(text)
+        with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+            load_config(path)
+    assert load_config(None) == RuntimeConfig()
+
+
+def test_docs_describe_every_config_field() -> None:
+    text = (REPO / "docs" / "runtime.md").read_text()
+    cfg = RuntimeConfig().to_dict()
+    for key, value in cfg.items():
+        names = [f"{key}.{k}" for k in value] if isinstance(value, dict) else [key]
+        for name in names:
+            assert f"`{name}`" in text, f"docs/runtime.md does not describe {name}"
+    assert json.loads(json.dumps(cfg))  # plain data, printable as the resolved config
+
+
+def test_runtime_imports_neither_torch_nor_pybullet() -> None:
+    code = (
+        "import sys, pew_runtime.run_cli, pew_runtime.runtime, pew_runtime.loops, "
+        "pew_runtime.config; "
+        "print(sorted(m for m in ('torch', 'pybullet', 'sim_bridge', 'training') "
+        "if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
+def test_cli_runs_for_a_duration_in_process(
+    models_dir: Path, bridge: zenoh.Session, port: int, capsys: pytest.CaptureFixture[str]
+) -> None:
+    ns = f"d{port}"
+    rec = recorder(bridge, ns)
+    handler, interval = signal.getsignal(signal.SIGTERM), sys.getswitchinterval()
+    argv = ["--models", str(models_dir), "--connect", f"tcp/127.0.0.1:{port}", "--ns", ns]
+    assert run_cli.main([*argv, "--duration", "1.0"]) == 0
+    time.sleep(0.2)
+    assert "stopped (duration elapsed)" in capsys.readouterr().err
+    assert len(rec["cmd_wheels"]) >= 3 and not nonzero(rec["cmd_wheels"][-1][1])
+    # The process is handed back as it was: signal handlers and the GIL switch interval.
+    assert signal.getsignal(signal.SIGTERM) == handler and sys.getswitchinterval() == interval
+    assert run_cli.main(["--print-config", "--ns", "x"]) == 0
+    assert 'namespace = "x"' in capsys.readouterr().out
+    assert run_cli.main(["--ns", "bad ns", "--models", "m"]) == 2
