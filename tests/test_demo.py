@@ -1,0 +1,46 @@
+"""The demo drives the shipped models through bridge + runtime processes over loopback zenoh."""
+
+import json
+from pathlib import Path
+
+from sim_bridge.demo import ENDED, main
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+
+
+def test_demo_short_distance_writes_json_and_picture(tmp_path):
+    out, png = tmp_path / "demo.json", tmp_path / "demo.png"
+    rc = main(
+        [
+            "--world",
+            "test-b",
+            "--distance",
+            "2-3",
+            "--seed",
+            "0",
+            "--models",
+            str(MODELS),
+            "--json",
+            str(out),
+            "--png",
+            str(png),
+            "--time-limit",
+            "30",
+        ]
+    )
+    assert rc == 0
+    result = json.loads(out.read_text())
+    assert result["outcome"] in ENDED
+    assert 2.0 <= result["euclidean_m"] <= 3.0 and result["geodesic_m"] >= result["euclidean_m"]
+    for key in ("start", "goal", "path_length_m", "time_s", "subgoals", "ll_ticks", "ll_overruns"):
+        assert key in result
+    # Lockstep: one command per 0.1 s of sim time, give or take the episode's edges.
+    assert abs(result["ll_ticks"] - result["time_s"] / 0.1) <= 2
+    assert png.stat().st_size > 10_000
+
+
+def test_demo_bad_arguments(tmp_path, capsys):
+    assert main(["--world", "nowhere", "--models", str(MODELS)]) == 1
+    assert "unknown world" in capsys.readouterr().err
+    assert main(["--models", str(tmp_path)]) == 1
+    assert "no exported models" in capsys.readouterr().err
