@@ -347,9 +347,10 @@ def test_lockstep_is_deterministic() -> None:
     def drive() -> list[tuple[float, float, float]]:
         with running_bridge(lockstep=True) as (_, session):
             odoms = collect(session, K.odom, Odometry)
-            runtime = ScriptedRuntime(session, wheels=(SPEED, 0.6 * SPEED), after_goal=True)
-            # Answering scans proves its subscriptions reached the bridge; before that the
-            # one-off goal_pose of the reset could be published to nobody (docs/bridge.md).
+            # Same answer to every scan, so the motion after the reset depends only on the sim
+            # timeline: waiting for the goal_pose instead races it against the scan on another
+            # subscriber thread (seen once in CI as a one-step offset).
+            runtime = ScriptedRuntime(session, wheels=(SPEED, 0.6 * SPEED))
             runtime.wait_scans(2)
             reply = ep.reset_episode(session, ep.ResetRequest(start=(1.0, 1.0, 0.3), goal=(4, 2)))
             assert wait_until(lambda: len([s for s in runtime.scans if s.stamp > reply.stamp]) > 20)
