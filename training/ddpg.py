@@ -28,7 +28,7 @@ from pew_runtime.spec import Spec
 from training.checkpoint import save_checkpoint
 from training.curves import EpisodeLog, plot_learning_curve
 from training.policy_nets import Actor, Critic
-from training.replay import ReplayBuffer
+from training.replay import ReplayBuffer, log_finished_episodes, next_obs_for_replay
 
 
 @dataclass
@@ -183,19 +183,9 @@ def train(
                 actions = actor(torch.from_numpy(obs)).numpy()
             actions = np.clip(actions + rng.normal(0, cfg.exploration_noise, actions.shape), -1, 1)
         next_obs, reward, term, trunc, info = env.step(actions)
-        stored_next = next_obs.copy()
-        if "done_idx" in info:
-            stored_next[info["done_idx"]] = info["final_obs"]
+        stored_next = next_obs_for_replay(next_obs, info)
         buffer.add(obs, actions, reward, stored_next, cfg.gamma * (1.0 - term.astype(np.float32)))
-        ep_return += reward
-        for k in np.flatnonzero(term | trunc):
-            outcome = (
-                "arrived"
-                if info.get("arrived", term)[k]
-                else ("collision" if info.get("collided", np.zeros_like(term))[k] else "timeout")
-            )
-            log.add(step, float(ep_return[k]), outcome)
-            ep_return[k] = 0.0
+        log_finished_episodes(log, step, ep_return, reward, term, trunc, info)
         obs = next_obs
         step += n_envs
 

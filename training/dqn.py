@@ -25,7 +25,7 @@ from pew_runtime.spec import Spec
 from training.checkpoint import save_checkpoint
 from training.curves import EpisodeLog, plot_learning_curve
 from training.policy_nets import QNet
-from training.replay import ReplayBuffer
+from training.replay import ReplayBuffer, log_finished_episodes, next_obs_for_replay
 
 
 @dataclass
@@ -160,17 +160,11 @@ def train(
         explore = rng.random(n_envs) < epsilon(cfg, step)
         actions = np.where(explore, rng.integers(0, n_actions, n_envs), greedy)
         next_obs, reward, term, trunc, info = env.step(actions)
-        stored_next = next_obs.copy()
-        if "done_idx" in info:
-            stored_next[info["done_idx"]] = info["final_obs"]
+        stored_next = next_obs_for_replay(next_obs, info)
         k_steps = info.get("discount_steps", np.ones(n_envs))
         discount = (cfg.gamma**k_steps) * (1.0 - term.astype(np.float32))
         buffer.add(obs, actions, reward, stored_next, discount.astype(np.float32))
-        ep_return += reward
-        for k in np.flatnonzero(term | trunc):
-            outcome = info.get("outcome", ["arrived" if term[k] else "timeout"] * n_envs)[k]
-            log.add(step, float(ep_return[k]), outcome)
-            ep_return[k] = 0.0
+        log_finished_episodes(log, step, ep_return, reward, term, trunc, info)
         obs = next_obs
         step += n_envs
 

@@ -66,3 +66,37 @@ class ReplayBuffer:
         for key in ("obs", "next_obs", "actions", "rewards", "discount"):
             getattr(self, key)[:n] = state[key]
         self.pos, self.full = int(state["pos"]), bool(state["full"])
+
+
+def next_obs_for_replay(next_obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+    """Vectorised envs auto-reset finished slots, so their ``next_obs`` is already the next
+    episode's start: the replay buffer needs the terminal observation instead."""
+    stored = next_obs.copy()
+    if "done_idx" in info:
+        stored[info["done_idx"]] = info["final_obs"]
+    return stored
+
+
+def log_finished_episodes(
+    log: Any,
+    step: int,
+    ep_return: np.ndarray,
+    reward: np.ndarray,
+    term: np.ndarray,
+    trunc: np.ndarray,
+    info: dict[str, Any],
+) -> None:
+    """Accumulate returns and log each finished episode's return and outcome (the env's own
+    ``outcome`` when it reports one, else arrival/collision flags, else terminal = arrived)."""
+    ep_return += reward
+    for k in np.flatnonzero(term | trunc):
+        if "outcome" in info:
+            outcome = str(info["outcome"][k])
+        elif "collided" in info and info["collided"][k]:
+            outcome = "collision"
+        elif "arrived" in info:
+            outcome = "arrived" if info["arrived"][k] else "timeout"
+        else:
+            outcome = "arrived" if term[k] else "timeout"
+        log.add(step, float(ep_return[k]), outcome)
+        ep_return[k] = 0.0
