@@ -1,0 +1,139 @@
+"""Every method trains by name on its 'ci' preset, and the evaluation harness runs them all on a
+fixed episode set and writes the paper-shaped outputs."""
+
+import json
+import shutil
+
+import pytest
+
+from training.cli import main as train_main
+from training.eval_cli import main as eval_main
+from training.evaluate import CHECKPOINTS
+
+RESULT_KEYS = {
+    "method",
+    "world",
+    "bin",
+    "episodes",
+    "success_rate",
+    "success_ci95",
+    "collision_rate",
+    "timeout_rate",
+    "spl",
+    "mean_path_length_m",
+    "mean_time_s",
+}
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    root = tmp_path_factory.mktemp("methods")
+    runs, models = root / "runs", root / "models"
+    models.mkdir()
+    assert train_main(["ll", "--preset", "ci", "--out", str(runs / "ll")]) == 0
+    shutil.copy(runs / "ll" / "checkpoint.pt", models / "ll.pt")
+    for method in ("pew-hrl", "hl-lidar", "ddpg-flat", "ddqn-discrete"):
+        args = [method, "--preset", "ci", "--out", str(runs / method)]
+        if method in ("pew-hrl", "hl-lidar"):
+            args += ["--ll", str(models / "ll.pt"), "--pew-source", "labels"]
+        assert train_main(args) == 0, method
+        shutil.copy(runs / method / "checkpoint.pt", models / CHECKPOINTS[method]["policy"])
+        assert (runs / method / "learning_curve.png").exists()
+    return models
+
+
+def test_hl_with_pew_model_needs_a_pew_checkpoint(models, tmp_path, capsys):
+    rc = train_main(
+        [
+            "pew-hrl",
+            "--preset",
+            "ci",
+            "--ll",
+            str(models / "ll.pt"),
+            "--pew",
+            str(tmp_path / "missing.pt"),
+            "--out",
+            str(tmp_path / "r"),
+        ]
+    )
+    assert rc == 2 and "no checkpoint" in capsys.readouterr().err
+
+
+def test_eval_writes_tables_json_png_and_trajectories(models, tmp_path):
+    out = tmp_path / "eval"
+    rc = eval_main(
+        [
+            "--methods",
+            "hl-lidar,ddpg-flat,ddqn-discrete",
+            "--worlds",
+            "test-b",
+            "--bins",
+            "2-5",
+            "--episodes",
+            "2",
+            "--seed",
+            "3",
+            "--models",
+            str(models),
+            "--episode-time",
+            "6",
+            "--json",
+            str(out / "r.json"),
+            "--md",
+            str(out / "r.md"),
+            "--png",
+            str(out / "r.png"),
+            "--trajectories",
+            str(out / "traj"),
+        ]
+    )
+    assert rc == 0
+    report = json.loads((out / "r.json").read_text())
+    assert len(report["results"]) == 3
+    for row in report["results"]:
+        assert set(row) == RESULT_KEYS and row["episodes"] == 2
+        assert abs(row["success_rate"] + row["collision_rate"] + row["timeout_rate"] - 1) < 1e-9
+        lo, hi = row["success_ci95"]
+        assert 0 <= lo <= row["success_rate"] <= hi <= 1
+    assert "| test-b | 2-5 m |" in (out / "r.md").read_text()
+    assert (out / "r.png").stat().st_size > 5000 and list((out / "traj").glob("*.png"))
+
+
+def test_eval_same_seed_same_episodes(models, tmp_path):
+    runs = []
+    for k in range(2):
+        path = tmp_path / f"{k}.json"
+        assert (
+            eval_main(
+                [
+                    "--methods",
+                    "ddqn-discrete",
+                    "--worlds",
+                    "test-b",
+                    "--bins",
+                    "2-5",
+                    "--episodes",
+                    "3",
+                    "--seed",
+                    "7",
+                    "--models",
+                    str(models),
+                    "--episode-time",
+                    "4",
+                    "--json",
+                    str(path),
+                ]
+            )
+            == 0
+        )
+        runs.append(json.loads(path.read_text())["results"])
+    assert runs[0] == runs[1]
+
+
+def test_eval_rejects_bad_arguments(models, capsys):
+    assert eval_main(["--methods", "nope", "--models", str(models)]) == 2
+    assert "unknown method" in capsys.readouterr().err
+    assert eval_main(["--bins", "5-2", "--models", str(models)]) == 2
+    assert "bad distance bin" in capsys.readouterr().err
+    assert eval_main(["--methods", "hl-lidar-rgb", "--models", str(models)]) == 2
+    assert "needs" in capsys.readouterr().err
