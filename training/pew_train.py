@@ -247,7 +247,7 @@ def train(cfg: PewTrainConfig) -> Path:
         history["step"].append(step)
         history["loss"].append(loss.item())
         bar.update(1)
-        bar.set_postfix(loss=f"{float(loss):.4f}")
+        bar.set_postfix(loss=f"{history['loss'][-1]:.4f}")
         if step % cfg.eval_every == 0 or step == cfg.steps:
             pred, val_loss = evaluate(model, val_data)
             history["eval_step"].append(step)
