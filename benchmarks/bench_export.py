@@ -32,7 +32,7 @@ from export.samples import real_inputs
 from export.wrappers import deployable
 from pew_runtime.models import load_model
 from pew_runtime.spec import DEFAULT_SPEC
-from training.checkpoint import build_network, load_checkpoint, save_checkpoint
+from training.checkpoint import load_checkpoint, save_fresh_checkpoint
 from training.pew_net import PewNetConfig
 
 MODELS = {
@@ -81,17 +81,7 @@ def interleaved(cands: list[Candidate], rounds: int, budget_s: float) -> None:
 
 def build(out: Path, key: str) -> tuple[Path, object, object]:
     role, net = MODELS[key]
-    torch.manual_seed(0)
-    ckpt = save_checkpoint(
-        out / f"{key}.pt",
-        role=role,
-        model=build_network(role, DEFAULT_SPEC, net),
-        net=net,
-        spec=DEFAULT_SPEC,
-        config={},
-        step=0,
-        wall_s=0.0,
-    )
+    ckpt = save_fresh_checkpoint(out / f"{key}.pt", role, DEFAULT_SPEC, net)
     module, spec, state = load_checkpoint(ckpt)
     exported = export_network(
         module, state, role=role, spec=spec, source=ckpt, out_path=out / f"{key}.onnx",

@@ -29,26 +29,15 @@ REPO = Path(__file__).resolve().parent.parent
 @pytest.fixture(scope="module")
 def models(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A directory with an exported ll and hl model and their manifest."""
-    import torch
 
     from export.manifest import write_manifest
     from export.pipeline import export_network
-    from training.checkpoint import build_network, load_checkpoint, save_checkpoint
+    from training.checkpoint import load_checkpoint, save_fresh_checkpoint
 
     root = tmp_path_factory.mktemp("models")
     done = []
     for role, net in (("ll", {"hidden": 16}), ("hl", {"hidden": [16, 8]})):
-        torch.manual_seed(0)
-        ckpt = save_checkpoint(
-            root / f"{role}.pt",
-            role=role,
-            model=build_network(role, DEFAULT_SPEC, net),
-            net=net,
-            spec=DEFAULT_SPEC,
-            config={},
-            step=0,
-            wall_s=0.0,
-        )
+        ckpt = save_fresh_checkpoint(root / f"{role}.pt", role, DEFAULT_SPEC, net)
         module, spec, state = load_checkpoint(ckpt)
         done.append(
             export_network(

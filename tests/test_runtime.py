@@ -83,11 +83,10 @@ def wait_until(predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
 @pytest.fixture(scope="module")
 def models_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Freshly initialised pew (tiny), hl and ll networks, exported as 'pew-nav export' does."""
-    import torch
 
     from export.manifest import write_manifest
     from export.pipeline import ExportOptions, export_network
-    from training.checkpoint import build_network, load_checkpoint, save_checkpoint
+    from training.checkpoint import load_checkpoint, save_fresh_checkpoint
     from training.pew_net import PewNetConfig
 
     root = tmp_path_factory.mktemp("models")
@@ -98,17 +97,7 @@ def models_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     }
     done = []
     for role, net in nets.items():
-        torch.manual_seed(0)
-        ckpt = save_checkpoint(
-            root / f"{role}.pt",
-            role=role,
-            model=build_network(role, SPEC, net),
-            net=net,
-            spec=SPEC,
-            config={},
-            step=0,
-            wall_s=0.0,
-        )
+        ckpt = save_fresh_checkpoint(root / f"{role}.pt", role, SPEC, net)
         module, spec, state = load_checkpoint(ckpt)
         out = root / f"{role}.onnx"
         # Few parity samples: these tests are about the runtime, test_export checks parity.

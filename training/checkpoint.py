@@ -102,6 +102,18 @@ def save_checkpoint(
     return path
 
 
+def save_fresh_checkpoint(
+    path: Path, role: str, spec: Spec, net: dict[str, Any], seed: int = 0
+) -> Path:
+    """A freshly initialised (seeded) network of ``role`` saved as a checkpoint: what export,
+    runtime tests and benchmarks need before (or without) trained models."""
+    torch.manual_seed(seed)
+    model = build_network(role, spec, net)
+    return save_checkpoint(
+        path, role=role, model=model, net=net, spec=spec, config={}, step=0, wall_s=0.0
+    )
+
+
 def load_checkpoint(path: Path) -> tuple[torch.nn.Module, Spec, dict[str, Any]]:
     """(network in eval mode, its spec, the checkpoint dict)."""
     path = Path(path)
