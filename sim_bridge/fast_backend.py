@@ -83,8 +83,7 @@ def _march(occ: np.ndarray, gx: float, gy: float, dx: float, dy: float, t_max: f
             return t
 
 
-@nb.njit(parallel=True, cache=True, fastmath=_FASTMATH)
-def _cast_grid(
+def _cast_grid_body(
     occ: np.ndarray,
     origin_x: float,
     origin_y: float,
@@ -147,8 +146,7 @@ def _ray_box(x: float, y: float, dx: float, dy: float, box: np.ndarray, best: fl
     return min(best, max(t_near, 0.0))
 
 
-@nb.njit(parallel=True, cache=True, fastmath=_FASTMATH)
-def _cast_boxes(
+def _cast_boxes_body(
     boxes: np.ndarray,
     poses: np.ndarray,
     angles: np.ndarray,
@@ -166,6 +164,17 @@ def _cast_boxes(
         for b in range(boxes.shape[0]):
             best = _ray_box(poses[i, 0], poses[i, 1], dx, dy, boxes[b], best)
         out[i, j] = _finish_range(best, best <= range_max, range_min, range_max)
+
+
+# Each caster is compiled twice. The serial build is what ``threads=1`` (every training job)
+# runs, and it never touches OpenMP: numba's omp layer shares torch's libgomp, and setting its
+# thread count back after a parallel call reset the OpenMP thread count of the calling thread,
+# so torch's own kernels in the same thread silently ran on two threads again (found with gdb:
+# a trainer with torch.set_num_threads(1) kept a second core busy, halving every other job).
+_cast_grid = nb.njit(parallel=True, cache=True, fastmath=_FASTMATH)(_cast_grid_body)
+_cast_grid_serial = nb.njit(cache=True, fastmath=_FASTMATH)(_cast_grid_body)
+_cast_boxes = nb.njit(parallel=True, cache=True, fastmath=_FASTMATH)(_cast_boxes_body)
+_cast_boxes_serial = nb.njit(cache=True, fastmath=_FASTMATH)(_cast_boxes_body)
 
 
 # Serial on purpose: ~80 cells per robot is microseconds for a whole batch, less than what a
@@ -302,7 +311,7 @@ class GridWorldBackend:
     @contextmanager
     def _thread_count(self) -> Iterator[None]:
         """Run numba kernels with ``self.threads``, restoring the caller's setting after."""
-        if self.threads is None:
+        if self.threads is None or self.threads == 1:  # threads=1 runs the serial build
             yield
             return
         previous = nb.get_num_threads()
@@ -326,15 +335,16 @@ class GridWorldBackend:
         batch = _as_batch(np.atleast_2d(poses), 3, "poses")
         out = np.empty((batch.shape[0], self.beam_angles.size), dtype=np.float32)
         lidar = self.spec.lidar
+        serial = self.threads == 1
         with self._thread_count():
             if source == "grid":
                 ox, oy = self._origin
-                _cast_grid(
+                (_cast_grid_serial if serial else _cast_grid)(
                     self._occ, ox, oy, self._res, batch, self.beam_angles,
                     lidar.range_min, lidar.range_max, out,
                 )  # fmt: skip
             else:
-                _cast_boxes(
+                (_cast_boxes_serial if serial else _cast_boxes)(
                     self._boxes, batch, self.beam_angles, lidar.range_min, lidar.range_max, out
                 )
         return out[0] if single else out

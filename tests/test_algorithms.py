@@ -74,8 +74,11 @@ class Chain:
         return obs, reward, term, trunc, info
 
 
-def test_ddpg_learns_reach_target(tmp_path):
+@pytest.mark.parametrize("td3", [False, True], ids=["ddpg", "td3-stabilised"])
+def test_ddpg_learns_reach_target(tmp_path, td3):
     cfg = DDPGConfig(
+        twin_critics=td3,
+        target_noise=0.2 if td3 else 0.0,
         out=str(tmp_path),
         total_steps=4000,
         hidden=64,

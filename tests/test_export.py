@@ -304,3 +304,26 @@ def test_real_pew_inputs_come_from_a_data_set(tmp_path: Path) -> None:
     other = dataclasses.replace(DEFAULT_SPEC, lidar=LidarSpec(range_max=8.0))
     with pytest.raises(ValueError, match=r"another spec: lidar\.range_max: 8\.0 != 5\.6"):
         real_inputs("pew", other, 10, inputs_spec, data=data)
+
+
+def test_onnx_pew_perception_matches_torch(exported: dict) -> None:
+    """Evaluation and HL training may read PEW through onnxruntime (what the robot runs, and
+    faster); on the same rendered images and scans it must give the torch model's values."""
+    from sim_bridge.world import load_world
+    from training.nav_worlds import NavWorld
+    from training.perception import OnnxPewPerception, PewModelPerception, Renderer
+
+    result, ckpt = exported["pew"]
+    nav = NavWorld(load_world("test-b"), DEFAULT_SPEC)
+    renderer = Renderer([nav], DEFAULT_SPEC)
+    try:
+        poses = nav.sample_free_poses(np.random.default_rng(3), 4, 0.05)
+        scans = nav.backend.cast(poses)
+        idx = np.zeros(len(poses), dtype=int)
+        module, _, _ = load_checkpoint(ckpt)
+        via_torch = PewModelPerception(module, renderer, DEFAULT_SPEC)(idx, poses, scans)
+        via_onnx = OnnxPewPerception(result.path, renderer, DEFAULT_SPEC)(idx, poses, scans)
+    finally:
+        renderer.close()
+    assert via_onnx.shape == (4, DEFAULT_SPEC.pew_dim)
+    np.testing.assert_allclose(via_onnx, via_torch, atol=1e-4)

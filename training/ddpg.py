@@ -6,8 +6,15 @@ is importable (tests call it with tiny budgets); the env is any vectorised env w
 info`` that auto-resets finished slots and puts their terminal observations in
 ``info["final_obs"]`` at ``info["done_idx"]`` (``LLVecEnv`` and ``GymVecAdapter`` do).
 
-Speed on this CPU (measured, see the issue notes): bf16 autocast for the forward passes on the
-AMX units, fused Adam, and several updates per vectorised env step.
+Speed on this CPU (measured, see the issue notes): fused Adam, one torch thread, and several
+updates per vectorised env step; bf16 autocast is available but off (it broke Pendulum-v1).
+
+Stability: plain DDPG (the paper's algorithm, ``twin_critics=False, target_noise=0``) learned
+the LL task to ~0.7 success and then collapsed to 0.27 (measured, runs/ll at 50k -> 89k steps),
+the critic's overestimation feeding on itself. ``twin_critics`` and ``target_noise`` add TD3's
+two fixes (Fujimoto et al. 2018): the target takes the smaller of two critics' estimates, and
+the target action is smoothed with clipped noise. The actor and the exported network are
+unchanged, so the runtime cannot tell which variant trained it.
 """
 
 from __future__ import annotations
@@ -47,6 +54,9 @@ class DDPGConfig:
     learning_starts: int = 5_000
     updates_per_env_step: float = 0.25  # gradient updates per environment step (UTD ratio)
     policy_delay: int = 2
+    twin_critics: bool = False  # TD3's clipped double-Q target
+    target_noise: float = 0.0  # TD3's target policy smoothing: std on the target action
+    target_noise_clip: float = 0.5
     bf16: bool = (
         False  # bf16 autocast is 3.3x faster per update here but DDPG then failed Pendulum-v1
     )
@@ -72,17 +82,26 @@ def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
 def critic_update(
     batch: dict[str, torch.Tensor],
     actor_t: nn.Module,
-    critic: nn.Module,
-    critic_t: nn.Module,
+    critics: list[nn.Module],
+    critics_t: list[nn.Module],
     opt: torch.optim.Optimizer,
-    bf16: bool,
+    cfg: DDPGConfig,
 ) -> float:
-    with torch.no_grad(), torch.autocast("cpu", torch.bfloat16, enabled=bf16):
-        next_q = critic_t(batch["next_obs"], actor_t(batch["next_obs"]))
-    target = batch["rewards"] + batch["discount"] * next_q.float()
-    with torch.autocast("cpu", torch.bfloat16, enabled=bf16):
-        q = critic(batch["obs"], batch["actions"])
-    loss = nn.functional.mse_loss(q.float(), target)
+    """One step on every critic towards the shared target (the min over the target critics)."""
+    with torch.no_grad(), torch.autocast("cpu", torch.bfloat16, enabled=cfg.bf16):
+        next_a = actor_t(batch["next_obs"]).float()
+        if cfg.target_noise > 0:
+            noise = torch.randn_like(next_a) * cfg.target_noise
+            next_a = (next_a + noise.clamp(-cfg.target_noise_clip, cfg.target_noise_clip)).clamp(
+                -1, 1
+            )
+        next_q = torch.stack([c(batch["next_obs"], next_a).float() for c in critics_t]).amin(0)
+    target = batch["rewards"] + batch["discount"] * next_q
+    with torch.autocast("cpu", torch.bfloat16, enabled=cfg.bf16):
+        loss = sum(
+            nn.functional.mse_loss(c(batch["obs"], batch["actions"]).float(), target)
+            for c in critics
+        )
     opt.zero_grad(set_to_none=True)
     loss.backward()
     opt.step()
@@ -115,10 +134,13 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
     ckpt = out / "checkpoint.pt"
 
-    actor, critic = Actor(obs_scale, cfg.hidden), Critic(obs_scale, cfg.hidden)
-    actor_t, critic_t = copy.deepcopy(actor), copy.deepcopy(critic)
+    actor = Actor(obs_scale, cfg.hidden)
+    critics = [Critic(obs_scale, cfg.hidden) for _ in range(2 if cfg.twin_critics else 1)]
+    critic = critics[0]  # the one the actor climbs
+    actor_t, critics_t = copy.deepcopy(actor), copy.deepcopy(critics)
     opt_a = torch.optim.Adam(actor.parameters(), lr=cfg.actor_lr, fused=True)
-    opt_c = torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr, fused=True)
+    critic_params = [p for c in critics for p in c.parameters()]
+    opt_c = torch.optim.Adam(critic_params, lr=cfg.critic_lr, fused=True)
     buffer = ReplayBuffer(cfg.buffer_size, env.obs_dim, (2,))
     log = EpisodeLog()
     step, updates, wall = 0, 0, 0.0
@@ -126,13 +148,19 @@ def train(
         state = torch.load(ckpt, weights_only=False)
         actor.load_state_dict(state["model"])
         ts = state["train_state"]
-        for module, key in (
-            (critic, "critic"),
-            (actor_t, "actor_t"),
-            (critic_t, "critic_t"),
-            (opt_a, "opt_a"),
-            (opt_c, "opt_c"),
+        if "critic" in ts:  # written before twin critics existed
+            ts["critics"], ts["critics_t"] = [ts["critic"]], [ts["critic_t"]]
+        if len(ts["critics"]) != len(critics):
+            raise ValueError(
+                f"{ckpt} was trained with {len(ts['critics'])} critic(s), the config asks for "
+                f"{len(critics)} (twin_critics={cfg.twin_critics}); use another --out"
+            )
+        for c, c_t, sc, sc_t in zip(
+            critics, critics_t, ts["critics"], ts["critics_t"], strict=True
         ):
+            c.load_state_dict(sc)
+            c_t.load_state_dict(sc_t)
+        for module, key in ((actor_t, "actor_t"), (opt_a, "opt_a"), (opt_c, "opt_c")):
             module.load_state_dict(ts[key])
         buffer.load(ts["buffer"])
         log = EpisodeLog.from_state(ts["log"])
@@ -150,9 +178,9 @@ def train(
             step=step,
             wall_s=wall,
             train_state={
-                "critic": critic.state_dict(),
+                "critics": [c.state_dict() for c in critics],
                 "actor_t": actor_t.state_dict(),
-                "critic_t": critic_t.state_dict(),
+                "critics_t": [c.state_dict() for c in critics_t],
                 "opt_a": opt_a.state_dict(),
                 "opt_c": opt_c.state_dict(),
                 "buffer": buffer.state(),
@@ -193,11 +221,12 @@ def train(
             n_updates = int((step * cfg.updates_per_env_step) - updates)
             for _ in range(max(n_updates, 0)):
                 b = {k: torch.from_numpy(v) for k, v in buffer.sample(rng, cfg.batch_size).items()}
-                critic_update(b, actor_t, critic, critic_t, opt_c, cfg.bf16)
+                critic_update(b, actor_t, critics, critics_t, opt_c, cfg)
                 if updates % cfg.policy_delay == 0:
                     actor_update(b, actor, critic, opt_a, cfg.bf16)
                     soft_update(actor_t, actor, cfg.tau)
-                    soft_update(critic_t, critic, cfg.tau)
+                    for c_t, c in zip(critics_t, critics, strict=True):
+                        soft_update(c_t, c, cfg.tau)
                 updates += 1
         wall += time.perf_counter() - t0
         bar.update(n_envs)

@@ -26,6 +26,7 @@ from training.methods import FLAT_METHODS, HL_METHODS, actor_policy
 from training.nav_worlds import NavWorld
 from training.perception import (
     NoPerception,
+    OnnxPewPerception,
     PewModelPerception,
     Renderer,
     RgbFeaturePerception,
@@ -129,13 +130,19 @@ def make_env(method: str, cfg: EvalConfig, worlds: list[NavWorld], spec: Spec) -
     _, state = HL_METHODS[method]
     perception: Any = NoPerception()
     if state in ("pew", "lidar-rgb"):
-        pew_model, _, _ = load_checkpoint(_checkpoint(models, method, "pew"))
+        pew_path = _checkpoint(models, method, "pew")
         renderer = Renderer(worlds, spec)
-        perception = (
-            PewModelPerception(pew_model, renderer, spec)
-            if state == "pew"
-            else RgbFeaturePerception(pew_model, renderer)
-        )
+        onnx_path = pew_path.with_suffix(".onnx")
+        if state == "pew" and onnx_path.exists():
+            # What the robot runs, and 2.5-3.9x faster than torch eager (perception.py).
+            perception = OnnxPewPerception(onnx_path, renderer, spec)
+        else:
+            pew_model, _, _ = load_checkpoint(pew_path)
+            perception = (
+                PewModelPerception(pew_model, renderer, spec)
+                if state == "pew"
+                else RgbFeaturePerception(pew_model, renderer)
+            )
     env_cfg = HLEnvConfig(n_envs=cfg.n_envs, world_seeds=(), episode_time_s=cfg.episode_time_s)
     ll = actor_policy(_checkpoint(models, method, "ll"))
     env = HLVecEnv(env_cfg, ll, perception, spec, worlds=worlds)

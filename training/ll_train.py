@@ -19,8 +19,10 @@ class LLTrainConfig:
     env: LLEnvConfig = field(default_factory=LLEnvConfig)
 
 
-# The paper trains 1M steps with 3x512 networks. On two CPU cores the default keeps the paper's
-# network sizes and cuts the budget; "ci" is a seconds-long smoke run.
+# The paper trains 1M steps of plain DDPG with 3x512 networks ("paper"). "default" is what the
+# shipped LL uses: 256-wide networks (3x cheaper updates: 6.8 vs 20 ms per update here) and
+# TD3's twin critics + target smoothing, because plain DDPG collapsed on this task (0.7 -> 0.27
+# success between 50k and 89k steps). "ci" is a seconds-long smoke run.
 PRESETS: dict[str, dict[str, Any]] = {
     "ci": dict(
         ddpg=dict(
@@ -33,7 +35,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         ),
         env=dict(n_envs=4, world_seeds=policy_world_seeds(1)),
     ),
-    "default": dict(ddpg=dict(total_steps=300_000, hidden=256), env=dict(n_envs=16)),
+    "default": dict(
+        ddpg=dict(total_steps=300_000, hidden=256, twin_critics=True, target_noise=0.2),
+        env=dict(n_envs=16),
+    ),
     "paper": dict(
         ddpg=dict(total_steps=1_000_000, hidden=512, buffer_size=1_000_000), env=dict(n_envs=16)
     ),

@@ -30,6 +30,7 @@ from training.hl_env import HLEnvConfig, HLVecEnv
 from training.nav_worlds import load_nav_worlds, policy_world_seeds
 from training.perception import (
     NoPerception,
+    OnnxPewPerception,
     PewLabelPerception,
     PewModelPerception,
     Renderer,
@@ -73,7 +74,13 @@ FLAT_PRESETS: dict[str, dict[str, Any]] = {
         env=dict(n_envs=4),
         worlds=1,
     ),
-    "default": dict(algo=dict(total_steps=600_000), env=dict(n_envs=16), worlds=10),
+    # The continuous baseline takes the LL's TD3-style stabilisers in "default" (see ll_train).
+    "default": dict(
+        algo=dict(total_steps=600_000),
+        ddpg=dict(twin_critics=True, target_noise=0.2),
+        env=dict(n_envs=16),
+        worlds=10,
+    ),
     "paper": dict(
         algo=dict(total_steps=2_000_000, buffer_size=1_000_000), env=dict(n_envs=16), worlds=10
     ),
@@ -120,18 +127,22 @@ def train_hl(
         else:
             if pew_checkpoint is None:
                 raise ValueError(f"{method} needs a PEW checkpoint (--pew)")
-            pew_model, pew_spec, _ = load_checkpoint(pew_checkpoint)
-            if pew_spec != spec:
-                raise ValueError(
-                    "PEW checkpoint spec differs: " + "; ".join(spec.differences(pew_spec))
-                )
             renderer = Renderer(worlds, spec)
-            if state == "pew":
-                perception, extra_dim = PewModelPerception(pew_model, renderer, spec), None
+            if state == "pew" and Path(pew_checkpoint).suffix == ".onnx":
+                # The exported model (spec checked by the loader): 2.5-3.9x faster per image.
+                perception, extra_dim = OnnxPewPerception(pew_checkpoint, renderer, spec), None
             else:
-                perception = RgbFeaturePerception(pew_model, renderer)
-                extra_dim = perception.dim
-                net_extra = {"rgb_features": perception.dim}
+                pew_model, pew_spec, _ = load_checkpoint(pew_checkpoint)
+                if pew_spec != spec:
+                    raise ValueError(
+                        "PEW checkpoint spec differs: " + "; ".join(spec.differences(pew_spec))
+                    )
+                if state == "pew":
+                    perception, extra_dim = PewModelPerception(pew_model, renderer, spec), None
+                else:
+                    perception = RgbFeaturePerception(pew_model, renderer)
+                    extra_dim = perception.dim
+                    net_extra = {"rgb_features": perception.dim}
     env_cfg = HLEnvConfig(**{**p["env"], "world_seeds": tuple(w.world.seed for w in worlds)})
     env = HLVecEnv(env_cfg, actor_policy(ll_checkpoint), perception, spec, seed, worlds)
     cfg = DQNConfig(
@@ -163,7 +174,7 @@ def train_flat(
     )
     common = {"out": out or f"runs/{method}", "role": method, "seed": seed, **p["algo"]}
     if mode == "continuous":
-        cfg = DDPGConfig(**common, hidden=32 if p.get("hidden_small") else 256)
+        cfg = DDPGConfig(**common, **p.get("ddpg", {}), hidden=32 if p.get("hidden_small") else 256)
         return train_ddpg(cfg, env, spec, flat_obs_scale(spec), progress=progress)
     fields = {f.name for f in dataclasses.fields(DQNConfig)}
     cfg = DQNConfig(

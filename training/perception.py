@@ -13,11 +13,13 @@ exactly as the sim bridge renders it for the robot.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
 import torch
 
+from pew_runtime.models import load_model
 from pew_runtime.observation import occupancy_view
 from pew_runtime.spec import Spec
 from sim_bridge.sim import PybulletSim
@@ -80,6 +82,27 @@ class PewModelPerception:
         rgb = torch.from_numpy(self.renderer(world_idx, poses))
         views = torch.from_numpy(occupancy_view(scans, self.spec.lidar, self.spec.occupancy))
         return decode(self.model(rgb, views)).reshape(len(poses), -1).numpy()
+
+
+class OnnxPewPerception:
+    """The same input from the exported PEW model through onnxruntime, as the robot runs it.
+
+    2.5-3.9x faster than torch eager here (2.2-2.5 vs 5.8-8.6 ms per image, one thread, lite
+    model), which is most of an HL step's cost; parity with torch is checked at export.
+    """
+
+    def __init__(self, path: str | Path, renderer: Renderer, spec: Spec) -> None:
+        self.model = load_model(path, "pew", spec, threads=1)
+        self.renderer, self.spec = renderer, spec
+        self.dim = spec.pew_dim
+
+    def __call__(self, world_idx: np.ndarray, poses: np.ndarray, scans: np.ndarray) -> np.ndarray:
+        if not len(poses):
+            return np.zeros((0, self.dim), dtype=np.float32)
+        rgb = self.renderer(world_idx, poses)
+        views = occupancy_view(scans, self.spec.lidar, self.spec.occupancy)
+        out = self.model.run(rgb=rgb, occupancy=views)["pew"]
+        return out.reshape(len(poses), -1).astype(np.float32)
 
 
 class PewLabelPerception:
