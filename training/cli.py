@@ -64,6 +64,12 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--rgb-only", type=Path, help="checkpoint of the RGB-only ablation")
     ev.add_argument("--limit", type=int, help="evaluate on at most this many held-out samples")
     ev.add_argument("--json", type=Path, help="write the report here")
+    lle = sub.add_parser("ll-eval", help="greedy LL success on subgoals in held-out worlds")
+    lle.add_argument("--checkpoint", type=Path, default=Path("models/ll.pt"), help="LL checkpoint")
+    lle.add_argument("--worlds", default="test-a,test-b,test-c", help="world names or seeds")
+    lle.add_argument("--episodes", type=int, default=400)
+    lle.add_argument("--seed", type=int, default=0)
+    lle.add_argument("--json", type=Path, help="write the report here")
     return parser
 
 
@@ -130,5 +136,18 @@ def _run(args: argparse.Namespace) -> int:
         print(format_report(report))
         if args.json:
             write_report(report, args.json)
+        return 0
+    if args.what == "ll-eval":
+        import json
+
+        from training.ll_eval import evaluate_ll
+
+        if not args.checkpoint.exists():
+            raise FileNotFoundError(f"no LL checkpoint at {args.checkpoint}")
+        worlds = tuple(w for w in args.worlds.split(",") if w)
+        report = evaluate_ll(args.checkpoint, worlds, args.episodes, args.seed)
+        print(json.dumps(report, indent=1))
+        if args.json:
+            args.json.write_text(json.dumps(report, indent=1) + "\n")
         return 0
     raise AssertionError(args.what)

@@ -75,8 +75,9 @@ FLAT_PRESETS: dict[str, dict[str, Any]] = {
         worlds=1,
     ),
     # The continuous baseline takes the LL's TD3-style stabilisers in "default" (see ll_train).
+    # 400k steps at 0.25 updates per step keeps each baseline near 30 minutes of one core here.
     "default": dict(
-        algo=dict(total_steps=600_000),
+        algo=dict(total_steps=400_000, updates_per_env_step=0.25),
         ddpg=dict(twin_critics=True, target_noise=0.2),
         env=dict(n_envs=16),
         worlds=10,

@@ -1,0 +1,68 @@
+"""``pew-nav train ll-eval``: the LL policy alone on the IV-A subgoal task, greedily.
+
+Subgoals are drawn as in training (free, 0.5 m or more away, inside a 4 m square) but on
+worlds the LL never saw (the held-out test worlds by default), and the actor acts without
+exploration noise. Each robot slot runs episodes until ``episodes`` have finished; outcomes
+are arrival within the subgoal radius, collision, or the 10 s timeout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from pew_runtime.spec import DEFAULT_SPEC, Spec
+from sim_bridge.world import load_world
+from training.evaluate import wilson_interval
+from training.ll_env import LLEnvConfig, LLVecEnv
+from training.methods import actor_policy
+from training.nav_worlds import NavWorld
+
+
+def evaluate_ll(
+    checkpoint: Path,
+    worlds: tuple[str, ...] = ("test-a", "test-b", "test-c"),
+    episodes: int = 400,
+    seed: int = 0,
+    spec: Spec = DEFAULT_SPEC,
+    progress: bool = True,
+) -> dict[str, Any]:
+    if episodes <= 0:
+        raise ValueError("episodes must be positive")
+    navs = [NavWorld(load_world(w), spec) for w in worlds]
+    cfg = replace(LLEnvConfig(), n_envs=min(16, episodes), world_seeds=())
+    env = LLVecEnv(cfg, spec, seed=seed, worlds=navs)
+    policy = actor_policy(checkpoint)
+    counts = {"arrived": 0, "collision": 0, "timeout": 0}
+    obs = env.reset(seed=seed)
+    done_total = 0
+    with tqdm(total=episodes, desc="ll-eval", unit="episode", disable=not progress) as bar:
+        while done_total < episodes:
+            obs, _, _, _, info = env.step(policy(obs))
+            for k in info.get("done_idx", []):
+                if done_total >= episodes:
+                    break
+                outcome = (
+                    "arrived"
+                    if info["arrived"][k]
+                    else "collision"
+                    if info["collided"][k]
+                    else "timeout"
+                )
+                counts[outcome] += 1
+                done_total += 1
+                bar.update(1)
+    lo, hi = wilson_interval(counts["arrived"], episodes)
+    return {
+        "checkpoint": str(checkpoint),
+        "worlds": list(worlds),
+        "episodes": episodes,
+        "seed": seed,
+        "success_rate": counts["arrived"] / episodes,
+        "success_ci95": [lo, hi],
+        "collision_rate": counts["collision"] / episodes,
+        "timeout_rate": counts["timeout"] / episodes,
+    }
