@@ -311,7 +311,12 @@ def test_onnx_pew_perception_matches_torch(exported: dict) -> None:
     faster); on the same rendered images and scans it must give the torch model's values."""
     from sim_bridge.world import load_world
     from training.nav_worlds import NavWorld
-    from training.perception import OnnxPewPerception, PewModelPerception, Renderer
+    from training.perception import (
+        OnnxPerception,
+        PewModelPerception,
+        Renderer,
+        RgbFeaturePerception,
+    )
 
     result, ckpt = exported["pew"]
     nav = NavWorld(load_world("test-b"), DEFAULT_SPEC)
@@ -322,8 +327,15 @@ def test_onnx_pew_perception_matches_torch(exported: dict) -> None:
         idx = np.zeros(len(poses), dtype=int)
         module, _, _ = load_checkpoint(ckpt)
         via_torch = PewModelPerception(module, renderer, DEFAULT_SPEC)(idx, poses, scans)
-        via_onnx = OnnxPewPerception(result.path, renderer, DEFAULT_SPEC)(idx, poses, scans)
+        via_onnx = OnnxPerception(result.path, renderer, DEFAULT_SPEC)(idx, poses, scans)
+        feats_torch = RgbFeaturePerception(module, renderer)(idx, poses, scans)
+        feats = OnnxPerception(
+            exported["rgb-features"][0].path, renderer, DEFAULT_SPEC, "rgb-features"
+        )
+        feats_onnx = feats(idx, poses, scans)
     finally:
         renderer.close()
     assert via_onnx.shape == (4, DEFAULT_SPEC.pew_dim)
     np.testing.assert_allclose(via_onnx, via_torch, atol=1e-4)
+    assert feats.dim == feats_torch.shape[1]
+    np.testing.assert_allclose(feats_onnx, feats_torch, atol=1e-4)

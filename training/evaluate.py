@@ -26,7 +26,7 @@ from training.methods import FLAT_METHODS, HL_METHODS, actor_policy
 from training.nav_worlds import NavWorld
 from training.perception import (
     NoPerception,
-    OnnxPewPerception,
+    OnnxPerception,
     PewModelPerception,
     Renderer,
     RgbFeaturePerception,
@@ -132,10 +132,12 @@ def make_env(method: str, cfg: EvalConfig, worlds: list[NavWorld], spec: Spec) -
     if state in ("pew", "lidar-rgb"):
         pew_path = _checkpoint(models, method, "pew")
         renderer = Renderer(worlds, spec)
-        onnx_path = pew_path.with_suffix(".onnx")
-        if state == "pew" and onnx_path.exists():
-            # What the robot runs, and 2.5-3.9x faster than torch eager (perception.py).
-            perception = OnnxPewPerception(onnx_path, renderer, spec)
+        # The exported models when they are there: what the robot runs, and 2.5-3.9x faster
+        # than torch eager (perception.py).
+        role = "pew" if state == "pew" else "rgb-features"
+        onnx_path = pew_path.with_suffix(".onnx" if state == "pew" else ".rgb-features.onnx")
+        if onnx_path.exists():
+            perception = OnnxPerception(onnx_path, renderer, spec, role)
         else:
             pew_model, _, _ = load_checkpoint(pew_path)
             perception = (

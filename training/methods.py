@@ -30,7 +30,7 @@ from training.hl_env import HLEnvConfig, HLVecEnv
 from training.nav_worlds import load_nav_worlds, policy_world_seeds
 from training.perception import (
     NoPerception,
-    OnnxPewPerception,
+    OnnxPerception,
     PewLabelPerception,
     PewModelPerception,
     Renderer,
@@ -129,9 +129,12 @@ def train_hl(
             if pew_checkpoint is None:
                 raise ValueError(f"{method} needs a PEW checkpoint (--pew)")
             renderer = Renderer(worlds, spec)
-            if state == "pew" and Path(pew_checkpoint).suffix == ".onnx":
-                # The exported model (spec checked by the loader): 2.5-3.9x faster per image.
-                perception, extra_dim = OnnxPewPerception(pew_checkpoint, renderer, spec), None
+            if Path(pew_checkpoint).suffix == ".onnx":
+                # An exported model (spec checked by the loader): 2.5-3.9x faster per image.
+                # For hl-lidar-rgb it is the PEW model's rgb-features export.
+                role = "pew" if state == "pew" else "rgb-features"
+                perception = OnnxPerception(pew_checkpoint, renderer, spec, role)
+                extra_dim = None if state == "pew" else perception.dim
             else:
                 pew_model, pew_spec, _ = load_checkpoint(pew_checkpoint)
                 if pew_spec != spec:
@@ -143,7 +146,8 @@ def train_hl(
                 else:
                     perception = RgbFeaturePerception(pew_model, renderer)
                     extra_dim = perception.dim
-                    net_extra = {"rgb_features": perception.dim}
+            if state == "lidar-rgb":
+                net_extra = {"rgb_features": perception.dim}
     env_cfg = HLEnvConfig(**{**p["env"], "world_seeds": tuple(w.world.seed for w in worlds)})
     env = HLVecEnv(env_cfg, actor_policy(ll_checkpoint), perception, spec, seed, worlds)
     cfg = DQNConfig(

@@ -84,22 +84,34 @@ class PewModelPerception:
         return decode(self.model(rgb, views)).reshape(len(poses), -1).numpy()
 
 
-class OnnxPewPerception:
-    """The same input from the exported PEW model through onnxruntime, as the robot runs it.
+class OnnxPerception:
+    """The same inputs from exported models through onnxruntime, as the robot runs them.
 
+    ``role="pew"``: the PEW model (rgb + occupancy view -> 45 values); ``role="rgb-features"``:
+    the PEW model's pooled ResNet trunk (rgb -> features) for the hl-lidar-rgb ablation.
     2.5-3.9x faster than torch eager here (2.2-2.5 vs 5.8-8.6 ms per image, one thread, lite
-    model), which is most of an HL step's cost; parity with torch is checked at export.
+    PEW), which is most of an HL step's cost; parity with torch is checked at export.
     """
 
-    def __init__(self, path: str | Path, renderer: Renderer, spec: Spec) -> None:
-        self.model = load_model(path, "pew", spec, threads=1)
-        self.renderer, self.spec = renderer, spec
-        self.dim = spec.pew_dim
+    def __init__(self, path: str | Path, renderer: Renderer, spec: Spec, role: str = "pew"):
+        if role not in ("pew", "rgb-features"):
+            raise ValueError(f"OnnxPerception runs 'pew' or 'rgb-features' models, not {role!r}")
+        self.model = load_model(path, role, spec, threads=1)
+        self.role, self.renderer, self.spec = role, renderer, spec
+        if role == "pew":
+            self.dim = spec.pew_dim
+        else:
+            width = self.model.session.get_outputs()[0].shape[1]
+            if not isinstance(width, int):
+                raise ValueError(f"{path}: rgb-features output width is not fixed ({width!r})")
+            self.dim = width
 
     def __call__(self, world_idx: np.ndarray, poses: np.ndarray, scans: np.ndarray) -> np.ndarray:
         if not len(poses):
             return np.zeros((0, self.dim), dtype=np.float32)
         rgb = self.renderer(world_idx, poses)
+        if self.role == "rgb-features":
+            return self.model.run(rgb=rgb)["features"].astype(np.float32)
         views = occupancy_view(scans, self.spec.lidar, self.spec.occupancy)
         out = self.model.run(rgb=rgb, occupancy=views)["pew"]
         return out.reshape(len(poses), -1).astype(np.float32)
