@@ -137,3 +137,25 @@ def test_eval_rejects_bad_arguments(models, capsys):
     assert "bad distance bin" in capsys.readouterr().err
     assert eval_main(["--methods", "hl-lidar-rgb", "--models", str(models)]) == 2
     assert "needs" in capsys.readouterr().err
+
+
+def test_runs_merge_into_the_report_of_one_run(models, tmp_path):
+    """Methods evaluated in separate processes merge into exactly the one-run report."""
+    from training.eval_report import markdown_tables, merge_reports
+
+    def run(methods: str, name: str, seed: str = "5") -> dict:
+        path = tmp_path / f"{name}.json"
+        args = ["--methods", methods, "--worlds", "test-b", "--bins", "2-5", "--episodes", "2"]
+        args += ["--seed", seed, "--models", str(models), "--episode-time", "4"]
+        assert eval_main([*args, "--json", str(path)]) == 0
+        return json.loads(path.read_text())
+
+    both = run("hl-lidar,ddqn-discrete", "both")
+    merged = merge_reports([run("hl-lidar", "a"), run("ddqn-discrete", "b")])
+    assert merged["results"] == both["results"]
+    assert merged["config"]["methods"] == ["hl-lidar", "ddqn-discrete"]
+    assert "### Table II (ablations)" not in markdown_tables(merged)  # one ablation only
+    with pytest.raises(ValueError, match="seed"):
+        merge_reports([both, run("ddpg-flat", "c", seed="6")])
+    with pytest.raises(ValueError, match="more than one run"):
+        merge_reports([both, both])

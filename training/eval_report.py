@@ -25,11 +25,50 @@ def write_json(report: dict[str, Any], path: Path) -> None:
     Path(path).write_text(json.dumps(report, indent=1))
 
 
+# The paper's two tables: the baselines (Table I) and the state ablations (Table II).
+PAPER_TABLES = {
+    "Table I (baselines)": ("pew-hrl", "ddpg-flat", "ddqn-discrete"),
+    "Table II (ablations)": ("hl-lidar", "hl-lidar-rgb", "pew-hrl"),
+}
+
+
+def merge_reports(reports: list[dict[str, Any]]) -> dict[str, Any]:
+    """One report from runs over disjoint methods on the same episode set (e.g. methods
+    evaluated in parallel processes); refuses runs whose episode sets differ."""
+    if not reports:
+        raise ValueError("nothing to merge")
+    same = ("worlds", "bins", "episodes", "seed", "episode_time_s", "spec")
+    first = reports[0]["config"]
+    methods: list[str] = []
+    results: list[dict[str, Any]] = []
+    for rep in reports:
+        cfg = rep["config"]
+        differ = [k for k in same if cfg.get(k) != first.get(k)]
+        if differ:
+            raise ValueError(f"cannot merge runs with different {', '.join(differ)}")
+        dup = [m for m in cfg["methods"] if m in methods]
+        if dup:
+            raise ValueError(f"method(s) {', '.join(dup)} appear in more than one run")
+        methods += cfg["methods"]
+        results += rep["results"]
+    return {"results": results, "config": {**first, "methods": methods}}
+
+
 def markdown_tables(report: dict[str, Any]) -> str:
-    """Success rates per world and bin, one column per method (Table I/II layout), then the
-    other metrics in a long table."""
-    rows = report["results"]
+    """The paper's Tables I and II (for the methods present), then the other metrics."""
     methods = report["config"]["methods"]
+    out = []
+    for title, columns in PAPER_TABLES.items():
+        present = [m for m in columns if m in methods]
+        if len(present) > 1 and set(present) != set(methods):
+            out += [f"### {title}", "", success_table(report, present), ""]
+    out += [success_table(report, methods), "", metrics_table(report)]
+    return "\n".join(out)
+
+
+def success_table(report: dict[str, Any], methods: list[str]) -> str:
+    """Success rates per world and bin, one column per method (the Table I/II layout)."""
+    rows = report["results"]
     worlds = report["config"]["worlds"]
     bins = [f"{lo:g}-{hi:g}" for lo, hi in report["config"]["bins"]]
     cell = {(r["method"], r["world"], r["bin"]): r for r in rows}
@@ -58,12 +97,15 @@ def markdown_tables(report: dict[str, Any]) -> str:
         )
         + " |"
     )
-    out += [
-        "",
+    return "\n".join(out)
+
+
+def metrics_table(report: dict[str, Any]) -> str:
+    out = [
         "| method | world | bin | success | collision | timeout | SPL | path m | time s |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for r in rows:
+    for r in report["results"]:
         out.append(
             f"| {r['method']} | {r['world']} | {r['bin']} | {r['success_rate']:.3f} | "
             f"{r['collision_rate']:.3f} | {r['timeout_rate']:.3f} | {r['spl']:.3f} | "
