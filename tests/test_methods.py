@@ -159,3 +159,36 @@ def test_runs_merge_into_the_report_of_one_run(models, tmp_path):
         merge_reports([both, run("ddpg-flat", "c", seed="6")])
     with pytest.raises(ValueError, match="more than one run"):
         merge_reports([both, both])
+
+
+@pytest.mark.parametrize(("method", "role"), [("pew-hrl", "hl"), ("hl-lidar-rgb", "hl-lidar-rgb")])
+def test_hl_from_exported_perception_keeps_its_role(models, tmp_path, method, role):
+    """HL training may read PEW (or RGB features) from the exported ONNX model; the policy
+    checkpoint must still carry the HL role (a regression: it once took the perception's)."""
+    from test_export import TINY_PEW, make_checkpoint
+
+    from export.cli import main as export_main
+    from training.checkpoint import load_checkpoint
+
+    make_checkpoint(tmp_path / "pew", "pew", TINY_PEW)
+    feats = "always" if method == "hl-lidar-rgb" else "never"
+    args = ["--checkpoints", str(tmp_path / "pew"), "--out", str(tmp_path / "onnx")]
+    assert export_main([*args, "--rgb-features", feats, "--no-simplify"]) == 0
+    onnx = tmp_path / "onnx" / ("pew.rgb-features.onnx" if feats == "always" else "pew.onnx")
+    run = tmp_path / "run"
+    args = [method, "--preset", "ci", "--ll", str(models / "ll.pt"), "--pew", str(onnx)]
+    assert train_main([*args, "--out", str(run)]) == 0
+    _, _, state = load_checkpoint(run / "checkpoint.pt")
+    assert state["role"] == role and state["config"]["role"] == role
+
+
+def test_a_checkpoint_whose_network_mismatches_its_role_is_refused(models, tmp_path):
+    import torch
+
+    from training.checkpoint import load_checkpoint
+
+    state = torch.load(models / "hl_lidar.pt", weights_only=False)
+    state["role"] = "pew"
+    torch.save(state, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="does not match its role 'pew'"):
+        load_checkpoint(tmp_path / "bad.pt")

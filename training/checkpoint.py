@@ -127,8 +127,13 @@ def load_checkpoint(path: Path) -> tuple[torch.nn.Module, Spec, dict[str, Any]]:
         if key not in state:
             raise ValueError(f"{path} is not a pew-nav checkpoint (no '{key}')")
     spec = Spec.from_dict(state["spec"])
-    model = build_network(state["role"], spec, state["net"])
-    model.load_state_dict(state["model"])
+    try:
+        model = build_network(state["role"], spec, state["net"])
+        model.load_state_dict(state["model"])
+    except (TypeError, KeyError, RuntimeError) as exc:  # role, net and weights disagree
+        raise ValueError(
+            f"{path}: its network does not match its role {state['role']!r} ({exc})"
+        ) from exc
     return model.eval(), spec, state
 
 

@@ -132,8 +132,8 @@ def train_hl(
             if Path(pew_checkpoint).suffix == ".onnx":
                 # An exported model (spec checked by the loader): 2.5-3.9x faster per image.
                 # For hl-lidar-rgb it is the PEW model's rgb-features export.
-                role = "pew" if state == "pew" else "rgb-features"
-                perception = OnnxPerception(pew_checkpoint, renderer, spec, role)
+                kind = "pew" if state == "pew" else "rgb-features"
+                perception = OnnxPerception(pew_checkpoint, renderer, spec, kind)
                 extra_dim = None if state == "pew" else perception.dim
             else:
                 pew_model, pew_spec, _ = load_checkpoint(pew_checkpoint)
