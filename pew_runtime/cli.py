@@ -21,6 +21,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "export": ("export.cli", "export", "export checkpoints to ONNX with the runtime's contract"),
     "run": ("pew_runtime.run_cli", "runtime", "run the onboard runtime"),
     "demo": ("sim_bridge.demo", "sim", "bridge + runtime over loopback zenoh: drive to a goal"),
+    "bench": ("export.bench_cli", "export", "latency benchmark: models, runtime end to end, loops"),
 }
 
 

@@ -105,15 +105,26 @@ class NavigationConfig:
             )
 
 
+SIM_DECISIONS = ("schedule", "subgoal-end")
+
+
 @dataclass(frozen=True)
 class SimConfig:
     """Lockstep simulation time (``--sim-time``)."""
 
     enabled: bool = False  # time from the clock topic; one LL tick per scan; deterministic
     sync_timeout_s: float = 0.5  # wall seconds a step waits for the odometry of its scan
+    # "schedule": PEW and HL on their 5 Hz sim-time grid, as the robot runs them.
+    # "subgoal-end": PEW + HL in the very step a subgoal ends (reached, turned, timed out), as
+    # the training env decides; what `pew-nav eval --through-runtime` uses.
+    decisions: str = "schedule"
 
     def __post_init__(self) -> None:
         _positive("sim", self, "sync_timeout_s")
+        if self.decisions not in SIM_DECISIONS:
+            raise ConfigError(
+                f"sim.decisions must be one of {', '.join(SIM_DECISIONS)}, got {self.decisions!r}"
+            )
 
 
 @dataclass(frozen=True)

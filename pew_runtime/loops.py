@@ -17,6 +17,14 @@ that runs ahead of the grid (its scan came before the window opened) moves the n
 its predicted next arrival, never less than half a period after the current tick, so the loop
 locks on within two ticks and never bursts. When the stream stops, the loop carries on at its
 own rate, ticking at deadline + slack (the watchdog decides what to command).
+
+Claims (:meth:`RateLoop.enable_claims`): waking the loop's thread when a scan arrives costs a
+thread hand-over (a wake-up, the GIL, the scheduler: 0.2 ms at p50 and tens of ms at p99 on a
+busy 2-core machine). With claims on, the thread that delivered the event (zenoh's callback
+thread) calls :meth:`RateLoop.claim` and, when the window is open, runs the tick itself at
+once; the loop's own thread only ticks when no event came by deadline + slack. Both ticks go
+through the same window under one lock, so they never run at the same time and the timing
+statistics mean the same thing either way.
 """
 
 from __future__ import annotations
@@ -262,6 +270,12 @@ class RateLoop:
         self.jitter = RollingStats(window)
         self.work = RollingStats(window)
         self._starts = RollingStats(window)
+        # Claims: the window state is shared by the loop's thread and the trigger's thread.
+        self._claims = False
+        self._cond = threading.Condition(threading.Lock())
+        self._window_open = False
+        self._claimed: Tick | None = None
+        self._claim_done = False
 
     # ------------------------------------------------------------------------------ control
     def start(self, at: float | None = None) -> None:
@@ -270,6 +284,31 @@ class RateLoop:
 
     def stop(self) -> None:
         self._stop.set()
+        with self._cond:  # wake a loop thread waiting for a claim
+            self._window_open = False
+            self._cond.notify_all()
+
+    def enable_claims(self) -> None:
+        """Let the trigger's thread run aligned ticks itself (:meth:`claim`); real clocks only
+        (a :class:`FakeClock` test drives ``wait``/``finish`` from one thread)."""
+        if self.alignment is None:
+            raise ValueError(f"{self.name}: claims need an aligned loop")
+        self._claims = True
+
+    def claim(self, arrival: float) -> Tick | None:
+        """Called by the trigger's thread on each event: the tick to run now (then
+        :meth:`finish` it), or None when the window is not open (the loop's thread handles
+        the event at its next tick, as without claims)."""
+        with self._cond:
+            if not self._claims or not self._window_open or self._claimed is not None:
+                return None
+            if self.stopped or self._next is None:
+                return None
+            assert self.alignment is not None
+            self._consumed = self.alignment.trigger.arrivals
+            tick = self._tick(self._next, arrival, aligned=True, anchor=arrival)
+            self._claimed, self._claim_done = tick, False
+            return tick
 
     @property
     def stopped(self) -> bool:
@@ -286,6 +325,8 @@ class RateLoop:
                 return None
             return self._tick(deadline, deadline, aligned=False)
         align = self.alignment
+        if self._claims:
+            return self._wait_claimable()
         if self.clock.sleep_until(deadline - align.early_s, self._stop) or self.stopped:
             return None
         seen = align.trigger.arrivals
@@ -300,6 +341,38 @@ class RateLoop:
         if arrival is not None:
             return self._tick(deadline, arrival, aligned=True, anchor=arrival)
         return self._tick(deadline, until, aligned=False, anchor=pending)
+
+    def _wait_claimable(self) -> Tick | None:
+        """``wait`` with claims on: open the window, let the trigger's thread claim the tick;
+        return a tick only when none was claimed by deadline + slack."""
+        align = self.alignment
+        assert align is not None
+        while True:
+            assert self._next is not None
+            deadline = self._next
+            if self.clock.sleep_until(deadline - align.early_s, self._stop) or self.stopped:
+                return None
+            with self._cond:
+                self._window_open, self._claimed = True, None
+            seen = align.trigger.arrivals
+            # As without claims: an event before the window opened means the stream leads.
+            pending = align.trigger.last_arrival if seen > self._consumed else None
+            until = deadline + align.slack_s
+            with self._cond:
+                while not self.stopped and not (self._claimed is not None and self._claim_done):
+                    if self._claimed is None and self.clock.now() >= until:
+                        break
+                    # A claimed tick is being run: wait for its finish, however long it takes.
+                    timeout = None if self._claimed is not None else until - self.clock.now()
+                    self._cond.wait(timeout)
+                self._window_open = False  # from here on a claim returns None
+                claimed, self._claimed = self._claimed, None
+            if self.stopped:
+                return None
+            if claimed is not None:
+                continue  # the trigger's thread ran the tick; finish() set the next deadline
+            self._consumed = align.trigger.arrivals
+            return self._tick(deadline, until, aligned=False, anchor=pending)
 
     def _tick(
         self, deadline: float, due: float, *, aligned: bool, anchor: float | None = None
@@ -323,7 +396,11 @@ class RateLoop:
             skipped = math.floor((end - nxt) / self.period_s) + 1
             self.missed += skipped
             nxt += skipped * self.period_s
-        self._next = nxt
+        with self._cond:
+            self._next = nxt
+            if tick is self._claimed:
+                self._claim_done = True
+                self._cond.notify_all()
 
     def _next_deadline(self, tick: Tick) -> float:
         period = self.period_s

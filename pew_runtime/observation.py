@@ -26,16 +26,17 @@ class ObservationError(ValueError):
 
 
 def clean_ranges(ranges: np.ndarray, lidar: LidarSpec) -> np.ndarray:
-    """NaN, inf and readings beyond ``range_max`` mean "no return": treat them as ``range_max``.
+    """NaN, +inf and readings beyond ``range_max`` mean "no return": treat them as ``range_max``.
 
     Readings below ``range_min`` are kept at ``range_min``: the obstacle is closer than the
-    sensor can resolve, which is the last thing a policy should mistake for free space.
+    sensor can resolve, which is the last thing a policy should mistake for free space. That
+    includes ``-inf``, which REP 117 defines as "detection too close to quantify".
     """
     r = np.asarray(ranges, dtype=np.float32)
     if r.shape[-1] != lidar.beams:
         raise ObservationError(f"scan has {r.shape[-1]} beams, spec expects {lidar.beams}")
-    r = np.where(np.isfinite(r), r, np.float32(lidar.range_max))
-    return np.clip(r, lidar.range_min, lidar.range_max)
+    r = np.where(np.isnan(r) | (r == np.inf), np.float32(lidar.range_max), r)
+    return np.clip(r, lidar.range_min, lidar.range_max)  # -inf -> range_min
 
 
 def policy_beams(ranges: np.ndarray, lidar: LidarSpec) -> np.ndarray:
@@ -147,3 +148,10 @@ def hl_observation(
     return np.concatenate([beams, np.asarray(goal_polar, np.float32), pew], axis=-1).astype(
         np.float32
     )
+
+
+def hl_lidar_observation(ranges: np.ndarray, goal_polar: np.ndarray, spec: Spec) -> np.ndarray:
+    """``[policy beams || goal (m, rad)]`` (..., policy_beams + 2) float32: the HL state of the
+    Lidar + Target ablation (``hl-lidar``), which has no PEW input."""
+    beams = policy_beams(ranges, spec.lidar)
+    return np.concatenate([beams, np.asarray(goal_polar, np.float32)], axis=-1).astype(np.float32)

@@ -29,8 +29,8 @@ from typing import Any
 import zenoh
 
 from pew_runtime.config import ConfigError, RuntimeConfig, load_config
-from pew_runtime.models import LoadedModel, ModelError, load_model_set
-from pew_runtime.runtime import ROLES, zenoh_runtime
+from pew_runtime.models import LoadedModel, ModelError, load_model_set, read_manifest
+from pew_runtime.runtime import LIDAR_ROLES, ROLES, zenoh_runtime
 from pew_runtime.spec import Spec
 from pew_runtime.transport import check_network_rule, open_session, zenoh_config
 
@@ -104,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
         models = load_model_set(
             args.models,
             spec,
-            ROLES,
+            model_roles(args.models),
             threads=cfg.models.threads,
             dtype=cfg.models.dtype,
             spin=cfg.models.spin,
@@ -154,6 +154,13 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     return status
+
+
+def model_roles(directory: Path) -> tuple[str, ...]:
+    """The roles to load: pew + hl + ll when the manifest lists an ``hl`` model (the paper's
+    method; it wins when both are listed), else hl-lidar + ll (the ablation without PEW)."""
+    listed = {entry["role"] for entry in read_manifest(directory)["models"]}
+    return LIDAR_ROLES if "hl" not in listed and "hl-lidar" in listed else ROLES
 
 
 def _serve(

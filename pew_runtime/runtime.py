@@ -6,7 +6,9 @@ Threads (real time), each on its own :class:`~pew_runtime.loops.RateLoop`:
   odometry -> LL observation -> LL network (or the shared ``RotationTask`` while a rotation
   subgoal runs) -> ``cmd_wheels`` stamped with the scan's stamp. It is also the watchdog for
   its inputs: with a stale or missing scan or odometry, or nothing to do, it commands zero, so a
-  stop goes out within one control period of the data going stale.
+  stop goes out within one control period of the data going stale. A scan arriving inside the
+  tick's window is answered in zenoh's callback thread at once (a *claim*, see ``loops``); the
+  LL thread ticks only when no scan came by deadline + slack.
 * **PEW** (5 Hz): newest valid image + occupancy view of the newest valid scan -> PEW values.
 * **HL** (5 Hz): when the subgoal is reached, turned, or timed out, pick the next of the 23
   subgoals from ``[beams || goal polar || PEW values]``.
@@ -15,12 +17,15 @@ Threads (real time), each on its own :class:`~pew_runtime.loops.RateLoop`:
   percentiles, message counts.
 
 onnxruntime releases the GIL while it runs and every session has one intra-op thread, so a
-slow PEW model never delays an LL tick. Locks are held for a few assignments only, never
-around inference.
+slow PEW model never delays an LL tick; the PEW and diagnostics threads also run at a higher
+nice value, so on a busy CPU the scheduler lets the LL path preempt them. Locks are held for a
+few assignments only, never around inference.
 
 Lockstep simulation (``sim.enabled``): one thread handles one scan at a time, in a fixed order
 (PEW if due, HL if due, then LL) on simulated time, so the same message sequence gives the
-same commands. Each scan is answered by exactly one ``cmd_wheels`` carrying its stamp.
+same commands. Each scan is answered by exactly one ``cmd_wheels`` carrying its stamp. With
+``sim.decisions = "subgoal-end"`` PEW and HL run in the step a subgoal ends instead of on their
+schedule, as the training env decides (``pew-nav eval --through-runtime``).
 
 Bad input never crashes a loop: undecodable bytes and messages that fail validation are
 counted per stream and reported; an invalid scan counts as no scan. Every error inside a loop
@@ -32,6 +37,7 @@ zero command as the last message published.
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -70,6 +76,7 @@ from pew_runtime.messages import (
 from pew_runtime.observation import (
     clean_ranges,
     grid_subgoals,
+    hl_lidar_observation,
     hl_observation,
     ll_observation,
     occupancy_view,
@@ -82,6 +89,12 @@ from pew_runtime.transport import Publisher
 
 M = TypeVar("M")
 ROLES = ("pew", "hl", "ll")
+# The model sets the runtime drives: the paper's method, and the Lidar + Target ablation, whose
+# HL sees [beams || goal polar] only (no PEW model, no camera needed).
+LIDAR_ROLES = ("hl-lidar", "ll")
+# Sim-time comparisons of stamps: sums of 0.1 s steps snapped to nanoseconds carry float fuzz.
+_SIM_EPS_S = 1e-6
+BACKGROUND_NICE = 10  # PEW and diagnostics threads: below the LL path (see _lower_thread_priority)
 DIAGNOSTIC_PREFIX = "pew_runtime: "
 
 
@@ -110,6 +123,13 @@ class Stream(Generic[M]):
     message is counted when it arrives, and a bad one never replaces the last good one. Any
     arrival, good or bad, wakes a loop aligned to this stream (:class:`~pew_runtime.loops.
     Trigger`): the LL then ticks and treats a bad scan as no new scan.
+
+    With ``reorder_window_s`` a stamped sample no newer than the newest valid one (delivered
+    out of order, or a duplicate) is refused and counted as invalid (and in ``out_of_order``):
+    acting on it would act on old data as if it were fresh, since ages are arrival times. Once
+    the newest valid sample is older than the window, an older stamp starts a new time line
+    instead (a restarted sim bridge stamps from 0 again; a robot's clock stepped back), so a
+    stream never stays refused for longer than the window.
     """
 
     def __init__(
@@ -118,8 +138,11 @@ class Stream(Generic[M]):
         kind: type[M],
         clock: Clock,
         validate: Callable[[M], list[str]] | None = None,
+        reorder_window_s: float | None = None,
     ) -> None:
         self.name, self.kind, self._clock, self._validate = name, kind, clock, validate
+        self._reorder_window_s = reorder_window_s
+        self.out_of_order = 0
         self._cond = threading.Condition(threading.Lock())
         self._latest: Sample[M] | None = None
         self._last_decoded: M | None = None
@@ -129,6 +152,9 @@ class Stream(Generic[M]):
         self.decode_errors = 0
         self.invalid = 0
         self.last_problem = ""
+        # Called with the arrival time after every arrival, good or bad, in the thread that
+        # delivered it (outside the lock); the runtime runs claimed LL ticks from it.
+        self.on_arrival: Callable[[float], None] | None = None
 
     # Called from zenoh's threads (or a test) ---------------------------------------------
     def offer_bytes(self, payload: bytes | bytearray | memoryview) -> None:
@@ -160,6 +186,9 @@ class Stream(Generic[M]):
                 self.last_problem = problems[0]
             else:
                 self._last_decoded = value
+                if not problems and (order := self._order_problem(value, now)):
+                    problems = [order]
+                    self.out_of_order += 1
                 if problems:
                     self.invalid += 1
                     self.last_problem = "; ".join(problems)
@@ -167,6 +196,22 @@ class Stream(Generic[M]):
                     self.valid += 1
                     self._latest = Sample(value, now, self.valid)
             self._cond.notify_all()
+        hook = self.on_arrival
+        if hook is not None:
+            hook(now)
+
+    def _order_problem(self, value: M, now: float) -> str:
+        """Why ``value`` is out of order ('' if it is not); the caller holds the lock."""
+        latest = self._latest
+        if self._reorder_window_s is None or latest is None:
+            return ""
+        stamp, newest = getattr(value, "stamp", None), getattr(latest.value, "stamp", None)
+        if stamp is None or newest is None or stamp > newest:
+            return ""
+        if now - latest.received > self._reorder_window_s:
+            return ""  # the newest is stale: a new time line (source restarted), not a reorder
+        what = "duplicate" if stamp == newest else "out of order"
+        return f"{what}: stamp {stamp:.9g} s, newest valid {newest:.9g} s"
 
     # Read by the loops ----------------------------------------------------------------------
     def latest(self) -> Sample[M] | None:
@@ -206,6 +251,7 @@ class Stream(Generic[M]):
             "valid": self.valid,
             "undecodable": self.decode_errors,
             "invalid": self.invalid,
+            "out_of_order": self.out_of_order,  # included in invalid
         }
 
 
@@ -234,10 +280,16 @@ class Inputs:
 
     @classmethod
     def create(cls, spec: Spec, config: RuntimeConfig, clock: Clock) -> Inputs:
+        # Sensor streams refuse reordered and duplicated stamps within their watchdog timeout
+        # (see Stream). Goals may legitimately repeat or carry an older stamp (a new position),
+        # and the clock is only read in lockstep, where the bridge never reorders.
+        wd = config.watchdog
         return cls(
-            scan=Stream("scan", Scan, clock, lambda m: validate_scan(m, spec)),
-            image=Stream("image", Image, clock, lambda m: validate_image(m, spec)),
-            odom=Stream("odom", Odometry, clock, validate_odometry),
+            scan=Stream("scan", Scan, clock, lambda m: validate_scan(m, spec), wd.scan_timeout_s),
+            image=Stream(
+                "image", Image, clock, lambda m: validate_image(m, spec), wd.image_timeout_s
+            ),
+            odom=Stream("odom", Odometry, clock, validate_odometry, wd.odom_timeout_s),
             goal=Stream("goal", GoalPose, clock, _goal_validator(config.navigation.odom_frame)),
             clock=Stream("clock", ClockMsg, clock),
         )
@@ -331,6 +383,11 @@ class Navigator:
         self.goal_version = 0
         self.subgoal: ActiveSubgoal | None = None
         self.last_subgoal: ActiveSubgoal | None = None
+        # A grid subgoal this far away cannot be the one the HL chose (at most ~1.6 m ahead):
+        # the pose jumped (odometry reset, relocalisation, a teleport). Steering the LL towards
+        # it, far outside what it was trained on, until the timeout would be blind; end it and
+        # let the HL re-plan from the new pose instead.
+        self.far_subgoal_m = 2.0 * max(math.hypot(x, y) for x, y in spec.subgoals.grid_points())
         self.counts = dict.fromkeys(
             (
                 "goals",
@@ -340,6 +397,7 @@ class Navigator:
                 "reached",
                 "rotated",
                 "timed_out",
+                "abandoned",
                 "arrivals",
                 "contacts",
             ),
@@ -374,20 +432,32 @@ class Navigator:
         return False
 
     def end_subgoal(self, pose: np.ndarray, now: float) -> str | None:
-        """Why the current subgoal is over (reached, rotated, timed_out), or None if not."""
+        """Why the current subgoal is over (reached, rotated, timed_out, abandoned: the pose
+        jumped far from it), or None if not; an ended subgoal is cleared and counted."""
+        outcome = self.subgoal_outcome(pose, now)
+        if outcome is not None:
+            self.counts[outcome] += 1
+            self.subgoal = None
+        return outcome
+
+    def subgoal_outcome(self, pose: np.ndarray, now: float) -> str | None:
+        """What :meth:`end_subgoal` would say, without ending anything."""
         sg = self.subgoal
         if sg is None:
             return None
         outcome = None
+        distance = math.hypot(sg.xy[0] - pose[0], sg.xy[1] - pose[1])
         if sg.rotation is not None:
             outcome = "rotated" if sg.rotated else None
-        elif math.hypot(sg.xy[0] - pose[0], sg.xy[1] - pose[1]) <= self.spec.control.subgoal_radius:
+        elif distance <= self.spec.control.subgoal_radius:
             outcome = "reached"
-        if outcome is None and now - sg.started >= self.spec.control.subgoal_timeout_s:
+        elif not distance <= self.far_subgoal_m:  # (a NaN distance too)
+            outcome = "abandoned"
+        # The tolerance makes "T seconds" mean T / period LL ticks in lockstep, as in training
+        # (sim stamps are float sums: 8.2 - 0.2 comes out as 7.999999999999999).
+        timeout = self.spec.control.subgoal_timeout_s - _SIM_EPS_S
+        if outcome is None and now - sg.started >= timeout:
             outcome = "timed_out"
-        if outcome is not None:
-            self.counts[outcome] += 1
-            self.subgoal = None
         return outcome
 
     def start_subgoal(self, subgoal: ActiveSubgoal) -> None:
@@ -422,9 +492,16 @@ class Runtime:
         *,
         clock: Clock | None = None,
     ) -> None:
-        missing = [r for r in ROLES if r not in models]
+        # The HL role decides the set: "hl" needs a PEW model, "hl-lidar" needs none.
+        roles = LIDAR_ROLES if "hl-lidar" in models and "hl" not in models else ROLES
+        missing = [r for r in roles if r not in models]
         if missing:
-            raise ValueError(f"runtime needs models for roles {list(ROLES)}; missing {missing}")
+            raise ValueError(
+                f"runtime needs models for roles {list(ROLES)} or {list(LIDAR_ROLES)}; "
+                f"missing {missing}"
+            )
+        self.hl_role = roles[-2]
+        self.uses_pew = "pew" in roles
         self.models, self.inputs, self.outputs = models, inputs, outputs
         self.spec, self.config = spec, config
         self.clock: Clock = clock or MonotonicClock()
@@ -466,6 +543,7 @@ class Runtime:
                 "sim_steps",
                 "sim_odom_unsynced",
                 "sim_undecodable_scans",
+                "sim_image_unsynced",
             ),
             0,
         )
@@ -483,6 +561,7 @@ class Runtime:
         self._sim_consumed = 0
         self._sim_zeroed_at = -math.inf
         self._sim_first_clock: float | None = None
+        self._sim_image_stamps: list[float] = []
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._started = False
@@ -509,15 +588,22 @@ class Runtime:
             problem = problem or f"odometry {age:.2f} s old"
         return scan, odom, problem
 
-    def _poll_goal(self) -> bool:
+    def _poll_goal(self, now: float | None = None) -> bool:
         """Take a new goal_pose (caller holds the lock); a new goal replaces the old one.
 
         A goal is new when its stamp or position changes: the sim bridge re-sends the
         episode's goal every second (with its original stamp) for runtimes started late, and
         a repeat must not restart navigation or throw away the current subgoal.
+
+        In lockstep a goal stamped after ``now`` (the step's scan) waits for its step: the
+        bridge stamps an episode's goal with the episode's first scan, and a reset can land
+        while the last scan of the previous episode is being answered; taking the goal then
+        would plan the new episode's first subgoal from the old episode's pose.
         """
         goal = self.inputs.goal.latest()
         if goal is None or goal.seq == self._goal_seq:
+            return False
+        if self.sim and now is not None and goal.value.stamp > now + _SIM_EPS_S:
             return False
         self._goal_seq = goal.seq
         key = (goal.value.stamp, goal.value.x, goal.value.y)
@@ -530,7 +616,7 @@ class Runtime:
 
     def _infer(self, role: str, **inputs: np.ndarray) -> dict[str, np.ndarray]:
         t0 = time.perf_counter()
-        out = self.models[role].run(**inputs)
+        out = self.models[self.hl_role if role == "hl" else role].run(**inputs)
         self.inference[role].add(time.perf_counter() - t0)
         return out
 
@@ -586,7 +672,7 @@ class Runtime:
         self._last_stamp = stamp
         subgoal = None
         with self._lock:
-            self._poll_goal()
+            self._poll_goal(now)
             if problem and not self.stale_reason:
                 self.counts["stale_stops"] += self.nav.state == NavState.NAVIGATING
             self.stale_reason = problem
@@ -622,6 +708,23 @@ class Runtime:
         limit = self.spec.robot.max_wheel_speed
         return np.clip(out, -limit, limit)
 
+    def _on_scan_arrival(self, arrival: float) -> None:
+        """A scan arrived (zenoh's callback thread): run the LL tick here, now, if its window
+        is open (see loops: claims). Saves the hand-over to the LL thread, which was most of
+        the runtime's share of scan -> command and its p99 jitter. Never raises: this runs
+        inside zenoh's callback."""
+        try:
+            tick = self.ll_loop.claim(arrival)
+        except Exception as exc:
+            self._fault("ll claim", exc, stop_robot=True)
+            return
+        if tick is None:
+            return
+        try:
+            self._guarded("ll", self.ll_tick, self.clock.now(), True)
+        finally:
+            self.ll_loop.finish(tick)
+
     def ll_iteration(self) -> bool:
         """Wait for the next LL tick and run it; False once stopped."""
         tick = self.ll_loop.wait()
@@ -635,6 +738,8 @@ class Runtime:
 
     # ----------------------------------------------------------------------------- PEW tick
     def pew_tick(self, now: float) -> None:
+        if not self.uses_pew:
+            return  # an hl-lidar set: nothing to perceive
         image, scan = self.inputs.image.latest(), self.inputs.scan.latest()
         wd = self.config.watchdog
         if image is None or self._age(image, now) > wd.image_timeout_s:
@@ -661,7 +766,7 @@ class Runtime:
         """Pick the next subgoal when there is a goal and the current one is over."""
         scan, odom, problem = self._inputs_now(now)
         with self._lock:
-            self._poll_goal()
+            self._poll_goal(now)
             if problem or self.nav.state != NavState.NAVIGATING or self.nav.goal is None:
                 return
             assert scan is not None and odom is not None
@@ -671,11 +776,17 @@ class Runtime:
             self.nav.end_subgoal(pose, now)
             if self.nav.subgoal is not None:
                 return
-            if self._pew is None or now - self._pew[1] > self.config.navigation.pew_max_age_s:
+            stale = self._pew is None or now - self._pew[1] > self.config.navigation.pew_max_age_s
+            if self.uses_pew and stale:
                 self.counts["hl_waiting_for_pew"] += 1
                 return
-            pew, goal, version = self._pew[0], self.nav.goal.copy(), self.nav.goal_version
-        obs = hl_observation(scan.value.ranges, polar(pose, goal), pew, self.spec)[None]
+            pew = self._pew[0] if self.uses_pew and self._pew is not None else None
+            goal, version = self.nav.goal.copy(), self.nav.goal_version
+        goal_polar = polar(pose, goal)
+        if pew is None:
+            obs = hl_lidar_observation(scan.value.ranges, goal_polar, self.spec)[None]
+        else:
+            obs = hl_observation(scan.value.ranges, goal_polar, pew, self.spec)[None]
         action = int(np.asarray(self._infer("hl", obs=obs)["action"]).reshape(-1)[0])
         n_grid = self.spec.subgoals.n_grid
         if not 0 <= action < self.spec.subgoals.n_actions:
@@ -726,27 +837,76 @@ class Runtime:
             lambda s: s.value.stamp >= now - 1e-9, sync_until
         ):
             self.counts["sim_odom_unsynced"] += 1
+        self._sim_note_image()
         with self._lock:
-            new_goal = self._poll_goal()
+            new_goal = self._poll_goal(now)
         if new_goal:
             # Phase PEW and HL to the goal's first step, so an episode replayed from the same
             # start gets its decisions at the same steps (and PEW values of this episode).
             self._pew_schedule.restart()
             self._hl_schedule.restart()
-        if self._pew_schedule.due(now):
-            if self.inputs.image.arrivals:
-                camera_period = 1.0 / self.spec.camera.rate_hz
-                self.inputs.image.wait_valid(
-                    lambda s: s.value.stamp > now - camera_period + 1e-9, sync_until
-                )
-            self._guarded("pew", self.pew_tick, now, False)
-        if self._hl_schedule.due(now):
-            self._guarded("hl", self.hl_tick, now, True)
+        if self.config.sim.decisions == "subgoal-end":
+            # As the training env decides: the moment a subgoal ends, PEW on this step's image
+            # and scan, then the HL, then the LL on the new subgoal, all in this one step.
+            if self._sim_decision_due(now):
+                if self.uses_pew:
+                    self._sim_wait_image(now, sync_until)
+                    self._guarded("pew", self.pew_tick, now, False)
+                self._guarded("hl", self.hl_tick, now, True)
+        else:
+            if self._pew_schedule.due(now) and self.uses_pew:
+                self._sim_wait_image(now, sync_until)
+                self._guarded("pew", self.pew_tick, now, False)
+            if self._hl_schedule.due(now):
+                self._guarded("hl", self.hl_tick, now, True)
         try:
             self.ll_tick(now, stamp=scan.stamp)
         except Exception as exc:
             self._fault("ll", exc, stop_robot=True)
         return True
+
+    def _sim_wait_image(self, now: float, until: float) -> None:
+        """Wait for the image of the current camera period. A bridge with
+        ``--camera-every-step`` (seen as images one LL period apart) sends one every step: then
+        wait for this step's own image, since it can arrive after the scan (measured: PEW on
+        the previous step's image, turned 0.1 s away, sent an episode another way)."""
+        if not self.inputs.image.arrivals:
+            return
+        seen = self._sim_image_stamps
+        every_step = len(seen) == 2 and seen[1] - seen[0] <= self.spec.control.ll_period_s + 1e-6
+        if every_step:
+            earliest = now - _SIM_EPS_S
+        else:
+            earliest = now - 1.0 / self.spec.camera.rate_hz + 1e-9
+        if not self.inputs.image.wait_valid(lambda s: s.value.stamp >= earliest, until):
+            self.counts["sim_image_unsynced"] += 1
+
+    def _sim_note_image(self) -> None:
+        """Keep the last two image stamps seen at steps, to tell the bridge's camera cadence."""
+        image = self.inputs.image.latest()
+        if image is not None and (
+            not self._sim_image_stamps or image.value.stamp != self._sim_image_stamps[-1]
+        ):
+            self._sim_image_stamps = [*self._sim_image_stamps[-1:], image.value.stamp]
+
+    def _sim_decision_due(self, now: float) -> bool:
+        """``sim.decisions = "subgoal-end"``: navigating with no subgoal, or the current one
+        has just ended. A turn ends at the step whose yaw is within tolerance (the env checks
+        it before moving); ``RotationTask.command`` changes nothing when called again at the
+        same yaw, so the LL's own call in this step agrees with this one."""
+        _, odom, problem = self._inputs_now(now)
+        with self._lock:
+            nav = self.nav
+            if problem or nav.state != NavState.NAVIGATING or nav.goal is None:
+                return False
+            sg = nav.subgoal
+            if sg is None:
+                return True
+            assert odom is not None
+            pose = _pose(odom.value)
+            if sg.rotation is not None and not sg.rotated:
+                _, sg.rotated = sg.rotation.command(float(pose[2]))
+            return nav.subgoal_outcome(pose, now) is not None
 
     def _sim_watchdog(self, _: float) -> None:
         """No scan for a while: stop if sim time (the clock topic) ran past the timeouts, which
@@ -906,9 +1066,11 @@ class Runtime:
         t.start()
 
     def _loop_body(
-        self, loop: RateLoop, fn: Callable[[float], None], stop_robot: bool
+        self, loop: RateLoop, fn: Callable[[float], None], stop_robot: bool, nice: int = 0
     ) -> Callable[[], None]:
         def body() -> None:
+            if nice:
+                _lower_thread_priority(nice)
             while (tick := loop.wait()) is not None:
                 try:
                     self._guarded(loop.name, fn, tick.start, stop_robot)
@@ -930,14 +1092,18 @@ class Runtime:
                 while self.ll_iteration():
                     pass
 
+            self.ll_loop.enable_claims()
+            self.inputs.scan.on_arrival = self._on_scan_arrival
             self._thread("ll", ll_body)
-            self._thread("pew", self._loop_body(self.pew_loop, self.pew_tick, False))
+            pew = self._loop_body(self.pew_loop, self.pew_tick, False, nice=BACKGROUND_NICE)
+            self._thread("pew", pew)
             self._thread("hl", self._loop_body(self.hl_loop, self.hl_tick, True))
             watchdog = self._loop_body(self.watchdog_loop, self.watchdog_tick, False)
             self._thread("watchdog", watchdog)
-        self._thread(
-            "diagnostics", self._loop_body(self.diagnostics_loop, self.diagnostics_tick, False)
+        diagnostics = self._loop_body(
+            self.diagnostics_loop, self.diagnostics_tick, False, nice=BACKGROUND_NICE
         )
+        self._thread("diagnostics", diagnostics)
 
     def _run_sim(self) -> None:
         while self.sim_step():
@@ -948,6 +1114,7 @@ class Runtime:
         if self._closed:
             return
         self._stop.set()
+        self.inputs.scan.on_arrival = None
         for loop in (self.ll_loop, self.pew_loop, self.hl_loop, self.watchdog_loop):
             loop.stop()
         self.diagnostics_loop.stop()
@@ -977,6 +1144,21 @@ class Runtime:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def _lower_thread_priority(nice: int) -> None:
+    """Raise the calling thread's nice value (Linux: per thread; elsewhere a no-op).
+
+    With one intra-op thread onnxruntime runs the PEW model in the calling thread, for
+    milliseconds; at a higher nice value the scheduler lets the LL tick (zenoh's callback
+    thread, the LL thread) preempt it at once instead of after its time slice. Lowering one's
+    own priority needs no privileges.
+    """
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + nice)
+    except (AttributeError, OSError):
+        pass
 
 
 def _fmt(value: Any) -> str:

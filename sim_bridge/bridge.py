@@ -69,6 +69,9 @@ _WAIT_SLICE_S = 0.05
 _EPS = 1e-6  # s; sim times are sums of 1/120 s steps and carry float fuzz
 
 
+PHYSICS = ("pybullet", "kinematic")
+
+
 @dataclass(frozen=True)
 class BridgeConfig:
     """Everything ``pew-nav sim`` can set. ``world`` may also be a :class:`World` (tests)."""
@@ -89,9 +92,19 @@ class BridgeConfig:
     seed: int = 0  # odometry noise
     diagnostics_period_s: float = 1.0  # wall
     goal_repeat_s: float = 1.0  # sim; re-send goal_pose for late joiners
+    # "pybullet": dynamics, rayTestBatch lidar, contact points (the robot stand-in).
+    # "kinematic": the training env's arc kinematics, grid lidar and disc-vs-cells collision
+    # (sim_bridge.kinematic_sim), camera still rendered by pybullet: for evaluation that must
+    # reproduce the in-process numbers.
+    physics: str = "pybullet"
+    # Lockstep only: publish the camera every control period instead of at the camera rate,
+    # so a runtime deciding the moment a subgoal ends sees the image of that very step.
+    camera_every_step: bool = False
     spec: Spec = DEFAULT_SPEC
 
     def __post_init__(self) -> None:
+        if self.physics not in PHYSICS:
+            raise ValueError(f"physics must be one of {', '.join(PHYSICS)}, got {self.physics!r}")
         for name in ("time_limit_s", "cmd_timeout_s", "lockstep_timeout_s", "odom_rate_hz"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -300,7 +313,7 @@ class Bridge:
         self._session: zenoh.Session | None = None
         self._opened = False  # every publisher declared (so the shutdown path may publish)
         self._clock_offset = 0.0  # sim time carried over world reloads, so /clock never rewinds
-        self.sim: PybulletSim | None = None
+        self.sim: Any = None  # PybulletSim, or a KinematicSim (the same interface)
         world = config.world if isinstance(config.world, World) else load_world(config.world)
         self._install_world(world)
         self.episode = _Episode(time_limit_s=config.time_limit_s)
@@ -586,6 +599,7 @@ class Bridge:
         """Publish every sensor due now, the scan last (docs/bridge.md: order); the stamp."""
         now, stamp = self.now, self.stamp()
         odom_due, image_due = self._odoms.due(now), self._images.due(now)
+        image_due = image_due or (force_scan and self.config.camera_every_step)
         scan_due = self._scans.due(now) or force_scan
         if odom_due or scan_due:
             self._pub_clock.put(Clock(stamp))
@@ -630,6 +644,7 @@ class Bridge:
         message = "slower than real time" if slow else "command timeouts" if window_timeouts else ""
         values: dict[str, Any] = {
             "mode": self.config.mode.value,
+            "physics": self.config.physics,
             "world": self.world.name,
             "episode": ep.id,
             "state": ep.state.value,
@@ -771,7 +786,12 @@ class Bridge:
         old = self.sim
         if old is not None and cfg.gui:
             old.close()  # pybullet allows one GUI per process: the old one must go first
-        sim = PybulletSim(world, self.spec, gui=cfg.gui, seed=cfg.seed, odom_noise=cfg.odom_noise)
+        kind: Any = PybulletSim
+        if cfg.physics == "kinematic":
+            from sim_bridge.kinematic_sim import KinematicSim  # numba: only when asked for
+
+            kind = KinematicSim
+        sim = kind(world, self.spec, gui=cfg.gui, seed=cfg.seed, odom_noise=cfg.odom_noise)
         if old is not None:
             # Carry the clock over, one period on, so stamps keep increasing.
             self._clock_offset += old.time + self.spec.control.ll_period_s

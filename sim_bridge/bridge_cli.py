@@ -2,6 +2,7 @@
 
     pew-nav sim --world NAME | --seed N [--ns NS] [--lockstep] [--gui] [--port 7447]
                 [--zenoh-config FILE] [--start x,y,yaw --goal x,y | --goal x,y]
+                [--physics pybullet|kinematic] [--camera-every-step]
 
 Runs until SIGINT or SIGTERM, then stops the robot and closes its session. Usage errors print
 one ``pew-nav sim: error: ...`` line and return 2; a world, task or zenoh session that cannot be
@@ -20,7 +21,7 @@ from typing import NoReturn
 import zenoh
 
 from pew_runtime.transport import BRIDGE_PORT
-from sim_bridge.bridge import Bridge, BridgeConfig
+from sim_bridge.bridge import PHYSICS, Bridge, BridgeConfig
 from sim_bridge.episode_protocol import DEFAULT_TIME_LIMIT_S
 
 PROG = "pew-nav sim"
@@ -76,12 +77,26 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--cmd-timeout", type=float, default=0.5, help="wall s without a command")
     p.add_argument("--lockstep-timeout", type=float, default=1.0, help="wall s for an answer")
     p.add_argument("--odom-noise", type=float, default=0.0, help="odometry noise std")
+    p.add_argument(
+        "--physics",
+        choices=PHYSICS,
+        default="pybullet",
+        help="pybullet dynamics (default) or the training env's kinematics, grid lidar and "
+        "collision (camera still pybullet); see docs/bridge.md",
+    )
+    p.add_argument(
+        "--camera-every-step",
+        action="store_true",
+        help="lockstep: publish the camera every control period, not at the camera rate",
+    )
     return p
 
 
 def _config(args: argparse.Namespace) -> BridgeConfig:
     if args.start is not None and args.goal is None:
         raise _UsageError("--start needs --goal")
+    if args.camera_every_step and not args.lockstep:
+        raise _UsageError("--camera-every-step needs --lockstep")
     if not 0 < args.port < 65536:
         raise _UsageError(f"--port must be 1-65535, got {args.port}")
     try:
@@ -98,6 +113,8 @@ def _config(args: argparse.Namespace) -> BridgeConfig:
             cmd_timeout_s=args.cmd_timeout,
             lockstep_timeout_s=args.lockstep_timeout,
             odom_noise=args.odom_noise,
+            physics=args.physics,
+            camera_every_step=args.camera_every_step,
         )
     except ValueError as exc:
         raise _UsageError(str(exc)) from None
@@ -128,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     try:
         with _stop_on_signals(bridge), bridge:
-            mode = config.mode.value
+            mode = f"{config.mode.value}, {config.physics} physics"
             print(
                 f"{PROG}: world {bridge.world.name}, {mode}, namespace {config.ns!r}, "
                 f"listening on tcp/127.0.0.1:{config.port}",

@@ -157,6 +157,14 @@ def test_runs_merge_into_the_report_of_one_run(models, tmp_path):
     assert "### Table II (ablations)" not in markdown_tables(merged)  # one ablation only
     with pytest.raises(ValueError, match="seed"):
         merge_reports([both, run("ddpg-flat", "c", seed="6")])
+    # The same through the CLI, which writes the merged report.
+    out = tmp_path / "merged.json"
+    merge_arg = f"{tmp_path / 'a.json'},{tmp_path / 'b.json'}"
+    assert (
+        eval_main(["--merge", merge_arg, "--json", str(out), "--md", str(tmp_path / "m.md")]) == 0
+    )
+    assert json.loads(out.read_text())["results"] == both["results"]
+    assert eval_main(["--merge", str(tmp_path / "none.json")]) == 2
     with pytest.raises(ValueError, match="more than one run"):
         merge_reports([both, both])
 

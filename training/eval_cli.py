@@ -1,4 +1,10 @@
-"""``pew-nav eval``: the paper's Tables I and II on held-out worlds, for any trained methods."""
+"""``pew-nav eval``: the paper's Tables I and II on held-out worlds, for any trained methods.
+
+In-process by default (torch policies on the grid backend). ``--through-runtime`` drives the
+same episodes through the deployed stack instead (sim bridge + ONNX runtime as processes over
+loopback zenoh, see ``training.eval_runtime``); ``--compare`` runs both and reports how many
+episodes end the same way.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from training.eval_runtime import DECISIONS, PHYSICS, RUNTIME_METHODS
 from training.evaluate import CHECKPOINTS, EvalConfig, evaluate, parse_bins
 
 
@@ -30,11 +37,71 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--md", type=Path, help="write the markdown tables here")
     p.add_argument("--png", type=Path, help="write the grouped bar chart here")
     p.add_argument("--trajectories", type=Path, help="draw episodes on the world maps here")
+    p.add_argument(
+        "--through-runtime",
+        action="store_true",
+        help="drive the episodes through 'pew-nav sim --lockstep' + 'pew-nav run --sim-time' "
+        f"(methods: {', '.join(RUNTIME_METHODS)})",
+    )
+    p.add_argument(
+        "--compare",
+        action="store_true",
+        help="with --through-runtime: also run in-process and report per-episode agreement",
+    )
+    p.add_argument(
+        "--physics",
+        choices=PHYSICS,
+        default="kinematic",
+        help="with --through-runtime: the bridge's physics (kinematic = the env's; default)",
+    )
+    p.add_argument(
+        "--decisions",
+        choices=DECISIONS,
+        default="subgoal-end",
+        help="with --through-runtime: the runtime's sim.decisions (subgoal-end = as the env)",
+    )
+    p.add_argument(
+        "--merge",
+        help="comma-separated result JSONs of runs on the same episode set (e.g. methods run in "
+        "parallel processes): write them as one report to --json/--md/--png, evaluating nothing",
+    )
     return p
+
+
+def _merge(args: argparse.Namespace) -> int:
+    import json
+
+    from training.eval_report import bar_chart, markdown_tables, merge_reports, write_json
+
+    try:
+        paths = [Path(p) for p in args.merge.split(",") if p]
+        missing = [str(p) for p in paths if not p.exists()]
+        if missing:
+            raise FileNotFoundError(f"no result file(s) {', '.join(missing)}")
+        try:
+            reports = [json.loads(p.read_text()) for p in paths]
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"not a result JSON: {exc}") from exc
+        report = merge_reports(reports)
+    except (ValueError, FileNotFoundError, KeyError) as exc:
+        print(f"pew-nav eval --merge: {exc}", file=sys.stderr)
+        return 2
+    tables = markdown_tables(report)
+    print(tables)
+    if args.json:
+        write_json(report, args.json)
+    if args.md:
+        args.md.parent.mkdir(parents=True, exist_ok=True)
+        args.md.write_text(tables)
+    if args.png:
+        bar_chart(report, args.png)
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.merge:
+        return _merge(args)
     try:
         methods = tuple(m for m in args.methods.split(",") if m)
         unknown = [m for m in methods if m not in CHECKPOINTS]
@@ -44,6 +111,21 @@ def main(argv: list[str] | None = None) -> int:
             )
         if args.episodes <= 0:
             raise ValueError("--episodes must be positive")
+        runtime_only = [
+            flag
+            for flag, given in (
+                ("--compare", args.compare),
+                ("--physics", args.physics != "kinematic"),
+                ("--decisions", args.decisions != "subgoal-end"),
+            )
+            if given
+        ]
+        if runtime_only and not args.through_runtime:
+            raise ValueError(f"{', '.join(runtime_only)} only apply with --through-runtime")
+        if args.through_runtime:
+            from training.eval_runtime import check_methods
+
+            check_methods(methods)
         cfg = EvalConfig(
             methods=methods,
             worlds=tuple(w for w in args.worlds.split(",") if w),
@@ -53,14 +135,32 @@ def main(argv: list[str] | None = None) -> int:
             models=args.models,
             episode_time_s=args.episode_time,
         )
-        report, raw = evaluate(cfg)
+        if args.through_runtime:
+            report, raw = _through_runtime(cfg, args)
+        else:
+            report, raw = evaluate(cfg)
     except (ValueError, FileNotFoundError) as exc:
         print(f"pew-nav eval: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:  # the bridge or runtime failed
+        print(f"pew-nav eval: {exc}", file=sys.stderr)
+        return 1
     from training.eval_report import bar_chart, draw_trajectories, markdown_tables, write_json
 
     tables = markdown_tables(report)
     print(tables)
+    if "agreement" in report:
+        from training.eval_runtime import agreement_lines
+
+        for line in agreement_lines(report["agreement"]):
+            print(line)
+    for method, t in report.get("timing", {}).items():
+        print(
+            f"through the runtime, {method}: {t['mean_wall_s']:.2f} s wall per episode, "
+            f"{t['sim_s_per_wall_s']:.1f}x real time"
+        )
+    for method, counts in report.get("counters", {}).items():
+        print(f"counters {method}: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
     if args.json:
         write_json(report, args.json)
     if args.md:
@@ -71,3 +171,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.trajectories:
         draw_trajectories(report, raw, args.trajectories)
     return 0
+
+
+def _through_runtime(cfg: EvalConfig, args: argparse.Namespace) -> tuple[dict, dict]:
+    from training.eval_runtime import RuntimeEvalOptions, agreement, evaluate_through_runtime
+
+    opts = RuntimeEvalOptions(physics=args.physics, decisions=args.decisions)
+    report, raw = evaluate_through_runtime(cfg, opts)
+    if args.compare:
+        in_report, in_raw = evaluate(cfg)
+        report["in_process"] = in_report["results"]
+        report["agreement"] = agreement(cfg, in_raw, raw)
+    return report, raw

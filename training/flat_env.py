@@ -20,7 +20,7 @@ from pew_runtime.controllers import body_to_wheels
 from pew_runtime.observation import ll_observation, polar, policy_beams
 from pew_runtime.spec import DEFAULT_SPEC, Spec
 from sim_bridge.world import WorldMap, sample_start_goal
-from training.hl_env import Task
+from training.hl_env import TIME_EPS_S, Task
 from training.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
 
 DISCRETE_ACTIONS = ("forward", "left-slow", "right-slow", "left-fast", "right-fast")
@@ -143,7 +143,7 @@ class FlatNavVecEnv:
         reward = np.where(arrived, cfg.r_arrive, np.where(collided, cfg.r_collision, reward))
         self.dist = new_dist
         terminated = (arrived | collided) & self.alive
-        truncated = (self.time >= cfg.episode_time_s) & ~terminated & self.alive
+        truncated = (self.time >= cfg.episode_time_s - TIME_EPS_S) & ~terminated & self.alive
         outcome = np.where(collided, "collision", np.where(arrived, "arrived", "timeout"))
         obs = self.observe()
         info: dict[str, Any] = {"outcome": outcome, "arrived": arrived, "collided": collided}

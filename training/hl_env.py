@@ -34,6 +34,9 @@ from training.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
 from training.perception import NoPerception, Perception
 
 LLPolicy = Callable[[np.ndarray], np.ndarray]  # LL observations (n, 44) -> actions in [-1, 1]
+# Episode time is a float sum of 0.1 s ticks (1200 of them make 119.99999999999746), so the
+# limit is compared with a tolerance: 120 s means 1200 ticks, as on the sim bridge.
+TIME_EPS_S = 1e-6
 
 
 @dataclass
@@ -205,7 +208,7 @@ class HLVecEnv:
                     outcome[k] = "arrived"
                 elif is_grid[k] and d_sub[j] <= spec.control.subgoal_radius:
                     outcome[k] = "reached"
-                elif self.time[k] >= cfg.episode_time_s:
+                elif self.time[k] >= cfg.episode_time_s - TIME_EPS_S:
                     outcome[k] = "episode-timeout"
                 if outcome[k]:
                     active[k] = False
@@ -221,7 +224,9 @@ class HLVecEnv:
         reward = np.where(outcome == "arrived", cfg.r_arrive, reward)
         # An episode that hits its time limit mid-subgoal ends too (truncated, not terminal).
         over_time = (
-            (self.time >= cfg.episode_time_s) & (outcome != "arrived") & (outcome != "collision")
+            (self.time >= cfg.episode_time_s - TIME_EPS_S)
+            & (outcome != "arrived")
+            & (outcome != "collision")
         )
         terminated = ((outcome == "arrived") | (outcome == "collision")) & self.alive
         truncated = over_time & ~terminated & self.alive

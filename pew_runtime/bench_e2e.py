@@ -1,0 +1,668 @@
+"""End-to-end latency of a running ``pew-nav run`` over zenoh, between processes (torch-free).
+
+Three processes, every zenoh session on 127.0.0.1 with multicast scouting off:
+
+* **this one** plays the sensor side. With :class:`SyntheticRobot` it listens on a free port
+  (the bridge role) and publishes 360-beam scans at the sensor's 10 Hz on absolute deadlines,
+  128x128 rgb8 images at 5 Hz (just before the scan of the same instant, as the sim bridge
+  orders them), odometry at 50 Hz integrating the wheel commands it gets back, and a goal 8 m
+  ahead renewed every 4 s (so the LL network drives, and the robot never arrives).
+  With :class:`ObservedSensors` a sim bridge (``pew-nav sim``) publishes and this process only
+  listens: a scan's "publication" is then its arrival here, which leaves out the bridge ->
+  here leg (about the same as the bridge -> runtime leg the runtime sees).
+* **the runtime** under test, ``python -m pew_runtime.cli run``, as a robot would start it.
+* **an echo** (``python -m pew_runtime.bench_e2e --echo PORT``): :class:`EchoProbe` sends it a
+  copy of each scan 50 ms after the real one (so the two paths never queue behind each other)
+  and it answers at once with a reply the size of a ``cmd_wheels``. That is the zenoh round
+  trip of the same payload sizes at the same 10 Hz gaps, in the same run, with no runtime work
+  in it; ``e2e - zenoh_rtt`` is the runtime's own share.
+
+Measured: e2e = scan publication -> first ``cmd_wheels`` carrying that scan's stamp arriving
+here; the echo round trip; from the runtime's diagnostics, per loop achieved rate, jitter,
+overruns (counted over the measured window), LL data age (scan arrival -> command published);
+from ``/proc`` the runtime's CPU % over the window and its peak RSS (VmHWM). psutil is not a
+dependency, so ``/proc/PID/stat`` and ``/proc/PID/status`` are read directly (Linux only; the
+fields are None elsewhere). CLOCK_MONOTONIC is shared by processes on Linux, and every time
+here is taken in this process.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.metadata
+import math
+import os
+import platform
+import signal
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from pew_runtime.controllers import wheels_to_body
+from pew_runtime.messages import (
+    Diagnostics,
+    GoalPose,
+    Image,
+    Odometry,
+    Scan,
+    WheelCommand,
+    decode,
+    encode,
+    keys,
+    time_to_stamp,
+    wire_stamp,
+)
+from pew_runtime.spec import DEFAULT_SPEC, Spec
+from pew_runtime.transport import (
+    Publisher,
+    bridge_listen,
+    check_network_rule,
+    open_session,
+    peer_connect,
+    zenoh_config,
+)
+
+REPO = Path(__file__).resolve().parent.parent
+ECHO_KEY, REPLY_KEY = "bench_echo/scan", "bench_echo/reply"
+_STAMP = struct.Struct("<iI")  # builtin_interfaces/Time right after the 4-byte CDR header
+ECHO_OFFSET_S = 0.05  # half a scan period: echo traffic never queues behind the real scan
+LOOPS = ("ll", "pew", "hl")
+GOAL_AHEAD_M, GOAL_EVERY_S = 8.0, 4.0  # synthetic goals (see SyntheticRobot._publish_goal)
+
+
+def _stamp_of(payload: bytes) -> float:
+    """The header stamp of a CDR message, without decoding the rest (cheap in a callback)."""
+    sec, nsec = _STAMP.unpack_from(payload, 4)
+    return time_to_stamp(sec, nsec)
+
+
+def _checked(conf: zenoh.Config) -> zenoh.Config:
+    problems = check_network_rule(conf)
+    if problems:  # the network rule is hard: never open a session that leaves loopback
+        raise RuntimeError(f"bench zenoh config breaks the network rule: {problems}")
+    return conf
+
+
+# ----------------------------------------------------------------------------------------------
+# Echo process
+# ----------------------------------------------------------------------------------------------
+
+
+def run_echo(port: int) -> None:
+    """Answer every scan copy at once with a cmd_wheels-sized prefix of it (stamp inside)."""
+    conf = _checked(zenoh_config(connect=peer_connect(port)))
+    reply_size = len(encode(WheelCommand(stamp=1.0, left=1.0, right=1.0)))
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    with open_session(conf) as session, Publisher(session, REPLY_KEY) as reply:
+        session.declare_subscriber(
+            ECHO_KEY, lambda s: reply.put_bytes(s.payload.to_bytes()[:reply_size])
+        )
+        stop.wait(3600)
+
+
+class EchoProbe:
+    """Send a copy of each scan to the echo ``ECHO_OFFSET_S`` after it, time the replies."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self._pub = Publisher(session, ECHO_KEY)
+        self._cond = threading.Condition()
+        self._pending: tuple[float, bytes] | None = None  # (scan time, payload) to copy
+        self.sent: dict[float, int] = {}  # stamp -> send ns
+        self.replies: dict[float, int] = {}  # stamp -> first reply ns
+        self._stop = threading.Event()
+        session.declare_subscriber(REPLY_KEY, self._on_reply)
+        self._thread = threading.Thread(target=self._run, name="bench-echo", daemon=True)
+        self._thread.start()
+
+    def scan_sent(self, t: float, payload: bytes) -> None:
+        with self._cond:
+            self._pending = (t, payload)
+            self._cond.notify()
+
+    def _on_reply(self, sample: zenoh.Sample) -> None:
+        now = time.monotonic_ns()
+        stamp = _stamp_of(sample.payload.to_bytes())
+        with self._cond:
+            self.replies.setdefault(stamp, now)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            with self._cond:
+                self._cond.wait_for(lambda: self._pending is not None or self._stop.is_set(), 0.5)
+                job, self._pending = self._pending, None
+            if job is None:
+                continue
+            t, payload = job
+            if self._stop.wait(max(0.0, t + ECHO_OFFSET_S - time.monotonic())):
+                return
+            sent = time.monotonic_ns()
+            self._pub.put_bytes(payload)
+            with self._cond:
+                self.sent[_stamp_of(payload)] = sent
+
+    def stop(self) -> None:
+        self._stop.set()
+        with self._cond:
+            self._cond.notify()
+        self._thread.join(2)
+
+
+# ----------------------------------------------------------------------------------------------
+# Sensor side
+# ----------------------------------------------------------------------------------------------
+
+
+class Recorder:
+    """cmd_wheels arrivals and the runtime's diagnostics; callbacks only store, under a lock."""
+
+    def __init__(self, session: zenoh.Session, ns: str) -> None:
+        k = keys(ns)
+        self.lock = threading.Lock()
+        self.scan_sent: dict[float, int] = {}  # stamp -> publish (or arrival) ns
+        self.cmd_first: dict[float, int] = {}  # stamp -> first cmd_wheels arrival ns
+        self.cmds: list[tuple[int, float, float, float]] = []  # (ns, stamp, left, right)
+        self.wheels = np.zeros(2)
+        self.diagnostics: list[tuple[int, Diagnostics]] = []  # the runtime's, with arrival ns
+        self.last_scan_ns = 0
+        session.declare_subscriber(k.cmd_wheels, self._on_cmd)
+        session.declare_subscriber(k.diagnostics, self._on_diag)
+
+    def _on_cmd(self, sample: zenoh.Sample) -> None:
+        now = time.monotonic_ns()
+        cmd = decode(WheelCommand, sample.payload.to_bytes())
+        with self.lock:
+            self.cmd_first.setdefault(cmd.stamp, now)
+            self.cmds.append((now, cmd.stamp, cmd.left, cmd.right))
+            self.wheels = np.array([cmd.left, cmd.right])
+
+    def _on_diag(self, sample: zenoh.Sample) -> None:
+        now = time.monotonic_ns()
+        diag = decode(Diagnostics, sample.payload.to_bytes())
+        if any(s.name.startswith("pew_runtime") for s in diag.status):
+            with self.lock:
+                self.diagnostics.append((now, diag))
+
+    def scan(self, stamp: float, ns: int) -> None:
+        with self.lock:
+            self.scan_sent[stamp] = ns
+            self.last_scan_ns = ns
+
+    def diagnostics_at(self, ns: int) -> Diagnostics | None:
+        """The newest runtime diagnostics that arrived at or before ``ns``."""
+        with self.lock:
+            older = [d for t, d in self.diagnostics if t <= ns]
+        return older[-1] if older else None
+
+
+class SyntheticRobot:
+    """Synthetic sensors on a 10 ms grid, odometry integrating the commands it receives."""
+
+    def __init__(
+        self, session: zenoh.Session, ns: str, recorder: Recorder, echo: EchoProbe, spec: Spec
+    ) -> None:
+        k = keys(ns)
+        self.spec, self.recorder, self.echo = spec, recorder, echo
+        self.pubs = {n: Publisher(session, getattr(k, n)) for n in ("scan", "image", "odom")}
+        self.goal_pub = Publisher(session, k.goal)
+        self.pose = np.zeros(3)
+        self.scans_on = True
+        self._goals_on = False
+        rng = np.random.default_rng(0)
+        self.ranges = rng.uniform(1.5, 4.0, spec.lidar.beams).astype(np.float32)
+        self.image = rng.integers(0, 255, (spec.camera.height, spec.camera.width, 3), np.uint8)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="bench-robot", daemon=True)
+
+    def start_episode(self) -> None:
+        self._goals_on = True
+
+    def _publish_goal(self, stamp: float) -> None:
+        # A goal GOAL_AHEAD_M ahead, renewed every GOAL_EVERY_S: close enough that the trained
+        # HL picks grid subgoals (so the LL network runs, not only the rotation controller;
+        # a goal 100 m away gets rotations only), never reached, so the robot keeps driving.
+        x, y, yaw = self.pose
+        gx, gy = x + GOAL_AHEAD_M * math.cos(yaw), y + GOAL_AHEAD_M * math.sin(yaw)
+        self.goal_pub.put(GoalPose(stamp=stamp, x=float(gx), y=float(gy)))
+
+    def _run(self) -> None:
+        dt, k, t0 = 0.01, 0, time.monotonic()
+        scan_every = round(1.0 / (self.spec.lidar.rate_hz * dt))
+        image_every = round(1.0 / (self.spec.camera.rate_hz * dt))
+        while not self._stop.wait(max(0.0, t0 + k * dt - time.monotonic())):
+            stamp = wire_stamp(k * dt)  # what the runtime echoes back, compared with ==
+            if k % 2 == 0:  # odometry, 50 Hz
+                with self.recorder.lock:
+                    v, w = wheels_to_body(self.recorder.wheels, self.spec)
+                x, y, yaw = self.pose
+                step = 2 * dt
+                self.pose = np.array(
+                    [x + v * np.cos(yaw) * step, y + v * np.sin(yaw) * step, yaw + w * step]
+                )
+                self.pubs["odom"].put(Odometry(stamp, *self.pose, vx=float(v), wz=float(w)))
+            if self._goals_on and k % round(GOAL_EVERY_S / dt) == 0:
+                self._publish_goal(stamp)
+            if k % image_every == 0:  # just before the scan of the same instant
+                self.pubs["image"].put(Image(stamp, self.image))
+            if k % scan_every == 0 and self.scans_on:
+                payload = encode(Scan.for_spec(stamp, self.ranges, self.spec))
+                sent = time.monotonic_ns()
+                self.pubs["scan"].put_bytes(payload)
+                self.recorder.scan(stamp, sent)
+                self.echo.scan_sent(sent * 1e-9, payload)
+            k += 1
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop_scans(self) -> None:
+        # Goals stop too: a new goal commands zero until the HL decides, which would be taken
+        # for the watchdog's stop.
+        self.scans_on = self._goals_on = False
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+
+
+class ObservedSensors:
+    """Another process (the sim bridge) publishes; record each scan's arrival here."""
+
+    def __init__(self, session: zenoh.Session, ns: str, recorder: Recorder, echo: EchoProbe):
+        self.recorder, self.echo = recorder, echo
+        session.declare_subscriber(keys(ns).scan, self._on_scan)
+
+    def _on_scan(self, sample: zenoh.Sample) -> None:
+        now = time.monotonic_ns()
+        payload = sample.payload.to_bytes()
+        self.recorder.scan(_stamp_of(payload), now)
+        self.echo.scan_sent(now * 1e-9, payload)
+
+
+# ----------------------------------------------------------------------------------------------
+# The runtime process: CPU and memory from /proc
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass
+class ProcSample:
+    wall: float
+    cpu_s: float | None  # utime + stime of every thread
+    rss_kb: int | None
+    hwm_kb: int | None  # peak RSS so far
+
+
+def proc_sample(pid: int) -> ProcSample:
+    wall = time.monotonic()
+    cpu_s = rss = hwm = None
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            # comm (field 2) may contain spaces: split after its closing parenthesis.
+            fields = fh.read().rsplit(")", 1)[1].split()
+        cpu_s = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    rss = int(line.split()[1])
+                elif line.startswith("VmHWM:"):
+                    hwm = int(line.split()[1])
+    except (OSError, IndexError, ValueError):
+        pass  # not Linux, or the process is gone
+    return ProcSample(wall, cpu_s, rss, hwm)
+
+
+def cpu_percent(a: ProcSample, b: ProcSample) -> float | None:
+    if a.cpu_s is None or b.cpu_s is None or b.wall <= a.wall:
+        return None
+    return 100.0 * (b.cpu_s - a.cpu_s) / (b.wall - a.wall)
+
+
+# ----------------------------------------------------------------------------------------------
+# Statistics
+# ----------------------------------------------------------------------------------------------
+
+
+def percentiles(values: list[float]) -> dict[str, float | int | None]:
+    if not values:
+        return {"p50_us": None, "p99_us": None, "max_us": None, "n": 0}
+    a = np.asarray(values, dtype=np.float64)
+    return {
+        "p50_us": float(np.percentile(a, 50)),
+        "p99_us": float(np.percentile(a, 99)),
+        "max_us": float(a.max()),
+        "n": len(a),
+    }
+
+
+def _status(diag: Diagnostics | None, name: str) -> dict[str, str]:
+    if diag is None:
+        return {}
+    for status in diag.status:
+        if status.name == f"pew_runtime: {name}":
+            return dict(status.values)
+    return {}
+
+
+def _num(values: dict[str, str], key: str, scale: float = 1.0) -> float | None:
+    try:
+        v = float(values[key]) * scale
+    except (KeyError, ValueError):
+        return None
+    return None if math.isnan(v) else v
+
+
+def loop_stats(start: Diagnostics | None, end: Diagnostics | None) -> dict[str, Any]:
+    """Per loop figures from the runtime's diagnostics; counts are differences over the window.
+
+    Rates and percentiles are over the runtime's stats window (sized by :func:`measure_e2e` to
+    the measured duration), so they are about the window, not the whole run.
+    """
+    out: dict[str, Any] = {}
+    for name in LOOPS:
+        a, b = _status(start, f"{name} loop"), _status(end, f"{name} loop")
+        if not b:
+            continue
+
+        def delta(key: str, a: dict[str, str] = a, b: dict[str, str] = b) -> int | None:
+            hi, lo = _num(b, key), _num(a, key) or 0.0
+            return None if hi is None else int(hi - lo)
+
+        row: dict[str, Any] = {
+            "rate_hz": _num(b, "rate_hz"),
+            "target_hz": _num(b, "target_hz"),
+            "ticks": delta("ticks"),
+            "overruns": delta("overruns"),
+            "missed": delta("missed"),
+            "jitter_p50_us": _num(b, "jitter_p50_ms", 1e3),
+            "jitter_p99_us": _num(b, "jitter_p99_ms", 1e3),
+            "jitter_max_us": _num(b, "jitter_max_ms", 1e3),
+            "work_p50_us": _num(b, "work_p50_ms", 1e3),
+            "work_p99_us": _num(b, "work_p99_ms", 1e3),
+        }
+        if name == "ll":
+            row["aligned_ticks"] = delta("aligned_ticks")
+            row["data_age_p50_us"] = _num(b, "data_age_p50_ms", 1e3)
+            row["data_age_p99_us"] = _num(b, "data_age_p99_ms", 1e3)
+        out[name] = row
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# The measurement
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass
+class E2EOptions:
+    duration_s: float = 30.0
+    warmup_s: float = 3.0
+    against: str = "synthetic"  # or "sim": a bridge process publishes (see ``sensors``)
+    ns: str = "bench"
+    runtime_src: Path | None = None  # run the runtime from this source tree (before/after)
+    startup_timeout_s: float = 60.0
+    watchdog_check: bool = True  # stop the scans at the end and time the zero command
+    extra_runtime_args: list[str] = field(default_factory=list)
+
+
+@contextlib.contextmanager
+def _process(cmd: list[str], cwd: Path, log: Any) -> Iterator[subprocess.Popen]:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    if cwd != REPO:
+        env["PYTHONPATH"] = os.pathsep.join([str(cwd), env.get("PYTHONPATH", "")]).rstrip(":")
+    proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=log, stderr=log)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
+
+
+def _runtime_config(directory: Path, duration_s: float, rate_hz: float) -> Path:
+    # A stats window of about the measured duration at the LL rate: the percentiles that
+    # diagnostics report are then about the measured window, not about start-up.
+    window = max(20, round(duration_s * rate_hz))
+    path = directory / "bench_runtime.toml"
+    path.write_text(f"[loops]\nstats_window = {window}\n")
+    return path
+
+
+def _zero_after_stop(rec: Recorder, last_scan: int) -> float | None:
+    """Seconds from the last scan to the zero command that starts the final all-zero run."""
+    with rec.lock:
+        cmds = list(rec.cmds)
+    run_start = None
+    for ns, _, left, right in cmds:
+        if left == 0.0 and right == 0.0:
+            run_start = run_start or ns
+        else:
+            run_start = None
+    moving = any((lf or rt) and last_scan - 200e6 < ns <= last_scan for ns, _, lf, rt in cmds)
+    if run_start is None or not moving or run_start <= last_scan:
+        return None  # the robot was not moving when the scans stopped: nothing to time
+    return (run_start - last_scan) * 1e-9
+
+
+def measure_e2e(
+    models: Path,
+    options: E2EOptions,
+    *,
+    port: int,
+    spec: Spec = DEFAULT_SPEC,
+    sensor_process: Callable[[int], list[str]] | None = None,
+    start_episode: Callable[[zenoh.Session], None] | None = None,
+    progress: Callable[[float, float], None] | None = None,
+) -> dict[str, Any]:
+    """Run the runtime against the sensors and return the figures (see the module docstring).
+
+    ``against="sim"`` needs ``sensor_process(port) -> argv`` (the bridge, listening on
+    ``port``) and ``start_episode(session)``; both come from the caller because this module
+    must not import the sim bridge (imports flow sim_bridge -> pew_runtime).
+    ``progress(done_s, total_s)`` is called about once a second while measuring.
+    """
+    if options.against not in ("synthetic", "sim"):
+        raise ValueError(f"against must be synthetic or sim, got {options.against!r}")
+    sim = options.against == "sim"
+    if sim and (sensor_process is None or start_episode is None):
+        raise ValueError("against=sim needs sensor_process and start_episode")
+    src = options.runtime_src or REPO
+    tmp = tempfile.TemporaryDirectory(prefix="pew_bench_")
+    tmpdir = Path(tmp.name)
+    log = open(tmpdir / "processes.log", "w+")  # closed by the exit stack below
+    config = _runtime_config(tmpdir, options.duration_s, spec.control.ll_rate_hz)
+    ns = "robot0" if sim else options.ns
+    if sim:  # the bridge listens; everyone else connects
+        conf = zenoh_config(connect=peer_connect(port))
+    else:
+        conf = zenoh_config(listen=bridge_listen(port), connect=[])
+    runtime_cmd = [
+        sys.executable, "-m", "pew_runtime.cli", "run", "--models", str(Path(models).resolve()),
+        "--connect", f"tcp/127.0.0.1:{port}", "--ns", ns, "--config", str(config),
+        *options.extra_runtime_args,
+    ]  # fmt: skip
+    echo_cmd = [sys.executable, "-m", "pew_runtime.bench_e2e", "--echo", str(port)]
+
+    def failure(what: str) -> RuntimeError:
+        log.flush()
+        log.seek(0)
+        tail = "".join(log.readlines()[-20:])
+        return RuntimeError(f"{what}; process output:\n{tail}")
+
+    with contextlib.ExitStack() as stack:
+        stack.callback(tmp.cleanup)
+        stack.callback(log.close)
+        if sim:
+            assert sensor_process is not None
+            bridge = stack.enter_context(_process(sensor_process(port), REPO, log))
+            time.sleep(0.5)  # the bridge binds its port before the others connect
+            if bridge.poll() is not None:
+                raise failure("the sim bridge exited at start")
+        session = stack.enter_context(open_session(_checked(conf)))
+        recorder = Recorder(session, ns)
+        echo = EchoProbe(session)
+        stack.callback(echo.stop)
+        robot: SyntheticRobot | None = None
+        if sim:
+            ObservedSensors(session, ns, recorder, echo)
+        else:
+            robot = SyntheticRobot(session, ns, recorder, echo, spec)
+            robot.start()
+            stack.callback(robot.stop)
+        stack.enter_context(_process(echo_cmd, REPO, log))
+        runtime = stack.enter_context(_process(runtime_cmd, src, log))
+        end = time.monotonic() + options.startup_timeout_s
+        while not recorder.cmds and time.monotonic() < end and runtime.poll() is None:
+            time.sleep(0.05)
+        if not recorder.cmds:
+            raise failure("the runtime never answered a scan")
+        if sim:
+            assert start_episode is not None
+            start_episode(session)
+        else:
+            assert robot is not None
+            robot.start_episode()
+        time.sleep(options.warmup_s)
+        t_start = time.monotonic_ns()
+        proc_a = proc_sample(runtime.pid)
+        measured_end = time.monotonic() + options.duration_s
+        while (left := measured_end - time.monotonic()) > 0:
+            time.sleep(min(1.0, left))
+            if progress:
+                progress(options.duration_s - max(0.0, measured_end - time.monotonic()),
+                         options.duration_s)  # fmt: skip
+            if runtime.poll() is not None:
+                raise failure("the runtime exited during the measurement")
+        t_end = time.monotonic_ns()
+        proc_b = proc_sample(runtime.pid)
+        # One more diagnostics message covers the end of the window.
+        deadline = time.monotonic() + 2.5
+        while time.monotonic() < deadline and recorder.diagnostics_at(time.monotonic_ns()) in (
+            None,
+            recorder.diagnostics_at(t_end),
+        ):
+            time.sleep(0.05)
+        diag_start, diag_end = (
+            recorder.diagnostics_at(t_start),
+            recorder.diagnostics_at(time.monotonic_ns()),
+        )
+        zero_s = None
+        if options.watchdog_check and robot is not None:
+            robot.stop_scans()
+            time.sleep(0.1)
+            last_scan = recorder.last_scan_ns
+            time.sleep(1.0)
+            zero_s = _zero_after_stop(recorder, last_scan)
+        hwm = proc_sample(runtime.pid).hwm_kb
+
+    with recorder.lock:
+        e2e = [
+            (recorder.cmd_first[s] - t) * 1e-3
+            for s, t in recorder.scan_sent.items()
+            if t_start <= t <= t_end and s in recorder.cmd_first
+        ]
+        scans = sum(t_start <= t <= t_end for t in recorder.scan_sent.values())
+    rtt = [
+        (echo.replies[s] - t) * 1e-3
+        for s, t in echo.sent.items()
+        if t_start <= t <= t_end and s in echo.replies
+    ]
+    e2e_stats, rtt_stats = percentiles(e2e), percentiles(rtt)
+    loops = loop_stats(diag_start, diag_end)
+    ll = loops.get("ll", {})
+    inference = _status(diag_end, "inference")
+
+    def share(q: str) -> float | None:
+        a, b = e2e_stats[q], rtt_stats[q]
+        return None if a is None or b is None else float(a) - float(b)
+
+    cpu = cpu_percent(proc_a, proc_b)
+    return {
+        "against": options.against,
+        "duration_s": options.duration_s,
+        "runtime_src": str(src),
+        "e2e": {**e2e_stats, "scans": scans, "answered": len(e2e)},
+        "zenoh_rtt": rtt_stats,
+        "runtime_overhead": {"p50_us": share("p50_us"), "p99_us": share("p99_us")},
+        "data_age": {
+            "p50_us": ll.get("data_age_p50_us"),
+            "p99_us": ll.get("data_age_p99_us"),
+        },
+        "loops": loops,
+        "inference_ms": {k: _num(inference, k) for k in sorted(inference)},
+        "process": {
+            "cpu_percent": cpu,
+            "cpu_percent_of_machine": None if cpu is None else cpu / (os.cpu_count() or 1),
+            "rss_mb": None if proc_b.rss_kb is None else proc_b.rss_kb / 1024,
+            "peak_rss_mb": None if hwm is None else hwm / 1024,
+        },
+        "zero_after_scans_stop_s": zero_s,
+        "samples": {"e2e_us": e2e, "zenoh_rtt_us": rtt},
+    }
+
+
+# ----------------------------------------------------------------------------------------------
+# Machine
+# ----------------------------------------------------------------------------------------------
+
+
+def cpu_model() -> str:
+    with contextlib.suppress(OSError):
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    return platform.processor() or platform.machine()
+
+
+def _dist_version(name: str) -> str | None:
+    try:
+        return importlib.metadata.version(name)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+def machine_info() -> dict[str, Any]:
+    """CPU, cores, load and versions of what the runtime stands on (torch added by callers)."""
+    import onnxruntime
+
+    affinity = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+    return {
+        "cpu_model": cpu_model(),
+        "cores": os.cpu_count(),
+        "cores_usable": affinity,
+        "load_average": list(os.getloadavg()),
+        "kernel": platform.release(),
+        "python": platform.python_version(),
+        "versions": {
+            "numpy": np.__version__,
+            "onnxruntime": onnxruntime.__version__,
+            "eclipse-zenoh": _dist_version("eclipse-zenoh"),
+        },
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) == 2 and args[0] == "--echo":
+        run_echo(int(args[1]))
+        return 0
+    print("usage: python -m pew_runtime.bench_e2e --echo PORT (see pew-nav bench)", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,227 @@
+"""``pew-nav bench``: one --quick run on freshly initialised tiny models (JSON keys and sane
+figures), FLOP counting against the analytic count, torch-less operation, and bad input.
+
+The e2e phase starts ``pew-nav run`` and an echo process on a free loopback port (never 7447);
+every session obeys the network rule (``pew_runtime.bench_e2e`` checks each config it opens).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from export import bench_cli, bench_models
+from pew_runtime.bench_e2e import cpu_percent, proc_sample
+from pew_runtime.loops import Alignment, MonotonicClock, RateLoop
+from pew_runtime.spec import DEFAULT_SPEC
+
+pytestmark = pytest.mark.timeout(120)
+
+REPO = Path(__file__).resolve().parent.parent
+SPEC = DEFAULT_SPEC
+LL_HIDDEN = 32
+
+
+@pytest.fixture(scope="module")
+def models_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Tiny pew, hl and ll networks, exported as 'pew-nav export' does (checkpoints kept, so
+    the bench can time torch eager beside onnxruntime)."""
+    from export.manifest import write_manifest
+    from export.pipeline import ExportOptions, export_network
+    from training.checkpoint import load_checkpoint, save_fresh_checkpoint
+    from training.pew_net import PewNetConfig
+
+    root = tmp_path_factory.mktemp("bench_models")
+    nets = {
+        "pew": PewNetConfig.preset("tiny").to_dict(),
+        "ll": {"hidden": LL_HIDDEN},
+        "hl": {"hidden": [32, 16]},
+    }
+    done = []
+    for role, net in nets.items():
+        ckpt = save_fresh_checkpoint(root / f"{role}.pt", role, SPEC, net)
+        module, spec, state = load_checkpoint(ckpt)
+        done.append(export_network(module, state, role=role, spec=spec, source=ckpt,
+                                   out_path=root / f"{role}.onnx",
+                                   options=ExportOptions(samples=8)))  # fmt: skip
+    write_manifest(root, done)
+    return root
+
+
+@pytest.fixture(scope="module")
+def quick(models_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    out = tmp_path_factory.mktemp("bench_out")
+    argv = ["--models", str(models_dir), "--quick", "--duration", "4", "--warmup", "1.5",
+            "--json", str(out / "b.json"), "--md", str(out / "b.md"), "--png", str(out / "b.png"),
+            "--extras-dir", str(out / "extras")]  # fmt: skip
+    assert bench_cli.main(argv) == 0
+    result = json.loads((out / "b.json").read_text())
+    result["_out"] = str(out)
+    return result
+
+
+def test_quick_bench_models_have_sane_figures(quick: dict[str, Any]) -> None:
+    rows = {r["name"]: r for r in quick["models"]}
+    assert {"pew", "hl", "ll", "pew.int8"} <= set(rows)  # the int8 variant was added
+    for r in rows.values():
+        for key in ("name", "dtype", "ort_p50_us", "ort_p99_us", "torch_p50_us", "gflops",
+                    "peak_fraction"):  # fmt: skip
+            assert key in r
+        assert 0 < r["ort_p50_us"] <= r["ort_p99_us"] <= r["ort_max_us"]
+        assert r["gflops"] > 0 and r["peak_fraction"] > 0
+        if r["dtype"] == "fp32":
+            assert r["peak_fraction"] < 1.5  # a fraction of the fp32 peak (noise aside)
+    assert rows["ll"]["torch_p50_us"] > 0  # the checkpoint sits beside the ONNX file
+    assert rows["pew.int8"]["dtype"] == "int8" and rows["pew.int8"]["torch_p50_us"] is None
+    assert quick["peak"]["peak_gflops"] > 0.5
+    assert quick["threads"]["ort_intra_op_threads"] == 1
+
+
+def test_quick_bench_e2e_and_loops(quick: dict[str, Any]) -> None:
+    e2e, rtt = quick["e2e"], quick["zenoh_rtt"]
+    assert e2e["n"] > 0 and e2e["p50_us"] <= e2e["p99_us"] <= e2e["max_us"]
+    assert 0 < rtt["p50_us"] <= rtt["p99_us"]
+    # Every scan gets a command with its stamp; at most a few are superseded on a busy machine.
+    assert e2e["n"] >= 0.7 * e2e["scans"]
+    assert e2e["p50_us"] < 100_000  # well within one control period
+    for name in ("ll", "pew", "hl"):
+        loop = quick["loops"][name]
+        assert {"rate_hz", "jitter_p99_us", "overruns"} <= set(loop)
+        assert loop["rate_hz"] == pytest.approx(loop["target_hz"], rel=0.2)
+        assert loop["overruns"] >= 0 and loop["jitter_p99_us"] >= 0
+    process = quick["e2e_detail"]["process"]
+    assert process["peak_rss_mb"] >= process["rss_mb"] * 0.99 > 10
+    assert process["cpu_percent"] > 0
+    machine = quick["machine"]
+    assert machine["cores"] >= 1 and machine["cpu_model"]
+    assert {"onnxruntime", "numpy", "eclipse-zenoh", "torch"} <= set(machine["versions"])
+    out = Path(quick["_out"])
+    assert "## End to end" in (out / "b.md").read_text()
+    assert (out / "b.png").stat().st_size > 10_000
+
+
+def test_ll_flops_equal_the_analytic_count(models_dir: Path) -> None:
+    d = SPEC.ll_obs_dim
+    layers = [(d, LL_HIDDEN), (LL_HIDDEN, LL_HIDDEN), (LL_HIDDEN, LL_HIDDEN), (LL_HIDDEN, 2)]
+    analytic = 2 * sum(i * o for i, o in layers)
+    counted = bench_models.onnx_flops(models_dir / "ll.onnx")
+    assert counted is not None
+    assert counted["flops"] == pytest.approx(analytic, rel=0.01)
+
+
+def test_models_without_torch_have_null_torch_columns(
+    models_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(bench_models, "torch", None)
+    models = [m for m in bench_models.manifest_models(models_dir) if m.role == "ll"]
+    rows = bench_models.time_models(models, SPEC, rounds=1, budget_s=0.05)
+    assert rows[0]["torch_p50_us"] is None and rows[0]["ort_p50_us"] > 0
+    assert bench_models.thread_settings(1)["torch_available"] is False
+
+
+def test_e2e_module_is_torch_free() -> None:
+    code = (
+        "import sys; sys.modules['torch'] = None; sys.modules['pybullet'] = None\n"
+        "import pew_runtime.bench_e2e\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_proc_sample_reads_cpu_and_peak_rss() -> None:
+    a = proc_sample(os.getpid())
+    sum(i * i for i in range(200_000))  # some CPU
+    b = proc_sample(os.getpid())
+    assert b.cpu_s is not None and b.cpu_s >= a.cpu_s > 0
+    assert b.hwm_kb >= b.rss_kb > 0
+    assert cpu_percent(a, b) is not None
+
+
+@pytest.mark.parametrize(
+    ("argv", "code", "says"),
+    [
+        (["--models", "/no/such/dir"], 2, "no such directory"),
+        (["--models", "."], 1, "manifest.json"),
+        (["--models", ".", "--duration", "-1"], 2, "--duration must be > 0"),
+        (["--models", ".", "--against", "robot"], 2, "invalid choice"),
+        ([], 2, "--models"),
+    ],
+)
+def test_bad_input_is_one_line_and_nonzero(
+    argv: list[str], code: int, says: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    argv = [str(tmp_path) if a == "." else a for a in argv]
+    assert bench_cli.main(argv) == code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("pew-nav bench: error:") and says in err[0]
+
+
+def test_bench_is_a_pew_nav_subcommand() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "pew_runtime.cli", "bench", "--models", "/no/such/dir"],
+        cwd=REPO, capture_output=True, text=True,
+    )  # fmt: skip
+    assert proc.returncode == 2 and "no such directory" in proc.stderr
+
+
+class _Events:
+    """A trigger the test fires by hand (claims never call ``wait_arrival``)."""
+
+    def __init__(self) -> None:
+        self.arrivals, self.last_arrival = 0, float("nan")
+
+    def wait_arrival(self, after: int, until: float) -> float | None:  # pragma: no cover
+        raise AssertionError("a claiming loop does not wait on its trigger")
+
+
+def test_claimed_ticks_run_in_the_trigger_thread_and_never_overlap() -> None:
+    """The latency change the bench measures (loops: claims): events inside the window are
+    ticked by the thread that delivered them; without events the loop's own thread ticks at
+    deadline + slack; the two never tick at once. (Belongs with tests/test_loops.py.)"""
+    clock, events = MonotonicClock(), _Events()
+    loop = RateLoop("ll", 0.05, clock, alignment=Alignment(events, 0.02, 0.01))
+    loop.enable_claims()
+    busy, log, lock = [False], [], threading.Lock()
+
+    def work(who: str, aligned: bool) -> None:
+        with lock:
+            assert not busy[0], "two ticks at once"
+            busy[0] = True
+        time.sleep(0.002)
+        log.append((who, aligned))
+        busy[0] = False
+
+    def own_thread() -> None:
+        while (tick := loop.wait()) is not None:
+            work("loop", tick.aligned)
+            loop.finish(tick)
+
+    thread = threading.Thread(target=own_thread, daemon=True)
+    thread.start()
+    start = time.monotonic()
+    for k in range(1, 13):  # a 20 Hz event stream for 0.6 s
+        time.sleep(max(0.0, start + k * 0.05 - time.monotonic()))
+        events.arrivals += 1
+        events.last_arrival = clock.now()
+        tick = loop.claim(events.last_arrival)
+        if tick is not None:
+            work("trigger", tick.aligned)
+            loop.finish(tick)
+    n_events = len(log)
+    time.sleep(0.3)  # the stream stops: the loop keeps its rate on its own thread
+    loop.stop()
+    thread.join(2)
+    claimed = [aligned for who, aligned in log if who == "trigger"]
+    assert len(claimed) >= 6 and all(claimed)  # locked on within a few ticks
+    assert all(not aligned for who, aligned in log if who == "loop")
+    assert sum(who == "loop" for who, _ in log[n_events:]) >= 3
+    assert loop.ticks == len(log) and loop.aligned_ticks == len(claimed)
+    assert loop.claim(clock.now()) is None  # stopped: nothing more is claimed

@@ -1,0 +1,278 @@
+"""Reliability suite, part 3: startup faults through the ``pew-nav run`` process.
+
+Each broken start (a model file missing, truncated, of the wrong role or for another spec; a
+bad config value) must end with one clear line naming the problem, a non-zero exit status
+(1: models refused, 2: bad command line or config) and **nothing published**: the test's
+session, which every attempt connects to, hears no sample on any key during the attempt.
+A control run with the good models proves the listener would have heard them.
+
+``test_model_loader.py`` covers the loader's refusals as Python exceptions and
+``test_runtime.py`` three of them through ``run_cli.main`` in-process; here every case is the
+real command in its own process. All attempts run concurrently (they are independent), which
+keeps this file to a few seconds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from pew_runtime.models import MANIFEST_NAME
+from pew_runtime.spec import DEFAULT_SPEC
+from pew_runtime.transport import (
+    bridge_listen,
+    check_network_rule,
+    free_loopback_port,
+    open_session,
+    zenoh_config,
+)
+
+pytestmark = pytest.mark.timeout(180)
+
+REPO = Path(__file__).resolve().parent.parent
+SHIPPED = REPO / "models"
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    setup: Callable[[Path, Path], list[str]]  # (good model dir, scratch dir) -> extra argv
+    rc: int
+    message: str  # must appear in stderr
+
+
+def _copy_models(good: Path, dst: Path) -> Path:
+    shutil.copytree(good, dst)
+    return dst
+
+
+def _rewrite_manifest(root: Path, file: str, **changes: object) -> None:
+    """Make the manifest agree with a changed file (so the damage reaches the loader)."""
+    manifest = json.loads((root / MANIFEST_NAME).read_text())
+    data = (root / file).read_bytes()
+    for entry in manifest["models"]:
+        if entry["file"] == file:
+            entry.update(size=len(data), sha256=hashlib.sha256(data).hexdigest(), **changes)
+    (root / MANIFEST_NAME).write_text(json.dumps(manifest))
+
+
+def missing_file(good: Path, tmp: Path) -> list[str]:
+    root = _copy_models(good, tmp / "m")
+    (root / "ll.onnx").unlink()
+    return ["--models", str(root)]
+
+
+def no_manifest(good: Path, tmp: Path) -> list[str]:
+    root = _copy_models(good, tmp / "m")
+    (root / MANIFEST_NAME).unlink()
+    return ["--models", str(root)]
+
+
+def truncated_stale_manifest(good: Path, tmp: Path) -> list[str]:
+    root = _copy_models(good, tmp / "m")
+    data = (root / "ll.onnx").read_bytes()
+    (root / "ll.onnx").write_bytes(data[: len(data) // 2])
+    return ["--models", str(root)]
+
+
+def truncated_consistent_manifest(good: Path, tmp: Path) -> list[str]:
+    # Truncated and re-listed (a copy tool that also rewrote the manifest): the ONNX parser
+    # has to notice.
+    root = _copy_models(good, tmp / "m")
+    data = (root / "ll.onnx").read_bytes()
+    (root / "ll.onnx").write_bytes(data[: len(data) // 2])
+    _rewrite_manifest(root, "ll.onnx")
+    return ["--models", str(root)]
+
+
+def wrong_role(good: Path, tmp: Path) -> list[str]:
+    # The HL network filed as the LL (right name, right manifest entry, wrong model inside).
+    root = _copy_models(good, tmp / "m")
+    shutil.copy(root / "pew_hrl.onnx", root / "ll.onnx")
+    _rewrite_manifest(root, "ll.onnx")
+    return ["--models", str(root)]
+
+
+def mismatched_spec(good: Path, tmp: Path) -> list[str]:
+    other = dataclasses.replace(
+        DEFAULT_SPEC, lidar=dataclasses.replace(DEFAULT_SPEC.lidar, range_max=8.0)
+    )
+    spec = tmp / "robot_spec.json"
+    spec.write_text(other.to_json())
+    config = tmp / "robot.toml"
+    config.write_text(f'spec_file = "{spec}"\n')
+    return ["--models", str(good), "--config", str(config)]
+
+
+def _config(text: str) -> Callable[[Path, Path], list[str]]:
+    def setup(good: Path, tmp: Path) -> list[str]:
+        path = tmp / "bad.toml"
+        path.write_text(text)
+        return ["--models", str(good), "--config", str(path)]
+
+    return setup
+
+
+def missing_config(good: Path, tmp: Path) -> list[str]:
+    return ["--models", str(good), "--config", str(tmp / "nope.toml")]
+
+
+def bad_duration(good: Path, tmp: Path) -> list[str]:
+    return ["--models", str(good), "--duration", "-1"]
+
+
+def control(good: Path, tmp: Path) -> list[str]:
+    return ["--models", str(good), "--duration", "1.5"]
+
+
+CASES = [
+    Case("model_file_missing", missing_file, 1, "ll.onnx is listed in manifest.json but missing"),
+    Case("manifest_missing", no_manifest, 1, "no manifest.json"),
+    Case("truncated_model", truncated_stale_manifest, 1, "ll.onnx does not match manifest.json"),
+    Case("truncated_model_relisted", truncated_consistent_manifest, 1, "truncated or damaged"),
+    Case("wrong_role", wrong_role, 1, "is a 'hl' model, expected a 'll' model"),
+    Case(
+        "mismatched_spec",
+        mismatched_spec,
+        1,
+        "different spec (runtime != model): lidar.range_max: 8.0 != 5.6",
+    ),
+    Case(
+        "config_unknown_key",
+        _config("[watchdog]\nscan_timout_s = 1\n"),
+        2,
+        "unknown config key(s): watchdog.scan_timout_s",
+    ),
+    Case(
+        "config_negative_timeout",
+        _config("[watchdog]\nscan_timeout_s = -0.5\n"),
+        2,
+        "watchdog.scan_timeout_s must be a finite number > 0",
+    ),
+    Case(
+        "config_nan_rate",
+        _config("[loops]\npew_rate_hz = nan\n"),
+        2,
+        "loops.pew_rate_hz must be a finite number > 0",
+    ),
+    Case(
+        "config_wrong_type", _config('[models]\nthreads = "two"\n'), 2, "models.threads must be int"
+    ),
+    Case(
+        "config_bad_dtype",
+        _config('[models]\ndtype = "fp16"\n'),
+        2,
+        "models.dtype must be 'fp32' or 'int8'",
+    ),
+    Case("config_bad_namespace", _config('namespace = "robot 0"\n'), 2, "namespace"),
+    Case("config_not_toml", _config("[watchdog\n"), 2, "is not valid TOML"),
+    Case("config_missing_file", missing_config, 2, "cannot read config"),
+    Case(
+        "config_spec_file_missing",
+        _config('spec_file = "/nonexistent/spec.json"\n'),
+        2,
+        "spec_file /nonexistent/spec.json",
+    ),
+    Case("bad_duration", bad_duration, 2, "--duration must be > 0"),
+]
+
+
+@dataclass
+class Attempt:
+    case: Case
+    ns: str
+    rc: int
+    stderr: str
+    wall_s: float
+
+
+@pytest.fixture(scope="module")
+def attempts(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[dict, list[str]]]:
+    """Run every case (and the control) at once against one listening session."""
+    if not (SHIPPED / MANIFEST_NAME).exists():
+        pytest.skip("no shipped models")
+    base = tmp_path_factory.mktemp("startup")
+    good = base / "good"
+    good.mkdir()
+    for f in [*SHIPPED.glob("*.onnx"), SHIPPED / MANIFEST_NAME]:
+        shutil.copy(f, good / f.name)
+    port = free_loopback_port()
+    conf = zenoh_config(listen=bridge_listen(port), connect=[])
+    assert check_network_rule(conf) == []
+    heard: list[str] = []
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        with lock:
+            heard.append(str(sample.key_expr))
+
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    cases = [*CASES, Case("control", control, 0, "stopped (duration elapsed)")]
+    with open_session(conf) as session:
+        session.declare_subscriber("**", on_sample)
+        procs = []
+        try:
+            for i, case in enumerate(cases):
+                scratch = base / case.name
+                scratch.mkdir()
+                ns = f"s{i}_{port}"
+                argv = [*case.setup(good, scratch), "--connect", f"tcp/127.0.0.1:{port}"]
+                if case.name != "config_bad_namespace":
+                    argv += ["--ns", ns]
+                cmd = [sys.executable, "-m", "pew_runtime.cli", "run", *argv]
+                started = time.monotonic()
+                proc = subprocess.Popen(cmd, cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
+                procs.append((case, ns, proc, started))
+            results = {}
+            for case, ns, proc, started in procs:
+                _, err = proc.communicate(timeout=120)
+                results[case.name] = Attempt(case, ns, proc.returncode, err,
+                                             time.monotonic() - started)  # fmt: skip
+            time.sleep(0.5)  # anything in flight lands
+        finally:
+            for _, _, proc, _ in procs:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+        with lock:
+            yield results, list(heard)
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
+def test_startup_fault_exits_nonzero_with_a_clear_message_and_publishes_nothing(
+    attempts: tuple[dict, list[str]], case: Case
+) -> None:
+    results, heard = attempts
+    got = results[case.name]
+    assert got.rc == case.rc, got.stderr
+    assert case.message in got.stderr, got.stderr
+    lines = [line for line in got.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("pew-nav run: error:"), got.stderr
+    assert "Traceback" not in got.stderr
+    # Nothing at all from this attempt: not cmd_wheels, cmd_vel, subgoal, diagnostics...
+    assert not [key for key in heard if key.startswith(got.ns + "/")], heard
+    if case.name == "config_bad_namespace":
+        assert not [key for key in heard if key.startswith("robot")]
+
+
+def test_the_control_run_is_heard(attempts: tuple[dict, list[str]]) -> None:
+    # Without this the "nothing published" checks above could pass with a deaf listener.
+    results, heard = attempts
+    control_run = results["control"]
+    assert control_run.rc == 0, control_run.stderr
+    assert f"{control_run.ns}/cmd_wheels" in heard
+    # ...and only the control run was heard at all.
+    assert all(key.startswith(control_run.ns + "/") for key in heard), set(heard)
