@@ -71,7 +71,7 @@ def _parser() -> argparse.ArgumentParser:
 def _merge(args: argparse.Namespace) -> int:
     import json
 
-    from training.eval_report import bar_chart, markdown_tables, merge_reports, write_json
+    from training.eval_report import merge_reports
 
     try:
         paths = [Path(p) for p in args.merge.split(",") if p]
@@ -86,6 +86,14 @@ def _merge(args: argparse.Namespace) -> int:
     except (ValueError, FileNotFoundError, KeyError) as exc:
         print(f"pew-nav eval --merge: {exc}", file=sys.stderr)
         return 2
+    _write_outputs(report, args)
+    return 0
+
+
+def _write_outputs(report: dict, args: argparse.Namespace) -> None:
+    """Print the tables; write the JSON, markdown and bar chart that were asked for."""
+    from training.eval_report import bar_chart, markdown_tables, write_json
+
     tables = markdown_tables(report)
     print(tables)
     if args.json:
@@ -95,7 +103,6 @@ def _merge(args: argparse.Namespace) -> int:
         args.md.write_text(tables)
     if args.png:
         bar_chart(report, args.png)
-    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -145,10 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     except RuntimeError as exc:  # the bridge or runtime failed
         print(f"pew-nav eval: {exc}", file=sys.stderr)
         return 1
-    from training.eval_report import bar_chart, draw_trajectories, markdown_tables, write_json
-
-    tables = markdown_tables(report)
-    print(tables)
+    _write_outputs(report, args)
     if "agreement" in report:
         from training.eval_runtime import agreement_lines
 
@@ -161,14 +165,9 @@ def main(argv: list[str] | None = None) -> int:
         )
     for method, counts in report.get("counters", {}).items():
         print(f"counters {method}: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
-    if args.json:
-        write_json(report, args.json)
-    if args.md:
-        args.md.parent.mkdir(parents=True, exist_ok=True)
-        args.md.write_text(tables)
-    if args.png:
-        bar_chart(report, args.png)
     if args.trajectories:
+        from training.eval_report import draw_trajectories
+
         draw_trajectories(report, raw, args.trajectories)
     return 0
 

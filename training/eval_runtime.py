@@ -58,7 +58,7 @@ from sim_bridge.episode_protocol import (
     reset_episode,
     sim_keys,
 )
-from training.evaluate import CHECKPOINTS, EvalConfig, episode_set, summarise
+from training.evaluate import CHECKPOINTS, EvalConfig, episode_set, report_config, summarise
 from training.hl_env import Task
 
 # The model sets ``pew-nav run`` drives (pew_runtime.runtime ROLES and LIDAR_ROLES):
@@ -408,14 +408,7 @@ def evaluate_through_runtime(
                 }
     bar.close()
     config = {
-        "methods": list(cfg.methods),
-        "worlds": list(cfg.worlds),
-        "bins": [list(b) for b in cfg.bins],
-        "episodes": cfg.episodes,
-        "seed": cfg.seed,
-        "models": cfg.models,
-        "episode_time_s": cfg.episode_time_s,
-        "spec": spec.to_dict(),
+        **report_config(cfg, spec),
         "through_runtime": {"physics": opts.physics, "decisions": opts.decisions},
     }
     timing = {

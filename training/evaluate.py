@@ -222,7 +222,12 @@ def evaluate(
         if perception is not None and hasattr(perception, "renderer"):
             perception.renderer.close()
     bar.close()
-    config = {
+    return {"results": results, "config": report_config(cfg, spec)}, raw
+
+
+def report_config(cfg: EvalConfig, spec: Spec) -> dict[str, Any]:
+    """The report's ``config``: what defines the episode set and the models evaluated."""
+    return {
         "methods": list(cfg.methods),
         "worlds": list(cfg.worlds),
         "bins": [list(b) for b in cfg.bins],
@@ -232,4 +237,3 @@ def evaluate(
         "episode_time_s": cfg.episode_time_s,
         "spec": spec.to_dict(),
     }
-    return {"results": results, "config": config}, raw
