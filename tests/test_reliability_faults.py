@@ -61,10 +61,8 @@ REPO = Path(__file__).resolve().parent.parent
 PERIOD = SPEC.control.ll_period_s
 TIMEOUT = RuntimeConfig().watchdog.scan_timeout_s
 # Scheduling noise allowed on top of "threshold + one control period" on this 2-core machine
-# (the runtime's own figure is 0.52-0.56 s). 0.2 s held with one training job on the other
-# core but failed once at load 4-5 (three evaluations and a training run beside the tests);
-# the tests must hold on a busy CI host, the measured figure lives in docs/reliability.md.
-SLACK_S = 0.4
+# with a training job on the other core (the runtime's own figure is 0.52-0.56 s).
+SLACK_S = 0.2
 
 
 def report(name: str, **figures: Any) -> None:
@@ -124,6 +122,8 @@ def test_scans_stop_zero_within_threshold_then_resume_without_restart(
     time.sleep(0.05)  # a scan being published right now still counts as the last one
     last_scan = robot.scan_times[-1][1]
     assert wait_until(lambda: rt.state() == NavState.STALE, 3)
+    # The zero command reaches the recorder over zenoh a little after the state changes.
+    assert wait_until(lambda: any(not nonzero(c) for _, c in commands_since(rec, last_scan)), 1)
     first_zero = next(t for t, c in commands_since(rec, last_scan) if not nonzero(c))
     delay = first_zero - last_scan
     assert TIMEOUT < delay <= TIMEOUT + PERIOD + SLACK_S
@@ -380,6 +380,9 @@ def test_bridge_killed_mid_episode_runtime_stops_then_recovers_without_restart()
         bridge.wait(10)
         last_scan = listen["scan"][-1][0]
         assert wait_until(lambda: listen.runtime_state() == "stopped-stale", 5)
+        assert wait_until(
+            lambda: any(not nonzero(c) for _, c in commands_since(listen.rec, last_scan)), 1
+        )
         after = commands_since(listen.rec, last_scan)
         first_zero = next(t for t, c in after if not nonzero(c))
         delay = first_zero - last_scan
