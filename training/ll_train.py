@@ -36,7 +36,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         env=dict(n_envs=4, world_seeds=policy_world_seeds(1)),
     ),
     "default": dict(
-        ddpg=dict(total_steps=300_000, hidden=256, twin_critics=True, target_noise=0.2),
+        # 200k steps: what the shipped LL trained (13 min here; 0.83 held-out subgoal success).
+        ddpg=dict(total_steps=200_000, hidden=256, twin_critics=True, target_noise=0.2),
         env=dict(n_envs=16),
     ),
     "paper": dict(
