@@ -24,13 +24,7 @@ from training.flat_env import FlatEnvConfig, FlatNavVecEnv
 from training.hl_env import HLEnvConfig, HLVecEnv, Task
 from training.methods import FLAT_METHODS, HL_METHODS, actor_policy
 from training.nav_worlds import NavWorld
-from training.perception import (
-    NoPerception,
-    OnnxPerception,
-    PewModelPerception,
-    Renderer,
-    RgbFeaturePerception,
-)
+from training.perception import NoPerception, model_perception
 
 # Where each method's checkpoints live inside the models directory.
 CHECKPOINTS = {
@@ -131,20 +125,11 @@ def make_env(method: str, cfg: EvalConfig, worlds: list[NavWorld], spec: Spec) -
     perception: Any = NoPerception()
     if state in ("pew", "lidar-rgb"):
         pew_path = _checkpoint(models, method, "pew")
-        renderer = Renderer(worlds, spec)
-        # The exported models when they are there: what the robot runs, and 2.5-3.9x faster
+        # The exported model when it is there: what the robot runs, and 2.5-3.9x faster
         # than torch eager (perception.py).
-        role = "pew" if state == "pew" else "rgb-features"
         onnx_path = pew_path.with_suffix(".onnx" if state == "pew" else ".rgb-features.onnx")
-        if onnx_path.exists():
-            perception = OnnxPerception(onnx_path, renderer, spec, role)
-        else:
-            pew_model, _, _ = load_checkpoint(pew_path)
-            perception = (
-                PewModelPerception(pew_model, renderer, spec)
-                if state == "pew"
-                else RgbFeaturePerception(pew_model, renderer)
-            )
+        source = onnx_path if onnx_path.exists() else pew_path
+        perception = model_perception(state, source, worlds, spec)
     env_cfg = HLEnvConfig(n_envs=cfg.n_envs, world_seeds=(), episode_time_s=cfg.episode_time_s)
     ll = actor_policy(_checkpoint(models, method, "ll"))
     env = HLVecEnv(env_cfg, ll, perception, spec, worlds=worlds)

@@ -28,14 +28,7 @@ from training.dqn import train as train_dqn
 from training.flat_env import FlatEnvConfig, FlatNavVecEnv
 from training.hl_env import HLEnvConfig, HLVecEnv
 from training.nav_worlds import load_nav_worlds, policy_world_seeds
-from training.perception import (
-    NoPerception,
-    OnnxPerception,
-    PewLabelPerception,
-    PewModelPerception,
-    Renderer,
-    RgbFeaturePerception,
-)
+from training.perception import NoPerception, PewLabelPerception, model_perception
 from training.policy_nets import hl_obs_scale, ll_obs_scale
 
 HL_METHODS = {
@@ -128,24 +121,9 @@ def train_hl(
         else:
             if pew_checkpoint is None:
                 raise ValueError(f"{method} needs a PEW checkpoint (--pew)")
-            renderer = Renderer(worlds, spec)
-            if Path(pew_checkpoint).suffix == ".onnx":
-                # An exported model (spec checked by the loader): 2.5-3.9x faster per image.
-                # For hl-lidar-rgb it is the PEW model's rgb-features export.
-                kind = "pew" if state == "pew" else "rgb-features"
-                perception = OnnxPerception(pew_checkpoint, renderer, spec, kind)
-                extra_dim = None if state == "pew" else perception.dim
-            else:
-                pew_model, pew_spec, _ = load_checkpoint(pew_checkpoint)
-                if pew_spec != spec:
-                    raise ValueError(
-                        "PEW checkpoint spec differs: " + "; ".join(spec.differences(pew_spec))
-                    )
-                if state == "pew":
-                    perception, extra_dim = PewModelPerception(pew_model, renderer, spec), None
-                else:
-                    perception = RgbFeaturePerception(pew_model, renderer)
-                    extra_dim = perception.dim
+            # An .onnx path is the exported model: 2.5-3.9x faster per image than torch.
+            perception = model_perception(state, pew_checkpoint, worlds, spec)
+            extra_dim = None if state == "pew" else perception.dim
             if state == "lidar-rgb":
                 net_extra = {"rgb_features": perception.dim}
     env_cfg = HLEnvConfig(**{**p["env"], "world_seeds": tuple(w.world.seed for w in worlds)})

@@ -23,6 +23,7 @@ from pew_runtime.models import load_model
 from pew_runtime.observation import occupancy_view
 from pew_runtime.spec import Spec
 from sim_bridge.sim import PybulletSim
+from training.checkpoint import load_checkpoint
 from training.nav_worlds import NavWorld
 from training.pew_labels import pew_labels
 from training.pew_net import PewNet, PewOnly, decode
@@ -148,3 +149,29 @@ class RgbFeaturePerception:
             return np.zeros((0, self.dim), dtype=np.float32)
         rgb = torch.from_numpy(self.renderer(world_idx, poses))
         return self.net.rgb_features(rgb).numpy()
+
+
+def model_perception(
+    state: str, path: str | Path, worlds: list[NavWorld], spec: Spec
+) -> PewModelPerception | RgbFeaturePerception | OnnxPerception:
+    """The rendered-image input of the ``pew`` or ``lidar-rgb`` HL state from a model file.
+
+    An ``.onnx`` path is an exported model (``pew``, or the PEW model's ``rgb-features`` export
+    for ``lidar-rgb``), run by onnxruntime with its spec checked by the runtime's loader; any
+    other path is a PEW checkpoint, run by torch.
+    """
+    if state not in ("pew", "lidar-rgb"):
+        raise ValueError(f"state {state!r} has no model input (pew or lidar-rgb)")
+    path = Path(path)
+    if path.suffix != ".onnx":
+        model, model_spec, _ = load_checkpoint(path)  # before rendering: a bad file fails fast
+        if model_spec != spec:
+            raise ValueError(
+                "PEW checkpoint spec differs: " + "; ".join(spec.differences(model_spec))
+            )
+    renderer = Renderer(worlds, spec)
+    if path.suffix == ".onnx":
+        return OnnxPerception(path, renderer, spec, "pew" if state == "pew" else "rgb-features")
+    if state == "pew":
+        return PewModelPerception(model, renderer, spec)
+    return RgbFeaturePerception(model, renderer)
