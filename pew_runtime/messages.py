@@ -2,8 +2,12 @@
 
 Every payload on the wire is a ROS 2 message in CDR (DESIGN.md section 5), so a ROS 2 robot behind
 zenoh-bridge-ros2dds or rmw_zenoh, ROS tools and rosbag2/MCAP recordings understand it. The
-byte-level work is done by the maintained ``rosbags`` typestore, never by hand-written packing;
-this module only maps between the ROS field layout and small dataclasses the runtime reads.
+byte-level work is done by the maintained ``rosbags`` typestore; this module maps between the
+ROS field layout and small dataclasses the runtime reads. The exception is the control path's
+three hot operations (decode LaserScan and Odometry, encode the JointState command):
+:mod:`pew_runtime.cdr_fast` lays them out by hand, byte-identical to rosbags (tested), because
+rosbags' generic path cost most of the runtime's latency budget; rosbags stays the reference
+and takes every message the fast path does not.
 
 * ``encode(msg) -> bytes`` and ``decode(Kind, data) -> Kind`` are the whole codec API.
 * ``decode`` raises :class:`DecodeError` and nothing else, whatever bytes it is given: a robot
@@ -679,6 +683,16 @@ def _codec(kind: type) -> _Codec:
 
 def encode(msg: Message) -> bytes:
     """Message dataclass -> CDR bytes (little endian, with the 4-byte encapsulation header)."""
+    # Hot types first take a hand-laid path (cdr_fast) with byte-identical output; anything it
+    # does not take (None or an exception) goes through rosbags, which decides EncodeError.
+    fast = cdr_fast.ENCODERS.get(type(msg))
+    if fast is not None:
+        try:
+            out = fast(msg)
+        except Exception:
+            out = None
+        if out is not None:
+            return out
     codec = _codec(type(msg))
     ros_type = type(msg).ROS_TYPE
     try:
@@ -691,6 +705,17 @@ def encode(msg: Message) -> bytes:
 
 def decode(kind: type[M], data: bytes | bytearray | memoryview) -> M:
     """CDR bytes -> ``kind`` instance. Raises :class:`DecodeError`, and only that, on bad bytes."""
+    # Hot types first take a hand-laid path (cdr_fast) that gives the same message; bytes it
+    # does not take (None or an exception: big endian, bad or odd input) go through rosbags,
+    # which decides DecodeError exactly as before.
+    fast = cdr_fast.DECODERS.get(kind)
+    if fast is not None and (type(data) is bytes or type(data) is bytearray):
+        try:
+            msg = fast(data)
+        except Exception:
+            msg = None
+        if msg is not None:
+            return msg
     codec = _codec(kind)
     try:
         view = memoryview(data)  # slicing a memoryview copies nothing (an image is 49 KB)
@@ -826,3 +851,8 @@ def keys(ns: str = "robot0") -> Keys:
     ns = validate_namespace(ns)
     prefix = f"{ns}/" if ns else ""
     return Keys(namespace=ns, **{name: prefix + topic for name, (topic, _) in TOPICS.items()})
+
+
+# The hot-path codecs import the dataclasses above, so they are imported last (encode and decode
+# only look them up when called).
+from pew_runtime import cdr_fast  # noqa: E402
