@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from pew_runtime.bench_e2e import E2EOptions, machine_info, measure_e2e
+from pew_runtime.config import ConfigError, load_config
 from pew_runtime.models import ModelError, read_manifest
 from pew_runtime.spec import DEFAULT_SPEC
 from pew_runtime.transport import free_loopback_port
@@ -68,6 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--extras-dir", type=Path,
                    help="keep (and reuse) the extra exported models here")  # fmt: skip
     p.add_argument("--label", default="", help="a note stored with the result")
+    p.add_argument("--runtime-config", type=Path, metavar="TOML",
+                   help="the runtime's config for the e2e run (A/B of loops settings)")  # fmt: skip
     p.add_argument("--runtime-src", type=Path, help=argparse.SUPPRESS)  # before/after runs
     return p
 
@@ -83,6 +86,11 @@ def _check(args: argparse.Namespace) -> None:
         raise UsageError(f"--threads must be >= 1, got {args.threads}")
     if args.runtime_src is not None and not (args.runtime_src / "pew_runtime").is_dir():
         raise UsageError(f"--runtime-src {args.runtime_src}: no pew_runtime package there")
+    if args.runtime_config is not None:
+        try:
+            load_config(args.runtime_config)
+        except ConfigError as exc:
+            raise UsageError(f"--runtime-config: {exc}") from exc
 
 
 def _say(text: str) -> None:
@@ -149,7 +157,8 @@ def e2e_phase(args: argparse.Namespace) -> dict[str, Any]:
     duration = args.duration or (5.0 if args.quick else 30.0)
     warmup = args.warmup or (2.0 if args.quick else 3.0)
     options = E2EOptions(duration_s=duration, warmup_s=warmup, against=args.against,
-                         runtime_src=args.runtime_src)  # fmt: skip
+                         runtime_src=args.runtime_src,
+                         runtime_config=args.runtime_config)  # fmt: skip
     bridge = start = None
     if args.against == "sim":
         bridge, start = _sim_hooks(args.world)
@@ -224,7 +233,7 @@ def markdown(result: dict[str, Any]) -> str:
     if result.get("e2e"):
         e, z, o = result["e2e"], result["zenoh_rtt"], result["runtime_overhead"]
         d = result["e2e_detail"]
-        p = d["process"]
+        p, w = d["process"], d.get("wakeup_floor") or {}
         lines += [
             f"## End to end (against {d['against']}, {d['duration_s']:g} s)",
             "",
@@ -238,6 +247,8 @@ def markdown(result: dict[str, Any]) -> str:
             "(tails of different messages) | | |",
             f"| data age at actuation (runtime: scan in -> command out) | "
             f"{_f(d['data_age']['p50_us'])} us | {_f(d['data_age']['p99_us'])} us | | |",
+            f"| wake-up floor: an idle process's sleep lateness, 10 Hz | {_f(w.get('p50_us'))} us "
+            f"| {_f(w.get('p99_us'))} us | {_f(w.get('max_us'))} us | {w.get('n', 0)} |",
             "",
             "| loop | rate Hz (target) | jitter p50 / p99 / max us | work p50 / p99 us "
             "| overruns | ticks |",
@@ -269,12 +280,19 @@ def markdown(result: dict[str, Any]) -> str:
             + _verdict(o["p50_us"], TARGETS["runtime_overhead_p50_us"])
             + "; LL jitter p99 < 2 ms: "
             + _verdict(d["loops"].get("ll", {}).get("jitter_p99_us"), TARGETS["ll_jitter_p99_us"])
+            + " (an idle process's wake-up p99 in the same window: "
+            + f"{_f(w.get('p99_us'))} us).",
+            "Runtime loop settings: "
+            + ", ".join(f"{k} = {d.get('runtime_loops', {}).get(k)}" for k in LOOP_SETTINGS)
             + ".",
             "",
         ]
     for note in result.get("notes", []):
         lines.append(f"* {note}")
     return "\n".join(lines).rstrip() + "\n"
+
+
+LOOP_SETTINGS = ("ll_prewarm_s", "ll_spin_s", "ll_rewarm_s", "cpus", "gil_switch_interval_s")
 
 
 def _verdict(value: float | None, target: float) -> str:

@@ -1,6 +1,6 @@
 """End-to-end latency of a running ``pew-nav run`` over zenoh, between processes (torch-free).
 
-Three processes, every zenoh session on 127.0.0.1 with multicast scouting off:
+Four processes, every zenoh session on 127.0.0.1 with multicast scouting off:
 
 * **this one** plays the sensor side. With :class:`SyntheticRobot` it listens on a free port
   (the bridge role) and publishes 360-beam scans at the sensor's 10 Hz on absolute deadlines,
@@ -16,6 +16,9 @@ Three processes, every zenoh session on 127.0.0.1 with multicast scouting off:
   and it answers at once with a reply the size of a ``cmd_wheels``. That is the zenoh round
   trip of the same payload sizes at the same 10 Hz gaps, in the same run, with no runtime work
   in it; ``e2e - zenoh_rtt`` is the runtime's own share.
+* **a sleeper** (``--sleeper OUT``): an idle Python process that only sleeps to 10 Hz
+  absolute deadlines and records how late it woke (``wakeup_floor``). No loop that sleeps
+  between ticks can wake more punctually than that on this machine, in this window.
 
 Measured: e2e = scan publication -> first ``cmd_wheels`` carrying that scan's stamp arriving
 here; the echo round trip; from the runtime's diagnostics, per loop achieved rate, jitter,
@@ -29,7 +32,9 @@ here is taken in this process.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import importlib.metadata
+import json
 import math
 import os
 import platform
@@ -48,6 +53,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from pew_runtime.config import RuntimeConfig, load_config
 from pew_runtime.controllers import wheels_to_body
 from pew_runtime.messages import (
     Diagnostics,
@@ -109,6 +115,26 @@ def run_echo(port: int) -> None:
             ECHO_KEY, lambda s: reply.put_bytes(s.payload.to_bytes()[:reply_size])
         )
         stop.wait(3600)
+
+
+def run_sleeper(out: Path, period_s: float = 0.1) -> None:
+    """Sleep to absolute deadlines every ``period_s`` until SIGTERM, then write each wake-up's
+    ``[deadline_ns, lateness_ns]`` to ``out`` as JSON: the machine's own wake-up latency for an
+    idle Python thread, the floor under every loop's jitter and every unaligned tick."""
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    period_ns = round(period_s * 1e9)
+    deadline = time.monotonic_ns() + period_ns
+    samples = []
+    while not stop.is_set():
+        now = time.monotonic_ns()
+        if deadline > now:
+            stop.wait((deadline - now) * 1e-9)
+            if stop.is_set():
+                break
+        samples.append([deadline, time.monotonic_ns() - deadline])
+        deadline += period_ns
+    out.write_text(json.dumps(samples))
 
 
 class EchoProbe:
@@ -409,6 +435,7 @@ class E2EOptions:
     against: str = "synthetic"  # or "sim": a bridge process publishes (see ``sensors``)
     ns: str = "bench"
     runtime_src: Path | None = None  # run the runtime from this source tree (before/after)
+    runtime_config: Path | None = None  # the runtime's TOML (its stats window is the bench's)
     startup_timeout_s: float = 60.0
     watchdog_check: bool = True  # stop the scans at the end and time the zero command
     extra_runtime_args: list[str] = field(default_factory=list)
@@ -432,13 +459,18 @@ def _process(cmd: list[str], cwd: Path, log: Any) -> Iterator[subprocess.Popen]:
                 proc.wait(5)
 
 
-def _runtime_config(directory: Path, duration_s: float, rate_hz: float) -> Path:
-    # A stats window of about the measured duration at the LL rate: the percentiles that
-    # diagnostics report are then about the measured window, not about start-up.
+def _runtime_config(
+    directory: Path, duration_s: float, rate_hz: float, base: Path | None = None
+) -> tuple[Path, RuntimeConfig]:
+    """``base`` (defaults: None) with a stats window of about the measured duration at the LL
+    rate, so the percentiles that diagnostics report are about the measured window, not about
+    start-up. Raises ConfigError for a bad ``base``."""
+    cfg = load_config(base)
     window = max(20, round(duration_s * rate_hz))
+    cfg = dataclasses.replace(cfg, loops=dataclasses.replace(cfg.loops, stats_window=window))
     path = directory / "bench_runtime.toml"
-    path.write_text(f"[loops]\nstats_window = {window}\n")
-    return path
+    path.write_text(cfg.to_toml())
+    return path, cfg
 
 
 def _zero_after_stop(rec: Recorder, last_scan: int) -> float | None:
@@ -483,7 +515,9 @@ def measure_e2e(
     tmp = tempfile.TemporaryDirectory(prefix="pew_bench_")
     tmpdir = Path(tmp.name)
     log = open(tmpdir / "processes.log", "w+")  # closed by the exit stack below
-    config = _runtime_config(tmpdir, options.duration_s, spec.control.ll_rate_hz)
+    config, runtime_cfg = _runtime_config(
+        tmpdir, options.duration_s, spec.control.ll_rate_hz, options.runtime_config
+    )
     ns = "robot0" if sim else options.ns
     if sim:  # the bridge listens; everyone else connects
         conf = zenoh_config(connect=peer_connect(port))
@@ -495,6 +529,8 @@ def measure_e2e(
         *options.extra_runtime_args,
     ]  # fmt: skip
     echo_cmd = [sys.executable, "-m", "pew_runtime.bench_e2e", "--echo", str(port)]
+    sleeper_out = tmpdir / "sleeper.json"
+    sleeper_cmd = [sys.executable, "-m", "pew_runtime.bench_e2e", "--sleeper", str(sleeper_out)]
 
     def failure(what: str) -> RuntimeError:
         log.flush()
@@ -523,6 +559,7 @@ def measure_e2e(
             robot.start()
             stack.callback(robot.stop)
         stack.enter_context(_process(echo_cmd, REPO, log))
+        sleeper = stack.enter_context(_process(sleeper_cmd, REPO, log))
         runtime = stack.enter_context(_process(runtime_cmd, src, log))
         end = time.monotonic() + options.startup_timeout_s
         while not recorder.cmds and time.monotonic() < end and runtime.poll() is None:
@@ -567,6 +604,13 @@ def measure_e2e(
             time.sleep(1.0)
             zero_s = _zero_after_stop(recorder, last_scan)
         hwm = proc_sample(runtime.pid).hwm_kb
+        sleeper.send_signal(signal.SIGTERM)
+        try:
+            sleeper.wait(10)
+            wakeups = [late * 1e-3 for t, late in json.loads(sleeper_out.read_text())
+                       if t_start <= t <= t_end]  # fmt: skip
+        except (subprocess.TimeoutExpired, OSError, ValueError):
+            wakeups = []  # no floor figure this time (the exit stack kills a stuck sleeper)
 
     with recorder.lock:
         e2e = [
@@ -594,8 +638,10 @@ def measure_e2e(
         "against": options.against,
         "duration_s": options.duration_s,
         "runtime_src": str(src),
+        "runtime_loops": runtime_cfg.to_dict()["loops"],  # the runtime's timing settings
         "e2e": {**e2e_stats, "scans": scans, "answered": len(e2e)},
         "zenoh_rtt": rtt_stats,
+        "wakeup_floor": percentiles(wakeups),  # an idle process's sleep lateness, same window
         "runtime_overhead": {"p50_us": share("p50_us"), "p99_us": share("p99_us")},
         "data_age": {
             "p50_us": ll.get("data_age_p50_us"),
@@ -660,7 +706,14 @@ def main(argv: list[str] | None = None) -> int:
     if len(args) == 2 and args[0] == "--echo":
         run_echo(int(args[1]))
         return 0
-    print("usage: python -m pew_runtime.bench_e2e --echo PORT (see pew-nav bench)", file=sys.stderr)
+    if len(args) == 2 and args[0] == "--sleeper":
+        run_sleeper(Path(args[1]))
+        return 0
+    print(
+        "usage: python -m pew_runtime.bench_e2e --echo PORT | --sleeper OUT.json "
+        "(see pew-nav bench)",
+        file=sys.stderr,
+    )
     return 2
 
 

@@ -61,12 +61,28 @@ class LoopsConfig:
     align_slack_s: float = 0.02  # an LL tick waits this long past its deadline for a late scan
     stats_window: int = 1000  # samples behind each p50/p99 in diagnostics
     gil_switch_interval_s: float = 0.001  # sys.setswitchinterval: bounds GIL hand-over delay
+    # A dry LL tick this long before each predicted scan (0: off), then busy-yield up to
+    # ll_spin_s for it, so the real tick runs with warm caches (pew_runtime.loops: pre-warm).
+    ll_prewarm_s: float = 0.002
+    ll_spin_s: float = 0.004
+    ll_rewarm_s: float = 0.0005  # repeat the dry tick this often while spinning (0: once)
+    # Pin the runtime's threads (zenoh's too) to these CPUs; [] leaves placement to the OS.
+    # One CPU keeps the pre-warmed caches and the scan's callback thread on the same core.
+    cpus: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         _positive("loops", self, "pew_rate_hz", "hl_rate_hz", "diagnostics_rate_hz")
         _positive("loops", self, "gil_switch_interval_s")
         if not 0 <= self.align_early_s < 0.5 or not 0 <= self.align_slack_s < 0.5:
             raise ConfigError("loops.align_early_s and loops.align_slack_s must be in [0, 0.5) s")
+        if not 0 <= self.ll_prewarm_s <= self.align_early_s:
+            raise ConfigError("loops.ll_prewarm_s must be in [0, loops.align_early_s]")
+        if not 0 <= self.ll_spin_s < 0.05:
+            raise ConfigError("loops.ll_spin_s must be in [0, 0.05) s")
+        if not 0 <= self.ll_rewarm_s < 0.05:
+            raise ConfigError("loops.ll_rewarm_s must be in [0, 0.05) s")
+        if any(not isinstance(c, int) or isinstance(c, bool) or c < 0 for c in self.cpus):
+            raise ConfigError(f"loops.cpus must be CPU numbers >= 0, got {list(self.cpus)}")
         if self.stats_window < 2:
             raise ConfigError(f"loops.stats_window must be >= 2, got {self.stats_window}")
 
@@ -208,7 +224,12 @@ def _check_type(where: str, value: Any, hint: Any) -> Any:
     optional = "None" in text
     if value is None and optional:
         return None
-    if "bool" in text:
+    if text.startswith("tuple"):
+        element = int if "int" in text else str
+        ok = all(isinstance(v, element) and not isinstance(v, bool) for v in value)
+        if isinstance(value, list | tuple) and ok:
+            return tuple(value)
+    elif "bool" in text:
         if isinstance(value, bool):
             return value
     elif "float" in text:
@@ -217,9 +238,6 @@ def _check_type(where: str, value: Any, hint: Any) -> Any:
     elif "int" in text:
         if isinstance(value, int) and not isinstance(value, bool):
             return value
-    elif "tuple" in text:
-        if isinstance(value, list | tuple) and all(isinstance(v, str) for v in value):
-            return tuple(value)
     elif "str" in text and isinstance(value, str):
         return value
     name = hint.__name__ if isinstance(hint, type) else text.replace("typing.", "")

@@ -25,12 +25,21 @@ thread) calls :meth:`RateLoop.claim` and, when the window is open, runs the tick
 once; the loop's own thread only ticks when no event came by deadline + slack. Both ticks go
 through the same window under one lock, so they never run at the same time and the timing
 statistics mean the same thing either way.
+
+Pre-warm (:meth:`RateLoop.enable_prewarm`, claims only): on a CPU that idles between ticks
+the tick's code and data leave the caches within milliseconds (on this project's 2-vCPU VM an
+LL network call costs ~16 us back to back but ~430 us after a 100 ms sleep, and a warm-up call
+3 ms earlier only brings it to ~290 us). So the loop's thread runs a dry tick ``lead_s`` before
+the predicted event, then busy-yields (GIL released) up to ``spin_s`` until the claim, repeating
+the dry tick every ``rewarm_s``, so the claim finds its caches warm. Cost: up to ``spin_s`` of
+one core per period.
 """
 
 from __future__ import annotations
 
 import heapq
 import math
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -276,6 +285,11 @@ class RateLoop:
         self._window_open = False
         self._claimed: Tick | None = None
         self._claim_done = False
+        # Pre-warm (claims only): a call run this long before each predicted event.
+        self._prewarm: Callable[[], None] | None = None
+        self._prewarm_lead_s = 0.0
+        self._spin_s = self._rewarm_s = 0.0
+        self.prewarms = 0
 
     # ------------------------------------------------------------------------------ control
     def start(self, at: float | None = None) -> None:
@@ -294,6 +308,26 @@ class RateLoop:
         if self.alignment is None:
             raise ValueError(f"{self.name}: claims need an aligned loop")
         self._claims = True
+
+    def enable_prewarm(
+        self, fn: Callable[[], None], lead_s: float, spin_s: float = 0.0, rewarm_s: float = 0.0
+    ) -> None:
+        """Run ``fn`` in the loop's thread ``lead_s`` before each deadline (the predicted
+        event, once the loop is phase-aligned) unless the tick was claimed already, then
+        busy-yield up to ``spin_s`` or until the claim, running ``fn`` again every
+        ``rewarm_s`` (0: once); claims only. ``fn`` must not raise; it runs outside the loop's
+        lock, so a claim arriving meanwhile runs at once."""
+        if not self._claims:
+            raise ValueError(f"{self.name}: pre-warm needs claims")
+        assert self.alignment is not None
+        if not 0 < lead_s <= self.alignment.early_s:
+            raise ValueError(f"{self.name}: pre-warm lead must be in (0, align early_s]")
+        if not 0 <= spin_s < self.period_s:
+            raise ValueError(f"{self.name}: pre-warm spin must be in [0, period)")
+        if rewarm_s < 0:
+            raise ValueError(f"{self.name}: re-warm interval must be >= 0")
+        self._prewarm, self._prewarm_lead_s, self._spin_s = fn, lead_s, spin_s
+        self._rewarm_s = rewarm_s
 
     def claim(self, arrival: float) -> Tick | None:
         """Called by the trigger's thread on each event: the tick to run now (then
@@ -358,6 +392,8 @@ class RateLoop:
             # As without claims: an event before the window opened means the stream leads.
             pending = align.trigger.last_arrival if seen > self._consumed else None
             until = deadline + align.slack_s
+            if self._prewarm is not None:
+                self._run_prewarm(deadline - self._prewarm_lead_s)
             with self._cond:
                 while not self.stopped and not (self._claimed is not None and self._claim_done):
                     if self._claimed is None and self.clock.now() >= until:
@@ -373,6 +409,31 @@ class RateLoop:
                 continue  # the trigger's thread ran the tick; finish() set the next deadline
             self._consumed = align.trigger.arrivals
             return self._tick(deadline, until, aligned=False, anchor=pending)
+
+    def _run_prewarm(self, at: float) -> None:
+        """Wait (window open, claims allowed) until ``at``, pre-warm unless the tick was
+        claimed meanwhile, then keep this core busy until a claim or ``spin_s`` ran out."""
+        assert self._prewarm is not None
+        with self._cond:
+            while not self.stopped and self._claimed is None and self.clock.now() < at:
+                self._cond.wait(at - self.clock.now())
+            if self.stopped or self._claimed is not None:
+                return
+        self._prewarm()
+        self.prewarms += 1
+        last = self.clock.now()
+        until = last + self._spin_s
+        # sched_yield releases the GIL (the claim needs it) and hands the core to any thread
+        # woken on it; an idle core would instead halt and, on a VM, be given to another guest.
+        # Caches decay even on a busy core (an SMT sibling is someone else's), so the dry tick
+        # is repeated every ``rewarm_s`` while waiting.
+        while self._claimed is None and not self.stopped and (now := self.clock.now()) < until:
+            if self._rewarm_s > 0 and now - last >= self._rewarm_s:
+                self._prewarm()
+                self.prewarms += 1
+                last = self.clock.now()
+            else:
+                os.sched_yield()
 
     def _tick(
         self, deadline: float, due: float, *, aligned: bool, anchor: float | None = None

@@ -39,12 +39,14 @@ def clean_ranges(ranges: np.ndarray, lidar: LidarSpec) -> np.ndarray:
     return np.clip(r, lidar.range_min, lidar.range_max)  # -inf -> range_min
 
 
-def policy_beams(ranges: np.ndarray, lidar: LidarSpec) -> np.ndarray:
+def policy_beams(ranges: np.ndarray, lidar: LidarSpec, *, cleaned: bool = False) -> np.ndarray:
     """Full scan (..., beams) -> min-pooled, normalised beams (..., policy_beams) in [0, 1].
 
     Min-pooling keeps the nearest obstacle in each sector, so thin obstacles never vanish.
+    ``cleaned``: ``ranges`` already went through :func:`clean_ranges` (the runtime's LL tick
+    cleans once for its contact check and its observation).
     """
-    r = clean_ranges(ranges, lidar)
+    r = ranges if cleaned else clean_ranges(ranges, lidar)
     group = lidar.beams // lidar.policy_beams
     pooled = r.reshape(*r.shape[:-1], lidar.policy_beams, group).min(axis=-1)
     return (pooled / np.float32(lidar.range_max)).astype(np.float32)
@@ -113,6 +115,16 @@ def polar(pose: np.ndarray, target_xy: np.ndarray) -> np.ndarray:
     return np.stack([dist, bearing], axis=-1).astype(np.float32)
 
 
+def polar_point(pose: np.ndarray, target_xy: np.ndarray) -> np.ndarray:
+    """:func:`polar` for one pose and one target, in scalar math: the same values (to float32
+    rounding) at a fraction of the calls, for the runtime's per-scan LL tick."""
+    x, y, yaw = float(pose[0]), float(pose[1]), float(pose[2])
+    dx, dy = float(target_xy[0]) - x, float(target_xy[1]) - y
+    c, s = math.cos(yaw), math.sin(yaw)
+    lx, ly = c * dx + s * dy, -s * dx + c * dy
+    return np.array((math.hypot(lx, ly), math.atan2(ly, lx)), dtype=np.float32)
+
+
 def grid_subgoals(spec: Spec) -> np.ndarray:
     """(n_grid, 2) grid subgoal positions in the robot frame, action order."""
     return np.asarray(spec.subgoals.grid_points(), dtype=np.float64)
@@ -124,14 +136,19 @@ def rotation_angles(spec: Spec) -> np.ndarray:
 
 
 def ll_observation(
-    ranges: np.ndarray, subgoal_polar: np.ndarray, wheel_speeds: np.ndarray, spec: Spec
+    ranges: np.ndarray,
+    subgoal_polar: np.ndarray,
+    wheel_speeds: np.ndarray,
+    spec: Spec,
+    *,
+    cleaned: bool = False,
 ) -> np.ndarray:
     """``[policy beams || subgoal (m, rad) || wheel speeds (rad/s)]`` (..., ll_obs_dim) float32.
 
     Physical units on purpose: the exported graph holds the normalisation, so the runtime
-    never re-implements it.
+    never re-implements it. ``cleaned``: as for :func:`policy_beams`.
     """
-    beams = policy_beams(ranges, spec.lidar)
+    beams = policy_beams(ranges, spec.lidar, cleaned=cleaned)
     parts = [beams, np.asarray(subgoal_polar, np.float32), np.asarray(wheel_speeds, np.float32)]
     return np.concatenate(parts, axis=-1).astype(np.float32)
 

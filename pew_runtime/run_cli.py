@@ -16,8 +16,10 @@ Exit status: 0 after a clean stop, 1 when the models are refused or the runtime 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import math
+import os
 import signal
 import sys
 import threading
@@ -96,6 +98,12 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--models DIR is required")
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0, got {args.duration}")
+    cpus = set(cfg.loops.cpus)
+    allowed = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
+    if cpus and not cpus <= allowed:
+        raise UsageError(
+            f"loops.cpus {sorted(cpus)}: this process may only run on CPUs {sorted(allowed)}"
+        )
     try:
         spec = cfg.spec()
     except ConfigError as exc:
@@ -139,6 +147,9 @@ def run(args: argparse.Namespace) -> int:
     # A shorter GIL switch interval bounds how long a Python-busy thread (a zenoh callback,
     # diagnostics) can hold up the LL thread once its scan has arrived.
     sys.setswitchinterval(cfg.loops.gil_switch_interval_s)
+    # Every thread the process has now (some libraries start theirs at import), and before the
+    # session opens: zenoh's and the runtime's threads, created later, inherit it.
+    previous_cpus = _pin_threads(cpus) if cpus else {}
     try:
         status, snap = _serve(conf, models, spec, cfg, stop, reason, args.duration)
     except zenoh.ZError as exc:  # e.g. a listen endpoint already taken
@@ -146,6 +157,9 @@ def run(args: argparse.Namespace) -> int:
         return 1
     finally:
         sys.setswitchinterval(previous_interval)
+        for tid, was in previous_cpus.items():
+            with contextlib.suppress(OSError):  # that thread may have ended
+                os.sched_setaffinity(tid, was)
         for signum, handler in previous_handlers.items():
             signal.signal(signum, handler)
     print(
@@ -154,6 +168,17 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     return status
+
+
+def _pin_threads(cpus: set[int]) -> dict[int, set[int]]:
+    """Pin every thread of this process to ``cpus``; returns each one's previous CPUs."""
+    previous = {}
+    for task in Path("/proc/self/task").iterdir():
+        tid = int(task.name)
+        with contextlib.suppress(OSError):  # a thread that ended meanwhile
+            previous[tid] = os.sched_getaffinity(tid)
+            os.sched_setaffinity(tid, cpus)
+    return previous
 
 
 def model_roles(directory: Path) -> tuple[str, ...]:

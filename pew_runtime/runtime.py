@@ -68,6 +68,7 @@ from pew_runtime.messages import (
     Twist,
     WheelCommand,
     decode,
+    encode,
     keys,
     validate_image,
     validate_odometry,
@@ -81,6 +82,7 @@ from pew_runtime.observation import (
     ll_observation,
     occupancy_view,
     polar,
+    polar_point,
     rotation_angles,
     to_world_frame,
 )
@@ -155,10 +157,12 @@ class Stream(Generic[M]):
         # Called with the arrival time after every arrival, good or bad, in the thread that
         # delivered it (outside the lock); the runtime runs claimed LL ticks from it.
         self.on_arrival: Callable[[float], None] | None = None
+        self.last_payload: bytes | bytearray | memoryview | None = None  # for a dry decode
 
     # Called from zenoh's threads (or a test) ---------------------------------------------
     def offer_bytes(self, payload: bytes | bytearray | memoryview) -> None:
         now = self._clock.now()
+        self.last_payload = payload
         try:
             value = decode(self.kind, payload)
         except DecodeError as exc:
@@ -414,8 +418,9 @@ class Navigator:
         if self.state == NavState.NAVIGATING:
             self.state, self.reason, self.subgoal = NavState.FAILED, reason, None
 
-    def check_terminal(self, pose: np.ndarray, ranges: np.ndarray) -> bool:
-        """Arrival or contact (as in training, a collision ends the goal); True if it stopped."""
+    def check_terminal(self, pose: np.ndarray, nearest: float) -> bool:
+        """Arrival or contact (as in training, a collision ends the goal); True if it stopped.
+        ``nearest``: the nearest cleaned range (``clean_ranges(...).min()``), m."""
         if self.state != NavState.NAVIGATING or self.goal is None:
             return False
         distance = math.hypot(self.goal[0] - pose[0], self.goal[1] - pose[1])
@@ -424,7 +429,6 @@ class Navigator:
             self.counts["arrivals"] += 1
             return True
         if self.contact_distance > 0:
-            nearest = float(clean_ranges(ranges, self.spec.lidar).min())
             if nearest < self.contact_distance:
                 self.fail(f"contact: obstacle at {nearest:.2f} m")
                 self.counts["contacts"] += 1
@@ -503,7 +507,7 @@ class Runtime:
         self.hl_role = roles[-2]
         self.uses_pew = "pew" in roles
         self.models, self.inputs, self.outputs = models, inputs, outputs
-        self.spec, self.config = spec, config
+        self.spec, self.config, self.lidar = spec, config, spec.lidar
         self.clock: Clock = clock or MonotonicClock()
         self.sim = config.sim.enabled
         loops, window = config.loops, config.loops.stats_window
@@ -544,6 +548,7 @@ class Runtime:
                 "sim_odom_unsynced",
                 "sim_undecodable_scans",
                 "sim_image_unsynced",
+                "prewarm_errors",
             ),
             0,
         )
@@ -671,42 +676,69 @@ class Runtime:
             stamp = scan.value.stamp if scan is not None else self._last_stamp
         self._last_stamp = stamp
         subgoal = None
+        # Cleaned once, outside the lock, for both the contact check and the observation.
+        clean = None if problem or scan is None else clean_ranges(scan.value.ranges, self.lidar)
         with self._lock:
             self._poll_goal(now)
             if problem and not self.stale_reason:
                 self.counts["stale_stops"] += self.nav.state == NavState.NAVIGATING
             self.stale_reason = problem
-            if not problem and self.nav.state == NavState.NAVIGATING:
-                assert scan is not None and odom is not None
-                if not self.nav.check_terminal(_pose(odom.value), scan.value.ranges):
+            if clean is not None and self.nav.state == NavState.NAVIGATING:
+                assert odom is not None
+                if not self.nav.check_terminal(_pose(odom.value), float(clean.min())):
                     subgoal = self.nav.subgoal
         wheels = _ZERO
         if subgoal is not None:
-            assert scan is not None and odom is not None
-            wheels = self._ll_command(subgoal, scan.value, odom.value)
+            assert clean is not None and odom is not None
+            wheels = self._ll_command(subgoal, clean, odom.value)
         self._publish_wheels(stamp, wheels)
         if new_scan and scan is not None:
             self._ll_scan_seq = scan.seq
             self.data_age.add(self.clock.now() - scan.received)
 
-    def _ll_command(self, sg: ActiveSubgoal, scan: Scan, odom: Odometry) -> np.ndarray:
-        pose = _pose(odom)
+    def _ll_command(self, sg: ActiveSubgoal, clean: np.ndarray, odom: Odometry) -> np.ndarray:
+        """Wheel speeds for the subgoal from cleaned ranges (see ``clean_ranges``)."""
         if sg.rotation is not None:
             if sg.rotated:
                 return _ZERO  # turned; the HL picks the next subgoal at its next tick
-            wheels, done = sg.rotation.command(float(pose[2]))
+            wheels, done = sg.rotation.command(float(odom.yaw))
             if done:
                 with self._lock:
                     sg.rotated = True
             return np.asarray(wheels, dtype=np.float64)
-        target = polar(pose, sg.xy)
-        measured = body_to_wheels(odom.vx, odom.wz, self.spec)
-        obs = ll_observation(scan.ranges, target, measured, self.spec)[None]
+        obs = self._ll_obs(sg, clean, odom)
         out = np.asarray(self._infer("ll", obs=obs)["wheel_speeds"], dtype=np.float64).reshape(-1)
         if out.shape != (2,) or not np.all(np.isfinite(out)):
             raise ValueError(f"LL model gave wheel speeds {out!r}")
         limit = self.spec.robot.max_wheel_speed
         return np.clip(out, -limit, limit)
+
+    def _ll_obs(self, sg: ActiveSubgoal, clean: np.ndarray, odom: Odometry) -> np.ndarray:
+        target = polar_point((odom.x, odom.y, odom.yaw), sg.xy)
+        measured = body_to_wheels(odom.vx, odom.wz, self.spec)
+        return ll_observation(clean, target, measured, self.spec, cleaned=True)[None]
+
+    def ll_prewarm(self) -> None:
+        """A dry LL tick on the newest inputs, a moment before the next scan is due: the same
+        decode, contact check, observation, network and encode as the tick, nothing published
+        or changed. On a shared or power-saving CPU the caches go cold within milliseconds of
+        idling, and a cold tick costs several times a warm one (docs/bench.md). Never raises."""
+        try:
+            payload = self.inputs.scan.last_payload
+            if payload is not None:
+                decode(Scan, payload)
+            scan, odom = self.inputs.scan.latest(), self.inputs.odom.latest()
+            sg = self.nav.subgoal  # one reference read; the subgoal object is never mutated here
+            if scan is None or odom is None or sg is None or sg.rotation is not None:
+                return
+            clean = clean_ranges(scan.value.ranges, self.lidar)
+            float(clean.min())
+            obs = self._ll_obs(sg, clean, odom.value)
+            out = self.models["ll"].run(obs=obs)["wheel_speeds"]
+            encode(WheelCommand(stamp=scan.value.stamp, left=float(out.flat[0]), right=0.0))
+        except Exception as exc:  # a warm-up must never cost a tick; count it and carry on
+            self.counts["prewarm_errors"] += 1
+            self.last_error = f"ll prewarm: {type(exc).__name__}: {exc}"
 
     def _on_scan_arrival(self, arrival: float) -> None:
         """A scan arrived (zenoh's callback thread): run the LL tick here, now, if its window
@@ -771,7 +803,9 @@ class Runtime:
                 return
             assert scan is not None and odom is not None
             pose = _pose(odom.value)
-            if self.nav.check_terminal(pose, scan.value.ranges):
+            if self.nav.check_terminal(
+                pose, float(clean_ranges(scan.value.ranges, self.lidar).min())
+            ):
                 return
             self.nav.end_subgoal(pose, now)
             if self.nav.subgoal is not None:
@@ -1093,6 +1127,11 @@ class Runtime:
                     pass
 
             self.ll_loop.enable_claims()
+            if self.config.loops.ll_prewarm_s > 0:
+                loops = self.config.loops
+                self.ll_loop.enable_prewarm(
+                    self.ll_prewarm, loops.ll_prewarm_s, loops.ll_spin_s, loops.ll_rewarm_s
+                )
             self.inputs.scan.on_arrival = self._on_scan_arrival
             self._thread("ll", ll_body)
             pew = self._loop_body(self.pew_loop, self.pew_tick, False, nice=BACKGROUND_NICE)

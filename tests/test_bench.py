@@ -59,9 +59,12 @@ def models_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def quick(models_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     out = tmp_path_factory.mktemp("bench_out")
+    # Non-default loop settings, which must reach the runtime (and the report).
+    (out / "runtime.toml").write_text("[loops]\nll_prewarm_s = 0.003\ncpus = [0]\n")
     argv = ["--models", str(models_dir), "--quick", "--duration", "4", "--warmup", "1.5",
             "--json", str(out / "b.json"), "--md", str(out / "b.md"), "--png", str(out / "b.png"),
-            "--extras-dir", str(out / "extras")]  # fmt: skip
+            "--extras-dir", str(out / "extras"),
+            "--runtime-config", str(out / "runtime.toml")]  # fmt: skip
     assert bench_cli.main(argv) == 0
     result = json.loads((out / "b.json").read_text())
     result["_out"] = str(out)
@@ -103,8 +106,16 @@ def test_quick_bench_e2e_and_loops(quick: dict[str, Any]) -> None:
     machine = quick["machine"]
     assert machine["cores"] >= 1 and machine["cpu_model"]
     assert {"onnxruntime", "numpy", "eclipse-zenoh", "torch"} <= set(machine["versions"])
+    detail = quick["e2e_detail"]
+    assert detail["runtime_loops"]["ll_prewarm_s"] == 0.003
+    assert detail["runtime_loops"]["cpus"] == [0]
+    # The sleeper woke about 10 times a second through the window, never early.
+    floor = detail["wakeup_floor"]
+    assert floor["n"] >= 0.7 * 10 * detail["duration_s"]
+    assert 0 <= floor["p50_us"] <= floor["p99_us"] <= floor["max_us"]
     out = Path(quick["_out"])
-    assert "## End to end" in (out / "b.md").read_text()
+    md = (out / "b.md").read_text()
+    assert "## End to end" in md and "wake-up floor" in md and "ll_prewarm_s = 0.003" in md
     assert (out / "b.png").stat().st_size > 10_000
 
 
@@ -152,6 +163,7 @@ def test_proc_sample_reads_cpu_and_peak_rss() -> None:
         (["--models", "."], 1, "manifest.json"),
         (["--models", ".", "--duration", "-1"], 2, "--duration must be > 0"),
         (["--models", ".", "--against", "robot"], 2, "invalid choice"),
+        (["--models", ".", "--runtime-config", "/no/such.toml"], 2, "cannot read config"),
         ([], 2, "--models"),
     ],
 )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -155,3 +156,93 @@ def test_rolling_stats_window_and_sim_schedule() -> None:
         due.append(sched.due(t))
         t += 0.1  # float noise: 0.30000000000000004 etc.
     assert due == [True, False] * 5
+
+
+class _Stream:
+    """A trigger a test bumps by hand (a claiming loop never waits on it)."""
+
+    def __init__(self) -> None:
+        self.arrivals, self.last_arrival = 0, float("nan")
+
+    def wait_arrival(self, after: int, until: float) -> float | None:  # pragma: no cover
+        raise AssertionError("a claiming loop does not wait on its trigger")
+
+
+def test_prewarm_runs_in_the_loop_thread_just_before_each_claimed_tick() -> None:
+    clock, events = MonotonicClock(), _Stream()
+    loop = RateLoop("ll", 0.05, clock, alignment=Alignment(events, 0.02, 0.01))
+    with pytest.raises(ValueError, match="needs claims"):
+        loop.enable_prewarm(lambda: None, 0.005)
+    loop.enable_claims()
+    with pytest.raises(ValueError, match="lead"):
+        loop.enable_prewarm(lambda: None, 0.03)  # more than early_s before the deadline
+    warm_times: list[float] = []
+    ticks: list[tuple[str, float]] = []
+    busy, lock = [False], threading.Lock()
+
+    def enter(what: str) -> None:
+        with lock:
+            assert not busy[0], f"{what} overlapped a tick or a pre-warm"
+            busy[0] = True
+
+    def prewarm() -> None:
+        enter("prewarm")
+        assert threading.current_thread() is thread
+        warm_times.append(clock.now())
+        busy[0] = False
+
+    loop.enable_prewarm(prewarm, 0.005, spin_s=0.02)
+
+    def own_thread() -> None:
+        while (tick := loop.wait()) is not None:
+            enter("loop tick")
+            ticks.append(("loop", tick.start))
+            busy[0] = False
+            loop.finish(tick)
+
+    thread = threading.Thread(target=own_thread, daemon=True)
+    thread.start()
+    start = time.monotonic()
+    for k in range(1, 15):  # a 20 Hz stream for 0.7 s
+        time.sleep(max(0.0, start + k * 0.05 - time.monotonic()))
+        events.arrivals += 1
+        events.last_arrival = clock.now()
+        tick = loop.claim(events.last_arrival)
+        if tick is not None:
+            enter("claimed tick")
+            ticks.append(("claim", tick.start))
+            busy[0] = False
+            loop.finish(tick)
+    loop.stop()
+    thread.join(2)
+    claims = [t for who, t in ticks if who == "claim"]
+    assert len(claims) >= 8
+    # Once locked on, a pre-warm precedes each claimed tick within one period of it.
+    preceded = 0
+    for t in claims[2:]:
+        before = [w for w in warm_times if w < t]
+        preceded += bool(before) and t - before[-1] < 0.05
+    assert preceded >= len(claims[2:]) - 2
+    assert loop.prewarms == len(warm_times) <= len(ticks) + 1  # rewarm_s = 0: once a period
+
+
+def test_prewarm_repeats_while_spinning_and_the_loop_keeps_its_rate_without_events() -> None:
+    clock, events = MonotonicClock(), _Stream()
+    loop = RateLoop("ll", 0.05, clock, alignment=Alignment(events, 0.02, 0.01))
+    loop.enable_claims()
+    with pytest.raises(ValueError, match="re-warm"):
+        loop.enable_prewarm(lambda: None, 0.005, spin_s=0.01, rewarm_s=-1.0)
+    loop.enable_prewarm(lambda: None, 0.005, spin_s=0.012, rewarm_s=0.002)
+
+    def own_thread() -> None:
+        while (tick := loop.wait()) is not None:
+            loop.finish(tick)
+
+    thread = threading.Thread(target=own_thread, daemon=True)
+    thread.start()
+    time.sleep(0.4)
+    loop.stop()
+    thread.join(2)
+    assert loop.ticks >= 5 and loop.aligned_ticks == 0  # no events: deadline + slack ticks
+    # About spin / rewarm + 1 dry ticks per period (fewer when the host is slow to run us).
+    assert loop.prewarms >= 2 * loop.ticks

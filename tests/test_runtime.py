@@ -751,3 +751,62 @@ def test_cli_runs_for_a_duration_in_process(
     assert run_cli.main(["--print-config", "--ns", "x"]) == 0
     assert 'namespace = "x"' in capsys.readouterr().out
     assert run_cli.main(["--ns", "bad ns", "--models", "m"]) == 2
+
+
+def test_prewarm_is_a_dry_tick_that_changes_nothing() -> None:
+    """The dry LL tick before a scan runs the LL network on the newest inputs but publishes
+    nothing and changes no state or count; a failing network is counted, never raised."""
+    clock = FakeClock()
+    rt, out = fake_runtime(clock)
+    inputs = rt.inputs
+    inputs.goal.offer(GoalPose(0.0, 3.0, 0.0))
+    inputs.odom.offer(Odometry(0.0, 0.0, 0.0, 0.0))
+    inputs.scan.offer_bytes(encode(Scan.for_spec(0.0, OPEN_ROOM, SPEC)))
+    inputs.image.offer(Image(0.0, np.zeros((128, 128, 3), np.uint8)))
+    rt.pew_tick(0.0)
+    rt.hl_tick(0.0)  # a grid subgoal (stub action 4)
+    assert rt.nav.subgoal is not None and rt.nav.subgoal.rotation is None
+    before_sent, before = len(out.sent), json.dumps(rt.snapshot(), sort_keys=True, default=str)
+    ll = rt.models["ll"]
+    assert isinstance(ll, StubModel)
+    calls = ll.calls
+    rt.ll_prewarm()
+    assert ll.calls == calls + 1  # the network ran, on the tick's own observation shape
+    assert len(out.sent) == before_sent
+    assert json.dumps(rt.snapshot(), sort_keys=True, default=str) == before
+
+    def broken(**_: np.ndarray) -> dict[str, np.ndarray]:
+        raise RuntimeError("session gone")
+
+    rt.models["ll"] = StubModel(broken)
+    rt.ll_prewarm()  # must not raise
+    assert rt.counts["prewarm_errors"] == 1 and "ll prewarm" in rt.last_error
+    assert len(out.sent) == before_sent and rt.nav.state == NavState.NAVIGATING
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux CPU affinity")
+def test_loops_cpus_pins_every_thread_and_refuses_cpus_it_cannot_have(
+    models_dir: Path, bridge: zenoh.Session, port: int, tmp_path: Path
+) -> None:
+    ns = f"c{port}"
+    rec = recorder(bridge, ns)
+    cpu = min(os.sched_getaffinity(0))
+    config = tmp_path / "pin.toml"
+    config.write_text(f"[loops]\ncpus = [{cpu}]\n")
+    cmd = [sys.executable, "-m", "pew_runtime.cli", "run", "--models", str(models_dir),
+           "--connect", f"tcp/127.0.0.1:{port}", "--ns", ns, "--config", str(config)]  # fmt: skip
+    proc = subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_until(lambda: rec["cmd_wheels"], timeout=30), "runtime never started"
+        allowed = {
+            task.name: os.sched_getaffinity(int(task.name))
+            for task in Path(f"/proc/{proc.pid}/task").iterdir()
+        }
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=15)
+    # zenoh's threads too (created after the pin), not only the runtime's own.
+    assert len(allowed) >= 6 and all(cpus == {cpu} for cpus in allowed.values()), allowed
+    config.write_text("[loops]\ncpus = [4096]\n")
+    bad = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "loops.cpus [4096]" in bad.stderr
