@@ -283,7 +283,11 @@ def markdown(result: dict[str, Any]) -> str:
             + " (an idle process's wake-up p99 in the same window: "
             + f"{_f(w.get('p99_us'))} us).",
             "Runtime loop settings: "
-            + ", ".join(f"{k} = {d.get('runtime_loops', {}).get(k)}" for k in LOOP_SETTINGS)
+            + (
+                ", ".join(f"{k} = {_setting(d['runtime_loops'].get(k))}" for k in LOOP_SETTINGS)
+                if d.get("runtime_loops")
+                else "those of the runtime source tree it ran from"
+            )
             + ".",
             "",
         ]
@@ -293,6 +297,10 @@ def markdown(result: dict[str, Any]) -> str:
 
 
 LOOP_SETTINGS = ("ll_prewarm_s", "ll_spin_s", "ll_rewarm_s", "cpus", "gil_switch_interval_s")
+
+
+def _setting(value: Any) -> str:
+    return str(list(value)) if isinstance(value, tuple | list) else str(value)
 
 
 def _verdict(value: float | None, target: float) -> str:

@@ -469,7 +469,9 @@ def _runtime_config(
     window = max(20, round(duration_s * rate_hz))
     cfg = dataclasses.replace(cfg, loops=dataclasses.replace(cfg.loops, stats_window=window))
     path = directory / "bench_runtime.toml"
-    path.write_text(cfg.to_toml())
+    # Without a base, only the window: a runtime from another tree (--runtime-src, before/after
+    # runs) may not know this tree's keys.
+    path.write_text(cfg.to_toml() if base else f"[loops]\nstats_window = {window}\n")
     return path, cfg
 
 
@@ -638,7 +640,8 @@ def measure_e2e(
         "against": options.against,
         "duration_s": options.duration_s,
         "runtime_src": str(src),
-        "runtime_loops": runtime_cfg.to_dict()["loops"],  # the runtime's timing settings
+        # The runtime's timing settings as this tree reads them (None: another tree's runtime).
+        "runtime_loops": None if options.runtime_src else runtime_cfg.to_dict()["loops"],
         "e2e": {**e2e_stats, "scans": scans, "answered": len(e2e)},
         "zenoh_rtt": rtt_stats,
         "wakeup_floor": percentiles(wakeups),  # an idle process's sleep lateness, same window

@@ -757,6 +757,10 @@ def validate_scan(scan: Scan, spec: Spec) -> list[str]:
     if len(scan.intensities) not in (0, n):
         problems.append(f"scan has {len(scan.intensities)} intensities for {n} ranges")
     ranges = np.asarray(scan.ranges)
+    # The usual scan, every beam >= 0 and one at least finite, in one pass: min() is finite
+    # and >= 0 exactly then (NaN propagates through min; +inf beams are allowed).
+    if n and 0.0 <= float(ranges.min()) < math.inf:
+        return problems
     finite = np.isfinite(ranges)
     if n and not finite.any():
         problems.append("scan has no finite range (sensor dead or blocked)")

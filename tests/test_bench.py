@@ -11,8 +11,6 @@ import json
 import os
 import subprocess
 import sys
-import threading
-import time
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +18,6 @@ import pytest
 
 from export import bench_cli, bench_models
 from pew_runtime.bench_e2e import cpu_percent, proc_sample
-from pew_runtime.loops import Alignment, MonotonicClock, RateLoop
 from pew_runtime.spec import DEFAULT_SPEC
 
 pytestmark = pytest.mark.timeout(120)
@@ -182,58 +179,3 @@ def test_bench_is_a_pew_nav_subcommand() -> None:
         cwd=REPO, capture_output=True, text=True,
     )  # fmt: skip
     assert proc.returncode == 2 and "no such directory" in proc.stderr
-
-
-class _Events:
-    """A trigger the test fires by hand (claims never call ``wait_arrival``)."""
-
-    def __init__(self) -> None:
-        self.arrivals, self.last_arrival = 0, float("nan")
-
-    def wait_arrival(self, after: int, until: float) -> float | None:  # pragma: no cover
-        raise AssertionError("a claiming loop does not wait on its trigger")
-
-
-def test_claimed_ticks_run_in_the_trigger_thread_and_never_overlap() -> None:
-    """The latency change the bench measures (loops: claims): events inside the window are
-    ticked by the thread that delivered them; without events the loop's own thread ticks at
-    deadline + slack; the two never tick at once. (Belongs with tests/test_loops.py.)"""
-    clock, events = MonotonicClock(), _Events()
-    loop = RateLoop("ll", 0.05, clock, alignment=Alignment(events, 0.02, 0.01))
-    loop.enable_claims()
-    busy, log, lock = [False], [], threading.Lock()
-
-    def work(who: str, aligned: bool) -> None:
-        with lock:
-            assert not busy[0], "two ticks at once"
-            busy[0] = True
-        time.sleep(0.002)
-        log.append((who, aligned))
-        busy[0] = False
-
-    def own_thread() -> None:
-        while (tick := loop.wait()) is not None:
-            work("loop", tick.aligned)
-            loop.finish(tick)
-
-    thread = threading.Thread(target=own_thread, daemon=True)
-    thread.start()
-    start = time.monotonic()
-    for k in range(1, 13):  # a 20 Hz event stream for 0.6 s
-        time.sleep(max(0.0, start + k * 0.05 - time.monotonic()))
-        events.arrivals += 1
-        events.last_arrival = clock.now()
-        tick = loop.claim(events.last_arrival)
-        if tick is not None:
-            work("trigger", tick.aligned)
-            loop.finish(tick)
-    n_events = len(log)
-    time.sleep(0.3)  # the stream stops: the loop keeps its rate on its own thread
-    loop.stop()
-    thread.join(2)
-    claimed = [aligned for who, aligned in log if who == "trigger"]
-    assert len(claimed) >= 6 and all(claimed)  # locked on within a few ticks
-    assert all(not aligned for who, aligned in log if who == "loop")
-    assert sum(who == "loop" for who, _ in log[n_events:]) >= 3
-    assert loop.ticks == len(log) and loop.aligned_ticks == len(claimed)
-    assert loop.claim(clock.now()) is None  # stopped: nothing more is claimed

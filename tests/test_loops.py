@@ -246,3 +246,48 @@ def test_prewarm_repeats_while_spinning_and_the_loop_keeps_its_rate_without_even
     assert loop.ticks >= 5 and loop.aligned_ticks == 0  # no events: deadline + slack ticks
     # About spin / rewarm + 1 dry ticks per period (fewer when the host is slow to run us).
     assert loop.prewarms >= 2 * loop.ticks
+
+
+def test_claimed_ticks_run_in_the_trigger_thread_and_never_overlap() -> None:
+    """The latency change the bench measures (loops: claims): events inside the window are
+    ticked by the thread that delivered them; without events the loop's own thread ticks at
+    deadline + slack; the two never tick at once."""
+    clock, events = MonotonicClock(), _Stream()
+    loop = RateLoop("ll", 0.05, clock, alignment=Alignment(events, 0.02, 0.01))
+    loop.enable_claims()
+    busy, log, lock = [False], [], threading.Lock()
+
+    def work(who: str, aligned: bool) -> None:
+        with lock:
+            assert not busy[0], "two ticks at once"
+            busy[0] = True
+        time.sleep(0.002)
+        log.append((who, aligned))
+        busy[0] = False
+
+    def own_thread() -> None:
+        while (tick := loop.wait()) is not None:
+            work("loop", tick.aligned)
+            loop.finish(tick)
+
+    thread = threading.Thread(target=own_thread, daemon=True)
+    thread.start()
+    start = time.monotonic()
+    for k in range(1, 13):  # a 20 Hz event stream for 0.6 s
+        time.sleep(max(0.0, start + k * 0.05 - time.monotonic()))
+        events.arrivals += 1
+        events.last_arrival = clock.now()
+        tick = loop.claim(events.last_arrival)
+        if tick is not None:
+            work("trigger", tick.aligned)
+            loop.finish(tick)
+    n_events = len(log)
+    time.sleep(0.3)  # the stream stops: the loop keeps its rate on its own thread
+    loop.stop()
+    thread.join(2)
+    claimed = [aligned for who, aligned in log if who == "trigger"]
+    assert len(claimed) >= 6 and all(claimed)  # locked on within a few ticks
+    assert all(not aligned for who, aligned in log if who == "loop")
+    assert sum(who == "loop" for who, _ in log[n_events:]) >= 3
+    assert loop.ticks == len(log) and loop.aligned_ticks == len(claimed)
+    assert loop.claim(clock.now()) is None  # stopped: nothing more is claimed

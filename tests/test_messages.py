@@ -458,6 +458,22 @@ def test_validate_scan() -> None:
     assert validate_scan(decode(Scan, encode(good)), SPEC) == []
 
 
+EDGE_RANGES = [0.0, -0.0, 1.0, -1.0, math.inf, -math.inf, math.nan, 5.0, -1e-30]
+
+
+@given(st.lists(st.sampled_from(EDGE_RANGES), min_size=360, max_size=360))
+@settings(max_examples=300, deadline=None)
+def test_validate_scan_range_checks_match_their_definition(ranges: list[float]) -> None:
+    """The one-pass fast path (min() finite and >= 0) says what the full checks say."""
+    r = np.array(ranges, np.float32)
+    finite = np.isfinite(r)
+    expected = ["no finite range"] * (not finite.any())
+    expected += ["negative"] * bool(np.count_nonzero(r[finite] < 0))
+    got = validate_scan(Scan.for_spec(0.0, r, SPEC), SPEC)
+    assert len(got) == len(expected)
+    assert all(word in p for word, p in zip(expected, got, strict=True))
+
+
 def test_validate_image() -> None:
     assert validate_image(SAMPLES[1], SPEC) == []
     bgr = Image(stamp=0.0, data=np.zeros((128, 128, 3), np.uint8), encoding="bgr8")

@@ -177,7 +177,13 @@ def test_latest_value_keeps_only_the_newest(
 ) -> None:
     bridge, peer = session_pair
     key = "test/latest"
-    with LatestValue(bridge, key, Clock) as sub, Publisher(peer, key) as pub:
+    # BLOCK, not the control default DROP: 100 back-to-back puts may fill the queue, and this
+    # test counts arrivals (it failed once with 35 of 100 under DROP).
+    block = zenoh.CongestionControl.BLOCK
+    with (
+        LatestValue(bridge, key, Clock) as sub,
+        Publisher(peer, key, congestion_control=block) as pub,
+    ):
         prime(pub, sub, Clock(stamp=-1.0))
         before = sub.received
         for i in range(100):
