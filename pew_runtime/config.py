@@ -69,6 +69,9 @@ class LoopsConfig:
     # Pin the runtime's threads (zenoh's too) to these CPUs; [] leaves placement to the OS.
     # One CPU keeps the pre-warmed caches and the scan's callback thread on the same core.
     cpus: tuple[int, ...] = ()
+    # The PEW thread alone on these CPUs ([]: as loops.cpus): its milliseconds of convolutions
+    # then neither take the LL's core nor evict its caches.
+    pew_cpus: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         _positive("loops", self, "pew_rate_hz", "hl_rate_hz", "diagnostics_rate_hz")
@@ -81,8 +84,10 @@ class LoopsConfig:
             raise ConfigError("loops.ll_spin_s must be in [0, 0.05) s")
         if not 0 <= self.ll_rewarm_s < 0.05:
             raise ConfigError("loops.ll_rewarm_s must be in [0, 0.05) s")
-        if any(not isinstance(c, int) or isinstance(c, bool) or c < 0 for c in self.cpus):
-            raise ConfigError(f"loops.cpus must be CPU numbers >= 0, got {list(self.cpus)}")
+        for name in ("cpus", "pew_cpus"):
+            cpus = getattr(self, name)
+            if any(not isinstance(c, int) or isinstance(c, bool) or c < 0 for c in cpus):
+                raise ConfigError(f"loops.{name} must be CPU numbers >= 0, got {list(cpus)}")
         if self.stats_window < 2:
             raise ConfigError(f"loops.stats_window must be >= 2, got {self.stats_window}")
 

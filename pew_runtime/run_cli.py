@@ -100,10 +100,12 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--duration must be > 0, got {args.duration}")
     cpus = set(cfg.loops.cpus)
     allowed = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
-    if cpus and not cpus <= allowed:
-        raise UsageError(
-            f"loops.cpus {sorted(cpus)}: this process may only run on CPUs {sorted(allowed)}"
-        )
+    for name, wanted in (("cpus", cpus), ("pew_cpus", set(cfg.loops.pew_cpus))):
+        if wanted and not wanted <= allowed:
+            raise UsageError(
+                f"loops.{name} {sorted(wanted)}: this process may only run on CPUs "
+                f"{sorted(allowed)}"
+            )
     try:
         spec = cfg.spec()
     except ConfigError as exc:

@@ -1100,11 +1100,18 @@ class Runtime:
         t.start()
 
     def _loop_body(
-        self, loop: RateLoop, fn: Callable[[float], None], stop_robot: bool, nice: int = 0
+        self,
+        loop: RateLoop,
+        fn: Callable[[float], None],
+        stop_robot: bool,
+        nice: int = 0,
+        cpus: tuple[int, ...] = (),
     ) -> Callable[[], None]:
         def body() -> None:
             if nice:
                 _lower_thread_priority(nice)
+            if cpus:
+                os.sched_setaffinity(0, cpus)  # from inside a thread: that thread only
             while (tick := loop.wait()) is not None:
                 try:
                     self._guarded(loop.name, fn, tick.start, stop_robot)
@@ -1134,7 +1141,10 @@ class Runtime:
                 )
             self.inputs.scan.on_arrival = self._on_scan_arrival
             self._thread("ll", ll_body)
-            pew = self._loop_body(self.pew_loop, self.pew_tick, False, nice=BACKGROUND_NICE)
+            pew_cpus = self.config.loops.pew_cpus
+            pew = self._loop_body(
+                self.pew_loop, self.pew_tick, False, nice=BACKGROUND_NICE, cpus=pew_cpus
+            )
             self._thread("pew", pew)
             self._thread("hl", self._loop_body(self.hl_loop, self.hl_tick, True))
             watchdog = self._loop_body(self.watchdog_loop, self.watchdog_tick, False)

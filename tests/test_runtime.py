@@ -790,9 +790,10 @@ def test_loops_cpus_pins_every_thread_and_refuses_cpus_it_cannot_have(
 ) -> None:
     ns = f"c{port}"
     rec = recorder(bridge, ns)
-    cpu = min(os.sched_getaffinity(0))
+    usable = sorted(os.sched_getaffinity(0))
+    cpu, other = usable[0], usable[-1]
     config = tmp_path / "pin.toml"
-    config.write_text(f"[loops]\ncpus = [{cpu}]\n")
+    config.write_text(f"[loops]\ncpus = [{cpu}]\npew_cpus = [{other}]\n")
     cmd = [sys.executable, "-m", "pew_runtime.cli", "run", "--models", str(models_dir),
            "--connect", f"tcp/127.0.0.1:{port}", "--ns", ns, "--config", str(config)]  # fmt: skip
     proc = subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
@@ -805,8 +806,12 @@ def test_loops_cpus_pins_every_thread_and_refuses_cpus_it_cannot_have(
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.communicate(timeout=15)
-    # zenoh's threads too (created after the pin), not only the runtime's own.
-    assert len(allowed) >= 6 and all(cpus == {cpu} for cpus in allowed.values()), allowed
+    # zenoh's threads too (created after the pin), not only the runtime's own; the PEW thread
+    # alone on its own CPU (the same one on a 1-CPU machine).
+    assert len(allowed) >= 6, allowed
+    off_pin = [tid for tid, cpus in allowed.items() if cpus != {cpu}]
+    assert all(allowed[tid] == {other} for tid in off_pin), allowed
+    assert len(off_pin) == (1 if other != cpu else 0), allowed
     config.write_text("[loops]\ncpus = [4096]\n")
     bad = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "loops.cpus [4096]" in bad.stderr
