@@ -286,7 +286,7 @@ class RateLoop:
         self._claimed: Tick | None = None
         self._claim_done = False
         # Pre-warm (claims only): a call run this long before each predicted event.
-        self._prewarm: Callable[[], None] | None = None
+        self._prewarm: Callable[[], bool] | None = None
         self._prewarm_lead_s = 0.0
         self._spin_s = self._rewarm_s = 0.0
         self.prewarms = 0
@@ -310,13 +310,14 @@ class RateLoop:
         self._claims = True
 
     def enable_prewarm(
-        self, fn: Callable[[], None], lead_s: float, spin_s: float = 0.0, rewarm_s: float = 0.0
+        self, fn: Callable[[], bool], lead_s: float, spin_s: float = 0.0, rewarm_s: float = 0.0
     ) -> None:
         """Run ``fn`` in the loop's thread ``lead_s`` before each deadline (the predicted
         event, once the loop is phase-aligned) unless the tick was claimed already, then
         busy-yield up to ``spin_s`` or until the claim, running ``fn`` again every
-        ``rewarm_s`` (0: once); claims only. ``fn`` must not raise; it runs outside the loop's
-        lock, so a claim arriving meanwhile runs at once."""
+        ``rewarm_s`` (0: once); claims only. ``fn`` returns whether the next tick has work
+        worth keeping warm (False: no spinning this period, e.g. no goal); it must not raise,
+        and it runs outside the loop's lock, so a claim arriving meanwhile runs at once."""
         if not self._claims:
             raise ValueError(f"{self.name}: pre-warm needs claims")
         assert self.alignment is not None
@@ -419,8 +420,9 @@ class RateLoop:
                 self._cond.wait(at - self.clock.now())
             if self.stopped or self._claimed is not None:
                 return
-        self._prewarm()
         self.prewarms += 1
+        if not self._prewarm():
+            return  # nothing for the next tick to do: do not burn the core waiting
         last = self.clock.now()
         until = last + self._spin_s
         # sched_yield releases the GIL (the claim needs it) and hands the core to any thread
@@ -429,8 +431,9 @@ class RateLoop:
         # is repeated every ``rewarm_s`` while waiting.
         while self._claimed is None and not self.stopped and (now := self.clock.now()) < until:
             if self._rewarm_s > 0 and now - last >= self._rewarm_s:
-                self._prewarm()
                 self.prewarms += 1
+                if not self._prewarm():
+                    return
                 last = self.clock.now()
             else:
                 os.sched_yield()

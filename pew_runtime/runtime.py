@@ -718,11 +718,12 @@ class Runtime:
         measured = body_to_wheels(odom.vx, odom.wz, self.spec)
         return ll_observation(clean, target, measured, self.spec, cleaned=True)[None]
 
-    def ll_prewarm(self) -> None:
+    def ll_prewarm(self) -> bool:
         """A dry LL tick on the newest inputs, a moment before the next scan is due: the same
         decode, contact check, observation, network and encode as the tick, nothing published
         or changed. On a shared or power-saving CPU the caches go cold within milliseconds of
-        idling, and a cold tick costs several times a warm one (docs/bench.md). Never raises."""
+        idling, and a cold tick costs several times a warm one (docs/bench.md). Returns whether
+        the next tick will run the LL network (False: nothing worth keeping warm). Never raises."""
         try:
             payload = self.inputs.scan.last_payload
             if payload is not None:
@@ -730,15 +731,17 @@ class Runtime:
             scan, odom = self.inputs.scan.latest(), self.inputs.odom.latest()
             sg = self.nav.subgoal  # one reference read; the subgoal object is never mutated here
             if scan is None or odom is None or sg is None or sg.rotation is not None:
-                return
+                return False
             clean = clean_ranges(scan.value.ranges, self.lidar)
             float(clean.min())
             obs = self._ll_obs(sg, clean, odom.value)
             out = self.models["ll"].run(obs=obs)["wheel_speeds"]
             encode(WheelCommand(stamp=scan.value.stamp, left=float(out.flat[0]), right=0.0))
+            return True
         except Exception as exc:  # a warm-up must never cost a tick; count it and carry on
             self.counts["prewarm_errors"] += 1
             self.last_error = f"ll prewarm: {type(exc).__name__}: {exc}"
+            return False
 
     def _on_scan_arrival(self, arrival: float) -> None:
         """A scan arrived (zenoh's callback thread): run the LL tick here, now, if its window

@@ -185,11 +185,12 @@ def test_prewarm_runs_in_the_loop_thread_just_before_each_claimed_tick() -> None
             assert not busy[0], f"{what} overlapped a tick or a pre-warm"
             busy[0] = True
 
-    def prewarm() -> None:
+    def prewarm() -> bool:
         enter("prewarm")
         assert threading.current_thread() is thread
         warm_times.append(clock.now())
         busy[0] = False
+        return True
 
     loop.enable_prewarm(prewarm, 0.005, spin_s=0.02)
 
@@ -232,7 +233,8 @@ def test_prewarm_repeats_while_spinning_and_the_loop_keeps_its_rate_without_even
     loop.enable_claims()
     with pytest.raises(ValueError, match="re-warm"):
         loop.enable_prewarm(lambda: None, 0.005, spin_s=0.01, rewarm_s=-1.0)
-    loop.enable_prewarm(lambda: None, 0.005, spin_s=0.012, rewarm_s=0.002)
+    worth = [True]
+    loop.enable_prewarm(lambda: worth[0], 0.005, spin_s=0.012, rewarm_s=0.002)
 
     def own_thread() -> None:
         while (tick := loop.wait()) is not None:
@@ -241,11 +243,15 @@ def test_prewarm_repeats_while_spinning_and_the_loop_keeps_its_rate_without_even
     thread = threading.Thread(target=own_thread, daemon=True)
     thread.start()
     time.sleep(0.4)
+    spinning_ticks, spinning_warms = loop.ticks, loop.prewarms
+    worth[0] = False  # nothing to keep warm (no goal, say): one dry tick a period, no spin
+    time.sleep(0.4)
     loop.stop()
     thread.join(2)
-    assert loop.ticks >= 5 and loop.aligned_ticks == 0  # no events: deadline + slack ticks
+    assert spinning_ticks >= 5 and loop.aligned_ticks == 0  # no events: deadline + slack ticks
     # About spin / rewarm + 1 dry ticks per period (fewer when the host is slow to run us).
-    assert loop.prewarms >= 2 * loop.ticks
+    assert spinning_warms >= 2 * spinning_ticks
+    assert loop.prewarms - spinning_warms <= loop.ticks - spinning_ticks + 1
 
 
 def test_claimed_ticks_run_in_the_trigger_thread_and_never_overlap() -> None:

@@ -763,6 +763,7 @@ def test_prewarm_is_a_dry_tick_that_changes_nothing() -> None:
     inputs.odom.offer(Odometry(0.0, 0.0, 0.0, 0.0))
     inputs.scan.offer_bytes(encode(Scan.for_spec(0.0, OPEN_ROOM, SPEC)))
     inputs.image.offer(Image(0.0, np.zeros((128, 128, 3), np.uint8)))
+    assert not rt.ll_prewarm()  # no subgoal yet: the tick would command zero, nothing to warm
     rt.pew_tick(0.0)
     rt.hl_tick(0.0)  # a grid subgoal (stub action 4)
     assert rt.nav.subgoal is not None and rt.nav.subgoal.rotation is None
@@ -770,7 +771,7 @@ def test_prewarm_is_a_dry_tick_that_changes_nothing() -> None:
     ll = rt.models["ll"]
     assert isinstance(ll, StubModel)
     calls = ll.calls
-    rt.ll_prewarm()
+    assert rt.ll_prewarm()  # a grid subgoal: the next tick runs the network, worth warming
     assert ll.calls == calls + 1  # the network ran, on the tick's own observation shape
     assert len(out.sent) == before_sent
     assert json.dumps(rt.snapshot(), sort_keys=True, default=str) == before
@@ -779,7 +780,7 @@ def test_prewarm_is_a_dry_tick_that_changes_nothing() -> None:
         raise RuntimeError("session gone")
 
     rt.models["ll"] = StubModel(broken)
-    rt.ll_prewarm()  # must not raise
+    assert not rt.ll_prewarm()  # must not raise
     assert rt.counts["prewarm_errors"] == 1 and "ll prewarm" in rt.last_error
     assert len(out.sent) == before_sent and rt.nav.state == NavState.NAVIGATING
 
