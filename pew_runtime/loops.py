@@ -48,6 +48,10 @@ from typing import Protocol
 
 import numpy as np
 
+# Releases the GIL and lets any runnable thread have the core (time.sleep(0) where the OS has
+# no sched_yield).
+_yield_cpu: Callable[[], None] = getattr(os, "sched_yield", None) or (lambda: time.sleep(0))
+
 # ----------------------------------------------------------------------------------------------
 # Clocks
 # ----------------------------------------------------------------------------------------------
@@ -436,7 +440,7 @@ class RateLoop:
                     return
                 last = self.clock.now()
             else:
-                os.sched_yield()
+                _yield_cpu()
 
     def _tick(
         self, deadline: float, due: float, *, aligned: bool, anchor: float | None = None

@@ -1114,7 +1114,10 @@ class Runtime:
             if nice:
                 _lower_thread_priority(nice)
             if cpus:
-                os.sched_setaffinity(0, cpus)  # from inside a thread: that thread only
+                try:
+                    os.sched_setaffinity(0, cpus)  # from inside a thread: that thread only
+                except (AttributeError, OSError) as exc:  # run_cli refuses bad CPUs up front
+                    self._fault(f"{loop.name} cpus", exc, stop_robot=False)
             while (tick := loop.wait()) is not None:
                 try:
                     self._guarded(loop.name, fn, tick.start, stop_robot)
