@@ -326,6 +326,8 @@ def histogram_png(result: dict[str, Any], path: Path) -> str | None:
         ax, samples = axes[i], result["e2e_detail"]["samples"]
         i += 1
         data = [(samples["e2e_us"], "scan -> cmd_wheels"), (samples["zenoh_rtt_us"], "zenoh rtt")]
+        if samples.get("wakeup_floor_us"):  # the machine's floor, same window
+            data.append((samples["wakeup_floor_us"], "idle process wake-up lateness"))
         import numpy as np
 
         flat = [v for s, _ in data for v in s if v > 0]
@@ -336,7 +338,9 @@ def histogram_png(result: dict[str, Any], path: Path) -> str | None:
             ax.set_xscale("log")
         ax.set_xlabel("latency (us, log)")
         ax.set_ylabel("messages")
-        ax.set_title(f"end to end vs zenoh round trip ({result['e2e_detail']['against']})")
+        ax.set_title(
+            f"end to end, zenoh round trip, wake-up floor ({result['e2e_detail']['against']})"
+        )
         ax.legend()
     if result.get("models"):
         ax = axes[i]

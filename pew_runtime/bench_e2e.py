@@ -659,7 +659,7 @@ def measure_e2e(
             "peak_rss_mb": None if hwm is None else hwm / 1024,
         },
         "zero_after_scans_stop_s": zero_s,
-        "samples": {"e2e_us": e2e, "zenoh_rtt_us": rtt},
+        "samples": {"e2e_us": e2e, "zenoh_rtt_us": rtt, "wakeup_floor_us": wakeups},
     }
 
 
