@@ -71,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--label", default="", help="a note stored with the result")
     p.add_argument("--runtime-config", type=Path, metavar="TOML",
                    help="the runtime's config for the e2e run (A/B of loops settings)")  # fmt: skip
+    p.add_argument("--trace", action="store_true",
+                   help="the runtime times each stage of its scan-driven LL ticks: the report "
+                   "says where its share of scan -> cmd_wheels goes")  # fmt: skip
     p.add_argument("--runtime-src", type=Path, help=argparse.SUPPRESS)  # before/after runs
     return p
 
@@ -158,7 +161,7 @@ def e2e_phase(args: argparse.Namespace) -> dict[str, Any]:
     warmup = args.warmup or (2.0 if args.quick else 3.0)
     options = E2EOptions(duration_s=duration, warmup_s=warmup, against=args.against,
                          runtime_src=args.runtime_src,
-                         runtime_config=args.runtime_config)  # fmt: skip
+                         runtime_config=args.runtime_config, trace=args.trace)  # fmt: skip
     bridge = start = None
     if args.against == "sim":
         bridge, start = _sim_hooks(args.world)
@@ -282,6 +285,7 @@ def markdown(result: dict[str, Any]) -> str:
             + _verdict(d["loops"].get("ll", {}).get("jitter_p99_us"), TARGETS["ll_jitter_p99_us"])
             + " (an idle process's wake-up p99 in the same window: "
             + f"{_f(w.get('p99_us'))} us).",
+            *_trace_lines(d.get("tick_trace")),
             "Runtime loop settings: "
             + (
                 ", ".join(f"{k} = {_setting(d['runtime_loops'].get(k))}" for k in LOOP_SETTINGS)
@@ -294,6 +298,26 @@ def markdown(result: dict[str, Any]) -> str:
     for note in result.get("notes", []):
         lines.append(f"* {note}")
     return "\n".join(lines).rstrip() + "\n"
+
+
+def _trace_lines(trace: dict[str, Any] | None) -> list[str]:
+    """The stage table of ``--trace`` (``pew_runtime.tick_trace.stage_table``)."""
+    if trace is None:
+        return []
+    if "error" in trace or not trace.get("stages"):
+        return [f"Tick trace: {trace.get('error', 'no scan went through every stage')}.", ""]
+    inside = trace["in_runtime"]
+    lines = [
+        f"Where a scan's time goes ({trace['n']} scans through every stage of a claimed LL tick, "
+        f"of {trace['of']} traced): in the runtime {_f(inside['p50_us'])} us p50, "
+        f"{_f(inside['p90_us'])} us p90.",
+        "",
+        "| stage | p50 us | p90 us |",
+        "|---|---|---|",
+    ]
+    for name, row in trace["stages"].items():
+        lines.append(f"| {name} | {_f(row['p50_us'])} | {_f(row['p90_us'])} |")
+    return [*lines, ""]
 
 
 LOOP_SETTINGS = ("ll_prewarm_s", "ll_spin_s", "ll_rewarm_s", "cpus", "gil_switch_interval_s")

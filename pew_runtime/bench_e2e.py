@@ -53,6 +53,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from pew_runtime import tick_trace
 from pew_runtime.config import RuntimeConfig, load_config
 from pew_runtime.controllers import wheels_to_body
 from pew_runtime.messages import (
@@ -439,6 +440,7 @@ class E2EOptions:
     startup_timeout_s: float = 60.0
     watchdog_check: bool = True  # stop the scans at the end and time the zero command
     extra_runtime_args: list[str] = field(default_factory=list)
+    trace: bool = False  # the runtime records its tick stages (loops.ll_trace_file)
 
 
 @contextlib.contextmanager
@@ -460,19 +462,45 @@ def _process(cmd: list[str], cwd: Path, log: Any) -> Iterator[subprocess.Popen]:
 
 
 def _runtime_config(
-    directory: Path, duration_s: float, rate_hz: float, base: Path | None = None
+    directory: Path,
+    duration_s: float,
+    rate_hz: float,
+    base: Path | None = None,
+    trace_file: Path | None = None,
 ) -> tuple[Path, RuntimeConfig]:
     """``base`` (defaults: None) with a stats window of about the measured duration at the LL
     rate, so the percentiles that diagnostics report are about the measured window, not about
-    start-up. Raises ConfigError for a bad ``base``."""
+    start-up, and ``loops.ll_trace_file`` when tracing. Raises ConfigError for a bad ``base``."""
     cfg = load_config(base)
     window = max(20, round(duration_s * rate_hz))
-    cfg = dataclasses.replace(cfg, loops=dataclasses.replace(cfg.loops, stats_window=window))
+    trace = None if trace_file is None else str(trace_file)
+    loops = dataclasses.replace(cfg.loops, stats_window=window, ll_trace_file=trace)
+    cfg = dataclasses.replace(cfg, loops=loops)
     path = directory / "bench_runtime.toml"
-    # Without a base, only the window: a runtime from another tree (--runtime-src, before/after
-    # runs) may not know this tree's keys.
-    path.write_text(cfg.to_toml() if base else f"[loops]\nstats_window = {window}\n")
+    # Without a base, only what the bench sets: a runtime from another tree (--runtime-src,
+    # before/after runs) may not know this tree's keys.
+    lines = [f"stats_window = {window}"]
+    if trace:
+        lines.append(f"ll_trace_file = {json.dumps(trace)}")
+    path.write_text(cfg.to_toml() if base else "[loops]\n" + "\n".join(lines) + "\n")
     return path, cfg
+
+
+def _read_trace(
+    runtime: subprocess.Popen, path: Path, rec: Recorder, t_start: int, t_end: int
+) -> dict[str, Any]:
+    """Stop the runtime, read its stage trace and join it with this process's send and
+    arrival times of the scans in the measured window (``tick_trace.stage_table``)."""
+    runtime.send_signal(signal.SIGTERM)
+    try:
+        runtime.wait(15)
+        _, rows = tick_trace.load(path)
+    except (subprocess.TimeoutExpired, OSError, ValueError, KeyError) as exc:
+        return {"error": f"no trace from the runtime: {exc}"}
+    with rec.lock:
+        sent = {s: t for s, t in rec.scan_sent.items() if t_start <= t <= t_end}
+        arrived = dict(rec.cmd_first)
+    return tick_trace.stage_table(rows, sent, arrived)
 
 
 def _zero_after_stop(rec: Recorder, last_scan: int) -> float | None:
@@ -517,8 +545,9 @@ def measure_e2e(
     tmp = tempfile.TemporaryDirectory(prefix="pew_bench_")
     tmpdir = Path(tmp.name)
     log = open(tmpdir / "processes.log", "w+")  # closed by the exit stack below
+    trace_file = tmpdir / "ll_trace.json" if options.trace else None
     config, runtime_cfg = _runtime_config(
-        tmpdir, options.duration_s, spec.control.ll_rate_hz, options.runtime_config
+        tmpdir, options.duration_s, spec.control.ll_rate_hz, options.runtime_config, trace_file
     )
     ns = "robot0" if sim else options.ns
     if sim:  # the bridge listens; everyone else connects
@@ -613,6 +642,9 @@ def measure_e2e(
                        if t_start <= t <= t_end]  # fmt: skip
         except (subprocess.TimeoutExpired, OSError, ValueError):
             wakeups = []  # no floor figure this time (the exit stack kills a stuck sleeper)
+        trace: dict[str, Any] | None = None
+        if trace_file is not None:  # the runtime writes its trace as it stops
+            trace = _read_trace(runtime, trace_file, recorder, t_start, t_end)
 
     with recorder.lock:
         e2e = [
@@ -659,6 +691,7 @@ def measure_e2e(
             "peak_rss_mb": None if hwm is None else hwm / 1024,
         },
         "zero_after_scans_stop_s": zero_s,
+        "tick_trace": trace,  # None unless options.trace
         "samples": {"e2e_us": e2e, "zenoh_rtt_us": rtt, "wakeup_floor_us": wakeups},
     }
 

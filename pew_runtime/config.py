@@ -72,6 +72,9 @@ class LoopsConfig:
     # The PEW thread alone on these CPUs ([]: as loops.cpus): its milliseconds of convolutions
     # then neither take the LL's core nor evict its caches.
     pew_cpus: tuple[int, ...] = ()
+    # Write the stage timestamps of every scan-claimed LL tick here at exit (pew_runtime.
+    # tick_trace; `pew-nav bench --trace`); None: no trace.
+    ll_trace_file: str | None = None
 
     def __post_init__(self) -> None:
         _positive("loops", self, "pew_rate_hz", "hl_rate_hz", "diagnostics_rate_hz")

@@ -136,6 +136,7 @@ class LoadedModel:
         self.session = session
         self.info = info
         self._inputs = {t.name: t for t in info.inputs}
+        self._dtypes = {t.name: np.dtype(t.dtype) for t in info.inputs}
         self.output_names = [o.name for o in session.get_outputs()]
 
     @property
@@ -152,15 +153,18 @@ class LoadedModel:
         Float inputs are cast to float32 (numpy maths gives float64); uint8 inputs must already
         be uint8, because casting a float image in [0, 1] would silently give a black one.
         """
-        missing = set(self._inputs) - set(inputs)
-        unknown = set(inputs) - set(self._inputs)
-        if missing or unknown:
+        if inputs.keys() != self._inputs.keys():
+            missing = set(self._inputs) - set(inputs)
+            unknown = set(inputs) - set(self._inputs)
             raise ModelError(
                 f"{self.path.name} takes inputs {sorted(self._inputs)}; "
                 f"missing {sorted(missing)}, unknown {sorted(unknown)}"
             )
         feeds = {}
         for name, value in inputs.items():
+            if type(value) is np.ndarray and value.dtype == self._dtypes[name]:
+                feeds[name] = value  # the runtime's case (the LL tick every scan): as it is
+                continue
             want = self._inputs[name].dtype
             arr = np.asarray(value)
             if want == "float32":

@@ -153,6 +153,60 @@ def ll_observation(
     return np.concatenate(parts, axis=-1).astype(np.float32)
 
 
+class LLObservationBuffer:
+    """:func:`ll_observation` for one robot, written in place into one (1, ll_obs_dim) float32
+    buffer with a handful of numpy calls: the runtime's per-scan LL tick.
+
+    Bit-identical to ``ll_observation(clean_ranges(r), polar_point(pose, xy),
+    body_to_wheels(v, w))`` (tested). Why it exists: the tick runs once per 100 ms, so every
+    call into numpy finds its code cold, and the generic path's ~20 small array calls (clean,
+    clip, pool, concatenate, casts, ``np.stack`` for two wheel speeds) cost several times
+    their warm time. Sector minima come first, straight from the raw ranges: clamping is
+    monotone, so the minimum of the cleaned beams of a sector is the clamped NaN-ignoring
+    minimum of its raw beams (``fmin`` skips NaN; a sector of NaN only means no return, as
+    NaN does in :func:`clean_ranges`). One instance per thread: the buffer is reused.
+    """
+
+    def __init__(self, spec: Spec) -> None:
+        lidar = spec.lidar
+        self._beams, self._policy = lidar.beams, lidar.policy_beams
+        self._group = lidar.beams // lidar.policy_beams
+        self._rmin, self._rmax = np.float32(lidar.range_min), np.float32(lidar.range_max)
+        r, half = spec.robot.wheel_radius, spec.robot.wheel_separation / 2
+        self._wheel_r, self._half = float(r), float(half)
+        self.buffer = np.zeros((1, spec.ll_obs_dim), dtype=np.float32)
+        self._row = self.buffer[0]
+        self._sector = np.empty(self._policy, dtype=np.float32)
+
+    def set_scan(self, ranges: np.ndarray) -> float:
+        """Write the policy beams from a raw scan; returns the nearest cleaned range (m), the
+        same as ``float(clean_ranges(ranges).min())``."""
+        r = np.asarray(ranges, dtype=np.float32)
+        if r.shape != (self._beams,):
+            raise ObservationError(f"scan has shape {r.shape}, spec expects ({self._beams},)")
+        g = self._sector
+        np.fmin.reduce(r.reshape(self._policy, self._group), axis=1, out=g)
+        np.fmin(g, self._rmax, out=g)  # NaN (a sector without return) and beyond -> range_max
+        np.fmax(g, self._rmin, out=g)  # -inf and too close -> range_min
+        np.divide(g, self._rmax, out=self._row[: self._policy])
+        return float(g.min())
+
+    def set_state(self, pose: tuple[float, float, float], target_xy: np.ndarray,
+                  v: float, w: float) -> np.ndarray:  # fmt: skip
+        """Write subgoal (polar, robot frame) and measured wheel speeds; returns the buffer."""
+        x, y, yaw = pose
+        dx, dy = float(target_xy[0]) - x, float(target_xy[1]) - y
+        c, s = math.cos(yaw), math.sin(yaw)
+        lx, ly = c * dx + s * dy, -s * dx + c * dy
+        row, p = self._row, self._policy
+        # The same float64 maths as polar_point and body_to_wheels, then one float32 rounding.
+        row[p] = math.hypot(lx, ly)
+        row[p + 1] = math.atan2(ly, lx)
+        row[p + 2] = (v - w * self._half) / self._wheel_r
+        row[p + 3] = (v + w * self._half) / self._wheel_r
+        return self.buffer
+
+
 def hl_observation(
     ranges: np.ndarray, goal_polar: np.ndarray, pew_values: np.ndarray, spec: Spec
 ) -> np.ndarray:

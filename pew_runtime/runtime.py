@@ -49,7 +49,7 @@ import numpy as np
 import zenoh
 
 from pew_runtime.config import RuntimeConfig
-from pew_runtime.controllers import RotationTask, body_to_wheels, wheels_to_body
+from pew_runtime.controllers import RotationTask, wheels_to_body
 from pew_runtime.loops import Alignment, Clock, MonotonicClock, RateLoop, RollingStats, SimSchedule
 from pew_runtime.messages import Clock as ClockMsg
 from pew_runtime.messages import (
@@ -75,18 +75,27 @@ from pew_runtime.messages import (
     validate_scan,
 )
 from pew_runtime.observation import (
+    LLObservationBuffer,
     clean_ranges,
     grid_subgoals,
     hl_lidar_observation,
     hl_observation,
-    ll_observation,
     occupancy_view,
     polar,
-    polar_point,
     rotation_angles,
     to_world_frame,
 )
 from pew_runtime.spec import Spec
+from pew_runtime.tick_trace import (
+    CHECKED,
+    CLAIMED,
+    DECODED,
+    INFERRED,
+    OBSERVED,
+    PUBLISHED,
+    STORED,
+    TickTrace,
+)
 from pew_runtime.transport import Publisher
 
 M = TypeVar("M")
@@ -158,9 +167,13 @@ class Stream(Generic[M]):
         # delivered it (outside the lock); the runtime runs claimed LL ticks from it.
         self.on_arrival: Callable[[float], None] | None = None
         self.last_payload: bytes | bytearray | memoryview | None = None  # for a dry decode
+        self.trace: TickTrace | None = None  # stage timestamps (loops.ll_trace_file)
 
     # Called from zenoh's threads (or a test) ---------------------------------------------
     def offer_bytes(self, payload: bytes | bytearray | memoryview) -> None:
+        trace = self.trace
+        if trace is not None:
+            trace.begin()
         now = self._clock.now()
         self.last_payload = payload
         try:
@@ -168,6 +181,8 @@ class Stream(Generic[M]):
         except DecodeError as exc:
             self._store(None, now, [f"undecodable: {exc}"])
             return
+        if trace is not None:
+            trace.mark(DECODED)
         self._offer(value, now)
 
     def offer(self, value: M) -> None:
@@ -200,6 +215,8 @@ class Stream(Generic[M]):
                     self.valid += 1
                     self._latest = Sample(value, now, self.valid)
             self._cond.notify_all()
+        if self.trace is not None:
+            self.trace.mark(STORED)
         hook = self.on_arrival
         if hook is not None:
             hook(now)
@@ -478,7 +495,7 @@ def _pose(odom: Odometry) -> np.ndarray:
 # The runtime
 # ----------------------------------------------------------------------------------------------
 
-_ZERO = np.zeros(2)
+_ZERO = (0.0, 0.0)
 
 
 class Runtime:
@@ -508,6 +525,13 @@ class Runtime:
         self.uses_pew = "pew" in roles
         self.models, self.inputs, self.outputs = models, inputs, outputs
         self.spec, self.config, self.lidar = spec, config, spec.lidar
+        # The LL observation, built in place; the pre-warm (which can overlap a claimed tick)
+        # has its own. Ticks never overlap each other (loops: one claim at a time).
+        self._ll_obs_buf = LLObservationBuffer(spec)
+        self._prewarm_obs_buf = LLObservationBuffer(spec)
+        # Stage timestamps of claimed LL ticks (loops.ll_trace_file; pew-nav bench --trace).
+        self._tick_trace = TickTrace() if config.loops.ll_trace_file else None
+        self._traced: TickTrace | None = None  # set while a claimed tick runs
         self.clock: Clock = clock or MonotonicClock()
         self.sim = config.sim.enabled
         loops, window = config.loops, config.loops.stats_window
@@ -626,8 +650,8 @@ class Runtime:
         return out
 
     # ------------------------------------------------------------------------------- output
-    def _publish_wheels(self, stamp: float, wheels: np.ndarray) -> None:
-        left, right = float(wheels[0]), float(wheels[1])
+    def _publish_wheels(self, stamp: float, wheels: tuple[float, float]) -> None:
+        left, right = wheels
         with self._cmd_lock:
             if self._closed:
                 return  # after the final zero nothing else may reach the wheels
@@ -676,28 +700,37 @@ class Runtime:
             stamp = scan.value.stamp if scan is not None else self._last_stamp
         self._last_stamp = stamp
         subgoal = None
-        # Cleaned once, outside the lock, for both the contact check and the observation.
-        clean = None if problem or scan is None else clean_ranges(scan.value.ranges, self.lidar)
+        # The observation's beams and the nearest range for the contact check, in one pass
+        # outside the lock.
+        buf = self._ll_obs_buf
+        nearest = None if problem or scan is None else buf.set_scan(scan.value.ranges)
         with self._lock:
             self._poll_goal(now)
             if problem and not self.stale_reason:
                 self.counts["stale_stops"] += self.nav.state == NavState.NAVIGATING
             self.stale_reason = problem
-            if clean is not None and self.nav.state == NavState.NAVIGATING:
+            if nearest is not None and self.nav.state == NavState.NAVIGATING:
                 assert odom is not None
-                if not self.nav.check_terminal(_pose(odom.value), float(clean.min())):
+                o = odom.value
+                if not self.nav.check_terminal((o.x, o.y, o.yaw), nearest):
                     subgoal = self.nav.subgoal
         wheels = _ZERO
+        if trace := self._traced:
+            trace.mark(CHECKED)
         if subgoal is not None:
-            assert clean is not None and odom is not None
-            wheels = self._ll_command(subgoal, clean, odom.value)
+            assert odom is not None
+            wheels = self._ll_command(subgoal, buf, odom.value)
         self._publish_wheels(stamp, wheels)
+        if trace:
+            trace.mark(PUBLISHED)
         if new_scan and scan is not None:
             self._ll_scan_seq = scan.seq
             self.data_age.add(self.clock.now() - scan.received)
 
-    def _ll_command(self, sg: ActiveSubgoal, clean: np.ndarray, odom: Odometry) -> np.ndarray:
-        """Wheel speeds for the subgoal from cleaned ranges (see ``clean_ranges``)."""
+    def _ll_command(
+        self, sg: ActiveSubgoal, buf: LLObservationBuffer, odom: Odometry
+    ) -> tuple[float, float]:
+        """Wheel speeds for the subgoal; ``buf`` holds this tick's scan already."""
         if sg.rotation is not None:
             if sg.rotated:
                 return _ZERO  # turned; the HL picks the next subgoal at its next tick
@@ -705,18 +738,20 @@ class Runtime:
             if done:
                 with self._lock:
                     sg.rotated = True
-            return np.asarray(wheels, dtype=np.float64)
-        obs = self._ll_obs(sg, clean, odom)
-        out = np.asarray(self._infer("ll", obs=obs)["wheel_speeds"], dtype=np.float64).reshape(-1)
-        if out.shape != (2,) or not np.all(np.isfinite(out)):
+            return float(wheels[0]), float(wheels[1])
+        obs = buf.set_state((odom.x, odom.y, odom.yaw), sg.xy, odom.vx, odom.wz)
+        if trace := self._traced:
+            trace.mark(OBSERVED)
+        out = self._infer("ll", obs=obs)["wheel_speeds"]
+        if trace:
+            trace.mark(INFERRED)
+        if out.size != 2:
+            raise ValueError(f"LL model gave wheel speeds {out!r}")
+        left, right = float(out.flat[0]), float(out.flat[1])
+        if not (math.isfinite(left) and math.isfinite(right)):
             raise ValueError(f"LL model gave wheel speeds {out!r}")
         limit = self.spec.robot.max_wheel_speed
-        return np.clip(out, -limit, limit)
-
-    def _ll_obs(self, sg: ActiveSubgoal, clean: np.ndarray, odom: Odometry) -> np.ndarray:
-        target = polar_point((odom.x, odom.y, odom.yaw), sg.xy)
-        measured = body_to_wheels(odom.vx, odom.wz, self.spec)
-        return ll_observation(clean, target, measured, self.spec, cleaned=True)[None]
+        return min(max(left, -limit), limit), min(max(right, -limit), limit)
 
     def ll_prewarm(self) -> bool:
         """A dry LL tick on the newest inputs, a moment before the next scan is due: the same
@@ -732,9 +767,10 @@ class Runtime:
             sg = self.nav.subgoal  # one reference read; the subgoal object is never mutated here
             if scan is None or odom is None or sg is None or sg.rotation is not None:
                 return False
-            clean = clean_ranges(scan.value.ranges, self.lidar)
-            float(clean.min())
-            obs = self._ll_obs(sg, clean, odom.value)
+            buf = self._prewarm_obs_buf
+            buf.set_scan(scan.value.ranges)
+            o = odom.value
+            obs = buf.set_state((o.x, o.y, o.yaw), sg.xy, o.vx, o.wz)
             out = self.models["ll"].run(obs=obs)["wheel_speeds"]
             encode(WheelCommand(stamp=scan.value.stamp, left=float(out.flat[0]), right=0.0))
             return True
@@ -755,10 +791,17 @@ class Runtime:
             return
         if tick is None:
             return
+        trace = self._tick_trace
+        if trace is not None:
+            trace.mark(CLAIMED)
+            self._traced = trace
         try:
             self._guarded("ll", self.ll_tick, self.clock.now(), True)
         finally:
+            self._traced = None
             self.ll_loop.finish(tick)
+        if trace is not None:
+            trace.commit(self._last_stamp)
 
     def ll_iteration(self) -> bool:
         """Wait for the next LL tick and run it; False once stopped."""
@@ -1146,6 +1189,7 @@ class Runtime:
                     self.ll_prewarm, loops.ll_prewarm_s, loops.ll_spin_s, loops.ll_rewarm_s
                 )
             self.inputs.scan.on_arrival = self._on_scan_arrival
+            self.inputs.scan.trace = self._tick_trace
             self._thread("ll", ll_body)
             pew_cpus = self.config.loops.pew_cpus
             pew = self._loop_body(
@@ -1177,6 +1221,11 @@ class Runtime:
         for t in self._threads:
             t.join(max(0.0, deadline - time.monotonic()))
         self.inputs.close()
+        if self._tick_trace is not None:
+            try:
+                self._tick_trace.save(self.config.loops.ll_trace_file)
+            except OSError as exc:  # the trace is a measurement aid; the stop must go on
+                self.last_error = f"ll trace: {exc}"
         try:
             self._publish_wheels(self._last_stamp, _ZERO)
         finally:

@@ -61,7 +61,7 @@ def quick(models_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[st
     argv = ["--models", str(models_dir), "--quick", "--duration", "4", "--warmup", "1.5",
             "--json", str(out / "b.json"), "--md", str(out / "b.md"), "--png", str(out / "b.png"),
             "--extras-dir", str(out / "extras"),
-            "--runtime-config", str(out / "runtime.toml")]  # fmt: skip
+            "--runtime-config", str(out / "runtime.toml"), "--trace"]  # fmt: skip
     assert bench_cli.main(argv) == 0
     result = json.loads((out / "b.json").read_text())
     result["_out"] = str(out)
@@ -110,8 +110,16 @@ def test_quick_bench_e2e_and_loops(quick: dict[str, Any]) -> None:
     floor = detail["wakeup_floor"]
     assert floor["n"] >= 0.7 * 10 * detail["duration_s"]
     assert 0 <= floor["p50_us"] <= floor["p99_us"] <= floor["max_us"]
+    # --trace: the runtime's stage timestamps came back and were joined with the bench's.
+    trace = detail["tick_trace"]
+    assert "error" not in trace and trace["of"] >= 0.5 * e2e["n"] and trace["n"] <= trace["of"]
+    if trace["n"]:  # ticks that ran the LL network (the tiny HL may choose rotations only)
+        assert len(trace["stages"]) == 9
+        assert all(row["p50_us"] >= 0 for row in trace["stages"].values())
+        assert 0 < trace["in_runtime"]["p50_us"] < e2e["max_us"]
     out = Path(quick["_out"])
     md = (out / "b.md").read_text()
+    assert ("Where a scan's time goes" in md) == bool(trace["n"])
     assert "## End to end" in md and "wake-up floor" in md and "ll_prewarm_s = 0.003" in md
     assert (out / "b.png").stat().st_size > 10_000
 

@@ -2,14 +2,20 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from pew_runtime.controllers import body_to_wheels
 from pew_runtime.observation import (
+    LLObservationBuffer,
     ObservationError,
+    clean_ranges,
     grid_subgoals,
     hl_observation,
     ll_observation,
     occupancy_view,
     polar,
+    polar_point,
     policy_beams,
     to_robot_frame,
     to_world_frame,
@@ -110,3 +116,44 @@ def test_observation_vectors():
     assert hl.shape == (DEFAULT_SPEC.hl_obs_dim,)
     with pytest.raises(ObservationError, match="PEW"):
         hl_observation(scan, np.array([5.0, 1.0]), np.zeros(44), DEFAULT_SPEC)
+
+
+# The runtime's in-place LL observation must be the training one, bit for bit, on any scan a
+# sensor can send: NaN and +-inf beams, sectors with no return at all, beyond and below range.
+_RANGE = st.one_of(
+    st.floats(-1.0, 8.0, width=32),
+    st.sampled_from([math.nan, math.inf, -math.inf, 0.0, LIDAR.range_min, LIDAR.range_max]),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    ranges=st.lists(_RANGE, min_size=LIDAR.beams, max_size=LIDAR.beams),
+    dead_sector=st.integers(-1, LIDAR.policy_beams - 1),
+    pose=st.tuples(*[st.floats(-20, 20)] * 2, st.floats(-7, 7)),
+    target=st.tuples(*[st.floats(-20, 20)] * 2),
+    vw=st.tuples(st.floats(-1, 1), st.floats(-3, 3)),
+)
+def test_ll_observation_buffer_is_ll_observation(ranges, dead_sector, pose, target, vw):
+    r = np.array(ranges, dtype=np.float32)
+    group = LIDAR.beams // LIDAR.policy_beams
+    if dead_sector >= 0:  # a whole sector without return (fmin of NaN only is NaN)
+        r[dead_sector * group : (dead_sector + 1) * group] = np.nan
+    buf = LLObservationBuffer(DEFAULT_SPEC)
+    clean = clean_ranges(r, LIDAR)
+    want = ll_observation(
+        clean,
+        polar_point(np.array(pose), np.array(target)),
+        body_to_wheels(vw[0], vw[1], DEFAULT_SPEC),
+        DEFAULT_SPEC,
+        cleaned=True,
+    )
+    assert buf.set_scan(r) == float(clean.min())
+    got = buf.set_state(pose, np.array(target), *vw)
+    np.testing.assert_array_equal(got, want[None])
+    assert got.dtype == np.float32 and got.shape == (1, DEFAULT_SPEC.ll_obs_dim)
+
+
+def test_ll_observation_buffer_refuses_a_wrong_beam_count():
+    with pytest.raises(ObservationError, match="spec expects"):
+        LLObservationBuffer(DEFAULT_SPEC).set_scan(np.ones(LIDAR.beams - 1, np.float32))
