@@ -342,7 +342,9 @@ def histogram_png(result: dict[str, Any], path: Path) -> str | None:
         import matplotlib.pyplot as plt
     except ImportError:
         return "matplotlib is not installed: no PNG written"
-    panels = int(bool(result.get("e2e"))) + int(bool(result.get("models")))
+    trace = (result.get("e2e_detail") or {}).get("tick_trace") or {}
+    traced = bool(trace.get("stages"))
+    panels = int(bool(result.get("e2e"))) + int(bool(result.get("models"))) + int(traced)
     fig, axes = plt.subplots(1, max(panels, 1), figsize=(6.5 * max(panels, 1), 4.2))
     axes = list(axes) if panels > 1 else [axes]
     i = 0
@@ -366,6 +368,9 @@ def histogram_png(result: dict[str, Any], path: Path) -> str | None:
             f"end to end, zenoh round trip, wake-up floor ({result['e2e_detail']['against']})"
         )
         ax.legend()
+    if traced:
+        _trace_panel(axes[i], trace, result["zenoh_rtt"]["p50_us"])
+        i += 1
     if result.get("models"):
         ax = axes[i]
         rows = result["models"]
@@ -382,6 +387,30 @@ def histogram_png(result: dict[str, Any], path: Path) -> str | None:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return None
+
+
+def _trace_panel(ax: Any, trace: dict[str, Any], rtt_p50_us: float | None) -> None:
+    """``--trace``: the p50 of each leg of scan -> cmd_wheels as one stacked bar, the two
+    zenoh legs grey, beside the echo's round trip (what the runtime's share is taken from)."""
+    legs = trace["stages"]
+    cmap = __import__("matplotlib").colormaps["tab10"]
+    left = 0.0
+    for k, (name, row) in enumerate(legs.items()):
+        width = row["p50_us"]
+        outside = {"sent": "0.65", "published": "0.82"}.get(name.split(" ")[0])  # zenoh legs
+        colour = outside or cmap((k - 1) % 10)
+        ax.barh(1, width, left=left, color=colour, edgecolor="white", label=name)
+        if width > 25:
+            ax.text(left + width / 2, 1, f"{width:.0f}", ha="center", va="center", fontsize=7)
+        left += width
+    if rtt_p50_us is not None:
+        ax.barh(0, rtt_p50_us, color="0.45")
+        ax.text(rtt_p50_us / 2, 0, f"{rtt_p50_us:.0f}", ha="center", va="center", fontsize=7,
+                color="white")  # fmt: skip
+    ax.set_yticks([0, 1], ["zenoh rtt (echo)", "scan -> cmd_wheels"])
+    ax.set_xlabel("us, p50 of each leg (they do not add up to the e2e p50 exactly)")
+    ax.set_title(f"where a scan's time goes ({trace['n']} traced scans)")
+    ax.legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=3)
 
 
 # ----------------------------------------------------------------------------------------------
