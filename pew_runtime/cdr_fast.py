@@ -1,4 +1,4 @@
-"""Hand-laid CDR for the three messages on the runtime's hot path; rosbags stays the reference.
+"""Hand-laid CDR for the messages on the runtime's hot path; rosbags stays the reference.
 
 Why this exists: the runtime decodes a 360-beam ``sensor_msgs/msg/LaserScan`` (10 Hz) and a
 ``nav_msgs/msg/Odometry`` (50 Hz) in zenoh callbacks and encodes one ``sensor_msgs/msg/JointState``
@@ -8,7 +8,11 @@ decoding a scan cost 205 us (28 us warm) and encoding a wheel command 90 us (20 
 of the runtime's budget for scan -> command (under 300 us p50). The generic path runs many small
 generated functions and builds rosbags objects only to copy their fields out again; each
 function below is a few ``struct`` calls and one ``np.frombuffer``, so little code has to be
-fetched back into a cold cache.
+fetched back into a cold cache. ``sensor_msgs/msg/Image`` (5 Hz, 49 KB) joined them because
+a camera frame can reach zenoh's callback thread just before a scan, which then waits for the
+frame's callback: 222 us cold through rosbags, 153 us here (after a 100 ms sleep; 9.6 and
+4.2 us warm). Scans right behind a frame still arrive ~50-130 us later than the others (the
+transfer and the callback itself; docs/bench.md section 6).
 
 Contract (what :func:`pew_runtime.messages.encode` / ``decode`` rely on):
 
@@ -48,7 +52,9 @@ from typing import Any
 import numpy as np
 
 from pew_runtime.messages import (
+    IMAGE_CHANNELS,
     WHEEL_JOINT_NAMES,
+    Image,
     Odometry,
     Scan,
     WheelCommand,
@@ -74,6 +80,12 @@ _SCAN_BODY_UNPACK = Struct("<7fI").unpack_from
 _ODOM_BODY = Struct("<2d8x4d288x2d24xd288x")
 _ODOM_BODY_UNPACK = _ODOM_BODY.unpack_from
 _ODOM_BODY_SIZE = _ODOM_BODY.size
+# Image after the header (4-aligned): height, width, then the encoding string's length; after the
+# encoding's text, is_bigendian (uint8, ignored as the reference ignores it), then 4-aligned step
+# and the data count.
+_3U32_UNPACK = Struct("<3I").unpack_from
+_2U32_UNPACK = Struct("<2I").unpack_from
+_U8 = np.dtype(np.uint8)
 # JointState's velocity values and the (empty) effort count that ends the message.
 _JS_TAIL_PACK = Struct("<2d4x").pack
 _F32 = np.dtype(np.float32)
@@ -185,6 +197,40 @@ def decode_odometry(data: bytes | bytearray) -> Odometry | None:
     )
 
 
+def decode_image(data: bytes | bytearray) -> Image | None:
+    """Image CDR -> :class:`Image`, or ``None``/an exception for the reference to decide."""
+    enc, sec, nanosec, n = _HEAD_UNPACK(data)
+    end = 16 + n
+    if enc != _CDR_LE or not n or data[end - 1]:
+        return None
+    pos = (end + 3) & -4
+    height, width, m = _3U32_UNPACK(data, pos)
+    start = pos + 12
+    enc_end = start + m
+    if not m or data[enc_end - 1]:
+        return None
+    encoding = str(data[start : enc_end - 1], "utf-8")
+    channels = IMAGE_CHANNELS.get(encoding)
+    if channels is None:
+        return None  # the reference says which encodings it takes
+    pos = (enc_end + 1 + 3) & -4  # past is_bigendian
+    step, count = _2U32_UNPACK(data, pos)
+    pos += 8
+    if step < width * channels or count != height * step:
+        return None
+    raw = _frombuffer(data, _U8, count, pos)  # ValueError if the data is short
+    if len(data) - pos - count > _MAX_TRAILING:
+        return None
+    # As the reference lays it out: rows of ``step`` bytes, padding sliced off, no copy.
+    rows = raw.reshape(height, step)[:, : width * channels]
+    return Image(
+        time_to_stamp(sec, nanosec),
+        rows.reshape(height, width, channels),
+        encoding,
+        str(data[16 : end - 1], "utf-8"),
+    )
+
+
 def encode_wheel_command(msg: WheelCommand) -> bytes | None:
     """:class:`WheelCommand` -> JointState CDR, or ``None``/an exception for the reference."""
     frame_id, left, right = msg.frame_id, msg.left, msg.right
@@ -206,6 +252,8 @@ def encode_wheel_command(msg: WheelCommand) -> bytes | None:
 # What messages.encode/decode try first, by message class. The encoder packs explicitly little
 # endian, so it is right on any host.
 DECODERS: dict[type, Callable[[Any], Any]] = (
-    {Scan: decode_scan, Odometry: decode_odometry} if _LITTLE_ENDIAN_HOST else {}
+    {Scan: decode_scan, Odometry: decode_odometry, Image: decode_image}
+    if _LITTLE_ENDIAN_HOST
+    else {}
 )
 ENCODERS: dict[type, Callable[[Any], Any]] = {WheelCommand: encode_wheel_command}

@@ -4,7 +4,7 @@ Every payload on the wire is a ROS 2 message in CDR (DESIGN.md section 5), so a 
 zenoh-bridge-ros2dds or rmw_zenoh, ROS tools and rosbag2/MCAP recordings understand it. The
 byte-level work is done by the maintained ``rosbags`` typestore; this module maps between the
 ROS field layout and small dataclasses the runtime reads. The exception is the control path's
-three hot operations (decode LaserScan and Odometry, encode the JointState command):
+hot operations (decode LaserScan, Odometry and Image, encode the JointState command):
 :mod:`pew_runtime.cdr_fast` lays them out by hand, byte-identical to rosbags (tested), because
 rosbags' generic path cost most of the runtime's latency budget; rosbags stays the reference
 and takes every message the fast path does not.

@@ -82,13 +82,12 @@ def stage_table(
 ) -> dict[str, Any]:
     """Per-stage durations (us, p50 / p90) over the scans that went through every stage,
     with the legs before and after the runtime: ``sent`` (the bench published the scan) ->
-    ``arrived`` and ``published`` -> ``cmd arrived`` (back in the bench)."""
+    ``arrived`` and ``published`` -> ``cmd arrived`` (back in the bench). ``rows`` keeps each
+    joined scan, ``[stamp, sent ns, t(stage) ns ..., cmd arrived ns]``, for a closer look."""
     window = [(stamp, ts) for stamp, ts in rows if stamp in sent_ns]
-    full = [
-        [sent_ns[stamp], *ts, arrived_ns[stamp]]
-        for stamp, ts in window
-        if all(ts) and stamp in arrived_ns
-    ]
+    joined = [stamp for stamp, ts in window if all(ts) and stamp in arrived_ns]
+    full = [[sent_ns[stamp], *ts, arrived_ns[stamp]] for stamp, ts in window
+            if all(ts) and stamp in arrived_ns]  # fmt: skip
     names = ["sent", *STAGES, "cmd arrived"]
     # "of": the traced ticks of the bench's scans; the others did not run the LL network
     # (a rotation subgoal, no goal: zero command) or their command never came back.
@@ -102,6 +101,7 @@ def stage_table(
             "p50_us": float(np.percentile(d[:, i], 50)),
             "p90_us": float(np.percentile(d[:, i], 90)),
         }
+    out["rows"] = [[stamp, *row] for stamp, row in zip(joined, full, strict=True)]
     inside = (t[:, 1 + PUBLISHED] - t[:, 1 + ARRIVED]) * 1e-3
     out["in_runtime"] = {
         "p50_us": float(np.percentile(inside, 50)),

@@ -19,9 +19,11 @@ import pytest
 
 from pew_runtime import cdr_fast
 from pew_runtime.messages import (
+    IMAGE_CHANNELS,
     TYPESTORE,
     DecodeError,
     EncodeError,
+    Image,
     Odometry,
     Scan,
     WheelCommand,
@@ -179,6 +181,31 @@ def odometry_bytes(
     return ros_bytes(ros, Odometry.ROS_TYPE)
 
 
+def image_bytes(
+    rng: np.random.Generator,
+    height: int,
+    width: int,
+    encoding: str = "rgb8",
+    pad: int = 0,
+    frame_id: str = "camera",
+    channels: int | None = None,
+) -> bytes:
+    """A sensor_msgs/Image with random pixels and ``pad`` bytes of row padding (step >
+    width * channels); ``channels`` overrides the encoding's for an inconsistent message."""
+    c = IMAGE_CHANNELS.get(encoding, 2) if channels is None else channels
+    step = width * c + pad
+    ros = T[Image.ROS_TYPE](
+        header=ros_header(*random_stamp(rng), frame_id),
+        height=height,
+        width=width,
+        encoding=encoding,
+        is_bigendian=int(rng.integers(0, 2)),  # ignored by both decoders
+        step=step,
+        data=rng.integers(0, 256, height * step, dtype=np.uint8),
+    )
+    return ros_bytes(ros, Image.ROS_TYPE)
+
+
 # ----------------------------------------------------------------------------------------------
 # Encode: WheelCommand -> JointState, byte for byte
 # ----------------------------------------------------------------------------------------------
@@ -304,6 +331,27 @@ def test_decode_odometry_matches_rosbags() -> None:
         assert_same_message(decode(Odometry, data), ref_decode(Odometry, data))
 
 
+def test_decode_image_matches_rosbags() -> None:
+    rng = np.random.default_rng(RNG_SEED + 12)
+    for encoding in (*IMAGE_CHANNELS, "16UC1", "", "rgb8 "):  # the last three: refused by both
+        for height, width in ((0, 0), (0, 3), (1, 1), (3, 5), (128, 128)):
+            for pad in (0, 1, 3):
+                data = image_bytes(rng, height, width, encoding, pad)
+                assert_same_outcome(Image, data)
+                if encoding in IMAGE_CHANNELS:
+                    fast = cdr_fast.decode_image(data)
+                    assert fast is not None, (encoding, height, width, pad)
+                    assert_same_message(fast, ref_decode(Image, data))
+    for frame_id in FRAME_IDS:
+        data = image_bytes(rng, 2, 3, "bgr8", 1, frame_id)
+        assert_same_message(cdr_fast.decode_image(data), ref_decode(Image, data))
+    # step too short for the width, data count not height * step: both refuse.
+    for channels in (1, 2):
+        assert_same_outcome(Image, image_bytes(rng, 2, 3, "rgb8", channels=channels))
+    sent = Image(1.5, rng.integers(0, 256, (128, 128, 3), dtype=np.uint8))
+    assert decode(Image, encode(sent)) == sent  # what the bridge sends, through the public API
+
+
 def test_decode_round_trips_runtime_messages() -> None:
     """What the sim bridge actually sends, through the public API."""
     rng = np.random.default_rng(RNG_SEED + 3)
@@ -350,7 +398,12 @@ def test_decoded_arrays_are_views_like_the_reference() -> None:
 
 def test_big_endian_and_encapsulation_options() -> None:
     rng = np.random.default_rng(RNG_SEED + 5)
-    for kind, data in [(Scan, scan_bytes(rng, 5, 5)), (Odometry, odometry_bytes(rng))]:
+    samples = [
+        (Scan, scan_bytes(rng, 5, 5)),
+        (Odometry, odometry_bytes(rng)),
+        (Image, image_bytes(rng, 2, 3, "rgb8", 1)),
+    ]
+    for kind, data in samples:
         ros = TYPESTORE.deserialize_cdr(data, kind.ROS_TYPE)
         big = ros_bytes(ros, kind.ROS_TYPE, little_endian=False)
         assert cdr_fast.DECODERS[kind](big) is None  # big endian: the reference's job
@@ -378,6 +431,9 @@ def bad_byte_samples() -> list[tuple[type, bytes]]:
         (Odometry, odometry_bytes(rng, "", "")),
         (Odometry, odometry_bytes(rng, "odom", "base_link")),
         (Odometry, odometry_bytes(rng, "abc", "abcdefg")),
+        (Image, image_bytes(rng, 2, 3, "rgb8", 1, "cam")),
+        (Image, image_bytes(rng, 1, 2, "mono8", 0, "")),
+        (Image, image_bytes(rng, 2, 2, "bgra8", 3, "camera_optical")),
     ]
 
 

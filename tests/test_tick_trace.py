@@ -74,6 +74,8 @@ def test_stage_table_splits_each_scan_into_its_legs() -> None:
     assert legs["decoded -> stored"]["p50_us"] == pytest.approx(10.0)
     assert legs["published -> cmd arrived"]["p50_us"] == pytest.approx(500 - 10 * n - 0.003)
     assert table["in_runtime"]["p50_us"] == pytest.approx(10.0 * (n - 1))
+    assert [r[0] for r in table["rows"]] == [k * 0.1 for k in range(1, 6)]  # the joined scans
+    assert table["rows"][0][1:] == [1_000_000, *rows[0][1], 1_500_000]
     assert tick_trace.stage_table([], sent, arrived) == {"n": 0, "of": 0, "stages": {}}
 
 
