@@ -241,6 +241,36 @@ class Alignment:
 
 
 @dataclass(frozen=True)
+class Between:
+    """Keep an unaligned loop's ticks midway between the events of a stream.
+
+    The PEW, HL, watchdog and diagnostics loops run on their own grids; where one lands on the
+    scans' arrival, its Python work (and its hold on the GIL) delays every scan it meets, for
+    the whole run, since both grids keep their phase. Measured: runs whose PEW ticks met every
+    other scan had those scans reach the callback ~2 ms late (docs/bench.md section 6). With
+    this, each next deadline moves at most ``max_step_s`` towards the midpoint between the
+    stream's events, so the loop keeps its own rate; without fresh events (none for two of
+    the stream's periods) the grid stays put.
+    """
+
+    trigger: Trigger
+    period_s: float  # the stream's nominal period
+    max_step_s: float = 0.005
+
+    def __post_init__(self) -> None:
+        if not self.period_s > 0 or not 0 < self.max_step_s < self.period_s / 2:
+            raise ValueError("between: period_s > 0 and max_step_s in (0, period_s / 2)")
+
+    def shift(self, deadline: float, now: float) -> float:
+        """How far to move ``deadline`` (s) towards the next midpoint between events."""
+        last = self.trigger.last_arrival
+        if not math.isfinite(last) or now - last > 2 * self.period_s:
+            return 0.0
+        error = self.period_s / 2 - (deadline - last) % self.period_s  # in (-T/2, T/2]
+        return min(max(error, -self.max_step_s), self.max_step_s)
+
+
+@dataclass(frozen=True)
 class Tick:
     index: int
     deadline: float  # the scheduled time on the loop's grid
@@ -268,10 +298,14 @@ class RateLoop:
         clock: Clock,
         *,
         alignment: Alignment | None = None,
+        between: Between | None = None,
         window: int = 1000,
     ) -> None:
         if not period_s > 0:
             raise ValueError(f"{name}: period must be > 0, got {period_s}")
+        if alignment is not None and between is not None:
+            raise ValueError(f"{name}: a loop is aligned to events or kept between them, not both")
+        self.between = between
         if alignment is not None and alignment.early_s >= period_s:
             raise ValueError(f"{name}: alignment early_s must be below the period")
         self.name, self.period_s, self.clock, self.alignment = name, period_s, clock, alignment
@@ -473,7 +507,8 @@ class RateLoop:
     def _next_deadline(self, tick: Tick) -> float:
         period = self.period_s
         if tick.anchor is None:
-            return tick.deadline + period  # no events: the grid stays put
+            nxt = tick.deadline + period  # no events: the grid stays put
+            return nxt if self.between is None else nxt + self.between.shift(nxt, tick.start)
         if tick.aligned:
             return tick.anchor + period  # re-phase the grid to the event that started the tick
         # The stream leads the grid: move the next window onto the event's next predicted

@@ -50,7 +50,15 @@ import zenoh
 
 from pew_runtime.config import RuntimeConfig
 from pew_runtime.controllers import RotationTask, wheels_to_body
-from pew_runtime.loops import Alignment, Clock, MonotonicClock, RateLoop, RollingStats, SimSchedule
+from pew_runtime.loops import (
+    Alignment,
+    Between,
+    Clock,
+    MonotonicClock,
+    RateLoop,
+    RollingStats,
+    SimSchedule,
+)
 from pew_runtime.messages import Clock as ClockMsg
 from pew_runtime.messages import (
     DecodeError,
@@ -545,11 +553,14 @@ class Runtime:
         hl_period = 1.0 / (loops.hl_rate_hz or spec.control.hl_rate_hz)
         align = Alignment(inputs.scan, loops.align_early_s, loops.align_slack_s)
         self.ll_loop = RateLoop("ll", ll_period, self.clock, alignment=align, window=window)
-        self.pew_loop = RateLoop("pew", pew_period, self.clock, window=window)
-        self.hl_loop = RateLoop("hl", hl_period, self.clock, window=window)
-        self.watchdog_loop = RateLoop("watchdog", ll_period, self.clock, window=window)
+        # The other loops tick midway between scans, never on top of the scan's callback.
+        between = Between(inputs.scan, 1.0 / spec.lidar.rate_hz) if loops.between_scans else None
+        kw = {"between": between, "window": window}
+        self.pew_loop = RateLoop("pew", pew_period, self.clock, **kw)
+        self.hl_loop = RateLoop("hl", hl_period, self.clock, **kw)
+        self.watchdog_loop = RateLoop("watchdog", ll_period, self.clock, **kw)
         self.diagnostics_loop = RateLoop(
-            "diagnostics", 1.0 / loops.diagnostics_rate_hz, self.clock, window=window
+            "diagnostics", 1.0 / loops.diagnostics_rate_hz, self.clock, **kw
         )
         self._pew_schedule, self._hl_schedule = SimSchedule(pew_period), SimSchedule(hl_period)
 

@@ -10,6 +10,7 @@ import pytest
 
 from pew_runtime.loops import (
     Alignment,
+    Between,
     FakeClock,
     MonotonicClock,
     RateLoop,
@@ -297,3 +298,41 @@ def test_claimed_ticks_run_in_the_trigger_thread_and_never_overlap() -> None:
     assert sum(who == "loop" for who, _ in log[n_events:]) >= 3
     assert loop.ticks == len(log) and loop.aligned_ticks == len(claimed)
     assert loop.claim(clock.now()) is None  # stopped: nothing more is claimed
+
+
+def test_between_moves_a_loop_to_midway_between_events_and_keeps_its_rate() -> None:
+    """A 5 Hz loop whose grid lands on 10 Hz scans (phase 13 ms, +-2 ms jitter) drifts, 5 ms a
+    tick at most, to midway between them and stays there; once the scans stop, its grid
+    stays put."""
+    clock = FakeClock()
+    rng = np.random.default_rng(1)
+    times = 0.013 + 0.1 * np.arange(60) + rng.uniform(-0.002, 0.002, 60)  # until ~6 s
+    events = Events(clock, list(times))
+    loop = RateLoop("pew", 0.2, clock, between=Between(events, 0.1, max_step_s=0.005))
+    loop.start(at=0.013)  # on top of the first scan
+    ticks = run_ticks(loop, 50, lambda tick: clock.advance(0.004))
+    starts = np.array([t.start for t in ticks])
+    steps = np.diff(starts)
+    assert np.all(np.abs(steps - 0.2) <= 0.005 + 1e-9)  # never more than max_step off the rate
+    settled = starts[(starts > 2.5) & (starts < 5.9)]
+    # Midway: 50 ms after the newest scan (within the scans' own jitter).
+    gap = (settled - 0.013) % 0.1
+    np.testing.assert_allclose(gap, 0.05, atol=0.0045)
+    after = starts[starts > 6.3]  # no scan for two periods: the plain grid again
+    np.testing.assert_allclose(np.diff(after), 0.2, atol=1e-9)
+    assert loop.overruns == 0
+
+
+def test_between_is_checked_and_exclusive_with_alignment() -> None:
+    clock, events = FakeClock(), _Stream()
+    with pytest.raises(ValueError, match="between"):
+        Between(events, 0.1, max_step_s=0.05)
+    with pytest.raises(ValueError, match="not both"):
+        RateLoop("x", 0.1, clock, alignment=Alignment(events, 0.02, 0.01),
+                 between=Between(events, 0.1))  # fmt: skip
+    # No event yet: no shift.
+    assert Between(events, 0.1).shift(1.0, 1.0) == 0.0
+    events.last_arrival = 0.95
+    assert Between(events, 0.1).shift(1.0, 1.0) == pytest.approx(0.0, abs=1e-12)  # midway
+    assert Between(events, 0.1).shift(1.02, 1.0) == pytest.approx(-0.005)  # clamped
+    assert Between(events, 0.1).shift(1.0, 1.3) == 0.0  # the newest event is stale
