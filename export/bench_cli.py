@@ -340,6 +340,7 @@ def histogram_png(result: dict[str, Any], path: Path) -> str | None:
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+        import matplotlib.ticker
     except ImportError:
         return "matplotlib is not installed: no PNG written"
     trace = (result.get("e2e_detail") or {}).get("tick_trace") or {}
@@ -362,6 +363,8 @@ def histogram_png(result: dict[str, Any], path: Path) -> str | None:
             for s, label in data:
                 ax.hist(s, bins=bins, alpha=0.6, label=f"{label} (n={len(s)})")
             ax.set_xscale("log")
+            # Under two decades matplotlib labels the minor ticks too, on top of each other.
+            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_xlabel("latency (us, log)")
         ax.set_ylabel("messages")
         ax.set_title(
