@@ -85,26 +85,25 @@ def stage_table(
     ``arrived`` and ``published`` -> ``cmd arrived`` (back in the bench). ``rows`` keeps each
     joined scan, ``[stamp, sent ns, t(stage) ns ..., cmd arrived ns]``, for a closer look."""
     window = [(stamp, ts) for stamp, ts in rows if stamp in sent_ns]
-    joined = [stamp for stamp, ts in window if all(ts) and stamp in arrived_ns]
-    full = [[sent_ns[stamp], *ts, arrived_ns[stamp]] for stamp, ts in window
-            if all(ts) and stamp in arrived_ns]  # fmt: skip
+    joined = [
+        [stamp, sent_ns[stamp], *ts, arrived_ns[stamp]]
+        for stamp, ts in window
+        if all(ts) and stamp in arrived_ns
+    ]
     names = ["sent", *STAGES, "cmd arrived"]
     # "of": the traced ticks of the bench's scans; the others did not run the LL network
     # (a rotation subgoal, no goal: zero command) or their command never came back.
-    out: dict[str, Any] = {"n": len(full), "of": len(window), "stages": {}}
-    if not full:
+    out: dict[str, Any] = {"n": len(joined), "of": len(window), "stages": {}}
+    if not joined:
         return out
-    t = np.asarray(full, dtype=np.int64)
+    t = np.asarray([row[1:] for row in joined], dtype=np.int64)
     d = np.diff(t, axis=1) * 1e-3
     for i in range(d.shape[1]):
-        out["stages"][f"{names[i]} -> {names[i + 1]}"] = {
-            "p50_us": float(np.percentile(d[:, i], 50)),
-            "p90_us": float(np.percentile(d[:, i], 90)),
-        }
-    out["rows"] = [[stamp, *row] for stamp, row in zip(joined, full, strict=True)]
-    inside = (t[:, 1 + PUBLISHED] - t[:, 1 + ARRIVED]) * 1e-3
-    out["in_runtime"] = {
-        "p50_us": float(np.percentile(inside, 50)),
-        "p90_us": float(np.percentile(inside, 90)),
-    }
+        out["stages"][f"{names[i]} -> {names[i + 1]}"] = _p50_p90(d[:, i])
+    out["rows"] = joined
+    out["in_runtime"] = _p50_p90((t[:, 1 + PUBLISHED] - t[:, 1 + ARRIVED]) * 1e-3)
     return out
+
+
+def _p50_p90(values: np.ndarray) -> dict[str, float]:
+    return {"p50_us": float(np.percentile(values, 50)), "p90_us": float(np.percentile(values, 90))}
