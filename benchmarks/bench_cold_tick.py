@@ -31,14 +31,21 @@ import onnxruntime as ort
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
+from pew_runtime import cdr_fast  # noqa: E402
 from pew_runtime import messages as m  # noqa: E402
 from pew_runtime.controllers import body_to_wheels  # noqa: E402
 from pew_runtime.models import session_options  # noqa: E402
-from pew_runtime.observation import clean_ranges, ll_observation, polar_point  # noqa: E402
+from pew_runtime.observation import (  # noqa: E402
+    LLObservationBuffer,
+    clean_ranges,
+    ll_observation,
+    polar_point,
+)
 from pew_runtime.spec import DEFAULT_SPEC  # noqa: E402
 
 
-def pieces(model: Path) -> dict[str, Callable[[], object]]:
+def pieces(model: Path) -> tuple[dict[str, Callable[[], object]], dict[str, Callable[[], object]]]:
+    """(the runtime's LL tick, piece by piece; other paths, for comparison, not summed)."""
     spec = DEFAULT_SPEC
     rng = np.random.default_rng(0)
     ranges = rng.uniform(0.3, 8.0, spec.lidar.beams).astype(np.float32)
@@ -56,14 +63,36 @@ def pieces(model: Path) -> dict[str, Callable[[], object]]:
         wheels = body_to_wheels(0.2, 0.1, spec)
         return ll_observation(clean, target, wheels, spec, cleaned=True)[None]
 
-    return {
+    buf = LLObservationBuffer(spec)
+
+    def in_place() -> np.ndarray:  # what the runtime's tick does (beams, contact, observation)
+        buf.set_scan(ranges)
+        return buf.set_state((0.1, 0.2, 0.3), (1.5, 0.7), 0.2, 0.1)
+
+    image = m.Image(1.0, rng.integers(0, 256, (spec.camera.height, spec.camera.width, 3), np.uint8))
+    frame = m.encode(image)
+
+    def frame_rosbags() -> object:
+        with_fast, cdr_fast.DECODERS = cdr_fast.DECODERS, {}
+        try:
+            return m.validate_image(m.decode(m.Image, frame), spec)
+        finally:
+            cdr_fast.DECODERS = with_fast
+
+    tick = {
         "scan decode": lambda: m.decode(m.Scan, payload),
         "scan validate": lambda: m.validate_scan(scan, spec),
-        "contact check": lambda: float(clean_ranges(ranges, spec.lidar).min()),
-        "observation": observation,
+        "obs in place": in_place,
         "LL network": lambda: session.run(None, {name: obs[None]}),
         "command encode": lambda: m.encode(m.WheelCommand(stamp=1.0, left=0.5, right=0.4)),
     }
+    other = {
+        "contact (ref)": lambda: float(clean_ranges(ranges, spec.lidar).min()),
+        "observation (ref)": observation,
+        "frame decode+val": lambda: m.validate_image(m.decode(m.Image, frame), spec),
+        "frame, rosbags": frame_rosbags,
+    }
+    return tick, other
 
 
 def timed(fn: Callable[[], object]) -> float:
@@ -82,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--model {args.model}: no such file")
     if args.rounds < 1 or not args.gap > 0:
         p.error("--rounds must be >= 1 and --gap > 0")
-    fns = pieces(args.model)
+    tick, other = pieces(args.model)
+    fns = {**tick, **other}
     for fn in fns.values():
         for _ in range(200):
             fn()
@@ -107,11 +137,15 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"LL tick pieces, us p50 / p90 over {args.rounds} rounds ({args.model.name}):")
     print(f"{'piece':16s} {'cold':>16s} {'warm 1 ms':>16s} {'back to back':>16s}")
-    for key in fns:
+    for key in tick:
         print(f"{key:16s} {q(cold[key]):>16s} {q(warm1[key]):>16s} {q(hot[key]):>16s}")
-    total = [sum(v) for v in zip(*cold.values(), strict=True)]
-    total_hot = [sum(v) for v in zip(*hot.values(), strict=True)]
-    print(f"{'sum':16s} {q(total):>16s} {'':>16s} {q(total_hot):>16s}")
+    total = [sum(v) for v in zip(*(cold[k] for k in tick), strict=True)]
+    total_hot = [sum(v) for v in zip(*(hot[k] for k in tick), strict=True)]
+    print(f"{'sum (the tick)':16s} {q(total):>16s} {'':>16s} {q(total_hot):>16s}")
+    print("other paths, not in the sum (ref: the training code's observation; frame: a camera")
+    print("image decoded and validated as in zenoh's callback, fast path vs rosbags):")
+    for key in other:
+        print(f"{key:16s} {q(cold[key]):>16s} {q(warm1[key]):>16s} {q(hot[key]):>16s}")
     pct = np.percentile(late, [50, 99, 100])
     print(
         f"sleep({args.gap:g} s) wake-up lateness, us: p50 {pct[0]:.0f}, p99 {pct[1]:.0f}, "

@@ -10,9 +10,10 @@ generated functions and builds rosbags objects only to copy their fields out aga
 function below is a few ``struct`` calls and one ``np.frombuffer``, so little code has to be
 fetched back into a cold cache. ``sensor_msgs/msg/Image`` (5 Hz, 49 KB) joined them because
 a camera frame can reach zenoh's callback thread just before a scan, which then waits for the
-frame's callback: 222 us cold through rosbags, 153 us here (after a 100 ms sleep; 9.6 and
-4.2 us warm). Scans right behind a frame still arrive ~50-130 us later than the others (the
-transfer and the callback itself; docs/bench.md section 6).
+frame's callback: decode + validate 218 us through rosbags, 140 us here after a 100 ms
+idle gap (7 and 3 us back to back; ``benchmarks/bench_cold_tick.py``). Scans right behind
+a frame still arrive ~50-130 us later than the others (the transfer and the callback itself;
+docs/bench.md section 6).
 
 Contract (what :func:`pew_runtime.messages.encode` / ``decode`` rely on):
 
