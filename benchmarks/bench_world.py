@@ -20,9 +20,8 @@ import time
 
 import numpy as np
 
+from sim_bridge.splits import TEST_WORLDS, TRAIN_SEEDS
 from sim_bridge.world import (
-    TEST_WORLDS,
-    TRAIN_SEEDS,
     WorldMap,
     area_m2,
     generate_world,

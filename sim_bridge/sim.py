@@ -17,7 +17,10 @@ evaluation workers or a determinism test). The world's boxes become static bodie
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import sys
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from importlib import resources
@@ -75,6 +78,25 @@ def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
     return (0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0))
 
 
+@contextlib.contextmanager
+def _quiet_stdout() -> Iterator[None]:
+    """Send file descriptor 1 to /dev/null for the block: C code prints past sys.stdout, and a
+    stray line on stdout breaks tools that parse ours (``pew-nav eval``, the benchmarks' JSON)."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # no fd 1 at all: nothing to protect
+        yield
+        return
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 class PybulletSim:
     """Physics simulation of one diff-drive robot in a box world.
 
@@ -111,9 +133,10 @@ class PybulletSim:
         self.odom_noise = odom_noise
         self._rng = np.random.default_rng(seed)
         self._time = 0.0
-        self._client: BulletClient | None = BulletClient(
-            connection_mode=pb.GUI if gui else pb.DIRECT
-        )
+        with _quiet_stdout():  # pybullet's C side prints "argv[0]=" on connect
+            self._client: BulletClient | None = BulletClient(
+                connection_mode=pb.GUI if gui else pb.DIRECT
+            )
         self._wheel_targets = (0.0, 0.0)
         try:
             self._build()

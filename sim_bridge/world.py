@@ -34,6 +34,14 @@ from scipy import ndimage
 
 from pew_runtime.spec import RobotSpec
 from sim_bridge.floorplan import Box, OccupancyGrid, Room, World, rasterize
+from sim_bridge.splits import (
+    NAMED_WORLDS,
+    PROCGEN_TEST_WORLDS,
+    TEST_WORLDS,
+    VAL_WORLDS,
+    name_split,
+    seed_split,
+)
 
 RESOLUTION = 0.05  # m per cell of the reference raster (area, reachability, geodesics)
 ROBOT_RADIUS = RobotSpec().body_radius
@@ -59,8 +67,6 @@ _TARGET_TOLERANCE = 0.08  # relative, when a target area is asked for
 _ASPECT = (1.25, 1.75)  # long/short side: homes are not square so 8-10 m pairs exist
 _MAX_ATTEMPTS = 30
 
-TRAIN_SEEDS = range(1000, 1_000_000)
-"""Seeds for training worlds. Named test worlds use seeds below 1000, so they are never seen."""
 
 COLORS: dict[str, tuple[float, float, float]] = {
     "wall": (0.82, 0.82, 0.82),  # light grey
@@ -73,23 +79,6 @@ COLORS: dict[str, tuple[float, float, float]] = {
     "pillar": (0.45, 0.50, 0.58),  # slate
 }
 STRUCTURE_KINDS = frozenset({"wall", "unknown"})  # not counted as obstacles by describe()
-
-
-@dataclass(frozen=True)
-class NamedWorld:
-    """A named held-out world: a fixed seed outside TRAIN_SEEDS and the size it must have."""
-
-    seed: int
-    area_m2: float
-    rooms: int
-    mirrors: str  # the iGibson scene of the paper it stands in for
-
-
-TEST_WORLDS: dict[str, NamedWorld] = {
-    "test-a": NamedWorld(seed=102, area_m2=80.0, rooms=7, mirrors="Allensville"),
-    "test-b": NamedWorld(seed=206, area_m2=62.0, rooms=4, mirrors="Bolton"),
-    "test-c": NamedWorld(seed=309, area_m2=153.0, rooms=9, mirrors="Chireno"),
-}
 
 
 # --------------------------------------------------------------------------------------------
@@ -679,20 +668,25 @@ def generate_world(
 
 
 def named_world(name: str) -> World:
-    """One of the named held-out worlds (``TEST_WORLDS``)."""
-    if name not in TEST_WORLDS:
-        raise ValueError(f"unknown test world {name!r}; known: {', '.join(TEST_WORLDS)}")
-    spec = TEST_WORLDS[name]
+    """One of the named worlds (``splits.NAMED_WORLDS``: the test worlds and the val and
+    procgen-test suites)."""
+    if name not in NAMED_WORLDS:
+        raise ValueError(
+            f"unknown named world {name!r}; known: {', '.join(TEST_WORLDS)}, "
+            f"val-00..val-{len(VAL_WORLDS) - 1:02d}, "
+            f"procgen-test-00..procgen-test-{len(PROCGEN_TEST_WORLDS) - 1:02d}"
+        )
+    spec = NAMED_WORLDS[name]
     return generate_world(spec.seed, target_area=spec.area_m2, rooms=spec.rooms, name=name)
 
 
 def load_world(name_or_seed: str | int | os.PathLike[str]) -> World:
-    """A world by test name (``"test-a"``), seed (``123``, ``"123"``, ``"seed-123"``) or the path
-    of a ROS ``map_server`` YAML file."""
+    """A world by name (``"test-a"``, ``"val-03"``, ``"procgen-test-12"``), seed (``123``,
+    ``"123"``, ``"seed-123"``) or the path of a ROS ``map_server`` YAML file."""
     if isinstance(name_or_seed, int | np.integer) and not isinstance(name_or_seed, bool):
         return generate_world(int(name_or_seed))
     text = os.fspath(name_or_seed)
-    if text in TEST_WORLDS:
+    if text in NAMED_WORLDS:
         return named_world(text)
     match = re.fullmatch(r"(?:seed-)?(\d+)", text.strip())
     if match:
@@ -700,8 +694,8 @@ def load_world(name_or_seed: str | int | os.PathLike[str]) -> World:
     if text.lower().endswith((".yaml", ".yml")):
         return load_ros_map(text)
     raise ValueError(
-        f"unknown world {text!r}: expected one of {', '.join(TEST_WORLDS)}, a non-negative "
-        "integer seed, or the path of a ROS map .yaml"
+        f"unknown world {text!r}: expected a named world ({', '.join(TEST_WORLDS)}, val-NN, "
+        "procgen-test-NN), a non-negative integer seed, or the path of a ROS map .yaml"
     )
 
 
@@ -1230,11 +1224,12 @@ def load_ros_map(yaml_path: str | os.PathLike[str]) -> World:
 
 
 def world_split(world: World) -> str:
-    """'test' for the named held-out worlds, 'train' for a training seed, else 'other'."""
-    if world.name in TEST_WORLDS:
-        return "test"
-    if world.seed is not None and world.meta.get("generator") and world.seed in TRAIN_SEEDS:
-        return "train"
+    """'train', 'val' or 'test' (``sim_bridge.splits``), 'other' for maps and stray seeds."""
+    named = name_split(world.name)
+    if named is not None:
+        return named
+    if world.seed is not None and world.meta.get("generator"):
+        return seed_split(world.seed)
     return "other"
 
 

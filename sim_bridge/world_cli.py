@@ -3,9 +3,10 @@
     pew-nav world show NAME | --seed N [--png FILE] [--json]
     pew-nav world list [--json]
 
-NAME is a named test world (``test-a``), a seed (``123``) or a ROS map YAML path. Usage errors
-print one ``pew-nav world: error: ...`` line on stderr and return 2; a world that cannot be
-loaded or a picture that cannot be written returns 1, also with one line and no traceback.
+NAME is a named world (``test-a``, ``val-03``, ``procgen-test-12``), a seed (``123``) or a ROS
+map YAML path. Usage errors print one ``pew-nav world: error: ...`` line on stderr and return
+2; a world that cannot be loaded or a picture that cannot be written returns 1, also with one
+line and no traceback.
 """
 
 from __future__ import annotations
@@ -15,7 +16,15 @@ import json
 import sys
 from typing import Any, NoReturn
 
-from sim_bridge.world import TEST_WORLDS, TRAIN_SEEDS, describe, draw_world, load_world
+from sim_bridge.splits import (
+    NAMED_WORLDS,
+    SUITES,
+    TEST_SEEDS,
+    TRAIN_SEEDS,
+    VAL_SEEDS,
+    WORLD_GROUPS,
+)
+from sim_bridge.world import describe, draw_world, load_world
 
 PROG = "pew-nav world"
 
@@ -35,11 +44,11 @@ def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="Show, draw and list pew-nav worlds.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     show = sub.add_parser("show", help="summarise one world, optionally draw it")
-    show.add_argument("name", nargs="?", help="test world name, seed, or ROS map .yaml path")
+    show.add_argument("name", nargs="?", help="world name, seed, or ROS map .yaml path")
     show.add_argument("--seed", type=int, help="generate the world of this seed")
     show.add_argument("--png", metavar="FILE", help="write a picture of the world here")
     show.add_argument("--json", action="store_true", help="print describe() as JSON")
-    listing = sub.add_parser("list", help="named test worlds and the train/test seed split")
+    listing = sub.add_parser("list", help="named worlds and the train/val/test splits")
     listing.add_argument("--json", action="store_true", help="print as JSON")
     return parser
 
@@ -81,25 +90,37 @@ def _show(args: argparse.Namespace) -> int:
 
 def _list(args: argparse.Namespace) -> int:
     named = []
-    for name, spec in TEST_WORLDS.items():
+    for name, spec in NAMED_WORLDS.items():
         info = describe(load_world(name))
-        named.append({**info, "target_area_m2": spec.area_m2, "mirrors": spec.mirrors})
+        named.append(
+            {**info, "target_area_m2": spec.area_m2, "mirrors": spec.mirrors, "split": spec.split}
+        )
     split = {
         "train_seeds": [TRAIN_SEEDS.start, TRAIN_SEEDS.stop - 1],
-        "test_seeds": sorted(spec.seed for spec in TEST_WORLDS.values()),
+        "val_seeds": [VAL_SEEDS.start, VAL_SEEDS.stop - 1],
+        "test_seeds": [TEST_SEEDS.start, TEST_SEEDS.stop - 1],
+        "suites": {k: list(v) for k, v in SUITES.items()},
+        "groups": {k: list(v) for k, v in WORLD_GROUPS.items()},
     }
     if args.json:
         print(json.dumps({"named": named, "split": split}, indent=2))
         return 0
-    print(f"{'name':8} {'seed':>5} {'area m^2':>9} {'target':>7} {'rooms':>5}  mirrors")
+    print(
+        f"{'name':16} {'split':5} {'seed':>8} {'area m^2':>9} {'target':>7} {'rooms':>5}  mirrors"
+    )
     for w in named:
         print(
-            f"{w['name']:8} {w['seed']:>5} {w['area_m2']:>9.1f} {w['target_area_m2']:>7.0f} "
-            f"{w['rooms']:>5}  {w['mirrors']}"
+            f"{w['name']:16} {w['split']:5} {w['seed']:>8} {w['area_m2']:>9.1f} "
+            f"{w['target_area_m2']:>7.0f} {w['rooms']:>5}  {w['mirrors']}"
         )
     print(
-        f"training worlds: seeds {TRAIN_SEEDS.start}..{TRAIN_SEEDS.stop - 1}; "
-        f"test worlds use seeds {', '.join(map(str, split['test_seeds']))} (outside that range)"
+        f"train: seeds {TRAIN_SEEDS.start}..{TRAIN_SEEDS.stop - 1} (trainers draw only here)\n"
+        f"val:   the val-NN suite above and seeds {VAL_SEEDS.start}..{VAL_SEEDS.stop - 1} "
+        "(every checkpoint choice, early stop and tuning)\n"
+        f"test:  test-a/b/c and procgen-test-NN (seeds {TEST_SEEDS.start}.."
+        f"{TEST_SEEDS.stop - 1}), for reporting only\n"
+        "suites for --worlds: val, procgen-test (pooled: episode k in world k mod n); "
+        "group: test = test-a,test-b,test-c,procgen-test"
     )
     return 0
 

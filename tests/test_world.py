@@ -14,12 +14,11 @@ import numpy as np
 import pytest
 
 from sim_bridge.floorplan import Box, World, rasterize
+from sim_bridge.splits import TEST_WORLDS, TRAIN_SEEDS
 from sim_bridge.world import (
     AREA_RANGE,
     COLORS,
     ROBOT_RADIUS,
-    TEST_WORLDS,
-    TRAIN_SEEDS,
     WorldMap,
     area_m2,
     describe,
@@ -331,7 +330,9 @@ def test_cli_show_summary_and_png(tmp_path: Path, capsys: pytest.CaptureFixture[
 def test_cli_list(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["list"]) == 0
     out = capsys.readouterr().out
-    assert all(name in out for name in TEST_WORLDS) and "1000..999999" in out
+    assert all(name in out for name in TEST_WORLDS)
+    assert "val-00" in out and "procgen-test-29" in out
+    assert "train: seeds 1000..899999" in out and "900000..999999" in out
 
 
 @pytest.mark.parametrize(

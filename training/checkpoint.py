@@ -7,7 +7,9 @@ A checkpoint is a ``torch.save`` dict:
 ``net``       keyword arguments that rebuild that network's shape;
 ``spec``      the spec dict it was trained for;
 ``config``    the resolved training config; ``step`` and ``wall_s`` how far it got;
-``train_state`` (optional) whatever else resuming needs (critic, targets, optimisers, replay).
+``train_state`` (optional) whatever else resuming needs (critic, targets, optimisers, replay);
+``worlds``    (optional) ``{"trained": [names], "selected": [names]}``: the worlds it learned
+              on and the worlds a choice of it was made on (``pew-nav eval`` warns on overlap).
 """
 
 from __future__ import annotations
@@ -143,3 +145,18 @@ def file_sha256(path: Path) -> str:
         for block in iter(lambda: fh.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+def checkpoint_worlds(path: Path) -> dict[str, list[str]] | None:
+    """The worlds a checkpoint records: ``{"trained": [...], "selected": [...]}`` (world names:
+    ``seed-N``, ``val-03``, ...), or None for a checkpoint from before the splits existed."""
+    worlds = load_checkpoint(path)[2].get("worlds")
+    if worlds is None:
+        return None
+    return {k: list(worlds.get(k, ())) for k in ("trained", "selected")}
+
+
+def trained_on(env: Any) -> dict[str, list[str]]:
+    """The ``worlds`` entry of a checkpoint trained in ``env`` (any env with ``.worlds``)."""
+    names = sorted({w.world.name for w in getattr(env, "worlds", [])})
+    return {"trained": names, "selected": []}

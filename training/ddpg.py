@@ -32,7 +32,7 @@ from torch import nn
 from tqdm import tqdm
 
 from pew_runtime.spec import Spec
-from training.checkpoint import save_checkpoint
+from training.checkpoint import save_checkpoint, trained_on
 from training.curves import EpisodeLog, plot_learning_curve
 from training.policy_nets import Actor, Critic
 from training.replay import ReplayBuffer, log_finished_episodes, next_obs_for_replay
@@ -177,6 +177,7 @@ def train(
             config=dataclasses.asdict(cfg),
             step=step,
             wall_s=wall,
+            worlds=trained_on(env),
             train_state={
                 "critics": [c.state_dict() for c in critics],
                 "actor_t": actor_t.state_dict(),

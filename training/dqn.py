@@ -22,7 +22,7 @@ from torch import nn
 from tqdm import tqdm
 
 from pew_runtime.spec import Spec
-from training.checkpoint import save_checkpoint
+from training.checkpoint import save_checkpoint, trained_on
 from training.curves import EpisodeLog, plot_learning_curve
 from training.policy_nets import QNet
 from training.replay import ReplayBuffer, log_finished_episodes, next_obs_for_replay
@@ -131,6 +131,7 @@ def train(
             config=dataclasses.asdict(cfg),
             step=step,
             wall_s=wall,
+            worlds=trained_on(env),
             train_state={
                 "q_t": q_t.state_dict(),
                 "opt": opt.state_dict(),

@@ -26,12 +26,30 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--worlds",
         default="test-a,test-b,test-c",
-        help="comma-separated world names or integer seeds (e.g. test-a,123456)",
+        help="comma-separated world entries: named worlds (test-a, val-03, procgen-test-12), "
+        "suites pooled into one entry (val, procgen-test), the group 'test' (= test-a,test-b,"
+        "test-c,procgen-test), integer seeds (123456) or ROS map .yaml paths; 'pew-nav world "
+        "list' shows the splits. Select and tune on val; report on test",
     )
     p.add_argument("--bins", default="2-5,5-8,8-10", help="start-goal distance bins in metres")
     p.add_argument("--episodes", type=int, default=100, help="episodes per method x world x bin")
     p.add_argument("--seed", type=int, default=0, help="seeds the episode set")
     p.add_argument("--models", default="models", help="directory with the trained checkpoints")
+    p.add_argument(
+        "--models-seeds",
+        action="append",
+        default=[],
+        metavar="METHOD=DIR0,DIR1,...",
+        help="several training seeds of one method (repeatable): each directory holds that "
+        "seed's checkpoints; the report gives per-seed rows, mean and spread, and compares "
+        "methods on the first seed's episodes",
+    )
+    p.add_argument(
+        "--dwa-config",
+        type=Path,
+        help="TOML file of DWA parameters (the [dwa] table of configs/dwa.toml); "
+        "default: pew_runtime.dwa.DWAConfig's (tuned on val)",
+    )
     p.add_argument("--episode-time", type=float, default=120.0, help="limit in simulated seconds")
     p.add_argument("--json", type=Path, help="write the results JSON here")
     p.add_argument("--md", type=Path, help="write the markdown tables here")
@@ -90,10 +108,47 @@ def _merge(args: argparse.Namespace) -> int:
     return 0
 
 
+def _model_seeds(items: list[str], methods: tuple[str, ...]) -> dict[str, tuple[str, ...]]:
+    out: dict[str, tuple[str, ...]] = {}
+    for item in items:
+        method, sep, dirs = item.partition("=")
+        if not sep or not dirs:
+            raise ValueError(f"--models-seeds {item!r}: expected METHOD=DIR0,DIR1,...")
+        if method not in methods:
+            raise ValueError(f"--models-seeds {method!r} is not among --methods")
+        if method == "dwa":
+            raise ValueError("--models-seeds: dwa has no trained models")
+        paths = tuple(d for d in dirs.split(",") if d)
+        missing = [d for d in paths if not Path(d).is_dir()]
+        if missing:
+            raise FileNotFoundError(f"--models-seeds: no directory {', '.join(missing)}")
+        out[method] = paths
+    return out
+
+
+def _dwa_params(path: Path | None) -> dict:
+    if path is None:
+        return {}
+    import tomllib
+
+    from pew_runtime.dwa import DWAConfig
+
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise FileNotFoundError(f"--dwa-config {path}: {exc.strerror}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"--dwa-config {path}: not TOML ({exc})") from None
+    params = data.get("dwa", data)
+    DWAConfig.from_dict(params)  # refuses unknown keys and bad values here, before any run
+    return params
+
+
 def _write_outputs(report: dict, args: argparse.Namespace) -> None:
     """Print the tables; write the JSON, markdown and bar chart that were asked for."""
-    from training.eval_report import bar_chart, markdown_tables, write_json
+    from training.eval_report import bar_chart, finalize, markdown_tables, write_json
 
+    finalize(report)
     tables = markdown_tables(report)
     print(tables)
     if args.json:
@@ -133,14 +188,19 @@ def main(argv: list[str] | None = None) -> int:
             from training.eval_runtime import check_methods
 
             check_methods(methods)
+        worlds = tuple(w for w in args.worlds.split(",") if w)
+        if not worlds:
+            raise ValueError("--worlds names no world")
         cfg = EvalConfig(
             methods=methods,
-            worlds=tuple(w for w in args.worlds.split(",") if w),
+            worlds=worlds,
             bins=parse_bins(args.bins),
             episodes=args.episodes,
             seed=args.seed,
             models=args.models,
             episode_time_s=args.episode_time,
+            model_seeds=_model_seeds(args.models_seeds, methods),
+            dwa=_dwa_params(args.dwa_config),
         )
         if args.through_runtime:
             report, raw = _through_runtime(cfg, args)

@@ -4,6 +4,7 @@ chart, and trajectory pictures on the world map (like Fig. 7)."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +18,7 @@ METHOD_TITLES = {
     "ddqn-discrete": "Discrete space [3]",
     "hl-lidar": "Lidar + Target",
     "hl-lidar-rgb": "Lidar + Target + RGB",
+    "dwa": "DWA (classical)",
 }
 
 
@@ -25,9 +27,10 @@ def write_json(report: dict[str, Any], path: Path) -> None:
     Path(path).write_text(json.dumps(report, indent=1))
 
 
-# The paper's two tables: the baselines (Table I) and the state ablations (Table II).
+# The paper's two tables: the baselines (Table I, plus the classical DWA) and the state
+# ablations (Table II).
 PAPER_TABLES = {
-    "Table I (baselines)": ("pew-hrl", "ddpg-flat", "ddqn-discrete"),
+    "Table I (baselines)": ("pew-hrl", "ddpg-flat", "ddqn-discrete", "dwa"),
     "Table II (ablations)": ("hl-lidar", "hl-lidar-rgb", "pew-hrl"),
 }
 
@@ -51,7 +54,20 @@ def merge_reports(reports: list[dict[str, Any]]) -> dict[str, Any]:
             raise ValueError(f"method(s) {', '.join(dup)} appear in more than one run")
         methods += cfg["methods"]
         results += rep["results"]
-    return {"results": results, "config": {**first, "methods": methods}}
+    warnings = [w for rep in reports for w in rep.get("warnings", [])]
+    merged = {"results": results, "config": {**first, "methods": methods}, "warnings": warnings}
+    return finalize(merged)
+
+
+def finalize(report: dict[str, Any]) -> dict[str, Any]:
+    """Add what is computed from the results: paired comparisons and the seed spread."""
+    from training.eval_stats import comparisons, seed_spread
+
+    report["comparisons"] = comparisons(report["results"])
+    spread = seed_spread(report["results"])
+    if spread:
+        report["seed_spread"] = spread
+    return report
 
 
 def markdown_tables(report: dict[str, Any]) -> str:
@@ -63,12 +79,15 @@ def markdown_tables(report: dict[str, Any]) -> str:
         if len(present) > 1 and set(present) != set(methods):
             out += [f"### {title}", "", success_table(report, present), ""]
     out += [success_table(report, methods), "", metrics_table(report)]
+    for extra in (comparisons_table(report), seed_table(report)):
+        if extra:
+            out += [extra]
     return "\n".join(out)
 
 
 def success_table(report: dict[str, Any], methods: list[str]) -> str:
     """Success rates per world and bin, one column per method (the Table I/II layout)."""
-    rows = report["results"]
+    rows = [r for r in report["results"] if r.get("model_seed", 0) == 0]
     worlds = report["config"]["worlds"]
     bins = [f"{lo:g}-{hi:g}" for lo, hi in report["config"]["bins"]]
     cell = {(r["method"], r["world"], r["bin"]): r for r in rows}
@@ -101,15 +120,71 @@ def success_table(report: dict[str, Any], methods: list[str]) -> str:
 
 
 def metrics_table(report: dict[str, Any]) -> str:
+    """Every row's figures; the behaviour columns are means per episode (HL methods only)."""
     out = [
-        "| method | world | bin | success | collision | timeout | SPL | path m | time s |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| method | seed | world | bin | success | collision | timeout | SPL | SCT | path m | "
+        "time s | decisions | rotations | reversals | abandoned |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+
+    def opt(r: dict[str, Any], key: str) -> str:
+        v = r.get(f"mean_{key}")
+        return "-" if v is None else f"{v:.1f}"
+
     for r in report["results"]:
         out.append(
-            f"| {r['method']} | {r['world']} | {r['bin']} | {r['success_rate']:.3f} | "
-            f"{r['collision_rate']:.3f} | {r['timeout_rate']:.3f} | {r['spl']:.3f} | "
-            f"{r['mean_path_length_m']:.2f} | {r['mean_time_s']:.1f} |"
+            f"| {r['method']} | {r.get('model_seed', '-')} | {r['world']} | {r['bin']} | "
+            f"{r['success_rate']:.3f} | {r['collision_rate']:.3f} | {r['timeout_rate']:.3f} | "
+            f"{r['spl']:.3f} | {r.get('sct', float('nan')):.3f} | "
+            f"{r['mean_path_length_m']:.2f} | {r['mean_time_s']:.1f} | "
+            + " | ".join(
+                opt(r, k)
+                for k in ("decisions", "rotation_decisions", "turn_reversals", "abandoned_subgoals")
+            )
+            + " |"
+        )
+    return "\n".join(out) + "\n"
+
+
+def comparisons_table(report: dict[str, Any], pooled_only: bool = True) -> str:
+    """McNemar tests of every method pair (pooled over worlds per bin by default); ``**`` marks
+    p < 0.05."""
+    rows = [c for c in report.get("comparisons", []) if not pooled_only or c["world"] == "all"]
+    if not rows:
+        return ""
+    out = [
+        "Paired comparisons (exact McNemar on the same episodes; a_only / b_only: episodes only "
+        "a / only b arrived; ** p < 0.05)",
+        "",
+        "| a | b | world | bin | n | a_only | b_only | p | |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for c in rows:
+        mark = "**" if c["p_value"] < 0.05 else ""
+        better = c["a"] if c["a_only"] > c["b_only"] else c["b"]
+        note = f"{better} higher" if mark else ""
+        out.append(
+            f"| {c['a']} | {c['b']} | {c['world']} | {c['bin']} | {c['n']} | {c['a_only']} | "
+            f"{c['b_only']} | {mark}{c['p_value']:.3g}{mark} | {note} |"
+        )
+    return "\n".join(out) + "\n"
+
+
+def seed_table(report: dict[str, Any]) -> str:
+    rows = report.get("seed_spread", [])
+    if not rows:
+        return ""
+    out = [
+        "Across training seeds (success per seed, mean and sample sd)",
+        "",
+        "| method | world | bin | per seed | mean | sd |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        per = ", ".join(f"{v:.2f}" for v in r["success_per_seed"])
+        out.append(
+            f"| {r['method']} | {r['world']} | {r['bin']} | {per} | {r['success_mean']:.3f} | "
+            f"{r['success_sd']:.3f} |"
         )
     return "\n".join(out) + "\n"
 
@@ -122,7 +197,7 @@ def bar_chart(report: dict[str, Any], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = report["results"]
+    rows = [r for r in report["results"] if r.get("model_seed", 0) == 0]
     methods = report["config"]["methods"]
     bins = [f"{lo:g}-{hi:g}" for lo, hi in report["config"]["bins"]]
     fig, ax = plt.subplots(figsize=(8, 4))
@@ -147,26 +222,34 @@ def bar_chart(report: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def _file_stem(name: str) -> str:
+    """A world entry as a file name: a map path contributes its stem only, so pictures land in
+    the directory asked for (a path joined to an absolute map path would replace it)."""
+    stem = Path(name).stem if name.lower().endswith((".yaml", ".yml")) else name
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", stem)
+
+
 def draw_trajectories(
     report: dict[str, Any], raw: dict, directory: Path, per_cell: int = 2
 ) -> list[Path]:
-    """One picture per world and bin with each method's first episodes, start/goal marked and
-    (for HL methods) the chosen subgoals as circles."""
+    """One picture per world entry and bin with each method's first episodes, start/goal marked
+    and (for HL methods) the chosen subgoals as circles."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    worlds, bins = report["config"]["worlds"], report["config"]["bins"]
-    colours = ["tab:green", "tab:red", "tab:purple", "tab:orange", "tab:cyan"]
+    entries, bins = report["config"]["worlds"], report["config"]["bins"]
+    colours = ["tab:green", "tab:red", "tab:purple", "tab:orange", "tab:cyan", "tab:brown"]
+    loaded: dict[str, Any] = {}
     paths = []
-    for wi, name in enumerate(worlds):
-        world = load_world(name)
+    for wi, entry in enumerate(entries):
         for bi, (lo, hi) in enumerate(bins):
             for e in range(per_cell):
-                trajectories, points = [], []
+                trajectories, points, world_name = [], [], None
                 for mk, m in enumerate(report["config"]["methods"]):
                     records = raw.get((m, wi, bi), [])
                     if e >= len(records):
                         continue
                     rec = records[e]
+                    world_name = rec.get("world_name", entry)
                     xy = np.asarray(rec["trajectory"])
                     trajectories.append((xy, f"{m}: {rec['outcome']}", colours[mk % len(colours)]))
                     points += [
@@ -175,14 +258,16 @@ def draw_trajectories(
                     if mk == 0:
                         points.append((*xy[0], "start", "tab:orange"))
                         points.append((*rec["goal"], "goal", "tab:blue"))
-                if trajectories:
-                    path = directory / f"{name}_{lo:g}-{hi:g}m_{e}.png"
+                if trajectories and world_name is not None:
+                    if world_name not in loaded:
+                        loaded[world_name] = load_world(world_name)
+                    path = directory / f"{_file_stem(entry)}_{lo:g}-{hi:g}m_{e}.png"
                     draw_world(
-                        world,
+                        loaded[world_name],
                         path,
                         trajectories=trajectories,
                         points=points,
-                        title=f"{name}, {lo:g}-{hi:g} m, episode {e}",
+                        title=f"{Path(world_name).name}, {lo:g}-{hi:g} m, episode {e}",
                     )
                     paths.append(path)
     return paths

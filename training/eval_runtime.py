@@ -58,7 +58,8 @@ from sim_bridge.episode_protocol import (
     reset_episode,
     sim_keys,
 )
-from training.evaluate import CHECKPOINTS, EvalConfig, episode_set, report_config, summarise
+from training.episodes import build_episode_set, episode_record
+from training.evaluate import CHECKPOINTS, EvalConfig, report_config, result_row
 from training.hl_env import Task
 
 # The model sets ``pew-nav run`` drives (pew_runtime.runtime ROLES and LIDAR_ROLES):
@@ -331,6 +332,14 @@ def _run_episode(stack: _Stack, world: str, task: Task, time_limit_s: float) -> 
     # A rotation's subgoal message is the current position; the env logs grid subgoals only.
     at = {round(t, 6): (x, y) for t, x, y in odom}
     grid = [(x, y) for t, x, y in subgoals if at.get(round(t, 6)) != (x, y)]
+    # What the messages show of the HL's behaviour: which way a rotation turned and why a
+    # subgoal ended are not on the wire, so those two counts stay unknown (None) here.
+    behaviour = {
+        "decisions": len(subgoals),
+        "rotation_decisions": len(subgoals) - len(grid),
+        "turn_reversals": None,
+        "abandoned_subgoals": None,
+    }
     trajectory = [(float(task.start[0]), float(task.start[1]))]
     trajectory += [(x, y) for _, x, y in odom[1:]] + [tuple(status.pose[:2])]
     if reply.geodesic_m is not None and not math.isclose(
@@ -351,6 +360,7 @@ def _run_episode(stack: _Stack, world: str, task: Task, time_limit_s: float) -> 
         "trajectory": trajectory,
         "subgoals": grid,
         "wall_s": wall,
+        **behaviour,
     }
 
 
@@ -368,8 +378,8 @@ def evaluate_through_runtime(
     check_methods(cfg.methods)
     if opts.physics not in PHYSICS or opts.decisions not in DECISIONS:
         raise ValueError(f"physics in {PHYSICS}, decisions in {DECISIONS}")
-    _, tasks = episode_set(cfg, spec)
-    total = len(cfg.methods) * sum(len(t) for t in tasks.values())
+    eps = build_episode_set(cfg.worlds, cfg.bins, cfg.episodes, cfg.seed, spec)
+    total = len(cfg.methods) * sum(len(t) for t in eps.cells.values())
     bar = tqdm(total=total, desc="eval (runtime)", unit="episode", disable=not progress)
     results, raw = [], {}
     walls: dict[str, list[float]] = {}
@@ -385,24 +395,22 @@ def evaluate_through_runtime(
                 # Counted from here: a command timeout while the runtime was still starting
                 # (the bridge's first scan can go out before it subscribed) changes nothing.
                 base = stack.listener.counters()
-                for (wi, bi), cell_tasks in tasks.items():
+                for (wi, bi), cell in eps.cells.items():
                     records = []
-                    for task in cell_tasks:
+                    for e in cell:
                         bar.set_postfix(method=method, world=cfg.worlds[wi])
-                        rec = _run_episode(stack, cfg.worlds[wi], task, cfg.episode_time_s)
+                        task = Task(e.world, e.start, e.goal, e.geodesic)
+                        name = eps.names[e.world]
+                        rec = _run_episode(stack, name, task, cfg.episode_time_s)
+                        rec["world_name"] = name
                         records.append(rec)
                         walls.setdefault(method, []).append(rec["wall_s"])
                         bar.update(1)
                     raw[(method, wi, bi)] = records
-                    lo, hi = cfg.bins[bi]
-                    results.append(
-                        {
-                            "method": method,
-                            "world": cfg.worlds[wi],
-                            "bin": f"{lo:g}-{hi:g}",
-                            **summarise(records),
-                        }
-                    )
+                    episodes = [
+                        episode_record(eps, e, r) for e, r in zip(cell, records, strict=True)
+                    ]
+                    results.append(result_row(method, cfg.worlds[wi], cfg.bins[bi], episodes, spec))
                 counters[method] = {
                     k: v - base.get(k, 0) for k, v in stack.listener.counters().items()
                 }

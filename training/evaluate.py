@@ -1,13 +1,15 @@
-"""The paper's evaluation (IV-B): success by start-goal distance on held-out worlds.
+"""The paper's evaluation (IV-B), under the project's protocol (``docs/results.md``, "Protocol").
 
-A fixed, seeded episode set (the same start/goal pairs for every method, all reachable) per
-world x distance bin; per method x world x bin: success rate with a 95% Wilson interval,
-collision and timeout rates, SPL (with the geodesic shortest path), mean path length and time.
+Every method runs the same fixed episodes per world entry x distance bin (``training.episodes``:
+keyed by world identity, all reachable). Per cell: success with a 95 % Wilson interval,
+collision and timeout rates, SPL, SCT, path length, time, the HL's behaviour counts, and every
+episode's record, so any two methods can be compared episode by episode (``eval_stats``).
 """
 
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,8 +20,9 @@ import torch
 from tqdm import tqdm
 
 from pew_runtime.spec import DEFAULT_SPEC, Spec
-from sim_bridge.world import WorldMap, load_world, sample_start_goal
+from sim_bridge.splits import expand_entries
 from training.checkpoint import load_checkpoint
+from training.episodes import EpisodeSet, build_episode_set, episode_record
 from training.flat_env import FlatEnvConfig, FlatNavVecEnv
 from training.hl_env import HLEnvConfig, HLVecEnv, Task
 from training.methods import FLAT_METHODS, HL_METHODS, actor_policy
@@ -33,7 +36,9 @@ CHECKPOINTS = {
     "hl-lidar-rgb": {"policy": "hl_lidar_rgb.pt", "ll": "ll.pt", "pew": "pew_lite.pt"},
     "ddpg-flat": {"policy": "ddpg_flat.pt"},
     "ddqn-discrete": {"policy": "ddqn_discrete.pt"},
+    "dwa": {},  # classical: no checkpoint, parameters from --dwa-config (pew_runtime.dwa)
 }
+METRICS = ("success_rate", "collision_rate", "timeout_rate", "spl", "sct")
 
 
 @dataclass
@@ -46,7 +51,13 @@ class EvalConfig:
     models: str = "models"
     episode_time_s: float = 120.0
     n_envs: int = 16
+    # Several model directories of one method's training seeds: method -> directories.
+    model_seeds: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    dwa: dict[str, Any] = field(default_factory=dict)  # DWAConfig fields
     extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.worlds = expand_entries(self.worlds)
 
 
 def parse_bins(text: str) -> tuple[tuple[float, float], ...]:
@@ -74,20 +85,14 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def episode_set(
-    cfg: EvalConfig, spec: Spec
-) -> tuple[list[NavWorld], dict[tuple[int, int], list[Task]]]:
-    """The fixed tasks per (world index, bin index): seeded by (seed, world, bin) alone, so
-    adding a method or a world never changes the other cells' episodes."""
-    worlds = [NavWorld(load_world(w), spec) for w in cfg.worlds]
-    tasks: dict[tuple[int, int], list[Task]] = {}
-    for wi, nav in enumerate(worlds):
-        wmap = WorldMap(nav.world, spec.robot.body_radius)
-        for bi, band in enumerate(cfg.bins):
-            rng = np.random.default_rng([cfg.seed, wi, bi])
-            pairs = sample_start_goal(wmap, rng, band, n=cfg.episodes)
-            tasks[(wi, bi)] = [Task(wi, (*p.start, p.yaw), p.goal, p.geodesic) for p in pairs]
-    return worlds, tasks
+def episode_set(cfg: EvalConfig, spec: Spec) -> tuple[list[NavWorld], EpisodeSet]:
+    """The fixed episodes of ``cfg`` (``training.episodes``) and their worlds, ready to drive."""
+    eps = build_episode_set(cfg.worlds, cfg.bins, cfg.episodes, cfg.seed, spec)
+    return [NavWorld(w, spec) for w in eps.worlds], eps
+
+
+def cell_tasks(eps: EpisodeSet, cell: tuple[int, int]) -> list[Task]:
+    return [Task(e.world, e.start, e.goal, e.geodesic) for e in eps.cells[cell]]
 
 
 def _q_policy(path: Path) -> Any:
@@ -107,9 +112,31 @@ def _checkpoint(models: Path, method: str, part: str) -> Path:
     return path
 
 
-def make_env(method: str, cfg: EvalConfig, worlds: list[NavWorld], spec: Spec) -> tuple[Any, Any]:
+def dwa_policy(spec: Spec, params: dict[str, Any]) -> Any:
+    """The DWA controller as a flat continuous policy: LL observations -> actions in [-1, 1]."""
+    from pew_runtime.dwa import DWAConfig, DWAController
+
+    ctrl = DWAController(spec, DWAConfig.from_dict(params))
+    return lambda obs: ctrl.wheels(obs) / spec.robot.max_wheel_speed
+
+
+def make_env(
+    method: str,
+    cfg: EvalConfig,
+    worlds: list[NavWorld],
+    spec: Spec,
+    models: Path | None = None,
+) -> tuple[Any, Any]:
     """(env, greedy policy) for one method on the evaluation worlds."""
-    models = Path(cfg.models)
+    models = Path(cfg.models) if models is None else Path(models)
+    if method == "dwa":
+        env_cfg = FlatEnvConfig(
+            n_envs=cfg.n_envs,
+            world_seeds=(),
+            action_mode="continuous",
+            episode_time_s=cfg.episode_time_s,
+        )
+        return FlatNavVecEnv(env_cfg, spec, worlds=worlds), dwa_policy(spec, cfg.dwa)
     policy_path = _checkpoint(models, method, "policy")
     if method in FLAT_METHODS:
         env_cfg = FlatEnvConfig(
@@ -158,61 +185,152 @@ def run_tasks(env: Any, policy: Any, tasks: Sequence[Task], bar: tqdm | None = N
     return records  # type: ignore[return-value]
 
 
-def summarise(records: list[dict]) -> dict[str, Any]:
+BEHAVIOUR = ("decisions", "rotation_decisions", "turn_reversals", "abandoned_subgoals")
+
+
+def summarise(records: list[dict], spec: Spec = DEFAULT_SPEC) -> dict[str, Any]:
+    """A cell's figures from its episode records.
+
+    SCT (success weighted by completion time, Yokoyama et al. 2021): success x T_lb / max(T,
+    T_lb) with T_lb the geodesic at the robot's top speed, so a method that arrives the long
+    way round, or slowly, scores below one even when SPL does not see it.
+    """
     n = len(records)
+    if not n:
+        return {"n": 0, **{k: math.nan for k in METRICS}}
     success = [r["outcome"] == "arrived" for r in records]
     wins = int(sum(success))
+    v_top = spec.robot.max_linear_speed
     spl = [
         s * r["geodesic_m"] / max(r["path_length_m"], r["geodesic_m"])
         for s, r in zip(success, records, strict=True)
     ]
-    return {
-        "episodes": n,
-        "success_rate": wins / n if n else math.nan,
+    sct = [
+        s * (r["geodesic_m"] / v_top) / max(r["time_s"], r["geodesic_m"] / v_top)
+        for s, r in zip(success, records, strict=True)
+    ]
+    out: dict[str, Any] = {
+        "n": n,
+        "success_rate": wins / n,
         "success_ci95": list(wilson_interval(wins, n)),
-        "collision_rate": sum(r["outcome"] == "collision" for r in records) / n if n else math.nan,
-        "timeout_rate": sum(r["outcome"] == "timeout" for r in records) / n if n else math.nan,
-        "spl": float(np.mean(spl)) if n else math.nan,
-        "mean_path_length_m": float(np.mean([r["path_length_m"] for r in records]))
-        if n
-        else math.nan,
-        "mean_time_s": float(np.mean([r["time_s"] for r in records])) if n else math.nan,
+        "collision_rate": sum(r["outcome"] == "collision" for r in records) / n,
+        "timeout_rate": sum(r["outcome"] == "timeout" for r in records) / n,
+        "spl": float(np.mean(spl)),
+        "sct": float(np.mean(sct)),
+        "mean_path_length_m": float(np.mean([r["path_length_m"] for r in records])),
+        "mean_time_s": float(np.mean([r["time_s"] for r in records])),
     }
+    for key in BEHAVIOUR:
+        values = [r[key] for r in records if r.get(key) is not None]
+        if len(values) == n:
+            out[f"mean_{key}"] = float(np.mean(values))
+    return out
+
+
+def result_row(
+    method: str,
+    world: str,
+    band: tuple[float, float],
+    episodes: list[dict],
+    spec: Spec = DEFAULT_SPEC,
+    **extra: Any,
+) -> dict[str, Any]:
+    """One results row: the cell, its figures and its episode records (in-process and through
+    the runtime alike)."""
+    lo, hi = band
+    return {
+        "method": method,
+        "world": world,
+        "bin": f"{lo:g}-{hi:g}",
+        **extra,
+        **summarise(episodes, spec),
+        "episodes": episodes,
+    }
+
+
+def method_runs(cfg: EvalConfig) -> list[tuple[str, int | None, Path | None]]:
+    """(method, training-seed index or None, model directory) for every run to evaluate."""
+    runs: list[tuple[str, int | None, Path | None]] = []
+    for method in cfg.methods:
+        dirs = cfg.model_seeds.get(method)
+        if method == "dwa":
+            runs.append((method, None, None))
+        elif dirs:
+            runs += [(method, i, Path(d)) for i, d in enumerate(dirs)]
+        else:
+            runs.append((method, None, Path(cfg.models)))
+    return runs
+
+
+def split_warnings(
+    cfg: EvalConfig, eps: EpisodeSet, runs: list[tuple[str, int | None, Path | None]]
+) -> list[str]:
+    """One line per checkpoint that trained or was selected on a world being evaluated, and
+    per checkpoint that records no worlds at all (so nobody can tell)."""
+    from training.checkpoint import checkpoint_worlds
+
+    evaluated = {w.name for w in eps.worlds}
+    lines, seen = [], set()
+    for method, _, models in runs:
+        if models is None:
+            continue
+        for part in CHECKPOINTS[method].values():
+            path = models / part
+            if path in seen or not path.exists():
+                continue
+            seen.add(path)
+            worlds = checkpoint_worlds(path)
+            if worlds is None:
+                lines.append(f"{path} records no training or selection worlds")
+                continue
+            for what in ("trained", "selected"):
+                hit = sorted(evaluated & set(worlds.get(what, ())))
+                if hit:
+                    lines.append(f"{path} was {what} on evaluated world(s) {', '.join(hit)}")
+    return lines
 
 
 def evaluate(
     cfg: EvalConfig, spec: Spec = DEFAULT_SPEC, progress: bool = True
 ) -> tuple[dict[str, Any], dict[tuple[str, int, int], list[dict]]]:
-    """(report with ``results`` and ``config``, raw episode records per cell)."""
-    worlds, tasks = episode_set(cfg, spec)
-    total = len(cfg.methods) * sum(len(t) for t in tasks.values())
+    """(report with ``results`` and ``config``, raw env records per (run, entry, bin)).
+
+    ``raw`` keys are ``(method, entry, bin)`` for single-seed methods and
+    ``("method#seed", entry, bin)`` for the extra seeds; raw records keep the trajectories.
+    """
+    worlds, eps = episode_set(cfg, spec)
+    runs = method_runs(cfg)
+    warnings = split_warnings(cfg, eps, runs)
+    for line in warnings:
+        print(f"pew-nav eval: warning: {line}", file=sys.stderr)
+    total = len(runs) * sum(len(t) for t in eps.cells.values())
     bar = tqdm(total=total, desc="eval", unit="episode", disable=not progress, mininterval=2.0)
     results, raw = [], {}
-    for method in cfg.methods:
-        env, policy = make_env(method, cfg, worlds, spec)
-        for (wi, bi), cell_tasks in tasks.items():
-            bar.set_postfix(method=method, world=cfg.worlds[wi])
-            records = run_tasks(env, policy, cell_tasks, bar)
-            raw[(method, wi, bi)] = records
-            lo, hi = cfg.bins[bi]
+    for method, seed_index, models in runs:
+        env, policy = make_env(method, cfg, worlds, spec, models)
+        key = method if not seed_index else f"{method}#{seed_index}"
+        extra = {} if seed_index is None else {"model_seed": seed_index, "models": str(models)}
+        for (ei, bi), cell in eps.cells.items():
+            bar.set_postfix(method=key, world=cfg.worlds[ei])
+            records = run_tasks(env, policy, cell_tasks(eps, (ei, bi)), bar)
+            for e, r in zip(cell, records, strict=True):
+                r["world_name"] = eps.names[e.world]  # what draw_trajectories loads
+            raw[(key, ei, bi)] = records
+            episodes = [episode_record(eps, e, r) for e, r in zip(cell, records, strict=True)]
             results.append(
-                {
-                    "method": method,
-                    "world": cfg.worlds[wi],
-                    "bin": f"{lo:g}-{hi:g}",
-                    **summarise(records),
-                }
+                result_row(method, cfg.worlds[ei], cfg.bins[bi], episodes, spec, **extra)
             )
         perception = getattr(env, "perception", None)
         if perception is not None and hasattr(perception, "renderer"):
             perception.renderer.close()
     bar.close()
-    return {"results": results, "config": report_config(cfg, spec)}, raw
+    report = {"results": results, "config": report_config(cfg, spec), "warnings": warnings}
+    return report, raw
 
 
 def report_config(cfg: EvalConfig, spec: Spec) -> dict[str, Any]:
     """The report's ``config``: what defines the episode set and the models evaluated."""
-    return {
+    out = {
         "methods": list(cfg.methods),
         "worlds": list(cfg.worlds),
         "bins": [list(b) for b in cfg.bins],
@@ -220,5 +338,13 @@ def report_config(cfg: EvalConfig, spec: Spec) -> dict[str, Any]:
         "seed": cfg.seed,
         "models": cfg.models,
         "episode_time_s": cfg.episode_time_s,
+        "episode_keying": "seed, world identity, bin, episode index (training.episodes)",
         "spec": spec.to_dict(),
     }
+    if cfg.model_seeds:
+        out["model_seeds"] = {m: list(d) for m, d in cfg.model_seeds.items()}
+    if "dwa" in cfg.methods:
+        from pew_runtime.dwa import DWAConfig
+
+        out["dwa"] = DWAConfig.from_dict(cfg.dwa).to_dict()
+    return out

@@ -30,6 +30,7 @@ from pew_runtime.observation import (
 )
 from pew_runtime.spec import DEFAULT_SPEC, Spec
 from sim_bridge.world import WorldMap, sample_start_goal
+from training.episodes import behaviour_counts
 from training.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
 from training.perception import NoPerception, Perception
 
@@ -94,6 +95,10 @@ class HLVecEnv:
         self._angles = np.asarray(spec.subgoals.rotation_angles())
         self.trajectories: list[list[tuple[float, float]]] = [[] for _ in range(n)]
         self.subgoal_log: list[list[tuple[float, float]]] = [[] for _ in range(n)]
+        # Per slot, this episode's HL actions and how each subgoal ended: the behaviour counts
+        # of the evaluation records (training.episodes.behaviour_counts).
+        self.action_log: list[list[int]] = [[] for _ in range(n)]
+        self.end_log: list[list[str]] = [[] for _ in range(n)]
 
     # ------------------------------------------------------------------------------- episodes
     def draw_task(self, world: int) -> Task:
@@ -111,6 +116,8 @@ class HLVecEnv:
         self.scans[k] = self.worlds[task.world].backend.cast(self.poses[k])
         self.trajectories[k] = [tuple(task.start[:2])]
         self.subgoal_log[k] = []
+        self.action_log[k] = []
+        self.end_log[k] = []
 
     def _next_task(self, k: int) -> Task:
         if self.tasks is not None:
@@ -214,6 +221,9 @@ class HLVecEnv:
                     active[k] = False
         outcome[active] = np.where(is_grid[active], "overtime", "rotated")
         outcome[~self.alive] = "idle"
+        for k in np.flatnonzero(self.alive):
+            self.action_log[k].append(int(actions[k]))
+            self.end_log[k].append(str(outcome[k]))
 
         d_after = np.hypot(*(self.goals - self.poses[:, :2]).T)
         reward = np.where(is_grid, d_before - d_after, 0.0)
@@ -264,4 +274,5 @@ class HLVecEnv:
             "goal": tuple(self.goals[k]),
             "trajectory": list(self.trajectories[k]),
             "subgoals": list(self.subgoal_log[k]),
+            **behaviour_counts(self.action_log[k], self.end_log[k], self.spec),
         }

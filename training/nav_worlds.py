@@ -10,7 +10,8 @@ import numpy as np
 from pew_runtime.spec import Spec
 from sim_bridge.fast_backend import GridWorldBackend
 from sim_bridge.floorplan import World
-from sim_bridge.world import TRAIN_SEEDS, generate_world
+from sim_bridge.splits import TRAIN_SEEDS
+from sim_bridge.world import generate_world
 
 # Policies train on worlds from here on, disjoint from the PEW data set's worlds (which start at
 # TRAIN_SEEDS.start), as the paper trains its policies in "10 additional environments".

@@ -25,7 +25,7 @@ from tqdm import tqdm
 from pew_runtime.observation import occupancy_view
 from pew_runtime.spec import DEFAULT_SPEC, Spec
 from sim_bridge.sim import PybulletSim
-from sim_bridge.world import TRAIN_SEEDS
+from sim_bridge.splits import TRAIN_SEEDS, VAL_SEEDS
 from training.nav_worlds import NavWorld
 from training.pew_dataset import (
     MANIFEST,
@@ -46,21 +46,24 @@ class PewDataConfig:
     val_worlds: int = 8
     shard_size: int = 500
     seed: int = 0
-    # Training worlds are the first seeds of the training range; held-out worlds are taken from
-    # the far end of it, so policies trained on the start of the range never see them either.
+    # Training worlds are the first seeds of the train split; held-out worlds come from the val
+    # split's seed range (its far end, 999000: the same worlds as before the splits existed, so
+    # the shipped data set and PEW model keep their meaning), where no trainer draws.
     first_world_seed: int = TRAIN_SEEDS.start
-    first_val_world_seed: int = TRAIN_SEEDS.stop - 1000
+    first_val_world_seed: int = VAL_SEEDS.stop - 1000
     clearance: float = 0.05  # extra margin around the robot disc for a sampled pose
 
     def __post_init__(self) -> None:
         for name in ("samples", "worlds", "val_samples", "val_worlds", "shard_size"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        for name in ("first_world_seed", "first_val_world_seed"):
-            if getattr(self, name) not in TRAIN_SEEDS:
+        for name, split in (("first_world_seed", TRAIN_SEEDS), ("first_val_world_seed", VAL_SEEDS)):
+            last = getattr(self, name) + (self.worlds if split is TRAIN_SEEDS else self.val_worlds)
+            if getattr(self, name) not in split or last - 1 not in split:
                 raise ValueError(
-                    f"{name} {getattr(self, name)} is outside the training seed "
-                    f"range {TRAIN_SEEDS.start}..{TRAIN_SEEDS.stop - 1}"
+                    f"{name} {getattr(self, name)}: its worlds must lie in the "
+                    f"{'train' if split is TRAIN_SEEDS else 'val'} seed range "
+                    f"{split.start}..{split.stop - 1}"
                 )
         train = set(range(self.first_world_seed, self.first_world_seed + self.worlds))
         val = set(range(self.first_val_world_seed, self.first_val_world_seed + self.val_worlds))

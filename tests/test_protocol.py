@@ -1,0 +1,251 @@
+"""The evaluation protocol: splits, episodes keyed by world identity, records, paired tests, DWA."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pew_runtime.dwa import DWAConfig, DWAController
+from pew_runtime.spec import DEFAULT_SPEC as SPEC
+from sim_bridge.splits import (
+    NAMED_WORLDS,
+    PROCGEN_TEST_WORLDS,
+    TEST_SEEDS,
+    TRAIN_SEEDS,
+    VAL_SEEDS,
+    VAL_WORLDS,
+    expand_entries,
+)
+from sim_bridge.world import describe, load_world, world_split
+from training.episodes import behaviour_counts, build_episode_set, world_identity
+from training.eval_stats import comparisons, mcnemar_exact
+
+BINS = ((2.0, 5.0), (5.0, 8.0))
+
+
+def _cell(eps, entry: str, band: int = 0) -> list:
+    return eps.cells[(eps.entries.index(entry), band)]
+
+
+def test_splits_are_disjoint_and_named_worlds_fall_in_theirs() -> None:
+    assert set(TRAIN_SEEDS).isdisjoint(VAL_SEEDS)
+    assert max(TRAIN_SEEDS) < min(VAL_SEEDS) and max(VAL_SEEDS) < min(TEST_SEEDS)
+    assert all(w.seed in VAL_SEEDS and w.split == "val" for w in VAL_WORLDS.values())
+    assert all(w.seed in TEST_SEEDS for w in PROCGEN_TEST_WORLDS.values())
+    assert len(PROCGEN_TEST_WORLDS) >= 30
+    assert {"test-a", "test-b", "test-c"}.isdisjoint(VAL_WORLDS)
+    assert world_split(load_world("val-03")) == "val"
+    assert world_split(load_world("procgen-test-07")) == "test"
+    assert world_split(load_world("test-a")) == "test"
+    assert world_split(load_world(TRAIN_SEEDS.start + 5)) == "train"
+    assert expand_entries(["test"]) == ("test-a", "test-b", "test-c", "procgen-test")
+
+
+def test_procgen_test_homes_are_sized_like_real_ones() -> None:
+    infos = [describe(load_world(n)) for n in list(PROCGEN_TEST_WORLDS)[::6]]
+    areas = [i["area_m2"] for i in infos]
+    rooms = {n.rooms for n in PROCGEN_TEST_WORLDS.values()}
+    assert min(areas) < 70 and max(areas) > 140 and all(55 <= a <= 170 for a in areas)
+    assert rooms == set(range(3, 10))
+
+
+def test_episodes_depend_on_world_identity_not_on_what_else_is_listed() -> None:
+    alone = build_episode_set(("test-b",), BINS[1:], 6, 0, SPEC)
+    crowd = build_episode_set(("1234", "test-a", "test-b"), BINS, 6, 0, SPEC)
+    a = [(e.start, e.goal) for e in alone.cells[(0, 0)]]
+    b = [(e.start, e.goal) for e in crowd.cells[(2, 1)]]
+    assert a == b
+    # a prefix of a longer run, and another seed gives other episodes
+    longer = build_episode_set(("test-b",), BINS[1:], 9, 0, SPEC)
+    assert [(e.start, e.goal) for e in longer.cells[(0, 0)]][:6] == a
+    other = build_episode_set(("test-b",), BINS[1:], 6, 1, SPEC)
+    assert [(e.start, e.goal) for e in other.cells[(0, 0)]] != a
+
+
+def test_a_suite_pools_its_worlds_with_each_worlds_own_episodes() -> None:
+    suite = build_episode_set(("val",), BINS[:1], 2 * len(VAL_WORLDS), 0, SPEC)
+    cell = _cell(suite, "val")
+    assert [suite.names[e.world] for e in cell[: len(VAL_WORLDS)]] == list(VAL_WORLDS)
+    single = build_episode_set(("val-05",), BINS[:1], 2, 0, SPEC)
+    from_suite = [e for e in cell if suite.names[e.world] == "val-05"]
+    assert [(e.start, e.goal) for e in from_suite] == [
+        (e.start, e.goal) for e in single.cells[(0, 0)]
+    ]
+
+
+def test_map_worlds_are_keyed_by_content(tmp_path: Path) -> None:
+    grid = np.full((60, 80), 254, np.uint8)
+    grid[0, :] = grid[-1, :] = grid[:, 0] = grid[:, -1] = 0
+    header = b"P5\n80 60\n255\n"
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "m.pgm").write_bytes(header + grid.tobytes())
+        (tmp_path / name / "m.yaml").write_text(
+            "image: m.pgm\nresolution: 0.1\norigin: [-1.0, 2.0, 0.0]\n"
+            "occupied_thresh: 0.65\nfree_thresh: 0.196\nnegate: 0\n"
+        )
+    ids = [world_identity(load_world(tmp_path / n / "m.yaml")) for n in ("a", "b")]
+    assert ids[0] == ids[1] and ids[0].startswith("map:")
+    eps = [build_episode_set((str(tmp_path / n / "m.yaml"),), BINS[:1], 3, 0, SPEC) for n in "ab"]
+    assert [e.start for e in eps[0].cells[(0, 0)]] == [e.start for e in eps[1].cells[(0, 0)]]
+
+
+def test_mcnemar_exact_matches_the_binomial_by_hand() -> None:
+    assert mcnemar_exact(0, 0) == 1.0
+    assert mcnemar_exact(5, 5) == 1.0
+    # 0 vs 6: 2 * 0.5**6
+    assert math.isclose(mcnemar_exact(0, 6), 2 * 0.5**6)
+    # 1 vs 9: 2 * (1 + 10) / 2**10
+    assert math.isclose(mcnemar_exact(9, 1), 2 * 11 / 1024)
+    assert mcnemar_exact(2000, 2100) < 0.2 and mcnemar_exact(1000, 1200) < 1e-4
+
+
+def _row(method: str, world: str, outcomes: str) -> dict:
+    eps = [
+        {
+            "world": world,
+            "index": k,
+            "start": [float(k), 0.0, 0.0],
+            "goal": [0.0, 1.0],
+            "outcome": "arrived" if c == "1" else "timeout",
+        }
+        for k, c in enumerate(outcomes)
+    ]
+    return {"method": method, "world": world, "bin": "2-5", "episodes": eps}
+
+
+def test_comparisons_pair_episodes_per_world_and_pooled() -> None:
+    rows = [
+        _row("a", "w1", "1111110000"),
+        _row("b", "w1", "1000000000"),
+        _row("a", "w2", "1100000000"),
+        _row("b", "w2", "1100000011"),
+    ]
+    by = {(c["world"]): c for c in comparisons(rows)}
+    assert (by["w1"]["a_only"], by["w1"]["b_only"], by["w1"]["n"]) == (5, 0, 10)
+    assert (by["w2"]["a_only"], by["w2"]["b_only"]) == (0, 2)
+    assert (by["all"]["a_only"], by["all"]["b_only"], by["all"]["n"]) == (5, 2, 20)
+    assert math.isclose(by["w1"]["p_value"], 2 * 0.5**5)
+
+
+def test_behaviour_counts_find_reversals_and_abandoned_subgoals() -> None:
+    n_grid = SPEC.subgoals.n_grid
+    plus, minus = n_grid, n_grid + 1  # +pi/7 and -pi/7
+    actions = [0, plus, minus, plus, 3, minus, minus]
+    ends = ["reached", "rotated", "rotated", "rotated", "overtime", "rotated", "rotated"]
+    got = behaviour_counts(actions, ends, SPEC)
+    assert got == {
+        "decisions": 7,
+        "rotation_decisions": 5,
+        "turn_reversals": 2,
+        "abandoned_subgoals": 1,
+    }
+
+
+def _obs(beams: np.ndarray, dist: float, bearing: float, wheels=(0.0, 0.0)) -> np.ndarray:
+    return np.concatenate([beams, [dist, bearing], wheels]).astype(np.float32)
+
+
+def test_dwa_drives_at_an_open_goal_and_never_into_a_wall() -> None:
+    ctrl = DWAController(SPEC)
+    nb = SPEC.lidar.policy_beams
+    top = SPEC.robot.max_wheel_speed
+    open_room = np.ones(nb, np.float32)
+    left, right = ctrl.wheels(_obs(open_room, 4.0, 0.0, (top, top)))
+    assert left > 0.8 * top and right > 0.8 * top  # straight on, near full speed
+    left, right = ctrl.wheels(_obs(open_room, 4.0, 1.5))
+    assert right > left  # goal to the left: turn left
+    # a wall 0.25 m ahead across the front sectors, moving at full speed: must slow down
+    wall = open_room.copy()
+    front = np.abs(SPEC.lidar.angle_min + (np.arange(nb) + 0.5) * 2 * np.pi / nb) < 1.0
+    wall[front] = 0.25 / SPEC.lidar.range_max
+    left, right = ctrl.wheels(_obs(wall, 4.0, 0.0, (top, top)))
+    assert (left + right) / 2 < 0.6 * top
+    assert np.all(np.isfinite(ctrl.wheels(_obs(wall, float("nan"), 0.0))))
+
+
+def test_dwa_config_refuses_bad_values() -> None:
+    with pytest.raises(ValueError, match="dwa.horizon_s"):
+        DWAConfig(horizon_s=-1)
+    with pytest.raises(ValueError, match="unknown dwa key"):
+        DWAConfig.from_dict({"horizon": 1.0})
+    with pytest.raises(ValueError, match="dwa.wheel_samples"):
+        DWAConfig(wheel_samples=1000)
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Tiny trained checkpoints of ddpg-flat (ci preset), recording their training worlds."""
+    from training.cli import main as train_main
+
+    root = tmp_path_factory.mktemp("protocol-models")
+    for seed in (0, 1):
+        run = root / f"run{seed}"
+        assert (
+            train_main(["ddpg-flat", "--preset", "ci", "--out", str(run), "--seed", str(seed)]) == 0
+        )
+        (root / f"seed{seed}").mkdir()
+        shutil.copy(run / "checkpoint.pt", root / f"seed{seed}" / "ddpg_flat.pt")
+    return root
+
+
+def test_eval_writes_per_episode_records_comparisons_and_seed_spread(
+    models: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from training.eval_cli import main as eval_main
+
+    out = tmp_path / "r.json"
+    argv = [
+        "--methods", "ddpg-flat,dwa", "--worlds", "test-b,seed-1100", "--bins", "2-5",
+        "--episodes", "4", "--models-seeds", f"ddpg-flat={models / 'seed0'},{models / 'seed1'}",
+        "--json", str(out), "--md", str(tmp_path / "r.md"),
+        "--trajectories", str(tmp_path / "traj"),
+    ]  # fmt: skip
+    assert eval_main(argv) == 0
+    err = capsys.readouterr().err
+    # the ci preset trains on the first policy world, seed-1100, which is evaluated here
+    assert "was trained on evaluated world(s) seed-1100" in err
+    report = json.loads(out.read_text())
+    rows = report["results"]
+    assert {(r["method"], r.get("model_seed")) for r in rows} == {
+        ("ddpg-flat", 0),
+        ("ddpg-flat", 1),
+        ("dwa", None),
+    }
+    for r in rows:
+        assert len(r["episodes"]) == 4 and 0.0 <= r["sct"] <= r["spl"] + 1e-9 <= 1.0 + 1e-9
+        for e in r["episodes"]:
+            assert set(e) >= {"start", "goal", "geodesic_m", "outcome", "path_length_m", "time_s"}
+            assert e["outcome"] in ("arrived", "collision", "timeout") and len(e["start"]) == 3
+    # both seeds and dwa ran the same episodes
+    starts = {
+        tuple(tuple(e["start"]) for e in r["episodes"]) for r in rows if r["world"] == "test-b"
+    }
+    assert len(starts) == 1
+    pooled = [c for c in report["comparisons"] if c["world"] == "all"]
+    assert len(pooled) == 1 and pooled[0]["n"] == 8
+    assert {s["method"] for s in report["seed_spread"]} == {"ddpg-flat"}
+    assert "Paired comparisons" in (tmp_path / "r.md").read_text()
+    assert sorted(p.name for p in (tmp_path / "traj").iterdir())[0].startswith("seed-1100_2-5m")
+
+
+def test_eval_refuses_bad_seed_lists(models: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from training.eval_cli import main as eval_main
+
+    base = ["--methods", "ddpg-flat", "--worlds", "test-b", "--episodes", "1"]
+    assert eval_main([*base, "--models-seeds", "ddpg-flat"]) == 2
+    assert "METHOD=DIR0" in capsys.readouterr().err
+    assert eval_main([*base, "--models-seeds", "hl-lidar=/nope"]) == 2
+    assert "not among --methods" in capsys.readouterr().err
+    assert eval_main([*base, "--models-seeds", "ddpg-flat=/nope/x"]) == 2
+    assert "no directory /nope/x" in capsys.readouterr().err
+
+
+def test_all_named_worlds_load() -> None:
+    # one generation per named world; a failing seed/area/rooms combination shows up here
+    assert all(load_world(n).name == n for n in NAMED_WORLDS)
