@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_type_hints
 
+from pew_runtime.dwa import DWAConfig
 from pew_runtime.messages import validate_namespace
 from pew_runtime.spec import DEFAULT_SPEC, Spec, SpecError
 from pew_runtime.transport import BRIDGE_ENDPOINT, EPHEMERAL_ENDPOINT
@@ -121,9 +122,17 @@ class NavigationConfig:
     # 0 turns the check off.
     odom_frame: str = "odom"  # goals must be in this frame (or have an empty frame_id)
     publish_cmd_vel: bool = False  # also publish geometry_msgs/Twist on cmd_vel
+    # "learned": the PEW/HL/LL models of --models. "dwa": the classical Dynamic Window Approach
+    # of pew_runtime.dwa (parameters in [dwa]) drives straight at the goal; no model is loaded.
+    controller: str = "learned"
 
     def __post_init__(self) -> None:
         _positive("navigation", self, "pew_max_age_s")
+        if self.controller not in CONTROLLERS:
+            raise ConfigError(
+                f"navigation.controller must be one of {', '.join(CONTROLLERS)}, "
+                f"got {self.controller!r}"
+            )
         if self.contact_distance_m is not None and not (
             math.isfinite(self.contact_distance_m) and self.contact_distance_m >= 0
         ):
@@ -132,6 +141,7 @@ class NavigationConfig:
             )
 
 
+CONTROLLERS = ("learned", "dwa")
 SIM_DECISIONS = ("schedule", "subgoal-end")
 
 
@@ -180,6 +190,7 @@ class RuntimeConfig:
     navigation: NavigationConfig = field(default_factory=NavigationConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    dwa: DWAConfig = field(default_factory=DWAConfig)  # with navigation.controller = "dwa"
 
     def __post_init__(self) -> None:
         try:
@@ -275,6 +286,8 @@ def _build(cls: type, data: Any, prefix: str) -> Any:
         return cls(**kwargs)
     except TypeError as exc:
         raise ConfigError(f"{prefix or 'config'}: {exc}") from exc
+    except ValueError as exc:  # a section's own check (e.g. DWAConfig) names the field
+        raise ConfigError(str(exc)) from exc
 
 
 def load_config(path: str | Path | None) -> RuntimeConfig:

@@ -49,11 +49,14 @@ class DWAConfig:
         positive = ("wheel_accel", "horizon_s", "step_s", "clearance_cap")
         for name in positive:
             v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            if isinstance(v, bool) or not (
+                isinstance(v, int | float) and math.isfinite(v) and v > 0
+            ):
                 raise ValueError(f"dwa.{name} must be a finite number > 0, got {v!r}")
         for name in ("margin", "heading", "progress", "clearance", "speed"):
             v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and 0 <= v <= 100):
+            bad = isinstance(v, bool) or not isinstance(v, int | float)
+            if bad or not (math.isfinite(v) and 0 <= v <= 100):
                 raise ValueError(f"dwa.{name} must be a number in 0..100, got {v!r}")
         for name, lo, hi in (("wheel_samples", 3, 41), ("sector_points", 1, 9)):
             v = getattr(self, name)
@@ -74,6 +77,25 @@ class DWAConfig:
         return asdict(self)
 
 
+class DWAModel:
+    """The controller behind the runtime's model interface for the ``ll`` role: ``run(obs=...)``
+    gives ``{"wheel_speeds": (1, 2)}`` in rad/s, as the exported LL network does."""
+
+    def __init__(self, spec: Spec, cfg: DWAConfig | None = None) -> None:
+        self.controller = DWAController(spec, cfg)
+        self.path = _Named("dwa (pew_runtime.dwa)")
+
+    def run(self, **inputs: np.ndarray) -> dict[str, np.ndarray]:
+        return {"wheel_speeds": self.controller.wheels(inputs["obs"]).astype(np.float32)}
+
+
+@dataclass(frozen=True)
+class _Named:
+    """Stands in for a model file's path where the runtime prints one (``path.name``)."""
+
+    name: str
+
+
 class DWAController:
     """Wheel speeds (rad/s) from LL observations; stateless between calls (the current wheel
     speeds come in with the observation)."""
@@ -92,66 +114,66 @@ class DWAController:
         self._v_top = robot.max_linear_speed
 
     def _obstacles(self, beams: np.ndarray) -> np.ndarray:
-        """(k, 2) lidar points in the robot frame; sectors with no return dropped."""
-        ranges = np.repeat(np.asarray(beams, np.float64), self.cfg.sector_points)
-        ranges = ranges * self.spec.lidar.range_max
-        keep = np.isfinite(ranges) & (ranges < 0.999 * self.spec.lidar.range_max)
-        r, a = ranges[keep], self._angles[keep]
-        return np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
+        """(R, k, 2) lidar points in the robot frame per row; sectors with no return are put
+        far away (they can never be the nearest point of an arc that matters)."""
+        rmax = self.spec.lidar.range_max
+        ranges = np.repeat(np.asarray(beams, np.float64), self.cfg.sector_points, axis=-1) * rmax
+        ranges = np.where(np.isfinite(ranges) & (ranges < 0.999 * rmax), ranges, _FAR_M)
+        a = self._angles[None, :]
+        return np.stack([ranges * np.cos(a), ranges * np.sin(a)], axis=-1).astype(np.float32)
 
     def wheels(self, obs: np.ndarray) -> np.ndarray:
-        """(..., ll_obs_dim) observations -> (..., 2) wheel speeds in rad/s."""
+        """(..., ll_obs_dim) observations -> (..., 2) wheel speeds in rad/s; every row in one
+        vectorised pass (the evaluation drives 16 robots at once)."""
         obs = np.asarray(obs, dtype=np.float64)
         flat = obs.reshape(-1, obs.shape[-1])
-        out = np.array([self._one(row) for row in flat])
-        return out.reshape(*obs.shape[:-1], 2)
+        return self._batch(flat).reshape(*obs.shape[:-1], 2)
 
-    def _one(self, row: np.ndarray) -> tuple[float, float]:
+    def _batch(self, rows: np.ndarray) -> np.ndarray:
         cfg, spec = self.cfg, self.spec
-        nb = self._n_beams
-        beams, (dist, bearing), current = row[:nb], row[nb : nb + 2], row[nb + 2 : nb + 4]
-        top = spec.robot.max_wheel_speed
+        nb, top = self._n_beams, spec.robot.max_wheel_speed
+        beams, dist, bearing = rows[:, :nb], rows[:, nb], rows[:, nb + 1]
+        current = np.clip(np.nan_to_num(rows[:, nb + 2 : nb + 4], nan=0.0), -top, top)
         reach = cfg.wheel_accel * spec.control.ll_period_s
-        if not (math.isfinite(dist) and math.isfinite(bearing)):
-            return 0.0, 0.0
-        current = np.nan_to_num(current, nan=0.0, posinf=top, neginf=-top)
-        options = [
-            np.linspace(max(-top, c - reach), min(top, c + reach), cfg.wheel_samples)
-            for c in np.clip(current, -top, top)
-        ]
-        wl, wr = (g.ravel() for g in np.meshgrid(*options, indexing="ij"))
+        # The dynamic window per wheel, sampled evenly: (R, S) per wheel -> (R, S*S) pairs.
+        u = np.linspace(0.0, 1.0, cfg.wheel_samples)
+        lo, hi = np.maximum(-top, current - reach), np.minimum(top, current + reach)
+        opts = lo[:, :, None] + (hi - lo)[:, :, None] * u  # (R, 2, S)
+        wl = np.repeat(opts[:, 0], cfg.wheel_samples, axis=1)
+        wr = np.tile(opts[:, 1], (1, cfg.wheel_samples))
         v = self._r * (wl + wr) / 2.0
         w = self._r * (wr - wl) / self._sep
         # Constant-velocity arcs, sampled every step_s (exact integration of the unicycle).
         t = cfg.step_s * np.arange(1, self._steps + 1)
-        theta = w[:, None] * t[None, :]
+        theta = w[..., None] * t  # (R, C, T)
         small = np.abs(w) < 1e-6
-        w_safe = np.where(small, 1.0, w)[:, None]
-        x = np.where(small[:, None], v[:, None] * t, v[:, None] * np.sin(theta) / w_safe)
-        y = np.where(small[:, None], 0.0, v[:, None] * (1.0 - np.cos(theta)) / w_safe)
-        pts = self._obstacles(beams)
-        # Only points an arc can come near matter (the rest cannot change any arc's score).
+        w_safe = np.where(small, 1.0, w)[..., None]
+        x = np.where(small[..., None], v[..., None] * t, v[..., None] * np.sin(theta) / w_safe)
+        y = np.where(small[..., None], 0.0, v[..., None] * (1.0 - np.cos(theta)) / w_safe)
+        pts = self._obstacles(beams)  # (R, K, 2)
+        # Only points an arc can come near matter: keep each row's nearest ones up to the
+        # largest count any row has within reach (rectangular arrays, a third of the work).
         reach_m = self._v_top * cfg.horizon_s + spec.robot.body_radius + cfg.clearance_cap
-        pts = pts[np.hypot(pts[:, 0], pts[:, 1]) < reach_m].astype(np.float32)
-        if len(pts):
-            px, py = x.astype(np.float32), y.astype(np.float32)
-            dx = px[:, :, None] - pts[None, None, :, 0]
-            dy = py[:, :, None] - pts[None, None, :, 1]
-            nearest = (dx * dx + dy * dy).min(axis=(1, 2))
-            approach = np.sqrt(nearest.astype(np.float64)) - spec.robot.body_radius
-        else:
-            approach = np.full(len(v), np.inf)
-        goal = np.array([dist * math.cos(bearing), dist * math.sin(bearing)])
+        r2 = (pts * pts).sum(axis=2)
+        keep = max(1, int((r2 < reach_m * reach_m).sum(axis=1).max()))
+        order = np.argsort(r2, axis=1)[:, :keep]
+        pts = np.take_along_axis(pts, order[..., None], axis=1)
+        px, py = x.astype(np.float32)[..., None], y.astype(np.float32)[..., None]
+        dx = px - pts[:, None, None, :, 0]
+        dy = py - pts[:, None, None, :, 1]
+        nearest = (dx * dx + dy * dy).min(axis=(2, 3)).astype(np.float64)  # (R, C)
+        approach = np.sqrt(nearest) - spec.robot.body_radius
+        gx, gy = dist * np.cos(bearing), dist * np.sin(bearing)
         # Stop where the goal is: an arc that passes the goal is scored at its closest point.
-        gd = np.hypot(goal[0] - x, goal[1] - y)
-        end = gd.argmin(axis=1)
-        rows = np.arange(len(v))
-        ex, ey, eth = x[rows, end], y[rows, end], theta[rows, end]
-        to_goal = np.arctan2(goal[1] - ey, goal[0] - ex) - eth
+        gd = np.hypot(gx[:, None, None] - x, gy[:, None, None] - y)
+        end = gd.argmin(axis=2)[..., None]
+        ex, ey = np.take_along_axis(x, end, 2)[..., 0], np.take_along_axis(y, end, 2)[..., 0]
+        eth = np.take_along_axis(theta, end, 2)[..., 0]
+        egd = np.take_along_axis(gd, end, 2)[..., 0]
+        to_goal = np.arctan2(gy[:, None] - ey, gx[:, None] - ex) - eth
         to_goal = np.abs((to_goal + np.pi) % (2 * np.pi) - np.pi)
-        at_goal = gd[rows, end] < spec.control.goal_radius
-        heading = np.where(at_goal, 1.0, 1.0 - to_goal / np.pi)
-        progress = (dist - gd[rows, end]) / (self._v_top * cfg.horizon_s)
+        heading = np.where(egd < spec.control.goal_radius, 1.0, 1.0 - to_goal / np.pi)
+        progress = (dist[:, None] - egd) / (self._v_top * cfg.horizon_s)
         clear = np.minimum(approach, cfg.clearance_cap) / cfg.clearance_cap
         score = (
             cfg.heading * heading
@@ -162,13 +184,20 @@ class DWAController:
         # Admissible: clear of every point, and able to stop before the closest one.
         braking = np.maximum(v, 0.0) ** 2 / (2.0 * self._r * cfg.wheel_accel)
         ok = (approach > cfg.margin) & (approach - braking > 0.0)
-        if not ok.any():
-            # Boxed in: turn in place toward the side with more room, at the window's edge.
-            n = len(beams)
-            left = float(np.sum(beams[n // 2 :]))
-            right = float(np.sum(beams[: n // 2]))
-            spin = min(top, abs(float(current[1] - current[0])) / 2 + reach)
-            return (-spin, spin) if left >= right else (spin, -spin)
-        score = np.where(ok, score, -np.inf)
-        best = int(score.argmax())
-        return float(wl[best]), float(wr[best])
+        best = np.where(ok, score, -np.inf).argmax(axis=1)
+        rows_idx = np.arange(len(rows))
+        out = np.stack([wl[rows_idx, best], wr[rows_idx, best]], axis=1)
+        # Boxed in: turn in place toward the side with more room, at the window's edge.
+        stuck = ~ok.any(axis=1)
+        if stuck.any():
+            half = nb // 2
+            left = beams[:, half:].sum(axis=1) >= beams[:, :half].sum(axis=1)
+            spin = np.minimum(top, np.abs(current[:, 1] - current[:, 0]) / 2 + reach)
+            turn = np.stack([np.where(left, -spin, spin), np.where(left, spin, -spin)], axis=1)
+            out[stuck] = turn[stuck]
+        # No goal to head for (non-finite polar): stand still.
+        out[~(np.isfinite(dist) & np.isfinite(bearing))] = 0.0
+        return out
+
+
+_FAR_M = 1e3  # where a sector without a return is put

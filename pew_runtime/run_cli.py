@@ -31,7 +31,8 @@ from typing import Any
 import zenoh
 
 from pew_runtime.config import ConfigError, RuntimeConfig, load_config
-from pew_runtime.models import LoadedModel, ModelError, load_model_set, read_manifest
+from pew_runtime.dwa import DWAModel
+from pew_runtime.models import ModelError, load_model_set, read_manifest
 from pew_runtime.runtime import LIDAR_ROLES, ROLES, zenoh_runtime
 from pew_runtime.spec import Spec
 from pew_runtime.transport import check_network_rule, open_session, zenoh_config
@@ -94,8 +95,9 @@ def run(args: argparse.Namespace) -> int:
     if args.print_config:
         print(cfg.to_toml(), end="")
         return 0
-    if args.models is None:
-        raise UsageError("--models DIR is required")
+    dwa = cfg.navigation.controller == "dwa"
+    if args.models is None and not dwa:
+        raise UsageError("--models DIR is required (or navigation.controller = 'dwa')")
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0, got {args.duration}")
     cpus = set(cfg.loops.cpus)
@@ -111,14 +113,17 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         raise UsageError(str(exc)) from exc
     try:
-        models = load_model_set(
-            args.models,
-            spec,
-            model_roles(args.models),
-            threads=cfg.models.threads,
-            dtype=cfg.models.dtype,
-            spin=cfg.models.spin,
-        )
+        if dwa:  # the classical controller needs no model file (a --models DIR is ignored)
+            models: dict[str, Any] = {"ll": DWAModel(spec, cfg.dwa)}
+        else:
+            models = load_model_set(
+                args.models,
+                spec,
+                model_roles(args.models),
+                threads=cfg.models.threads,
+                dtype=cfg.models.dtype,
+                spin=cfg.models.spin,
+            )
     except ModelError as exc:
         print(f"{PROG}: error: models refused, nothing started: {exc}", file=sys.stderr)
         return 1
@@ -192,7 +197,7 @@ def model_roles(directory: Path) -> tuple[str, ...]:
 
 def _serve(
     conf: zenoh.Config,
-    models: dict[str, LoadedModel],
+    models: dict[str, Any],
     spec: Spec,
     cfg: RuntimeConfig,
     stop: threading.Event,

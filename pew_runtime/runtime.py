@@ -111,6 +111,10 @@ ROLES = ("pew", "hl", "ll")
 # The model sets the runtime drives: the paper's method, and the Lidar + Target ablation, whose
 # HL sees [beams || goal polar] only (no PEW model, no camera needed).
 LIDAR_ROLES = ("hl-lidar", "ll")
+# navigation.controller = "dwa": the classical controller in the LL role (pew_runtime.dwa), the
+# goal itself as the one subgoal; no PEW, no HL.
+DWA_ROLES = ("ll",)
+GOAL_ACTION = -1  # the ActiveSubgoal action of "the goal itself" (DWA)
 # Sim-time comparisons of stamps: sums of 0.1 s steps snapped to nanoseconds carry float fuzz.
 _SIM_EPS_S = 1e-6
 BACKGROUND_NICE = 10  # PEW and diagnostics threads: below the LL path (see _lower_thread_priority)
@@ -476,6 +480,8 @@ class Navigator:
             return None
         outcome = None
         distance = math.hypot(sg.xy[0] - pose[0], sg.xy[1] - pose[1])
+        if sg.action == GOAL_ACTION:
+            return None  # DWA drives to the goal itself: it ends with the goal, never before
         if sg.rotation is not None:
             outcome = "rotated" if sg.rotated else None
         elif distance <= self.spec.control.subgoal_radius:
@@ -523,13 +529,15 @@ class Runtime:
     ) -> None:
         # The HL role decides the set: "hl" needs a PEW model, "hl-lidar" needs none.
         roles = LIDAR_ROLES if "hl-lidar" in models and "hl" not in models else ROLES
+        if config.navigation.controller == "dwa":
+            roles = DWA_ROLES
         missing = [r for r in roles if r not in models]
         if missing:
             raise ValueError(
-                f"runtime needs models for roles {list(ROLES)} or {list(LIDAR_ROLES)}; "
-                f"missing {missing}"
+                f"runtime needs models for roles {list(ROLES)} or {list(LIDAR_ROLES)} "
+                f"(or {list(DWA_ROLES)} with navigation.controller = 'dwa'); missing {missing}"
             )
-        self.hl_role = roles[-2]
+        self.hl_role = roles[-2] if len(roles) > 1 else None
         self.uses_pew = "pew" in roles
         self.models, self.inputs, self.outputs = models, inputs, outputs
         self.spec, self.config, self.lidar = spec, config, spec.lidar
@@ -873,6 +881,15 @@ class Runtime:
                 return
             pew = self._pew[0] if self.uses_pew and self._pew is not None else None
             goal, version = self.nav.goal.copy(), self.nav.goal_version
+            if self.hl_role is None:  # DWA: the goal is the one subgoal
+                self.nav.start_subgoal(ActiveSubgoal(GOAL_ACTION, goal, now))
+        if self.hl_role is None:
+            frame = odom.value.frame_id or self.config.navigation.odom_frame
+            self.outputs.put(
+                "subgoal",
+                Subgoal(stamp=odom.value.stamp, x=float(goal[0]), y=float(goal[1]), frame_id=frame),
+            )
+            return
         goal_polar = polar(pose, goal)
         if pew is None:
             obs = hl_lidar_observation(scan.value.ranges, goal_polar, self.spec)[None]

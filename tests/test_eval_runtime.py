@@ -79,7 +79,7 @@ def test_through_runtime_records_and_agreement(fresh_models: Path, tmp_path: Pat
     out = tmp_path / "eval.json"
     rc = main(
         [
-            "--methods", "pew-hrl,hl-lidar", "--worlds", "test-b", "--bins", "1-2",
+            "--methods", "pew-hrl,hl-lidar,dwa", "--worlds", "test-b", "--bins", "1-2",
             "--episodes", "2", "--episode-time", "6", "--models", str(fresh_models),
             "--through-runtime", "--compare", "--json", str(out),
         ]
@@ -92,19 +92,23 @@ def test_through_runtime_records_and_agreement(fresh_models: Path, tmp_path: Pat
         "physics": "kinematic",
         "decisions": "subgoal-end",
     }
-    assert {r["method"] for r in report["results"]} == {"pew-hrl", "hl-lidar"}
+    assert {r["method"] for r in report["results"]} == {"pew-hrl", "hl-lidar", "dwa"}
     for row in report["results"]:
-        assert row["episodes"] == 2
+        assert row["n"] == 2 and len(row["episodes"]) == 2
         assert row["success_rate"] + row["collision_rate"] + row["timeout_rate"] == pytest.approx(1)
         assert 0 < row["mean_time_s"] <= 6.0 + 1e-6
-    for method in ("pew-hrl", "hl-lidar"):
+    # The DWA runs the same function in-process and in the runtime, on the same observations:
+    # under kinematic physics its episodes end the same way.
+    assert report["agreement"]["dwa"]["agreement"] == 1.0
+    assert report["counters"]["dwa"]["abandoned"] == 0 and report["counters"]["dwa"]["errors"] == 0
+    for method in ("pew-hrl", "hl-lidar", "dwa"):
         a = report["agreement"][method]
         assert a["n"] == 2 and 0.0 <= a["agreement"] <= 1.0
         assert a["same"] + len(a["disagreements"]) == 2
         assert report["timing"][method]["episodes"] == 2
         # The bridge never had to step without the runtime's answer.
         assert report["counters"][method]["command_timeouts"] == 0
-    assert len(report["in_process"]) == 2
+    assert len(report["in_process"]) == 3
 
 
 def test_through_runtime_bad_arguments(fresh_models: Path, capsys) -> None:

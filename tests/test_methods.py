@@ -20,9 +20,14 @@ RESULT_KEYS = {
     "collision_rate",
     "timeout_rate",
     "spl",
+    "sct",
+    "n",
     "mean_path_length_m",
     "mean_time_s",
 }
+# HL methods also report their mean behaviour counts per episode.
+HL_KEYS = {"mean_decisions", "mean_rotation_decisions", "mean_turn_reversals"}
+HL_KEYS |= {"mean_abandoned_subgoals"}
 
 
 @pytest.fixture(scope="module")
@@ -91,7 +96,8 @@ def test_eval_writes_tables_json_png_and_trajectories(models, tmp_path):
     report = json.loads((out / "r.json").read_text())
     assert len(report["results"]) == 3
     for row in report["results"]:
-        assert set(row) == RESULT_KEYS and row["episodes"] == 2
+        hl = HL_KEYS if row["method"] == "hl-lidar" else set()
+        assert set(row) == RESULT_KEYS | hl and len(row["episodes"]) == row["n"] == 2
         assert abs(row["success_rate"] + row["collision_rate"] + row["timeout_rate"] - 1) < 1e-9
         lo, hi = row["success_ci95"]
         assert 0 <= lo <= row["success_rate"] <= hi <= 1

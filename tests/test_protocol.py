@@ -170,11 +170,11 @@ def test_dwa_drives_at_an_open_goal_and_never_into_a_wall() -> None:
 
 
 def test_dwa_config_refuses_bad_values() -> None:
-    with pytest.raises(ValueError, match="dwa.horizon_s"):
+    with pytest.raises(ValueError, match=r"dwa\.horizon_s"):
         DWAConfig(horizon_s=-1)
     with pytest.raises(ValueError, match="unknown dwa key"):
         DWAConfig.from_dict({"horizon": 1.0})
-    with pytest.raises(ValueError, match="dwa.wheel_samples"):
+    with pytest.raises(ValueError, match=r"dwa\.wheel_samples"):
         DWAConfig(wheel_samples=1000)
 
 

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from training.cli_util import add_dataclass_options, build_config
+from training.cli_util import add_dataclass_options, build_config, preset_help
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -17,26 +17,47 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="what", required=True, metavar="WHAT")
 
     data = sub.add_parser("pew-data", help="generate the PEW data set (resumable)")
-    data.add_argument("--preset", choices=["ci", "default", "paper"], default="default")
+    from training.pew_data import DATA_PRESETS
+
+    data.add_argument(
+        "--preset", choices=sorted(DATA_PRESETS), default="default", help=preset_help(DATA_PRESETS)
+    )
     add_dataclass_options(data, PewDataConfig)
     data.add_argument("--workers", type=int, default=1, help="processes making shards")
 
     pew = sub.add_parser("pew", help="train the PEW model (resumable)")
-    pew.add_argument("--preset", choices=sorted(PRESETS), default="default")
+    pew.add_argument(
+        "--preset", choices=sorted(PRESETS), default="default", help=preset_help(PRESETS)
+    )
     add_dataclass_options(pew, PewTrainConfig)
 
     ll = sub.add_parser("ll", help="train the low-level DDPG policy (resumable)")
-    ll.add_argument("--preset", choices=["ci", "default", "paper"], default="default")
+    from training.ll_train import PRESETS as LL_PRESETS
+
+    ll.add_argument(
+        "--preset",
+        choices=sorted(LL_PRESETS),
+        default="default",
+        help=preset_help(LL_PRESETS, "DDPG budget (total_steps) and network (hidden)"),
+    )
     ll.add_argument("--out", help="run directory (default runs/ll)")
     ll.add_argument("--seed", type=int, help="random seed (default 0)")
 
-    from training.methods import HL_METHODS, METHODS
+    from training.methods import FLAT_PRESETS, HL_METHODS, HL_PRESETS, METHODS
 
     for method in METHODS:
         m = sub.add_parser(method, help=f"train {method} (resumable)")
-        m.add_argument("--preset", choices=["ci", "default", "paper"], default="default")
+        presets = HL_PRESETS if method in HL_METHODS else FLAT_PRESETS
+        what = (
+            "HL decisions (dqn.total_steps), Q-net (dqn.hidden), worlds"
+            if method in HL_METHODS
+            else "env steps (algo.total_steps), worlds; hidden_small: 32-wide nets"
+        )
+        m.add_argument(
+            "--preset", choices=sorted(presets), default="default", help=preset_help(presets, what)
+        )
         m.add_argument("--out", help=f"run directory (default runs/{method})")
-        m.add_argument("--seed", type=int, default=0)
+        m.add_argument("--seed", type=int, default=0, help="random seed of the run (default 0)")
         if method in HL_METHODS:
             m.add_argument("--ll", type=Path, default=Path("models/ll.pt"), help="LL checkpoint")
             m.add_argument(
@@ -66,7 +87,12 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", type=Path, help="write the report here")
     lle = sub.add_parser("ll-eval", help="greedy LL success on subgoals in held-out worlds")
     lle.add_argument("--checkpoint", type=Path, default=Path("models/ll.pt"), help="LL checkpoint")
-    lle.add_argument("--worlds", default="test-a,test-b,test-c", help="world names or seeds")
+    lle.add_argument(
+        "--worlds",
+        default="val",
+        help="world entries as for 'pew-nav eval' (default: the val suite, where LL "
+        "checkpoints are chosen; the test worlds are for reporting only)",
+    )
     lle.add_argument("--episodes", type=int, default=400)
     lle.add_argument("--seed", type=int, default=0)
     lle.add_argument("--json", type=Path, help="write the report here")

@@ -45,3 +45,23 @@ def build_config(cls: type, args: argparse.Namespace, preset: dict[str, Any] | N
         if given is not None:
             values[f.name] = given
     return cls(**values)
+
+
+def _flatten(prefix: str, value: Any) -> list[str]:
+    if isinstance(value, dict):
+        return [item for k, v in value.items() for item in _flatten(f"{prefix}{k}.", v)]
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return _flatten(prefix, dataclasses.asdict(value))
+    return [f"{prefix.rstrip('.')}={value}"]
+
+
+def preset_help(presets: dict[str, Any], what: str = "") -> str:
+    """``--preset`` help listing what each preset sets (budget, network, worlds), written from
+    the preset tables themselves so the help cannot drift from them; settings not listed keep
+    the config dataclass's defaults."""
+    parts = []
+    for name, preset in presets.items():
+        items = _flatten("", preset)
+        parts.append(f"{name}: {', '.join(items) if items else 'the config defaults'}")
+    head = f"{what}; " if what else ""
+    return head + "presets -- " + "; ".join(parts) + " (default: default)"

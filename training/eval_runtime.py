@@ -58,13 +58,18 @@ from sim_bridge.episode_protocol import (
     reset_episode,
     sim_keys,
 )
+from sim_bridge.splits import entry_worlds
 from training.episodes import build_episode_set, episode_record
 from training.evaluate import CHECKPOINTS, EvalConfig, report_config, result_row
 from training.hl_env import Task
 
 # The model sets ``pew-nav run`` drives (pew_runtime.runtime ROLES and LIDAR_ROLES):
 # which checkpoints of training.evaluate.CHECKPOINTS each method exports to.
-RUNTIME_METHODS = {"pew-hrl": ("policy", "ll", "pew"), "hl-lidar": ("policy", "ll")}
+RUNTIME_METHODS = {
+    "pew-hrl": ("policy", "ll", "pew"),
+    "hl-lidar": ("policy", "ll"),
+    "dwa": (),  # navigation.controller = "dwa": no model files
+}
 PHYSICS = ("kinematic", "pybullet")
 DECISIONS = ("subgoal-end", "schedule")
 # Wall seconds the bridge waits for an answer before it applies zero wheels. A live runtime
@@ -94,8 +99,9 @@ def check_methods(methods: tuple[str, ...]) -> None:
     bad = [m for m in methods if m not in RUNTIME_METHODS]
     if bad:
         raise ValueError(
-            f"{', '.join(bad)} cannot run through the runtime: it drives the HL methods "
-            f"{', '.join(RUNTIME_METHODS)} (model roles pew/hl/ll or hl-lidar/ll); flat "
+            f"{', '.join(bad)} cannot run through the runtime: it drives "
+            f"{', '.join(RUNTIME_METHODS)} (model roles pew/hl/ll or hl-lidar/ll, or the DWA "
+            "controller); flat "
             "baselines and hl-lidar-rgb are evaluated in-process only (drop --through-runtime)"
         )
 
@@ -106,6 +112,9 @@ def method_model_dir(models: Path, method: str, out: Path) -> Path:
     Refuses an ONNX file exported from another checkpoint than the ``.pt`` next to it (the
     in-process evaluation runs the ``.pt``): comparing two different policies says nothing.
     """
+    if not RUNTIME_METHODS[method]:  # a classical controller: nothing to export or check
+        out.mkdir(parents=True, exist_ok=True)
+        return out
     try:
         manifest = read_manifest(models)
     except ModelError as exc:
@@ -236,16 +245,20 @@ def _stack(
     if port == BRIDGE_PORT:  # never the robot's default port (tests run beside a bridge)
         port = free_loopback_port()
     config = workdir / f"runtime-{method}.toml"
-    config.write_text(f'[sim]\ndecisions = "{opts.decisions}"\n')
+    text = f'[sim]\ndecisions = "{opts.decisions}"\n'
+    if method == "dwa":
+        text += '[navigation]\ncontroller = "dwa"\n[dwa]\n'
+        text += "".join(f"{k} = {v!r}\n" for k, v in cfg.dwa.items())
+    config.write_text(text)
     py = [sys.executable, "-m", "pew_runtime.cli"]
     bridge = [
-        *py, "sim", "--world", str(cfg.worlds[0]), "--port", str(port), "--lockstep",
+        *py, "sim", "--world", entry_worlds(cfg.worlds[0])[0], "--port", str(port), "--lockstep",
         "--physics", opts.physics, "--camera-every-step",
         "--time-limit", str(cfg.episode_time_s), "--lockstep-timeout", str(LOCKSTEP_TIMEOUT_S),
     ]  # fmt: skip
     runtime = [
-        *py, "run", "--models", str(models), "--sim-time", "--config", str(config),
-        "--connect", f"tcp/127.0.0.1:{port}",
+        *py, "run", *(["--models", str(models)] if method != "dwa" else []), "--sim-time",
+        "--config", str(config), "--connect", f"tcp/127.0.0.1:{port}",
     ]  # fmt: skip
     log_dir = opts.keep_logs or workdir
     log_dir.mkdir(parents=True, exist_ok=True)

@@ -1,7 +1,8 @@
 """``pew-nav train ll-eval``: the LL policy alone on the IV-A subgoal task, greedily.
 
 Subgoals are drawn as in training (free, 0.5 m or more away, inside a 4 m square) but on
-worlds the LL never saw (the held-out test worlds by default), and the actor acts without
+worlds the LL never saw (the ``val`` suite by default: this is how an LL checkpoint is chosen,
+so it must never look at the test worlds), and the actor acts without
 exploration noise. Each robot slot runs episodes until ``episodes`` have finished; outcomes
 are arrival within the subgoal radius, collision, or the 10 s timeout.
 """
@@ -15,6 +16,7 @@ from typing import Any
 from tqdm import tqdm
 
 from pew_runtime.spec import DEFAULT_SPEC, Spec
+from sim_bridge.splits import entry_worlds, expand_entries
 from sim_bridge.world import load_world
 from training.evaluate import wilson_interval
 from training.ll_env import LLEnvConfig, LLVecEnv
@@ -24,7 +26,7 @@ from training.nav_worlds import NavWorld
 
 def evaluate_ll(
     checkpoint: Path,
-    worlds: tuple[str, ...] = ("test-a", "test-b", "test-c"),
+    worlds: tuple[str, ...] = ("val",),
     episodes: int = 400,
     seed: int = 0,
     spec: Spec = DEFAULT_SPEC,
@@ -32,7 +34,8 @@ def evaluate_ll(
 ) -> dict[str, Any]:
     if episodes <= 0:
         raise ValueError("episodes must be positive")
-    navs = [NavWorld(load_world(w), spec) for w in worlds]
+    names = [w for entry in expand_entries(worlds) for w in entry_worlds(entry)]
+    navs = [NavWorld(load_world(w), spec) for w in names]
     cfg = replace(LLEnvConfig(), n_envs=min(16, episodes), world_seeds=())
     env = LLVecEnv(cfg, spec, seed=seed, worlds=navs)
     policy = actor_policy(checkpoint)
