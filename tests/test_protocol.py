@@ -249,3 +249,52 @@ def test_eval_refuses_bad_seed_lists(models: Path, capsys: pytest.CaptureFixture
 def test_all_named_worlds_load() -> None:
     # one generation per named world; a failing seed/area/rooms combination shows up here
     assert all(load_world(n).name == n for n in NAMED_WORLDS)
+
+
+class _Outputs:
+    def __init__(self) -> None:
+        self.sent: list[tuple[str, object]] = []
+
+    def put(self, topic: str, msg: object) -> None:
+        self.sent.append((topic, msg))
+
+    def close(self) -> None:
+        pass
+
+
+def test_runtime_with_the_dwa_controller_drives_to_the_goal_without_models() -> None:
+    import dataclasses
+
+    from pew_runtime.config import NavigationConfig, RuntimeConfig
+    from pew_runtime.dwa import DWAModel
+    from pew_runtime.loops import FakeClock
+    from pew_runtime.messages import Clock, GoalPose, Odometry, Scan
+    from pew_runtime.runtime import Inputs, NavState, Runtime
+
+    cfg = RuntimeConfig(navigation=NavigationConfig(controller="dwa"))
+    cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, enabled=True))
+    with pytest.raises(ValueError, match="missing"):
+        Runtime({}, Inputs.create(SPEC, cfg, FakeClock()), _Outputs(), SPEC, cfg)
+    clock, out = FakeClock(), _Outputs()
+    rt = Runtime(
+        {"ll": DWAModel(SPEC)}, Inputs.create(SPEC, cfg, clock), out, SPEC, cfg, clock=clock
+    )
+    rt.inputs.goal.offer(GoalPose(0.0, 3.0, 0.0))
+    x, v = 0.0, 0.0
+    for step in range(90):  # an open room: drive along x towards the goal 3 m ahead
+        t = round(0.1 * step, 6)
+        rt.inputs.clock.offer(Clock(t))
+        rt.inputs.odom.offer(Odometry(t, x, 0.0, 0.0, vx=v))
+        rt.inputs.scan.offer(Scan.for_spec(t, np.full(SPEC.lidar.beams, 5.0, np.float32), SPEC))
+        assert rt.sim_step(wait_s=0.0)
+        wheels = [m for topic, m in out.sent if topic == "cmd_wheels"][-1]
+        v = SPEC.robot.wheel_radius * (wheels.left + wheels.right) / 2
+        x += 0.1 * v
+        if rt.state() == NavState.ARRIVED:
+            break
+    snap = rt.snapshot()
+    assert rt.state() == NavState.ARRIVED and snap["counts"]["errors"] == 0
+    assert rt.nav.counts["decisions"] == 1  # the goal itself, once: never abandoned
+    assert rt.nav.counts["abandoned"] == rt.nav.counts["timed_out"] == 0
+    subgoals = [m for topic, m in out.sent if topic == "subgoal"]
+    assert len(subgoals) == 1 and (subgoals[0].x, subgoals[0].y) == (3.0, 0.0)
