@@ -39,10 +39,11 @@ class DWAConfig:
     step_s: float = 0.2  # rollout resolution (0.1 m apart at top speed, below the margin+radius)
     margin: float = 0.04  # closest allowed approach of the body to a lidar point
     clearance_cap: float = 0.8  # clearance beyond this scores no more
-    heading: float = 0.9
-    progress: float = 1.0
+    # Weights tuned on the val suite (configs/dwa.toml has the candidates and their figures).
+    heading: float = 0.2
+    progress: float = 2.0
     clearance: float = 0.5
-    speed: float = 0.2
+    speed: float = 0.5
     sector_points: int = 3  # points per min-pooled sector (its edges and centre)
 
     def __post_init__(self) -> None:

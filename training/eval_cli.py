@@ -139,7 +139,7 @@ def _dwa_params(path: Path | None) -> dict:
         raise FileNotFoundError(f"--dwa-config {path}: {exc.strerror}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ValueError(f"--dwa-config {path}: not TOML ({exc})") from None
-    params = data.get("dwa", data)
+    params = data.get("dwa", data)  # a runtime config's [dwa] table, or a bare table
     DWAConfig.from_dict(params)  # refuses unknown keys and bad values here, before any run
     return params
 
