@@ -149,9 +149,9 @@ def test_runs_merge_into_the_report_of_one_run(models, tmp_path):
     """Methods evaluated in separate processes merge into exactly the one-run report."""
     from training.eval_report import markdown_tables, merge_reports
 
-    def run(methods: str, name: str, seed: str = "5") -> dict:
+    def run(methods: str, name: str, seed: str = "5", worlds: str = "test-b") -> dict:
         path = tmp_path / f"{name}.json"
-        args = ["--methods", methods, "--worlds", "test-b", "--bins", "2-5", "--episodes", "2"]
+        args = ["--methods", methods, "--worlds", worlds, "--bins", "2-5", "--episodes", "2"]
         args += ["--seed", seed, "--models", str(models), "--episode-time", "4"]
         assert eval_main([*args, "--json", str(path)]) == 0
         return json.loads(path.read_text())
@@ -173,6 +173,12 @@ def test_runs_merge_into_the_report_of_one_run(models, tmp_path):
     assert eval_main(["--merge", str(tmp_path / "none.json")]) == 2
     with pytest.raises(ValueError, match="more than one run"):
         merge_reports([both, both])
+    # Worlds split over runs merge too: episodes are keyed by world identity, not position.
+    whole = run("ddqn-discrete", "w", worlds="test-b,seed-1234")
+    parts = [run("ddqn-discrete", "w1"), run("ddqn-discrete", "w2", worlds="seed-1234")]
+    merged = merge_reports(parts)
+    assert merged["results"] == whole["results"]
+    assert merged["config"]["worlds"] == ["test-b", "seed-1234"]
 
 
 @pytest.mark.parametrize(("method", "role"), [("pew-hrl", "hl"), ("hl-lidar-rgb", "hl-lidar-rgb")])

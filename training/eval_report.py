@@ -36,26 +36,41 @@ PAPER_TABLES = {
 
 
 def merge_reports(reports: list[dict[str, Any]]) -> dict[str, Any]:
-    """One report from runs over disjoint methods on the same episode set (e.g. methods
-    evaluated in parallel processes); refuses runs whose episode sets differ."""
+    """One report from runs on the same episode keying (seed, bins, episodes, time limit,
+    spec) over disjoint cells: other methods, other world entries, or both (e.g. methods or
+    worlds evaluated in parallel processes). Episodes are keyed by world identity, so a cell
+    has the same episodes in whichever run it ran; refuses a cell that two runs both hold."""
     if not reports:
         raise ValueError("nothing to merge")
-    same = ("worlds", "bins", "episodes", "seed", "episode_time_s", "spec")
+    same = ("bins", "episodes", "seed", "episode_time_s", "spec")
     first = reports[0]["config"]
     methods: list[str] = []
+    worlds: list[str] = []
     results: list[dict[str, Any]] = []
+    cells: set[tuple[str, str, str, Any]] = set()
     for rep in reports:
         cfg = rep["config"]
         differ = [k for k in same if cfg.get(k) != first.get(k)]
         if differ:
             raise ValueError(f"cannot merge runs with different {', '.join(differ)}")
-        dup = [m for m in cfg["methods"] if m in methods]
-        if dup:
-            raise ValueError(f"method(s) {', '.join(dup)} appear in more than one run")
-        methods += cfg["methods"]
+        for row in rep["results"]:
+            cell = (row["method"], row["world"], row["bin"], row.get("model_seed"))
+            if cell in cells:
+                raise ValueError(
+                    f"method {row['method']} on {row['world']} {row['bin']} m appears in more "
+                    "than one run"
+                )
+            cells.add(cell)
+        methods += [m for m in cfg["methods"] if m not in methods]
+        worlds += [w for w in cfg["worlds"] if w not in worlds]
         results += rep["results"]
     warnings = [w for rep in reports for w in rep.get("warnings", [])]
-    merged = {"results": results, "config": {**first, "methods": methods}, "warnings": warnings}
+    config = {**first, "methods": methods, "worlds": worlds}
+    for rep in reports:  # keep every run's method-specific settings (dwa, model_seeds)
+        for key in ("dwa", "model_seeds"):
+            if key in rep["config"]:
+                config[key] = rep["config"][key]
+    merged = {"results": results, "config": config, "warnings": sorted(set(warnings))}
     return finalize(merged)
 
 
