@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from training.cli_util import add_dataclass_options, build_config
+from training.cli_util import add_dataclass_options, add_ray_option, build_config
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -19,7 +19,12 @@ def _parser() -> argparse.ArgumentParser:
     data = sub.add_parser("pew-data", help="generate the PEW data set (resumable)")
     data.add_argument("--preset", choices=["ci", "default", "paper"], default="default")
     add_dataclass_options(data, PewDataConfig)
-    data.add_argument("--workers", type=int, default=1, help="processes making shards")
+    data.add_argument(
+        "--workers",
+        type=int,
+        help="processes making shards (default 1); with --ray, tasks in flight (default: all CPUs)",
+    )
+    add_ray_option(data)
 
     pew = sub.add_parser("pew", help="train the PEW model (resumable)")
     pew.add_argument("--preset", choices=sorted(PRESETS), default="default")
@@ -86,7 +91,9 @@ def _run(args: argparse.Namespace) -> int:
     if args.what == "pew-data":
         from training.pew_data import DATA_PRESETS, PewDataConfig, generate
 
-        generate(build_config(PewDataConfig, args, DATA_PRESETS[args.preset]), workers=args.workers)
+        workers = args.workers if args.workers is not None else (0 if args.ray else 1)
+        cfg = build_config(PewDataConfig, args, DATA_PRESETS[args.preset])
+        generate(cfg, workers=workers, ray=args.ray)
         return 0
     if args.what == "pew":
         from training.pew_train import PRESETS, PewTrainConfig, train

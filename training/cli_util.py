@@ -45,3 +45,15 @@ def build_config(cls: type, args: argparse.Namespace, preset: dict[str, Any] | N
         if given is not None:
             values[f.name] = given
     return cls(**values)
+
+
+def add_ray_option(parser: argparse.ArgumentParser) -> None:
+    """``--ray [ADDRESS]``: run on Ray (training.cluster); bare ``--ray`` starts a local one."""
+    parser.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        metavar="ADDRESS",
+        help="run on a Ray cluster: HOST:PORT, ray://HOST:PORT or auto; bare --ray starts a "
+        "local one (needs pew-nav[cluster]; docs/cluster.md)",
+    )

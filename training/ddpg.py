@@ -123,118 +123,145 @@ def actor_update(
     return loss.item()
 
 
+class DDPGLearner:
+    """Everything of a DDPG run but the env: networks, optimisers, replay, log, counters, the
+    rng, resuming and saving. ``train`` below drives it from one vectorised env in this process;
+    ``training.ray_collect`` feeds it transitions from Ray rollout actors instead."""
+
+    def __init__(self, cfg: DDPGConfig, spec: Spec, obs_scale: torch.Tensor, obs_dim: int) -> None:
+        torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        self.cfg, self.spec, self.obs_scale = cfg, spec, obs_scale
+        self.rng = np.random.default_rng(cfg.seed)
+        self.out = Path(cfg.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.ckpt = self.out / "checkpoint.pt"
+        self.actor = Actor(obs_scale, cfg.hidden)
+        n_critics = 2 if cfg.twin_critics else 1
+        self.critics = [Critic(obs_scale, cfg.hidden) for _ in range(n_critics)]
+        self.actor_t, self.critics_t = copy.deepcopy(self.actor), copy.deepcopy(self.critics)
+        self.opt_a = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, fused=True)
+        critic_params = [p for c in self.critics for p in c.parameters()]
+        self.opt_c = torch.optim.Adam(critic_params, lr=cfg.critic_lr, fused=True)
+        self.buffer = ReplayBuffer(cfg.buffer_size, obs_dim, (2,))
+        self.log = EpisodeLog()
+        self.step, self.updates, self.wall = 0, 0, 0.0
+        if self.ckpt.exists():
+            self._load(torch.load(self.ckpt, weights_only=False))
+
+    def _load(self, state: dict) -> None:
+        cfg, ckpt = self.cfg, self.ckpt
+        self.actor.load_state_dict(state["model"])
+        ts = state["train_state"]
+        if "critic" in ts:  # written before twin critics existed
+            ts["critics"], ts["critics_t"] = [ts["critic"]], [ts["critic_t"]]
+        if len(ts["critics"]) != len(self.critics):
+            raise ValueError(
+                f"{ckpt} was trained with {len(ts['critics'])} critic(s), the config asks for "
+                f"{len(self.critics)} (twin_critics={cfg.twin_critics}); use another --out"
+            )
+        for c, c_t, sc, sc_t in zip(
+            self.critics, self.critics_t, ts["critics"], ts["critics_t"], strict=True
+        ):
+            c.load_state_dict(sc)
+            c_t.load_state_dict(sc_t)
+        targets = ((self.actor_t, "actor_t"), (self.opt_a, "opt_a"), (self.opt_c, "opt_c"))
+        for module, key in targets:
+            module.load_state_dict(ts[key])
+        self.buffer.load(ts["buffer"])
+        self.log = EpisodeLog.from_state(ts["log"])
+        self.step, self.updates, self.wall = state["step"], ts["updates"], state["wall_s"]
+        self.rng = np.random.default_rng([cfg.seed, self.step])
+
+    def save(self) -> None:
+        cfg = self.cfg
+        save_checkpoint(
+            self.ckpt,
+            role=cfg.role,
+            model=self.actor,
+            net={"hidden": cfg.hidden, "obs_dim": len(self.obs_scale)},
+            spec=self.spec,
+            config=dataclasses.asdict(cfg),
+            step=self.step,
+            wall_s=self.wall,
+            train_state={
+                "critics": [c.state_dict() for c in self.critics],
+                "actor_t": self.actor_t.state_dict(),
+                "critics_t": [c.state_dict() for c in self.critics_t],
+                "opt_a": self.opt_a.state_dict(),
+                "opt_c": self.opt_c.state_dict(),
+                "buffer": self.buffer.state(),
+                "updates": self.updates,
+                "log": self.log.state(),
+            },
+        )
+        plot_learning_curve(self.log, self.out / "learning_curve.png", f"DDPG {cfg.role}")
+
+    def learn(self) -> None:
+        """The updates owed for the env steps so far (``updates_per_env_step`` per step)."""
+        cfg = self.cfg
+        if self.step < cfg.learning_starts:
+            return
+        n_updates = int((self.step * cfg.updates_per_env_step) - self.updates)
+        for _ in range(max(n_updates, 0)):
+            batch = self.buffer.sample(self.rng, cfg.batch_size)
+            b = {k: torch.from_numpy(v) for k, v in batch.items()}
+            critic_update(b, self.actor_t, self.critics, self.critics_t, self.opt_c, cfg)
+            if self.updates % cfg.policy_delay == 0:
+                actor_update(b, self.actor, self.critics[0], self.opt_a, cfg.bf16)
+                soft_update(self.actor_t, self.actor, cfg.tau)
+                for c_t, c in zip(self.critics_t, self.critics, strict=True):
+                    soft_update(c_t, c, cfg.tau)
+            self.updates += 1
+
+
+def explore_actions(
+    cfg: DDPGConfig, actor: nn.Module, obs: np.ndarray, step: int, rng: np.random.Generator
+) -> np.ndarray:
+    """Uniform actions before ``learning_starts``, then the actor's plus gaussian noise."""
+    if step < cfg.learning_starts:
+        return rng.uniform(-1, 1, (len(obs), 2))
+    with torch.no_grad():
+        actions = actor(torch.from_numpy(obs)).numpy()
+    return np.clip(actions + rng.normal(0, cfg.exploration_noise, actions.shape), -1, 1)
+
+
 def train(
     cfg: DDPGConfig, env: VecEnv, spec: Spec, obs_scale: torch.Tensor, progress: bool = True
 ) -> Path:
     """Train (resuming from ``cfg.out/checkpoint.pt`` when present); returns the checkpoint."""
-    torch.set_num_threads(cfg.threads)
-    torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    ckpt = out / "checkpoint.pt"
-
-    actor = Actor(obs_scale, cfg.hidden)
-    critics = [Critic(obs_scale, cfg.hidden) for _ in range(2 if cfg.twin_critics else 1)]
-    critic = critics[0]  # the one the actor climbs
-    actor_t, critics_t = copy.deepcopy(actor), copy.deepcopy(critics)
-    opt_a = torch.optim.Adam(actor.parameters(), lr=cfg.actor_lr, fused=True)
-    critic_params = [p for c in critics for p in c.parameters()]
-    opt_c = torch.optim.Adam(critic_params, lr=cfg.critic_lr, fused=True)
-    buffer = ReplayBuffer(cfg.buffer_size, env.obs_dim, (2,))
-    log = EpisodeLog()
-    step, updates, wall = 0, 0, 0.0
-    if ckpt.exists():
-        state = torch.load(ckpt, weights_only=False)
-        actor.load_state_dict(state["model"])
-        ts = state["train_state"]
-        if "critic" in ts:  # written before twin critics existed
-            ts["critics"], ts["critics_t"] = [ts["critic"]], [ts["critic_t"]]
-        if len(ts["critics"]) != len(critics):
-            raise ValueError(
-                f"{ckpt} was trained with {len(ts['critics'])} critic(s), the config asks for "
-                f"{len(critics)} (twin_critics={cfg.twin_critics}); use another --out"
-            )
-        for c, c_t, sc, sc_t in zip(
-            critics, critics_t, ts["critics"], ts["critics_t"], strict=True
-        ):
-            c.load_state_dict(sc)
-            c_t.load_state_dict(sc_t)
-        for module, key in ((actor_t, "actor_t"), (opt_a, "opt_a"), (opt_c, "opt_c")):
-            module.load_state_dict(ts[key])
-        buffer.load(ts["buffer"])
-        log = EpisodeLog.from_state(ts["log"])
-        step, updates, wall = state["step"], ts["updates"], state["wall_s"]
-        rng = np.random.default_rng([cfg.seed, step])
-
-    def save() -> None:
-        save_checkpoint(
-            ckpt,
-            role=cfg.role,
-            model=actor,
-            net={"hidden": cfg.hidden, "obs_dim": len(obs_scale)},
-            spec=spec,
-            config=dataclasses.asdict(cfg),
-            step=step,
-            wall_s=wall,
-            train_state={
-                "critics": [c.state_dict() for c in critics],
-                "actor_t": actor_t.state_dict(),
-                "critics_t": [c.state_dict() for c in critics_t],
-                "opt_a": opt_a.state_dict(),
-                "opt_c": opt_c.state_dict(),
-                "buffer": buffer.state(),
-                "updates": updates,
-                "log": log.state(),
-            },
-        )
-        plot_learning_curve(log, out / "learning_curve.png", f"DDPG {cfg.role}")
-
+    learner = DDPGLearner(cfg, spec, obs_scale, env.obs_dim)
+    rng, log = learner.rng, learner.log
     obs = env.reset(seed=int(rng.integers(2**31)))
     n_envs = len(obs)
     ep_return = np.zeros(n_envs)
     bar = tqdm(
         total=cfg.total_steps,
-        initial=step,
+        initial=learner.step,
         desc=f"ddpg {cfg.role}",
         unit="step",
         disable=not progress,
         mininterval=2.0,
     )
-    next_save = (step // cfg.save_every + 1) * cfg.save_every
-    while step < cfg.total_steps:
+    next_save = (learner.step // cfg.save_every + 1) * cfg.save_every
+    while learner.step < cfg.total_steps:
         t0 = time.perf_counter()
-        if step < cfg.learning_starts:
-            actions = rng.uniform(-1, 1, (n_envs, 2))
-        else:
-            with torch.no_grad():
-                actions = actor(torch.from_numpy(obs)).numpy()
-            actions = np.clip(actions + rng.normal(0, cfg.exploration_noise, actions.shape), -1, 1)
+        actions = explore_actions(cfg, learner.actor, obs, learner.step, rng)
         next_obs, reward, term, trunc, info = env.step(actions)
         stored_next = next_obs_for_replay(next_obs, info)
-        buffer.add(obs, actions, reward, stored_next, cfg.gamma * (1.0 - term.astype(np.float32)))
-        log_finished_episodes(log, step, ep_return, reward, term, trunc, info)
+        discount = cfg.gamma * (1.0 - term.astype(np.float32))
+        learner.buffer.add(obs, actions, reward, stored_next, discount)
+        log_finished_episodes(log, learner.step, ep_return, reward, term, trunc, info)
         obs = next_obs
-        step += n_envs
-
-        if step >= cfg.learning_starts:
-            n_updates = int((step * cfg.updates_per_env_step) - updates)
-            for _ in range(max(n_updates, 0)):
-                b = {k: torch.from_numpy(v) for k, v in buffer.sample(rng, cfg.batch_size).items()}
-                critic_update(b, actor_t, critics, critics_t, opt_c, cfg)
-                if updates % cfg.policy_delay == 0:
-                    actor_update(b, actor, critic, opt_a, cfg.bf16)
-                    soft_update(actor_t, actor, cfg.tau)
-                    for c_t, c in zip(critics_t, critics, strict=True):
-                        soft_update(c_t, c, cfg.tau)
-                updates += 1
-        wall += time.perf_counter() - t0
+        learner.step += n_envs
+        learner.learn()
+        learner.wall += time.perf_counter() - t0
         bar.update(n_envs)
         if log.returns:
             bar.set_postfix(ret=f"{log.recent_mean():.2f}", success=f"{log.recent_success():.2f}")
-        if step >= next_save:
-            save()
+        if learner.step >= next_save:
+            learner.save()
             next_save += cfg.save_every
     bar.close()
-    save()
-    return ckpt
+    learner.save()
+    return learner.ckpt

@@ -83,6 +83,80 @@ def td_update(
     return loss.item()
 
 
+class DQNLearner:
+    """Everything of a DQN run but the env: networks, optimiser, replay, log, counters, the rng,
+    resuming and saving. ``train`` below drives it from one vectorised env in this process;
+    ``training.ray_collect`` feeds it transitions from Ray rollout actors instead."""
+
+    def __init__(self, cfg: DQNConfig, spec: Spec, obs_scale: torch.Tensor, n_actions: int) -> None:
+        torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        self.cfg, self.spec, self.obs_scale, self.n_actions = cfg, spec, obs_scale, n_actions
+        self.rng = np.random.default_rng(cfg.seed)
+        self.out = Path(cfg.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.ckpt = self.out / "checkpoint.pt"
+        self.q = QNet(obs_scale, n_actions, tuple(cfg.hidden))  # type: ignore[arg-type]
+        self.q_t = copy.deepcopy(self.q)
+        self.opt = torch.optim.Adam(self.q.parameters(), lr=cfg.lr)
+        self.buffer = ReplayBuffer(cfg.buffer_size, len(obs_scale), (), act_dtype=np.int64)
+        self.log = EpisodeLog()
+        self.step, self.updates, self.wall = 0, 0, 0.0
+        if self.ckpt.exists():
+            state = torch.load(self.ckpt, weights_only=False)
+            self.q.load_state_dict(state["model"])
+            ts = state["train_state"]
+            self.q_t.load_state_dict(ts["q_t"])
+            self.opt.load_state_dict(ts["opt"])
+            self.buffer.load(ts["buffer"])
+            self.log = EpisodeLog.from_state(ts["log"])
+            self.step, self.updates, self.wall = state["step"], ts["updates"], state["wall_s"]
+            self.rng = np.random.default_rng([cfg.seed, self.step])
+
+    def save(self) -> None:
+        cfg = self.cfg
+        net = {
+            "hidden": list(cfg.hidden),
+            "n_actions": self.n_actions,
+            "obs_dim": len(self.obs_scale),
+            **cfg.net_extra,
+        }
+        save_checkpoint(
+            self.ckpt,
+            role=cfg.role,
+            model=self.q,
+            net=net,
+            spec=self.spec,
+            config=dataclasses.asdict(cfg),
+            step=self.step,
+            wall_s=self.wall,
+            train_state={
+                "q_t": self.q_t.state_dict(),
+                "opt": self.opt.state_dict(),
+                "buffer": self.buffer.state(),
+                "updates": self.updates,
+                "log": self.log.state(),
+            },
+        )
+        plot_learning_curve(self.log, self.out / "learning_curve.png", f"DQN {cfg.role}")
+
+    def learn(self) -> None:
+        """The updates owed for the decisions so far (``updates_per_env_step`` per decision)."""
+        cfg = self.cfg
+        if self.step < cfg.learning_starts:
+            return
+        n_updates = int(self.step * cfg.updates_per_env_step) - self.updates
+        for _ in range(max(n_updates, 0)):
+            batch = self.buffer.sample(self.rng, cfg.batch_size)
+            b = {k: torch.from_numpy(v) for k, v in batch.items()}
+            td_update(b, self.q, self.q_t, self.opt, cfg)
+            with torch.no_grad():
+                torch._foreach_lerp_(
+                    list(self.q_t.parameters()), list(self.q.parameters()), cfg.target_tau
+                )
+            self.updates += 1
+
+
 def train(
     cfg: DQNConfig,
     env: Any,
@@ -91,100 +165,42 @@ def train(
     n_actions: int,
     progress: bool = True,
 ) -> Path:
-    torch.set_num_threads(cfg.threads)
-    torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    ckpt = out / "checkpoint.pt"
-
-    q = QNet(obs_scale, n_actions, tuple(cfg.hidden))  # type: ignore[arg-type]
-    q_t = copy.deepcopy(q)
-    opt = torch.optim.Adam(q.parameters(), lr=cfg.lr)
-    buffer = ReplayBuffer(cfg.buffer_size, len(obs_scale), (), act_dtype=np.int64)
-    log = EpisodeLog()
-    step, updates, wall = 0, 0, 0.0
-    if ckpt.exists():
-        state = torch.load(ckpt, weights_only=False)
-        q.load_state_dict(state["model"])
-        ts = state["train_state"]
-        q_t.load_state_dict(ts["q_t"])
-        opt.load_state_dict(ts["opt"])
-        buffer.load(ts["buffer"])
-        log = EpisodeLog.from_state(ts["log"])
-        step, updates, wall = state["step"], ts["updates"], state["wall_s"]
-        rng = np.random.default_rng([cfg.seed, step])
-
-    def save() -> None:
-        net = {
-            "hidden": list(cfg.hidden),
-            "n_actions": n_actions,
-            "obs_dim": len(obs_scale),
-            **cfg.net_extra,
-        }
-        save_checkpoint(
-            ckpt,
-            role=cfg.role,
-            model=q,
-            net=net,
-            spec=spec,
-            config=dataclasses.asdict(cfg),
-            step=step,
-            wall_s=wall,
-            train_state={
-                "q_t": q_t.state_dict(),
-                "opt": opt.state_dict(),
-                "buffer": buffer.state(),
-                "updates": updates,
-                "log": log.state(),
-            },
-        )
-        plot_learning_curve(log, out / "learning_curve.png", f"DQN {cfg.role}")
-
+    learner = DQNLearner(cfg, spec, obs_scale, n_actions)
+    q, rng, log = learner.q, learner.rng, learner.log
     obs = env.reset(seed=int(rng.integers(2**31)))
     n_envs = len(obs)
     ep_return = np.zeros(n_envs)
     bar = tqdm(
         total=cfg.total_steps,
-        initial=step,
+        initial=learner.step,
         desc=f"dqn {cfg.role}",
         unit="step",
         disable=not progress,
         mininterval=2.0,
     )
-    next_save = (step // cfg.save_every + 1) * cfg.save_every
-    while step < cfg.total_steps:
+    next_save = (learner.step // cfg.save_every + 1) * cfg.save_every
+    while learner.step < cfg.total_steps:
         t0 = time.perf_counter()
         with torch.no_grad():
             greedy = q(torch.from_numpy(obs)).argmax(dim=1).numpy()
-        explore = rng.random(n_envs) < epsilon(cfg, step)
+        explore = rng.random(n_envs) < epsilon(cfg, learner.step)
         actions = np.where(explore, rng.integers(0, n_actions, n_envs), greedy)
         next_obs, reward, term, trunc, info = env.step(actions)
         stored_next = next_obs_for_replay(next_obs, info)
         k_steps = info.get("discount_steps", np.ones(n_envs))
         discount = (cfg.gamma**k_steps) * (1.0 - term.astype(np.float32))
-        buffer.add(obs, actions, reward, stored_next, discount.astype(np.float32))
-        log_finished_episodes(log, step, ep_return, reward, term, trunc, info)
+        learner.buffer.add(obs, actions, reward, stored_next, discount.astype(np.float32))
+        log_finished_episodes(log, learner.step, ep_return, reward, term, trunc, info)
         obs = next_obs
-        step += n_envs
-
-        if step >= cfg.learning_starts:
-            n_updates = int(step * cfg.updates_per_env_step) - updates
-            for _ in range(max(n_updates, 0)):
-                b = {k: torch.from_numpy(v) for k, v in buffer.sample(rng, cfg.batch_size).items()}
-                td_update(b, q, q_t, opt, cfg)
-                with torch.no_grad():
-                    torch._foreach_lerp_(
-                        list(q_t.parameters()), list(q.parameters()), cfg.target_tau
-                    )
-                updates += 1
-        wall += time.perf_counter() - t0
+        learner.step += n_envs
+        learner.learn()
+        learner.wall += time.perf_counter() - t0
         bar.update(n_envs)
         if log.returns:
             bar.set_postfix(ret=f"{log.recent_mean():.2f}", success=f"{log.recent_success():.2f}")
-        if step >= next_save:
-            save()
+        if learner.step >= next_save:
+            learner.save()
             next_save += cfg.save_every
     bar.close()
-    save()
-    return ckpt
+    learner.save()
+    return learner.ckpt

@@ -135,26 +135,36 @@ class WorldSampler:
 _WORKER_SAMPLER: WorldSampler | None = None
 
 
-def _make_shard(job: tuple[str, dict, ShardPlan, int, float]) -> ShardPlan:
-    """Worker: make and write one shard, keeping the last world's sampler between calls."""
+def shard_arrays(job: tuple[str, dict, ShardPlan, int, float]) -> dict[str, np.ndarray]:
+    """Worker: make one shard's arrays, keeping the last world's sampler between calls."""
     global _WORKER_SAMPLER
-    root, spec_dict, plan, seed, clearance = job
+    _, spec_dict, plan, seed, clearance = job
     if _WORKER_SAMPLER is None or _WORKER_SAMPLER.world.seed != plan.world_seed:
         if _WORKER_SAMPLER is not None:
             _WORKER_SAMPLER.close()
         _WORKER_SAMPLER = WorldSampler(plan.world_seed, Spec.from_dict(spec_dict))
     rng = np.random.default_rng([seed, plan.world_seed, plan.index])
-    write_shard(Path(root) / plan.file, **_WORKER_SAMPLER.make(rng, plan.count, clearance))
-    return plan
+    return _WORKER_SAMPLER.make(rng, plan.count, clearance)
+
+
+def _make_shard(job: tuple[str, dict, ShardPlan, int, float]) -> ShardPlan:
+    """Worker: make and write one shard."""
+    write_shard(Path(job[0]) / job[2].file, **shard_arrays(job))
+    return job[2]
 
 
 def generate(
-    cfg: PewDataConfig, spec: Spec = DEFAULT_SPEC, progress: bool = True, workers: int = 1
+    cfg: PewDataConfig,
+    spec: Spec = DEFAULT_SPEC,
+    progress: bool = True,
+    workers: int = 1,
+    ray: str | None = None,
 ) -> Path:
     """Generate (or finish) the data set described by ``cfg``; returns its directory.
 
-    ``workers`` > 1 makes shards in that many processes; the data are the same either way,
-    since each shard is seeded by itself.
+    ``workers`` > 1 makes shards in that many processes; ``ray`` (a cluster address, or
+    "local") makes them as Ray tasks instead, ``workers`` at a time (0: one per cluster CPU).
+    The data are the same either way, since each shard is seeded by itself.
     """
     root = Path(cfg.out)
     root.mkdir(parents=True, exist_ok=True)
@@ -168,7 +178,9 @@ def generate(
     else:
         manifest = {"spec": spec.to_dict(), "config": config, "shards": [], "counts": {}}
     done = {s["file"] for s in manifest["shards"]}
-    todo = [p for p in plan_shards(cfg) if p.file not in done or not (root / p.file).exists()]
+    plans = plan_shards(cfg)
+    order = {p.file: k for k, p in enumerate(plans)}
+    todo = [p for p in plans if p.file not in done or not (root / p.file).exists()]
     jobs = [(str(root), spec.to_dict(), p, cfg.seed, cfg.clearance) for p in todo]
     bar = tqdm(
         total=sum(p.count for p in todo),
@@ -183,6 +195,8 @@ def generate(
         nonlocal made
         manifest["shards"] = [s for s in manifest["shards"] if s["file"] != plan.file]
         manifest["shards"].append(dataclasses.asdict(plan) | {"file": plan.file})
+        # Plan order, whatever order shards finish in: the same manifest from any schedule.
+        manifest["shards"].sort(key=lambda s: order.get(s["file"], len(order)))
         manifest["counts"] = {
             split: sum(s["count"] for s in manifest["shards"] if s["split"] == split)
             for split in ("train", "val")
@@ -194,7 +208,12 @@ def generate(
 
     global _WORKER_SAMPLER
     try:
-        if workers > 1:
+        if ray is not None:
+            from training.ray_pew_data import make_shards
+
+            for plan in make_shards(jobs, ray, workers):
+                record(plan)
+        elif workers > 1:
             # spawn, not fork: pybullet and numba state must not be shared across processes.
             with multiprocessing.get_context("spawn").Pool(workers) as pool:
                 for plan in pool.imap(_make_shard, jobs):
