@@ -6,7 +6,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from training.cli_util import add_dataclass_options, add_ray_option, build_config
+from training.cli_util import (
+    add_collect_options,
+    add_dataclass_options,
+    add_ray_option,
+    build_config,
+    collect_config,
+)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -34,6 +40,7 @@ def _parser() -> argparse.ArgumentParser:
     ll.add_argument("--preset", choices=["ci", "default", "paper"], default="default")
     ll.add_argument("--out", help="run directory (default runs/ll)")
     ll.add_argument("--seed", type=int, help="random seed (default 0)")
+    add_collect_options(ll)
 
     from training.methods import HL_METHODS, METHODS
 
@@ -42,6 +49,7 @@ def _parser() -> argparse.ArgumentParser:
         m.add_argument("--preset", choices=["ci", "default", "paper"], default="default")
         m.add_argument("--out", help=f"run directory (default runs/{method})")
         m.add_argument("--seed", type=int, default=0)
+        add_collect_options(m)
         if method in HL_METHODS:
             m.add_argument("--ll", type=Path, default=Path("models/ll.pt"), help="LL checkpoint")
             m.add_argument(
@@ -104,7 +112,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.what == "ll":
         from training.ll_train import resolve, run
 
-        print(f"checkpoint: {run(resolve(args.preset, args.out, args.seed))}")
+        cfg = resolve(args.preset, args.out, args.seed)
+        print(f"checkpoint: {run(cfg, collect=collect_config(args))}")
         return 0
     from training.methods import FLAT_METHODS, HL_METHODS, train_flat, train_hl
 
@@ -117,11 +126,14 @@ def _run(args: argparse.Namespace) -> int:
             args.out,
             args.seed,
             pew_source=args.pew_source,
+            collect=collect_config(args),
         )
         print(f"checkpoint: {path}")
         return 0
     if args.what in FLAT_METHODS:
-        print(f"checkpoint: {train_flat(args.what, args.preset, args.out, args.seed)}")
+        collect = collect_config(args)
+        path = train_flat(args.what, args.preset, args.out, args.seed, collect=collect)
+        print(f"checkpoint: {path}")
         return 0
     if args.what == "publish":
         import json

@@ -57,3 +57,32 @@ def add_ray_option(parser: argparse.ArgumentParser) -> None:
         help="run on a Ray cluster: HOST:PORT, ray://HOST:PORT or auto; bare --ray starts a "
         "local one (needs pew-nav[cluster]; docs/cluster.md)",
     )
+
+
+def add_collect_options(parser: argparse.ArgumentParser) -> None:
+    """``--ray [ADDRESS] --workers N --sync-every K`` for the RL trainers (training.ray_collect)."""
+    add_ray_option(parser)
+    parser.add_argument("--workers", type=int, help="with --ray: rollout actors (default 2)")
+    parser.add_argument(
+        "--sync-every",
+        type=int,
+        metavar="K",
+        help="with --ray: learner updates between weight hand-outs to the actors (default 50)",
+    )
+
+
+def collect_config(args: argparse.Namespace) -> Any:
+    """The trainers' ``collect`` argument: None without --ray (collect in this process)."""
+    options = {"workers": args.workers, "sync_every": args.sync_every}
+    given = {k: v for k, v in options.items() if v is not None}
+    if args.ray is None:
+        if given:
+            flags = ", ".join("--" + k.replace("_", "-") for k in given)
+            raise ValueError(f"{flags}: only with --ray")
+        return None
+    from training.ray_collect import CollectConfig
+
+    cfg = CollectConfig(address=args.ray, **given)
+    if cfg.workers < 1 or cfg.sync_every < 1:
+        raise ValueError("--workers and --sync-every must be at least 1")
+    return cfg

@@ -59,6 +59,20 @@ def resolve(preset: str, out: str | None = None, seed: int | None = None) -> LLT
     return LLTrainConfig(ddpg, env)
 
 
-def run(cfg: LLTrainConfig, spec: Spec = DEFAULT_SPEC, progress: bool = True) -> Path:
+def run(
+    cfg: LLTrainConfig, spec: Spec = DEFAULT_SPEC, progress: bool = True, collect: Any = None
+) -> Path:
+    """``collect`` (a ``ray_collect.CollectConfig``): collect with Ray rollout actors."""
+    if collect is not None:
+        import functools
+
+        from training.ddpg import DDPGLearner
+        from training.ray_collect import train_on_ray
+
+        def learner(info: dict[str, Any]) -> DDPGLearner:
+            return DDPGLearner(cfg.ddpg, spec, ll_obs_scale(spec), info["obs_dim"])
+
+        factory = functools.partial(LLVecEnv, cfg.env, spec)
+        return train_on_ray("ddpg", factory, learner, collect, progress=progress)
     env = LLVecEnv(cfg.env, spec, seed=cfg.ddpg.seed)
     return train(cfg.ddpg, env, spec, ll_obs_scale(spec), progress=progress)

@@ -13,6 +13,7 @@ The HL methods need a trained LL checkpoint (``pew-nav train ll``) and, for ``pe
 from __future__ import annotations
 
 import dataclasses
+import functools
 from pathlib import Path
 from typing import Any
 
@@ -98,6 +99,33 @@ def actor_policy(path: Path) -> Any:
     return act
 
 
+def build_hl_env(
+    method: str,
+    preset: str,
+    ll_checkpoint: Path,
+    pew_checkpoint: Path | None,
+    seed: int = 0,
+    spec: Spec = DEFAULT_SPEC,
+    pew_source: str = "model",
+) -> HLVecEnv:
+    """The HL training env of a method: its worlds, perception and frozen LL policy (a Ray
+    rollout actor calls this too, to build its own)."""
+    _, state = HL_METHODS[method]
+    p = HL_PRESETS[preset]
+    worlds = load_nav_worlds(policy_world_seeds(p["worlds"]), spec)
+    perception: Any = NoPerception()
+    if state in ("pew", "lidar-rgb"):
+        if state == "pew" and pew_source == "labels":
+            perception = PewLabelPerception(worlds, spec)
+        else:
+            if pew_checkpoint is None:
+                raise ValueError(f"{method} needs a PEW checkpoint (--pew)")
+            # An .onnx path is the exported model: 2.5-3.9x faster per image than torch.
+            perception = model_perception(state, pew_checkpoint, worlds, spec)
+    env_cfg = HLEnvConfig(**{**p["env"], "world_seeds": tuple(w.world.seed for w in worlds)})
+    return HLVecEnv(env_cfg, actor_policy(ll_checkpoint), perception, spec, seed, worlds)
+
+
 def train_hl(
     method: str,
     preset: str,
@@ -108,37 +136,55 @@ def train_hl(
     spec: Spec = DEFAULT_SPEC,
     pew_source: str = "model",
     progress: bool = True,
+    collect: Any = None,
 ) -> Path:
+    """``collect`` (a ``ray_collect.CollectConfig``): collect with Ray rollout actors."""
     role, state = HL_METHODS[method]
     p = HL_PRESETS[preset]
-    worlds = load_nav_worlds(policy_world_seeds(p["worlds"]), spec)
-    perception: Any = NoPerception()
-    extra_dim: int | None = 0
-    net_extra: dict[str, Any] = {}
-    if state in ("pew", "lidar-rgb"):
-        if state == "pew" and pew_source == "labels":
-            perception, extra_dim = PewLabelPerception(worlds, spec), None
-        else:
-            if pew_checkpoint is None:
-                raise ValueError(f"{method} needs a PEW checkpoint (--pew)")
-            # An .onnx path is the exported model: 2.5-3.9x faster per image than torch.
-            perception = model_perception(state, pew_checkpoint, worlds, spec)
-            extra_dim = None if state == "pew" else perception.dim
-            if state == "lidar-rgb":
-                net_extra = {"rgb_features": perception.dim}
-    env_cfg = HLEnvConfig(**{**p["env"], "world_seeds": tuple(w.world.seed for w in worlds)})
-    env = HLVecEnv(env_cfg, actor_policy(ll_checkpoint), perception, spec, seed, worlds)
-    cfg = DQNConfig(
-        **{
-            "out": out or f"runs/{method}",
-            "role": role,
-            "seed": seed,
-            "net_extra": net_extra,
-            **p["dqn"],
-        }
+
+    def make_cfg(perception_dim: int) -> tuple[DQNConfig, torch.Tensor]:
+        extra_dim = {"pew": None, "lidar": 0}.get(state, perception_dim)
+        net_extra = {"rgb_features": perception_dim} if state == "lidar-rgb" else {}
+        cfg = DQNConfig(
+            **{
+                "out": out or f"runs/{method}",
+                "role": role,
+                "seed": seed,
+                "net_extra": net_extra,
+                **p["dqn"],
+            }
+        )
+        return cfg, hl_obs_scale(spec, extra_dim)
+
+    factory = functools.partial(
+        build_hl_env,
+        method,
+        preset,
+        ll_checkpoint,
+        pew_checkpoint,
+        spec=spec,
+        pew_source=pew_source,
     )
-    scale = hl_obs_scale(spec, extra_dim)
-    return train_dqn(cfg, env, spec, scale, spec.subgoals.n_actions, progress=progress)
+    n_actions = spec.subgoals.n_actions
+    if collect is not None:
+        from training.dqn import DQNLearner
+        from training.ray_collect import train_on_ray
+
+        def learner(info: dict[str, Any]) -> DQNLearner:
+            cfg, scale = make_cfg(info["perception_dim"])
+            return DQNLearner(cfg, spec, scale, n_actions)
+
+        return train_on_ray("dqn", factory, learner, collect, progress=progress)
+    env = factory(seed=seed)
+    cfg, scale = make_cfg(env.perception.dim)
+    return train_dqn(cfg, env, spec, scale, n_actions, progress=progress)
+
+
+def _flat_env(preset: str, mode: str, spec: Spec = DEFAULT_SPEC, seed: int = 0) -> FlatNavVecEnv:
+    p = FLAT_PRESETS[preset]
+    seeds = policy_world_seeds(p["worlds"])
+    env_cfg = FlatEnvConfig(**{**p["env"], "world_seeds": seeds, "action_mode": mode})
+    return FlatNavVecEnv(env_cfg, spec, seed)
 
 
 def train_flat(
@@ -148,21 +194,40 @@ def train_flat(
     seed: int = 0,
     spec: Spec = DEFAULT_SPEC,
     progress: bool = True,
+    collect: Any = None,
 ) -> Path:
+    """``collect`` (a ``ray_collect.CollectConfig``): collect with Ray rollout actors."""
     mode = FLAT_METHODS[method]
     p = FLAT_PRESETS[preset]
-    seeds = policy_world_seeds(p["worlds"])
-    env = FlatNavVecEnv(
-        FlatEnvConfig(**{**p["env"], "world_seeds": seeds, "action_mode": mode}), spec, seed
-    )
+    factory = functools.partial(_flat_env, preset, mode, spec)
     common = {"out": out or f"runs/{method}", "role": method, "seed": seed, **p["algo"]}
     if mode == "continuous":
-        cfg = DDPGConfig(**common, **p.get("ddpg", {}), hidden=32 if p.get("hidden_small") else 256)
-        return train_ddpg(cfg, env, spec, flat_obs_scale(spec), progress=progress)
+        ddpg_cfg = DDPGConfig(
+            **common, **p.get("ddpg", {}), hidden=32 if p.get("hidden_small") else 256
+        )
+        if collect is not None:
+            from training.ddpg import DDPGLearner
+            from training.ray_collect import train_on_ray
+
+            def ddpg_learner(info: dict[str, Any]) -> DDPGLearner:
+                return DDPGLearner(ddpg_cfg, spec, flat_obs_scale(spec), info["obs_dim"])
+
+            return train_on_ray("ddpg", factory, ddpg_learner, collect, progress=progress)
+        env = factory(seed=seed)
+        return train_ddpg(ddpg_cfg, env, spec, flat_obs_scale(spec), progress=progress)
     fields = {f.name for f in dataclasses.fields(DQNConfig)}
     cfg = DQNConfig(
         **{k: v for k, v in common.items() if k in fields},
         double=True,
         hidden=(32, 16) if p.get("hidden_small") else (512, 256),
     )
+    if collect is not None:
+        from training.dqn import DQNLearner
+        from training.ray_collect import train_on_ray
+
+        def dqn_learner(info: dict[str, Any]) -> DQNLearner:
+            return DQNLearner(cfg, spec, hl_obs_scale(spec, 0), info["n_actions"])
+
+        return train_on_ray("dqn", factory, dqn_learner, collect, progress=progress)
+    env = factory(seed=seed)
     return train_dqn(cfg, env, spec, hl_obs_scale(spec, 0), env.n_actions, progress=progress)
