@@ -85,6 +85,11 @@ def start_local(num_cpus: int | None = None, object_store_bytes: int | None = No
     import logging
 
     ray = import_ray(local=True)
+    # Ray read the variable above when it was imported; imported earlier (by a caller), it has
+    # the multi-node default, which this restores for the node this process starts.
+    constants = getattr(getattr(ray, "_private", None), "ray_constants", None)
+    if constants is not None and getattr(constants, "ENABLE_RAY_CLUSTER", False):
+        constants.ENABLE_RAY_CLUSTER = False
     ray.init(
         address=LOCAL,
         num_cpus=num_cpus,
@@ -101,14 +106,14 @@ def ray_session(address: str | None, num_cpus: int | None = None) -> Iterator[An
     """``ray`` connected to ``address`` (see the module docstring) for the ``with`` block."""
     local = address in (None, LOCAL)
     ray = import_ray(local=local)
+    if not local and address != "auto":
+        probe(address)  # even when connected already: a bad address is never silently ignored
     if ray.is_initialized():
         yield ray
         return
     if local:
         start_local(num_cpus)
     else:
-        if address != "auto":
-            probe(address)
         try:
             import logging
 

@@ -1,0 +1,130 @@
+"""Ray paths on a local cluster the tests start: bound to 127.0.0.1, no dashboard, usage stats
+off, a small object store, shut down at the end; one cluster for the whole module, since each
+start costs seconds."""
+
+import functools
+import importlib.util
+import json
+import sys
+
+import numpy as np
+import pytest
+import test_algorithms  # the toy tasks
+import torch
+
+from pew_runtime.spec import DEFAULT_SPEC
+from training import cluster as ray_cluster
+from training.checkpoint import load_checkpoint
+from training.cli import main as train_cli
+from training.ddpg import DDPGConfig, DDPGLearner
+from training.pew_data import DATA_PRESETS, PewDataConfig, generate
+from training.pew_dataset import read_manifest
+from training.ray_collect import CollectConfig, CollectStats, train_on_ray
+
+# The [cluster] extra ([all] has it, so CI runs these). Not imported here: the cluster module
+# sets Ray's environment before Ray is first imported.
+pytestmark = pytest.mark.skipif(
+    importlib.util.find_spec("ray") is None, reason="needs pew-nav[cluster]"
+)
+
+
+@pytest.fixture(scope="module")
+def ray_local():
+    ray = ray_cluster.start_local(num_cpus=2)
+    # The toy envs live in a test module the workers cannot import: ship them by value.
+    ray.cloudpickle.register_pickle_by_value(sys.modules["test_algorithms"])
+    yield ray
+    ray.shutdown()
+
+
+def test_the_local_cluster_is_loopback_only(ray_local):
+    nodes = ray_local.nodes()
+    assert [n["NodeManagerAddress"] for n in nodes] == ["127.0.0.1"]
+    assert ray_local.get_runtime_context().gcs_address.startswith("127.0.0.1:")
+
+
+def test_pew_data_on_ray_is_byte_identical_and_resumes(ray_local, tmp_path):
+    local, on_ray = tmp_path / "local", tmp_path / "ray"
+    generate(PewDataConfig(out=str(local), **DATA_PRESETS["ci"]), progress=False)
+    args = ["pew-data", "--preset", "ci", "--out", str(on_ray), "--ray", "--workers", "2"]
+    assert train_cli(args) == 0
+    shards = [s["file"] for s in read_manifest(local)["shards"]]
+    assert [s["file"] for s in read_manifest(on_ray)["shards"]] == shards and len(shards) == 5
+    for name in shards:
+        assert (local / name).read_bytes() == (on_ray / name).read_bytes(), name
+    manifests = [json.loads((d / "manifest.json").read_text()) for d in (local, on_ray)]
+    for m in manifests:
+        m["config"].pop("out")
+    assert manifests[0] == manifests[1]
+    # Resumable as locally: a lost shard is made again, byte-identical; the others are kept.
+    kept = {n: (on_ray / n).stat().st_mtime_ns for n in shards[1:]}
+    (on_ray / shards[0]).unlink()
+    assert train_cli(args) == 0
+    assert (on_ray / shards[0]).read_bytes() == (local / shards[0]).read_bytes()
+    assert {n: (on_ray / n).stat().st_mtime_ns for n in shards[1:]} == kept
+
+
+def test_an_unreachable_cluster_is_one_line_and_exit_2(ray_local, tmp_path, capsys):
+    out = str(tmp_path / "x")
+    assert train_cli(["ll", "--preset", "ci", "--out", out, "--ray", "127.0.0.1:1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "pew-nav train ll: cannot reach the Ray cluster at 127.0.0.1:1: Connection refused"
+    ]
+    assert train_cli(["ll", "--preset", "ci", "--workers", "3"]) == 2
+    assert "only with --ray" in capsys.readouterr().err
+
+
+def _reach_target(out: str) -> tuple[torch.nn.Module, CollectStats]:
+    cfg = DDPGConfig(
+        out=out,
+        total_steps=4000,
+        hidden=64,
+        learning_starts=400,
+        batch_size=64,
+        buffer_size=5000,
+        updates_per_env_step=0.5,
+        exploration_noise=0.3,
+        actor_lr=1e-3,
+        critic_lr=1e-3,
+        save_every=10**9,
+    )
+    stats = CollectStats()
+    ckpt = train_on_ray(
+        "ddpg",
+        functools.partial(test_algorithms.ReachTarget, 8),
+        lambda info: DDPGLearner(cfg, DEFAULT_SPEC, torch.ones(2), info["obs_dim"]),
+        CollectConfig(workers=2, sync_every=20),
+        progress=False,
+        stats=stats,
+    )
+    return load_checkpoint(ckpt)[0], stats
+
+
+def test_ddpg_learns_through_two_rollout_actors_reproducibly(ray_local, tmp_path):
+    actor, stats = _reach_target(str(tmp_path / "a"))
+    # 0.5 updates per transition, counted from step 0 (as the local trainer does)
+    assert stats.transitions == 4000 and stats.updates == 2000
+    assert stats.syncs > 50  # weights went out to the actors, every ~20 updates
+    x = torch.rand(500, 2, generator=torch.Generator().manual_seed(0)) * 1.6 - 0.8
+    with torch.no_grad():
+        err = (actor(x) - x).abs().mean().item()
+    # An untrained actor is off by ~0.4 on average; the optimum is 0 (as test_algorithms).
+    assert err < 0.12, f"actor error {err:.3f}"
+    again, _ = _reach_target(str(tmp_path / "b"))
+    for (name, a), b in zip(actor.state_dict().items(), again.state_dict().values(), strict=True):
+        assert torch.equal(a, b), name
+
+
+def test_a_trainer_collects_with_ray_actors_from_the_cli(ray_local, tmp_path):
+    out = tmp_path / "hl"
+    args = ["hl-lidar", "--preset", "ci", "--out", str(out), "--ray", "--workers", "2"]
+    assert train_cli([*args, "--sync-every", "8"]) == 0
+    _, _, state = load_checkpoint(out / "checkpoint.pt")
+    assert state["role"] == "hl-lidar" and state["step"] == 64
+    assert state["train_state"]["updates"] == 32  # 64 * 0.5
+    buffer = state["train_state"]["buffer"]
+    assert len(buffer["rewards"]) == 64 and np.isfinite(buffer["obs"]).all()
+    # Both actors' envs contributed: their episode streams differ.
+    first, second = buffer["obs"][:4], buffer["obs"][4:8]
+    assert not np.array_equal(first, second)
