@@ -32,7 +32,7 @@ from torch import nn
 from tqdm import tqdm
 
 from pew_runtime.spec import Spec
-from training.checkpoint import save_checkpoint
+from training.checkpoint import save_checkpoint, trained_on
 from training.curves import EpisodeLog, plot_learning_curve
 from training.policy_nets import Actor, Critic
 from training.replay import ReplayBuffer, log_finished_episodes, next_obs_for_replay
@@ -146,6 +146,8 @@ class DDPGLearner:
         self.buffer = ReplayBuffer(cfg.buffer_size, obs_dim, (2,))
         self.log = EpisodeLog()
         self.step, self.updates, self.wall = 0, 0, 0.0
+        # The checkpoint's ``worlds`` entry: set from the env by whoever drives the learner.
+        self.worlds: dict[str, list[str]] = {"trained": [], "selected": []}
         if self.ckpt.exists():
             self._load(torch.load(self.ckpt, weights_only=False))
 
@@ -184,6 +186,7 @@ class DDPGLearner:
             config=dataclasses.asdict(cfg),
             step=self.step,
             wall_s=self.wall,
+            worlds=self.worlds,
             train_state={
                 "critics": [c.state_dict() for c in self.critics],
                 "actor_t": self.actor_t.state_dict(),
@@ -232,6 +235,7 @@ def train(
     """Train (resuming from ``cfg.out/checkpoint.pt`` when present); returns the checkpoint."""
     learner = DDPGLearner(cfg, spec, obs_scale, env.obs_dim)
     rng, log = learner.rng, learner.log
+    learner.worlds = trained_on(env)
     obs = env.reset(seed=int(rng.integers(2**31)))
     n_envs = len(obs)
     ep_return = np.zeros(n_envs)

@@ -22,7 +22,7 @@ from torch import nn
 from tqdm import tqdm
 
 from pew_runtime.spec import Spec
-from training.checkpoint import save_checkpoint
+from training.checkpoint import save_checkpoint, trained_on
 from training.curves import EpisodeLog, plot_learning_curve
 from training.policy_nets import QNet
 from training.replay import ReplayBuffer, log_finished_episodes, next_obs_for_replay
@@ -102,6 +102,8 @@ class DQNLearner:
         self.buffer = ReplayBuffer(cfg.buffer_size, len(obs_scale), (), act_dtype=np.int64)
         self.log = EpisodeLog()
         self.step, self.updates, self.wall = 0, 0, 0.0
+        # The checkpoint's ``worlds`` entry: set from the env by whoever drives the learner.
+        self.worlds: dict[str, list[str]] = {"trained": [], "selected": []}
         if self.ckpt.exists():
             state = torch.load(self.ckpt, weights_only=False)
             self.q.load_state_dict(state["model"])
@@ -130,6 +132,7 @@ class DQNLearner:
             config=dataclasses.asdict(cfg),
             step=self.step,
             wall_s=self.wall,
+            worlds=self.worlds,
             train_state={
                 "q_t": self.q_t.state_dict(),
                 "opt": self.opt.state_dict(),
@@ -167,6 +170,7 @@ def train(
 ) -> Path:
     learner = DQNLearner(cfg, spec, obs_scale, n_actions)
     q, rng, log = learner.q, learner.rng, learner.log
+    learner.worlds = trained_on(env)
     obs = env.reset(seed=int(rng.integers(2**31)))
     n_envs = len(obs)
     ep_return = np.zeros(n_envs)

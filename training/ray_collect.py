@@ -35,6 +35,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from training.checkpoint import trained_on
 from training.cluster import ClusterError, cluster_cpus, ray_session
 from training.ddpg import DDPGConfig, DDPGLearner, explore_actions
 from training.dqn import DQNConfig, DQNLearner, epsilon
@@ -74,6 +75,7 @@ class RolloutWorker:
     def describe(self) -> dict[str, Any]:
         perception = getattr(self.env, "perception", None)
         return {
+            "worlds": trained_on(self.env),
             "obs_dim": int(self.env.obs_dim),
             "n_actions": int(getattr(self.env, "n_actions", 0)),
             "perception_dim": int(getattr(perception, "dim", 0)),
@@ -196,7 +198,9 @@ def _train(ray, algo, env_factory, make_learner, ccfg, progress, stats):
     # the first to say what the network's input is.
     remote = ray.remote(num_cpus=1)(RolloutWorker)
     actors = [remote.remote(env_factory, i) for i in range(ccfg.workers)]
-    learner = make_learner(ray.get(actors[0].describe.remote()))
+    info = ray.get(actors[0].describe.remote())
+    learner = make_learner(info)
+    learner.worlds = info["worlds"]  # every actor's env has the same worlds
     cfg = learner.cfg
     net = learner.q if algo == "dqn" else learner.actor
     shape = _net_copy(algo, learner)
