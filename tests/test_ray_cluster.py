@@ -6,6 +6,7 @@ import functools
 import importlib.util
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +21,8 @@ from training.ddpg import DDPGConfig, DDPGLearner
 from training.pew_data import DATA_PRESETS, PewDataConfig, generate
 from training.pew_dataset import read_manifest
 from training.ray_collect import CollectConfig, CollectStats, train_on_ray
+
+MODELS = Path(__file__).resolve().parents[1] / "models"  # the shipped models
 
 # The [cluster] extra ([all] has it, so CI runs these). Not imported here: the cluster module
 # sets Ray's environment before Ray is first imported.
@@ -128,3 +131,22 @@ def test_a_trainer_collects_with_ray_actors_from_the_cli(ray_local, tmp_path):
     # Both actors' envs contributed: their episode streams differ.
     first, second = buffer["obs"][:4], buffer["obs"][4:8]
     assert not np.array_equal(first, second)
+
+
+def test_eval_on_ray_writes_the_report_of_a_local_run(ray_local, tmp_path, capsys):
+    """Cells fan out as tasks on two workers; the merged report is the local run's, byte for
+    byte: the same per-episode records and outcomes."""
+    from training.eval_cli import main as eval_cli
+
+    args = ["--methods", "hl-lidar,ddpg-flat", "--worlds", "test-b", "--bins", "2-5"]
+    args += ["--episodes", "2", "--models", str(MODELS)]
+    assert eval_cli([*args, "--json", str(tmp_path / "local.json")]) == 0
+    assert eval_cli([*args, "--json", str(tmp_path / "ray.json"), "--ray", "--workers", "2"]) == 0
+    local, on_ray = (json.loads((tmp_path / f).read_text()) for f in ("local.json", "ray.json"))
+    assert len(on_ray["results"]) == 2
+    assert all(len(row["episodes"]) == 2 for row in on_ray["results"])
+    assert (tmp_path / "ray.json").read_bytes() == (tmp_path / "local.json").read_bytes()
+    assert on_ray == local
+    capsys.readouterr()
+    assert eval_cli([*args, "--workers", "2"]) == 2
+    assert "--workers only applies with --ray" in capsys.readouterr().err

@@ -12,6 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from training.cli_util import add_ray_option
 from training.eval_runtime import DECISIONS, PHYSICS, RUNTIME_METHODS
 from training.evaluate import CHECKPOINTS, EvalConfig, evaluate, parse_bins
 
@@ -77,6 +78,10 @@ def _parser() -> argparse.ArgumentParser:
         choices=DECISIONS,
         default="subgoal-end",
         help="with --through-runtime: the runtime's sim.decisions (subgoal-end = as the env)",
+    )
+    add_ray_option(p)
+    p.add_argument(
+        "--workers", type=int, help="with --ray: cells evaluated at once (default: all CPUs)"
     )
     p.add_argument(
         "--merge",
@@ -182,6 +187,10 @@ def main(argv: list[str] | None = None) -> int:
             )
             if given
         ]
+        if args.ray is not None and args.through_runtime:
+            raise ValueError("--ray evaluates in-process episodes; drop --through-runtime")
+        if args.workers is not None and args.ray is None:
+            raise ValueError("--workers only applies with --ray")
         if runtime_only and not args.through_runtime:
             raise ValueError(f"{', '.join(runtime_only)} only apply with --through-runtime")
         if args.through_runtime:
@@ -204,6 +213,10 @@ def main(argv: list[str] | None = None) -> int:
         )
         if args.through_runtime:
             report, raw = _through_runtime(cfg, args)
+        elif args.ray is not None:
+            from training.ray_eval import evaluate_on_ray
+
+            report, raw = evaluate_on_ray(cfg, address=args.ray, workers=args.workers or 0)
         else:
             report, raw = evaluate(cfg)
     except (ValueError, FileNotFoundError) as exc:
