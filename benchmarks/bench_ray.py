@@ -9,7 +9,7 @@ PEW data, each in-process and with 1 and 2 Ray workers (docs/cluster.md quotes t
 * collect-hl: the HL trainer (hl-lidar: the DQN of the "default" preset over the shipped LL,
   16 envs per actor) for ``--hl-decisions`` decisions: decisions/s and updates/s;
 * eval: ``pew-nav eval`` of hl-lidar (shipped models) on test-a and test-b, two bins,
-  ``--episodes`` each: episodes/s, the cluster's start excluded (the workers warmed up first);
+  ``--episodes`` each, at torch's default thread count and at one: episodes/s (all warmed up);
 * data: PEW data (2 train worlds + 1 held-out, ``--samples``): samples/s.
 
 Every Ray figure is from one cluster started here (``training.cluster.start_local``); its start
@@ -137,6 +137,8 @@ def collect_hl(decisions: int, workers_list: list[int]) -> None:
 
 
 def evaluate(episodes: int, workers_list: list[int]) -> None:
+    """In-process and on Ray, at torch's default thread count and at one thread: a local eval
+    uses the default, and the Ray tasks match the driver's count (ray_eval)."""
     from training.evaluate import EvalConfig
     from training.evaluate import evaluate as evaluate_local
     from training.ray_eval import evaluate_on_ray
@@ -148,29 +150,28 @@ def evaluate(episodes: int, workers_list: list[int]) -> None:
         episodes=episodes,
     )
     total = 4 * episodes
-    # The collect parts leave this process's torch at their one thread; a local eval uses the
-    # default count, and evaluate_on_ray hands the driver's count to its workers.
-    torch.set_num_threads(DEFAULT_THREADS)
-    print(f"eval, {load()}")
-    t0 = time.perf_counter()
-    local, _ = evaluate_local(cfg, progress=False)
-    dt = time.perf_counter() - t0
-    print(f"  in-process: {total / dt:5.2f} episodes/s ({total} episodes, {dt:.1f} s)")
     # Warm the workers up first (process start, imports, worlds): a long evaluation pays that
-    # once, so it is left out of every figure below.
+    # once, so it is left out of every figure below; the in-process run is warmed the same way.
     warm = EvalConfig(methods=cfg.methods, worlds=cfg.worlds, bins=cfg.bins, episodes=1)
     evaluate_on_ray(warm, progress=False, workers=max(workers_list))
-    for n in workers_list:
-        for threads in (None, 1):
+    evaluate_local(warm, progress=False)
+    for threads in sorted({DEFAULT_THREADS, 1}, reverse=True):
+        torch.set_num_threads(threads)
+        print(f"eval, torch threads {threads}, {load()}")
+        t0 = time.perf_counter()
+        local, _ = evaluate_local(cfg, progress=False)
+        dt = time.perf_counter() - t0
+        print(f"  in-process: {total / dt:5.2f} episodes/s ({total} episodes, {dt:.1f} s)")
+        for n in workers_list:
             t0 = time.perf_counter()
-            report, _ = evaluate_on_ray(cfg, progress=False, workers=n, threads=threads)
+            report, _ = evaluate_on_ray(cfg, progress=False, workers=n)
             dt = time.perf_counter() - t0
             same = json.dumps(report, sort_keys=True) == json.dumps(local, sort_keys=True)
-            label = f"torch threads {threads or torch.get_num_threads()}"
             print(
-                f"  ray, {n} worker(s), {label}: {total / dt:5.2f} episodes/s ({dt:.1f} s), "
+                f"  ray, {n} worker(s): {total / dt:5.2f} episodes/s ({dt:.1f} s), "
                 f"report {'identical to' if same else 'DIFFERENT from'} the in-process one"
             )
+    torch.set_num_threads(DEFAULT_THREADS)
 
 
 def data(samples: int, workers_list: list[int]) -> None:

@@ -150,3 +150,32 @@ def test_eval_on_ray_writes_the_report_of_a_local_run(ray_local, tmp_path, capsy
     capsys.readouterr()
     assert eval_cli([*args, "--workers", "2"]) == 2
     assert "--workers only applies with --ray" in capsys.readouterr().err
+
+
+def test_a_ray_run_resumes_from_its_checkpoint(ray_local, tmp_path):
+    def run(total: int) -> dict:
+        cfg = DDPGConfig(
+            out=str(tmp_path),
+            total_steps=total,
+            hidden=16,
+            learning_starts=200,
+            batch_size=32,
+            buffer_size=5000,
+            save_every=10**9,
+        )
+        train_on_ray(
+            "ddpg",
+            functools.partial(test_algorithms.ReachTarget, 8),
+            lambda info: DDPGLearner(cfg, DEFAULT_SPEC, torch.ones(2), info["obs_dim"]),
+            CollectConfig(workers=1, sync_every=10),
+            progress=False,
+        )
+        return load_checkpoint(tmp_path / "checkpoint.pt")[2]
+
+    first = run(400)
+    assert first["step"] == 400 and first["train_state"]["updates"] == 100
+    resumed = run(800)  # a larger budget continues from step 400, buffer kept
+    assert resumed["step"] == 800 and resumed["train_state"]["updates"] == 200
+    buffer = resumed["train_state"]["buffer"]
+    assert len(buffer["rewards"]) == 800
+    np.testing.assert_array_equal(buffer["obs"][:400], first["train_state"]["buffer"]["obs"])
