@@ -37,11 +37,12 @@ class ClusterError(ValueError):
 
 
 def _local_environment() -> None:
-    # Ray reads these when it is imported and hands them to the processes it starts.
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    # Ray reads these when it is imported and hands them to the processes it starts. Set, not
+    # defaulted: the private cluster is loopback-only and silent whatever the environment says.
+    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
     # On Linux Ray swaps a 127.0.0.1 node address for the host's outward-facing IP (so other
     # machines could join); with multi-node support off it keeps the loopback address.
-    os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
 
 
 def import_ray(local: bool = True) -> Any:
