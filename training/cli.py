@@ -6,7 +6,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from training.cli_util import add_dataclass_options, build_config, preset_help
+from training.cli_util import (
+    add_collect_options,
+    add_dataclass_options,
+    add_ray_option,
+    build_config,
+    collect_config,
+    preset_help,
+)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -23,7 +30,12 @@ def _parser() -> argparse.ArgumentParser:
         "--preset", choices=sorted(DATA_PRESETS), default="default", help=preset_help(DATA_PRESETS)
     )
     add_dataclass_options(data, PewDataConfig)
-    data.add_argument("--workers", type=int, default=1, help="processes making shards")
+    data.add_argument(
+        "--workers",
+        type=int,
+        help="processes making shards (default 1); with --ray, tasks in flight (default: all CPUs)",
+    )
+    add_ray_option(data)
 
     pew = sub.add_parser("pew", help="train the PEW model (resumable)")
     pew.add_argument(
@@ -42,6 +54,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     ll.add_argument("--out", help="run directory (default runs/ll)")
     ll.add_argument("--seed", type=int, help="random seed (default 0)")
+    add_collect_options(ll)
 
     from training.methods import FLAT_PRESETS, HL_METHODS, HL_PRESETS, METHODS
 
@@ -58,6 +71,7 @@ def _parser() -> argparse.ArgumentParser:
         )
         m.add_argument("--out", help=f"run directory (default runs/{method})")
         m.add_argument("--seed", type=int, default=0, help="random seed of the run (default 0)")
+        add_collect_options(m)
         if method in HL_METHODS:
             m.add_argument("--ll", type=Path, default=Path("models/ll.pt"), help="LL checkpoint")
             m.add_argument(
@@ -112,7 +126,9 @@ def _run(args: argparse.Namespace) -> int:
     if args.what == "pew-data":
         from training.pew_data import DATA_PRESETS, PewDataConfig, generate
 
-        generate(build_config(PewDataConfig, args, DATA_PRESETS[args.preset]), workers=args.workers)
+        workers = args.workers if args.workers is not None else (0 if args.ray else 1)
+        cfg = build_config(PewDataConfig, args, DATA_PRESETS[args.preset])
+        generate(cfg, workers=workers, ray=args.ray)
         return 0
     if args.what == "pew":
         from training.pew_train import PRESETS, PewTrainConfig, train
@@ -123,7 +139,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.what == "ll":
         from training.ll_train import resolve, run
 
-        print(f"checkpoint: {run(resolve(args.preset, args.out, args.seed))}")
+        cfg = resolve(args.preset, args.out, args.seed)
+        print(f"checkpoint: {run(cfg, collect=collect_config(args))}")
         return 0
     from training.methods import FLAT_METHODS, HL_METHODS, train_flat, train_hl
 
@@ -136,11 +153,14 @@ def _run(args: argparse.Namespace) -> int:
             args.out,
             args.seed,
             pew_source=args.pew_source,
+            collect=collect_config(args),
         )
         print(f"checkpoint: {path}")
         return 0
     if args.what in FLAT_METHODS:
-        print(f"checkpoint: {train_flat(args.what, args.preset, args.out, args.seed)}")
+        collect = collect_config(args)
+        path = train_flat(args.what, args.preset, args.out, args.seed, collect=collect)
+        print(f"checkpoint: {path}")
         return 0
     if args.what == "publish":
         import json
