@@ -54,6 +54,10 @@ class EvalConfig:
     # Several model directories of one method's training seeds: method -> directories.
     model_seeds: dict[str, tuple[str, ...]] = field(default_factory=dict)
     dwa: dict[str, Any] = field(default_factory=dict)  # DWAConfig fields
+    # Batch-16 MLPs gain nothing from a second torch thread, and on a shared machine two
+    # threads ran ~10x slower than one (0.81 vs 7.98 episodes/s, benchmarks/bench_ray.py);
+    # the trainers run one thread for the same reason.
+    torch_threads: int = 1
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -298,6 +302,17 @@ def evaluate(
     ``raw`` keys are ``(method, entry, bin)`` for single-seed methods and
     ``("method#seed", entry, bin)`` for the extra seeds; raw records keep the trajectories.
     """
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(cfg.torch_threads)
+    try:
+        return _evaluate(cfg, spec, progress)
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _evaluate(
+    cfg: EvalConfig, spec: Spec, progress: bool
+) -> tuple[dict[str, Any], dict[tuple[str, int, int], list[dict]]]:
     worlds, eps = episode_set(cfg, spec)
     runs = method_runs(cfg)
     warnings = split_warnings(cfg, eps, runs)

@@ -124,11 +124,9 @@ def evaluate_on_ray(
 ) -> tuple[dict[str, Any], dict[tuple[str, int, int], list[dict]]]:
     """What ``evaluate.evaluate(cfg, spec)`` returns, computed on a Ray cluster; at most
     ``workers`` cells at a time (0: one per cluster CPU), each task's torch with ``threads``
-    threads (None: as many as this process uses, so the records match a local run's)."""
+    threads (None: ``cfg.torch_threads``, what a local run uses, so the records match)."""
     if threads is None:
-        import torch
-
-        threads = torch.get_num_threads()
+        threads = cfg.torch_threads
     # The same episode set as evaluate.episode_set's, without rasterising the worlds here:
     # the driver only needs the episodes (tens of seconds to draw at 100 per cell, so it is
     # drawn once, here, and shipped; the workers drive the worlds).
