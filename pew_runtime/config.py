@@ -111,6 +111,9 @@ class WatchdogConfig:
         _positive("watchdog", self, *(f.name for f in dataclasses.fields(self)))
 
 
+CMD_VEL_MODES = ("off", "twist", "twist-stamped")
+
+
 @dataclass(frozen=True)
 class NavigationConfig:
     """HL decisions and the commands the runtime publishes."""
@@ -120,10 +123,25 @@ class NavigationConfig:
     # fail the goal (as a collision ends a training episode). None: the robot's body radius;
     # 0 turns the check off.
     odom_frame: str = "odom"  # goals must be in this frame (or have an empty frame_id)
-    publish_cmd_vel: bool = False  # also publish geometry_msgs/Twist on cmd_vel
+    # Body velocity on cmd_vel: "off", "twist" (geometry_msgs/Twist) or "twist-stamped"
+    # (geometry_msgs/TwistStamped, what Jazzy's diff_drive_controller takes); beside
+    # cmd_wheels, or instead of it with cmd_wheels = false. Every stop zeroes both.
+    cmd_vel: str = "off"
+    cmd_vel_frame: str = "base_link"  # TwistStamped header.frame_id
+    cmd_wheels: bool = True  # publish sensor_msgs/JointState wheel speeds on cmd_wheels
 
     def __post_init__(self) -> None:
         _positive("navigation", self, "pew_max_age_s")
+        if self.cmd_vel not in CMD_VEL_MODES:
+            raise ConfigError(
+                f"navigation.cmd_vel must be one of {', '.join(CMD_VEL_MODES)}, "
+                f"got {self.cmd_vel!r}"
+            )
+        if self.cmd_vel == "off" and not self.cmd_wheels:
+            raise ConfigError(
+                "navigation.cmd_wheels = false with navigation.cmd_vel = 'off': "
+                "nothing would drive the robot"
+            )
         if self.contact_distance_m is not None and not (
             math.isfinite(self.contact_distance_m) and self.contact_distance_m >= 0
         ):

@@ -241,6 +241,23 @@ class Twist(_ArrayEq):
 
 
 @dataclass(eq=False)
+class TwistStamped(_ArrayEq):
+    """geometry_msgs/msg/TwistStamped: a Twist with a header (what Jazzy's diff_drive_controller
+    takes on ``cmd_vel``); ``stamp`` is the scan the command answers, as for ``cmd_wheels``."""
+
+    ROS_TYPE: ClassVar[str] = "geometry_msgs/msg/TwistStamped"
+
+    stamp: float
+    vx: float = 0.0
+    wz: float = 0.0
+    frame_id: str = "base_link"
+    vy: float = 0.0
+    vz: float = 0.0
+    wx: float = 0.0
+    wy: float = 0.0
+
+
+@dataclass(eq=False)
 class Subgoal(_ArrayEq):
     """geometry_msgs/msg/PointStamped: the subgoal the HL policy chose."""
 
@@ -308,6 +325,7 @@ Message = (
     | GoalPose
     | WheelCommand
     | Twist
+    | TwistStamped
     | Subgoal
     | PewValues
     | Diagnostics
@@ -565,6 +583,27 @@ def _twist_from_ros(r: Any) -> Twist:
     return Twist(vx=lin.x, vy=lin.y, vz=lin.z, wx=ang.x, wy=ang.y, wz=ang.z)
 
 
+def _twist_stamped_to_ros(m: TwistStamped) -> Any:
+    twist = _T[Twist.ROS_TYPE](
+        linear=_vector3(m.vx, m.vy, m.vz), angular=_vector3(m.wx, m.wy, m.wz)
+    )
+    return _T[TwistStamped.ROS_TYPE](header=_header(m.stamp, m.frame_id), twist=twist)
+
+
+def _twist_stamped_from_ros(r: Any) -> TwistStamped:
+    lin, ang = r.twist.linear, r.twist.angular
+    return TwistStamped(
+        stamp=_stamp(r.header),
+        vx=lin.x,
+        wz=ang.z,
+        frame_id=r.header.frame_id,
+        vy=lin.y,
+        vz=lin.z,
+        wx=ang.x,
+        wy=ang.y,
+    )
+
+
 def _subgoal_to_ros(m: Subgoal) -> Any:
     point = _T["geometry_msgs/msg/Point"](x=m.x, y=m.y, z=m.z)
     return _T[Subgoal.ROS_TYPE](header=_header(m.stamp, m.frame_id), point=point)
@@ -660,6 +699,7 @@ _CODECS: dict[type, _Codec] = {
     GoalPose: _Codec(_goal_to_ros, _goal_from_ros),
     WheelCommand: _Codec(_wheels_to_ros, _wheels_from_ros),
     Twist: _Codec(_twist_to_ros, _twist_from_ros),
+    TwistStamped: _Codec(_twist_stamped_to_ros, _twist_stamped_from_ros),
     Subgoal: _Codec(_subgoal_to_ros, _subgoal_from_ros),
     PewValues: _Codec(_pew_to_ros, _pew_from_ros),
     Diagnostics: _Codec(_diagnostics_to_ros, _diagnostics_from_ros),

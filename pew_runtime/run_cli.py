@@ -2,6 +2,7 @@
 
     pew-nav run --models models/ [--config FILE.toml] [--ns NS] [--sim-time]
                 [--connect tcp/127.0.0.1:7447 ...] [--listen EP ...] [--zenoh-config FILE]
+                [--cmd-vel twist|twist-stamped|off] [--no-cmd-wheels]
                 [--duration S] [--print-config]
 
 The models are loaded and checked against the spec before any zenoh session opens, so a robot
@@ -61,6 +62,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--listen", action="append", metavar="EP", help="zenoh endpoint to listen on (repeat)"
     )
     p.add_argument("--zenoh-config", type=Path, help="zenoh JSON5 config; its values win")
+    p.add_argument(
+        "--cmd-vel",
+        choices=("twist", "twist-stamped", "off"),
+        help="body velocity on cmd_vel (default: config, off)",
+    )
+    p.add_argument(
+        "--no-cmd-wheels",
+        action="store_true",
+        help="do not publish cmd_wheels (drive through cmd_vel alone)",
+    )
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument(
         "--print-config", action="store_true", help="print the resolved config as TOML and exit"
@@ -84,6 +95,13 @@ def resolve_config(args: argparse.Namespace) -> RuntimeConfig:
             changes["namespace"] = args.ns
         if args.sim_time:
             changes["sim"] = dataclasses.replace(cfg.sim, enabled=True)
+        nav: dict[str, Any] = {}
+        if getattr(args, "cmd_vel", None) is not None:
+            nav["cmd_vel"] = args.cmd_vel
+        if getattr(args, "no_cmd_wheels", False):
+            nav["cmd_wheels"] = False
+        if nav:
+            changes["navigation"] = dataclasses.replace(cfg.navigation, **nav)
         return dataclasses.replace(cfg, **changes)
     except ConfigError as exc:
         raise UsageError(str(exc)) from exc

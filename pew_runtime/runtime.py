@@ -74,6 +74,7 @@ from pew_runtime.messages import (
     Scan,
     Subgoal,
     Twist,
+    TwistStamped,
     WheelCommand,
     decode,
     encode,
@@ -666,10 +667,17 @@ class Runtime:
         with self._cmd_lock:
             if self._closed:
                 return  # after the final zero nothing else may reach the wheels
-            self.outputs.put("cmd_wheels", WheelCommand(stamp=stamp, left=left, right=right))
-            if self.config.navigation.publish_cmd_vel:
-                v, w = wheels_to_body(np.array([left, right]), self.spec)
-                self.outputs.put("cmd_vel", Twist(vx=float(v), wz=float(w)))
+            nav = self.config.navigation
+            if nav.cmd_wheels:
+                self.outputs.put("cmd_wheels", WheelCommand(stamp=stamp, left=left, right=right))
+            if nav.cmd_vel != "off":
+                # Zero wheels give exactly 0.0 here too, so every stop zeroes cmd_vel as well.
+                v, w = (float(x) for x in wheels_to_body(np.array([left, right]), self.spec))
+                if nav.cmd_vel == "twist":
+                    self.outputs.put("cmd_vel", Twist(vx=v, wz=w))
+                else:
+                    msg = TwistStamped(stamp=stamp, vx=v, wz=w, frame_id=nav.cmd_vel_frame)
+                    self.outputs.put("cmd_vel", msg)
             self._last_cmd_time = self.clock.now()
             self.counts["commands"] += 1
             self.counts["zero_commands"] += left == 0.0 and right == 0.0

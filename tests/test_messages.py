@@ -28,6 +28,7 @@ from pew_runtime.messages import (
     Scan,
     Subgoal,
     Twist,
+    TwistStamped,
     WheelCommand,
     decode,
     encode,
@@ -57,6 +58,7 @@ def sample_messages() -> list[Any]:
         GoalPose(stamp=5.0, x=3.0, y=4.0, yaw=-2.0),
         WheelCommand(stamp=12.25, left=7.5, right=-3.25),
         Twist(vx=0.25, wz=1.5),
+        TwistStamped(stamp=9.5, vx=-0.125, wz=0.5),
         Subgoal(stamp=6.0, x=1.0, y=0.5),
         PewValues(values=rng.random((9, 5), dtype=np.float32)),
         Diagnostics(
@@ -133,6 +135,7 @@ TOP_TEXT = {
         "float64[] effort"
     ),
     "geometry_msgs/msg/Twist": "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular",
+    "geometry_msgs/msg/TwistStamped": "std_msgs/Header header\ngeometry_msgs/Twist twist",
     "geometry_msgs/msg/PointStamped": "std_msgs/Header header\ngeometry_msgs/Point point",
     "std_msgs/msg/Float32MultiArray": "std_msgs/MultiArrayLayout layout\nfloat32[] data",
     "diagnostic_msgs/msg/DiagnosticArray": (
@@ -201,6 +204,14 @@ def expected_fields(msg: Any) -> dict[str, Any]:
         return {"stamp": msg.stamp, "name": list(WHEEL_JOINT_NAMES), "velocity": [7.5, -3.25]}
     if isinstance(msg, Twist):
         return {"linear.x": msg.vx, "angular.z": msg.wz, "linear.y": 0.0}
+    if isinstance(msg, TwistStamped):
+        return {
+            "stamp": msg.stamp,
+            "header.frame_id": "base_link",
+            "twist.linear.x": -0.125,
+            "twist.angular.z": 0.5,
+            "twist.linear.y": 0.0,
+        }
     if isinstance(msg, Subgoal):
         return {"stamp": msg.stamp, "point.x": msg.x, "point.y": msg.y, "header.frame_id": "odom"}
     if isinstance(msg, PewValues):
