@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_type_hints
 
-from pew_runtime.messages import validate_namespace
+from pew_runtime.messages import Keys, keys, validate_namespace, validate_topic
+from pew_runtime.sensor_adapt import Mount
 from pew_runtime.spec import DEFAULT_SPEC, Spec, SpecError
 from pew_runtime.transport import BRIDGE_ENDPOINT, EPHEMERAL_ENDPOINT
 
@@ -173,6 +174,57 @@ class SimConfig:
 
 
 @dataclass(frozen=True)
+class SensorsConfig:
+    """How the robot's own lidar and camera are brought to the spec's (pew_runtime.sensor_adapt)."""
+
+    # Resample other lidar layouts and convert/resize other images; false: refuse them.
+    adapt: bool = True
+    # The lidar's mount on base_link (m, m, rad); applied when resampling its scans.
+    lidar_x: float = 0.0
+    lidar_y: float = 0.0
+    lidar_yaw: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("lidar_x", "lidar_y", "lidar_yaw"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or abs(value) > 10.0:
+                raise ConfigError(f"sensors.{name} must be finite and within 10, got {value!r}")
+        if not self.adapt and self.lidar_mount() != Mount():
+            raise ConfigError("sensors.lidar_x/y/yaw need sensors.adapt = true")
+
+    def lidar_mount(self) -> Mount:
+        return Mount(self.lidar_x, self.lidar_y, self.lidar_yaw)
+
+
+@dataclass(frozen=True)
+class TopicsConfig:
+    """Topic remaps, as ROS remapping rules (``scan = "base_scan"``): a relative name stays
+    under the namespace, an absolute one ("/scan") does not. None: the standard topic."""
+
+    scan: str | None = None  # sensor_msgs/LaserScan in ("scan")
+    image: str | None = None  # sensor_msgs/Image in ("camera/image_raw")
+    odom: str | None = None  # nav_msgs/Odometry in ("odom")
+    goal: str | None = None  # geometry_msgs/PoseStamped in ("goal_pose")
+    clock: str | None = None  # rosgraph_msgs/Clock in, lockstep ("clock")
+    cmd_wheels: str | None = None  # JointState out ("cmd_wheels")
+    cmd_vel: str | None = None  # Twist / TwistStamped out ("cmd_vel")
+    subgoal: str | None = None  # PointStamped out ("pew/subgoal")
+    pew_values: str | None = None  # Float32MultiArray out ("pew/values")
+    diagnostics: str | None = None  # DiagnosticArray out ("diagnostics")
+
+    def __post_init__(self) -> None:
+        for name, topic in self.remaps().items():
+            try:
+                validate_topic(topic)
+            except ValueError as exc:
+                raise ConfigError(f"topics.{name}: {exc}") from exc
+
+    def remaps(self) -> dict[str, str]:
+        """The remapped topics only (attribute of ``messages.Keys`` -> topic)."""
+        return {f.name: v for f in dataclasses.fields(self) if (v := getattr(self, f.name))}
+
+
+@dataclass(frozen=True)
 class ZenohConfig:
     """The zenoh session. Defaults obey the network rule: loopback only, no multicast."""
 
@@ -197,6 +249,8 @@ class RuntimeConfig:
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
     navigation: NavigationConfig = field(default_factory=NavigationConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    sensors: SensorsConfig = field(default_factory=SensorsConfig)
+    topics: TopicsConfig = field(default_factory=TopicsConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
 
     def __post_init__(self) -> None:
@@ -204,6 +258,10 @@ class RuntimeConfig:
             validate_namespace(self.namespace)
         except ValueError as exc:
             raise ConfigError(f"namespace: {exc}") from exc
+
+    def keys(self) -> Keys:
+        """Every key expression: the namespace with the ``[topics]`` remaps applied."""
+        return keys(self.namespace, self.topics.remaps())
 
     # ------------------------------------------------------------------------ (de)serialise
     @classmethod

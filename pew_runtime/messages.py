@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from enum import IntEnum
 from typing import Any, ClassVar, TypeVar
@@ -890,11 +890,35 @@ def validate_namespace(ns: str) -> str:
     return ns
 
 
-def keys(ns: str = "robot0") -> Keys:
-    """Key expressions under namespace ``ns`` (see DESIGN.md section 5)."""
+def validate_topic(name: str) -> str:
+    """Return ``name`` if it is a usable topic remap: ROS name tokens split by '/', relative
+    ("base_scan", "camera/color/image_raw") or absolute ("/tf": no namespace in front)."""
+    if not isinstance(name, str) or name in ("", "/"):
+        raise ValueError(f"topic must be a non-empty string, got {name!r}")
+    try:
+        validate_namespace(name.removeprefix("/"))
+    except ValueError as exc:
+        raise ValueError(f"topic {name!r}: {exc}".replace("namespace ", "name ")) from exc
+    return name
+
+
+def keys(ns: str = "robot0", remap: Mapping[str, str] | None = None) -> Keys:
+    """Key expressions under namespace ``ns`` (see DESIGN.md section 5).
+
+    ``remap`` replaces the topic of an attribute (``{"scan": "base_scan"}``), as a ROS remap
+    does: a relative name stays under the namespace, an absolute one ("/scan") does not.
+    """
     ns = validate_namespace(ns)
     prefix = f"{ns}/" if ns else ""
-    return Keys(namespace=ns, **{name: prefix + topic for name, (topic, _) in TOPICS.items()})
+    remap = dict(remap or {})
+    unknown = sorted(set(remap) - set(TOPICS))
+    if unknown:
+        raise ValueError(f"cannot remap unknown topic(s) {unknown}; known: {', '.join(TOPICS)}")
+    out = {}
+    for name, (topic, _) in TOPICS.items():
+        topic = validate_topic(remap.get(name, topic))
+        out[name] = topic[1:] if topic.startswith("/") else prefix + topic
+    return Keys(namespace=ns, **out)
 
 
 # The hot-path codecs import the dataclasses above, so they are imported last (encode and decode

@@ -78,7 +78,6 @@ from pew_runtime.messages import (
     WheelCommand,
     decode,
     encode,
-    keys,
     validate_image,
     validate_odometry,
     validate_scan,
@@ -94,6 +93,7 @@ from pew_runtime.observation import (
     rotation_angles,
     to_world_frame,
 )
+from pew_runtime.sensor_adapt import AdaptError, ImageAdapter, ScanAdapter
 from pew_runtime.spec import Spec
 from pew_runtime.tick_trace import (
     CHECKED,
@@ -159,8 +159,12 @@ class Stream(Generic[M]):
         clock: Clock,
         validate: Callable[[M], list[str]] | None = None,
         reorder_window_s: float | None = None,
+        adapt: Callable[[M], M] | None = None,
     ) -> None:
         self.name, self.kind, self._clock, self._validate = name, kind, clock, validate
+        # Brings another sensor layout to the spec's before validation (sensor_adapt); raises
+        # AdaptError when it cannot, which makes the message invalid with that reason.
+        self._adapt = adapt
         self._reorder_window_s = reorder_window_s
         self.out_of_order = 0
         self._cond = threading.Condition(threading.Lock())
@@ -199,6 +203,12 @@ class Stream(Generic[M]):
         self._offer(value, self._clock.now())
 
     def _offer(self, value: M, now: float) -> None:
+        if self._adapt is not None:
+            try:
+                value = self._adapt(value)
+            except AdaptError as exc:
+                self._store(value, now, [f"cannot adapt: {exc}"])
+                return
         try:
             problems = self._validate(value) if self._validate else []
         except Exception as exc:  # a validator tripping on odd content is still bad input
@@ -307,21 +317,35 @@ class Inputs:
     goal: Stream[GoalPose]
     clock: Stream[ClockMsg]
     _subscribers: list[Any] = field(default_factory=list)
+    # Converts and resizes images for the PEW model (None: images must be the spec's already).
+    image_adapter: ImageAdapter | None = None
 
     @classmethod
     def create(cls, spec: Spec, config: RuntimeConfig, clock: Clock) -> Inputs:
         # Sensor streams refuse reordered and duplicated stamps within their watchdog timeout
         # (see Stream). Goals may legitimately repeat or carry an older stamp (a new position),
         # and the clock is only read in lockstep, where the bridge never reorders.
-        wd = config.watchdog
+        wd, sensors = config.watchdog, config.sensors
+        # Other lidar layouts are resampled in the callback (tens of us); images are converted
+        # in the PEW tick (milliseconds for 640x480, never on the scan's callback thread), so
+        # the callback only refuses the images that cannot be adapted.
+        scan_adapter = ScanAdapter(spec.lidar, sensors.lidar_mount()) if sensors.adapt else None
+        image_adapter = ImageAdapter(spec.camera) if sensors.adapt else None
+        image_check = image_adapter.problems if image_adapter else lambda m: validate_image(m, spec)
         return cls(
-            scan=Stream("scan", Scan, clock, lambda m: validate_scan(m, spec), wd.scan_timeout_s),
-            image=Stream(
-                "image", Image, clock, lambda m: validate_image(m, spec), wd.image_timeout_s
+            scan=Stream(
+                "scan",
+                Scan,
+                clock,
+                lambda m: validate_scan(m, spec),
+                wd.scan_timeout_s,
+                adapt=scan_adapter,
             ),
+            image=Stream("image", Image, clock, image_check, wd.image_timeout_s),
             odom=Stream("odom", Odometry, clock, validate_odometry, wd.odom_timeout_s),
             goal=Stream("goal", GoalPose, clock, _goal_validator(config.navigation.odom_frame)),
             clock=Stream("clock", ClockMsg, clock),
+            image_adapter=image_adapter,
         )
 
     def streams(self) -> dict[str, Stream[Any]]:
@@ -849,7 +873,9 @@ class Runtime:
             self.counts["images_skipped"] += max(0, image.seq - self._pew_image_seq - 1)
         self._pew_image_seq = image.seq
         occupancy = occupancy_view(scan.value.ranges, self.spec.lidar, self.spec.occupancy)
-        rgb = np.ascontiguousarray(image.value.data)[None]
+        adapter = self.inputs.image_adapter
+        data = adapter.rgb(image.value) if adapter else np.ascontiguousarray(image.value.data)
+        rgb = data[None]
         values = np.asarray(self._infer("pew", rgb=rgb, occupancy=occupancy[None])["pew"][0])
         if values.shape != (self.spec.subgoals.n_grid, 5) or not np.all(np.isfinite(values)):
             raise ValueError(f"PEW model gave values of shape {values.shape} (or not finite)")
@@ -1306,7 +1332,7 @@ def zenoh_runtime(
 ) -> Runtime:
     """A runtime bound to ``session`` under ``config.namespace`` (not started yet)."""
     clock = clock or MonotonicClock()
-    k = keys(config.namespace)
+    k = config.keys()
     inputs = Inputs.create(spec, config, clock)
     outputs = ZenohOutputs(session, k)
     inputs.subscribe(session, k)

@@ -497,8 +497,9 @@ def test_bad_input_is_counted_and_stale_scans_stop_the_wheels(
         *((name, garbage) for name in ("scan", "odom", "image", "goal")),
         ("scan", Scan.for_spec(0.0, nan, SPEC)),
         ("scan", Scan.for_spec(0.0, np.ones(100, np.float32), SPEC)),  # short scan
-        ("image", Image(0.0, np.zeros((64, 64, 3), np.uint8))),  # wrong size
-        ("image", Image(0.0, np.zeros((128, 128, 3), np.uint8), encoding="bgr8")),
+        # Other sizes and bgr8 are adapted (test_sensor_adapt); these cannot be.
+        ("image", Image(0.0, np.zeros((0, 64, 3), np.uint8))),  # empty
+        ("image", Image(0.0, np.zeros((128, 128, 1), np.uint8), encoding="mono8")),
         ("odom", Odometry(0.0, math.nan, 0.0, 0.0)),
     ]
     counts = lambda: rt.snapshot()["inputs"]  # noqa: E731
