@@ -59,6 +59,23 @@ def _point(text: str) -> tuple[float, float]:
     return x, y
 
 
+def _from_map_frame(
+    path: str, start: tuple[float, ...] | None, goal: tuple[float, float]
+) -> tuple[tuple[float, ...] | None, tuple[float, float]]:
+    """A ROS map's --start/--goal are in the map's frame (as RViz shows them): to the world's."""
+    from sim_bridge.world import load_world, world_from_map
+
+    try:
+        world = load_world(path)
+    except (ValueError, OSError) as exc:
+        raise _UsageError(str(exc)) from None
+    gx, gy = world_from_map(world, goal).tolist()
+    if start is None:
+        return None, (gx, gy)
+    sx, sy, syaw = world_from_map(world, start).tolist()
+    return (sx, sy, syaw), (gx, gy)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description="Run the pybullet robot bridge over zenoh.")
     world = p.add_mutually_exclusive_group(required=True)
@@ -99,6 +116,9 @@ def _config(args: argparse.Namespace) -> BridgeConfig:
         raise _UsageError("--camera-every-step needs --lockstep")
     if not 0 < args.port < 65536:
         raise _UsageError(f"--port must be 1-65535, got {args.port}")
+    start, goal = args.start, args.goal
+    if args.world and args.world.lower().endswith((".yaml", ".yml")) and goal is not None:
+        start, goal = _from_map_frame(args.world, start, goal)
     try:
         return BridgeConfig(
             world=args.seed if args.seed is not None else args.world,
@@ -107,8 +127,8 @@ def _config(args: argparse.Namespace) -> BridgeConfig:
             zenoh_config_file=args.zenoh_config,
             lockstep=args.lockstep,
             gui=args.gui,
-            start=args.start,
-            goal=args.goal,
+            start=start,
+            goal=goal,
             time_limit_s=args.time_limit,
             cmd_timeout_s=args.cmd_timeout,
             lockstep_timeout_s=args.lockstep_timeout,

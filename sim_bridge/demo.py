@@ -40,7 +40,7 @@ from sim_bridge.episode_protocol import (
     episode_status,
     reset_episode,
 )
-from sim_bridge.world import draw_world, load_world
+from sim_bridge.world import draw_world, load_world, map_from_world
 
 ENDED = ("arrived", "collision", "timeout")
 
@@ -220,14 +220,16 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
         result = {
             "outcome": status.state,
             "world": str(args.world),
-            "start": list(reply.start),
-            "goal": list(reply.goal),
+            # In the map's own frame for a ROS map (its origin applied), else the world's.
+            "frame": "map" if world.meta.get("source") == "ros_map" else "world",
+            "start": map_from_world(world, reply.start).tolist(),
+            "goal": map_from_world(world, reply.goal).tolist(),
             "euclidean_m": reply.euclidean_m,
             "geodesic_m": reply.geodesic_m,
             "path_length_m": status.path_length_m,
             "time_s": status.time_s,
             "wall_s": wall,
-            "subgoals": [list(s) for s in rec.subgoals],
+            "subgoals": [map_from_world(world, s).tolist() for s in rec.subgoals],
             # Commands stamped inside the episode: the bridge keeps stepping after it ends.
             "ll_ticks": sum(
                 reply.stamp <= t <= reply.stamp + status.time_s + 1e-6 for t in rec.command_stamps

@@ -1072,34 +1072,70 @@ def sample_start_goal(
 # ROS map_server maps
 
 
-def _yaml_value(text: str) -> Any:
-    text = text.strip()
-    if text.startswith("[") and text.endswith("]"):
-        return [float(v) for v in text[1:-1].split(",") if v.strip()]
-    if len(text) >= 2 and text[0] == text[-1] and text[0] in "'\"":
-        return text[1:-1]
-    for cast in (int, float):
-        try:
-            return cast(text)
-        except ValueError:
-            pass
-    return text
+MAP_MODES = ("trinary", "scale")
 
 
 def _parse_map_yaml(text: str, path: Path) -> dict[str, Any]:
-    """The flat ``key: value`` subset of YAML that map_server writes (no PyYAML needed)."""
-    out: dict[str, Any] = {}
-    for lineno, raw in enumerate(text.splitlines(), 1):
-        line = re.sub(r"(^|\s)#.*$", "", raw).strip()
-        if not line:
-            continue
-        key, sep, value = line.partition(":")
-        if not sep:
-            raise ValueError(f"{path}:{lineno}: expected 'key: value', got {raw!r}")
-        out[key.strip()] = _yaml_value(value)
-    missing = [k for k in ("image", "resolution", "origin") if k not in out]
+    """map_server's YAML, read with PyYAML (block or flow style, comments, booleans), and
+    checked field by field: each problem is one line naming the file and the key."""
+    import yaml  # the sim extra; only map loading needs it
+
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        where = getattr(exc, "problem_mark", None)
+        at = f":{where.line + 1}" if where is not None else ""
+        raise ValueError(f"{path}{at}: not valid YAML: {getattr(exc, 'problem', exc)}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: a ROS map YAML must be a mapping, got {type(data).__name__}")
+    missing = [k for k in ("image", "resolution", "origin") if k not in data]
     if missing:
         raise ValueError(f"{path}: ROS map YAML lacks {', '.join(missing)}")
+
+    def number(key: str, default: float | None = None, *, positive: bool = False) -> float:
+        value = data.get(key, default)
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        if not ok or not math.isfinite(value) or (positive and value <= 0):
+            kind = "a number > 0" if positive else "a number"
+            raise ValueError(f"{path}: {key} must be {kind}, got {value!r}")
+        return float(value)
+
+    if not isinstance(data["image"], str) or not data["image"]:
+        raise ValueError(f"{path}: image must be a file name, got {data['image']!r}")
+    origin = data["origin"]
+    if (
+        not isinstance(origin, list)
+        or len(origin) not in (2, 3)
+        or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in origin)
+        or not all(math.isfinite(v) for v in origin)
+    ):
+        raise ValueError(f"{path}: origin must be [x, y] or [x, y, yaw] numbers, got {origin!r}")
+    negate = data.get("negate", 0)
+    if negate not in (0, 1) or not isinstance(negate, int | bool):  # True == 1, False == 0
+        raise ValueError(f"{path}: negate must be 0, 1, true or false, got {negate!r}")
+    mode = data.get("mode", "trinary")
+    if mode not in MAP_MODES:
+        why = (
+            " ('raw' maps hold occupancy values, not grey levels; convert them with map_server's "
+            "map_saver in trinary mode)"
+            if mode == "raw"
+            else ""
+        )
+        raise ValueError(f"{path}: mode must be one of {', '.join(MAP_MODES)}, got {mode!r}{why}")
+    out = {
+        "image": data["image"],
+        "resolution": number("resolution", positive=True),
+        "origin": [float(v) for v in origin] + [0.0] * (3 - len(origin)),
+        "negate": bool(negate),
+        "occupied_thresh": number("occupied_thresh", 0.65),
+        "free_thresh": number("free_thresh", 0.196),
+        "mode": mode,
+    }
+    if not 0 <= out["free_thresh"] < out["occupied_thresh"] <= 1:
+        raise ValueError(
+            f"{path}: need 0 <= free_thresh < occupied_thresh <= 1, got "
+            f"{out['free_thresh']} and {out['occupied_thresh']}"
+        )
     return out
 
 
@@ -1179,9 +1215,18 @@ def load_ros_map(yaml_path: str | os.PathLike[str]) -> World:
     """A ROS ``map_server`` map (YAML + PGM/PNG) as a World of boxes.
 
     Occupied cells become ``"wall"`` boxes, unknown cells ``"unknown"`` boxes (the robot must
-    not plan through them either), merged into rectangles. The world frame puts the map's
-    lower-left corner at (0, 0): ``ros_xy = world_xy + meta["ros_origin"][:2]`` (the origin yaw
-    is recorded but, as in most ROS tools, not applied). Only ``mode: trinary`` is supported.
+    not plan through them either), merged into rectangles. Inside pew-nav the world frame puts
+    the image's lower-left corner at (0, 0), as for every generated world; the map's own frame
+    is that turned by the origin's yaw and moved to the origin (:func:`map_from_world` and
+    :func:`world_from_map` convert, ``describe`` reports it, the pictures are drawn in it and
+    ``pew-nav sim`` takes ``--start``/``--goal`` in it), so a pose read off RViz on the robot's
+    map means the same place here.
+
+    Modes: ``trinary`` (the default): a cell is occupied above ``occupied_thresh``, free below
+    ``free_thresh``, unknown between. ``scale``: map_server publishes the cells between the
+    thresholds as graded occupancy (1..99) instead of unknown; a world of boxes has no grades,
+    so here they stay unknown (not driven through), and occupied and free are as in trinary.
+    ``raw`` (occupancy values stored as pixels) is refused with the reason.
     """
     path = Path(yaml_path)
     try:
@@ -1189,23 +1234,28 @@ def load_ros_map(yaml_path: str | os.PathLike[str]) -> World:
     except OSError as exc:
         raise ValueError(f"cannot read ROS map {path}: {exc.strerror}") from exc
     cfg = _parse_map_yaml(text, path)
-    mode = cfg.get("mode", "trinary")
-    if mode != "trinary":
-        raise ValueError(f"{path}: only 'mode: trinary' maps are supported, got {mode!r}")
-    res = float(cfg["resolution"])
-    origin = [float(v) for v in cfg["origin"]] + [0.0] * (3 - len(cfg["origin"]))
+    res = cfg["resolution"]
+    origin = cfg["origin"]
     image_path = Path(cfg["image"])
     if not image_path.is_absolute():
         image_path = path.parent / image_path
-    grey = _read_image(image_path)
-    negate = bool(int(cfg.get("negate", 0)))
-    occupied_thresh = float(cfg.get("occupied_thresh", 0.65))
-    free_thresh = float(cfg.get("free_thresh", 0.196))
+    try:
+        grey = _read_image(image_path)
+    except OSError as exc:
+        raise ValueError(
+            f"{path}: cannot read its image {image_path}: {exc.strerror or exc}"
+        ) from exc
+    negate = cfg["negate"]
+    occupied_thresh, free_thresh = cfg["occupied_thresh"], cfg["free_thresh"]
     p_occupied = grey if negate else 1.0 - grey
     image_occupied = p_occupied > occupied_thresh
     image_unknown = ~image_occupied & ~(p_occupied < free_thresh)
     occupied, unknown = image_occupied[::-1], image_unknown[::-1]  # image row 0 is the top
     rows, cols = occupied.shape
+    known = np.argwhere(~unknown)
+    if len(known) == 0:
+        raise ValueError(f"{path}: the map has no known cell (every pixel is unknown)")
+    (r0, c0), (r1, c1) = known.min(axis=0), known.max(axis=0) + 1
     boxes = _boxes_from_mask(occupied, res, "wall") + _boxes_from_mask(unknown, res, "unknown")
     return World(
         name=path.stem,
@@ -1217,12 +1267,48 @@ def load_ros_map(yaml_path: str | os.PathLike[str]) -> World:
             "yaml": str(path),
             "image": str(image_path),
             "resolution": res,
-            "ros_origin": origin[:3],
+            "ros_origin": origin,
             "negate": negate,
+            "mode": cfg["mode"],
             "occupied_thresh": occupied_thresh,
             "free_thresh": free_thresh,
+            # The known (free or occupied) cells' bounding box, world frame [x0, y0, x1, y1]:
+            # maps are mostly unknown border, which pictures leave out.
+            "known_box": [round(float(v) * res, 9) for v in (c0, r0, c1, r1)],
         },
     )
+
+
+def map_origin(world: World) -> tuple[float, float, float]:
+    """(x, y, yaw) of the world frame's (0, 0) in the map frame; zeros for a generated world."""
+    if world.meta.get("source") != "ros_map":
+        return (0.0, 0.0, 0.0)
+    x, y, yaw = world.meta["ros_origin"]
+    return (float(x), float(y), float(yaw))
+
+
+def map_from_world(world: World, pose: Sequence[float] | np.ndarray) -> np.ndarray:
+    """(..., 2) points or (..., 3) poses from pew-nav's world frame to the map's frame."""
+    ox, oy, oyaw = map_origin(world)
+    p = np.array(pose, dtype=np.float64)
+    c, s = math.cos(oyaw), math.sin(oyaw)
+    x, y = p[..., 0].copy(), p[..., 1].copy()
+    p[..., 0], p[..., 1] = ox + c * x - s * y, oy + s * x + c * y
+    if p.shape[-1] >= 3:
+        p[..., 2] = (p[..., 2] + oyaw + math.pi) % (2 * math.pi) - math.pi
+    return p
+
+
+def world_from_map(world: World, pose: Sequence[float] | np.ndarray) -> np.ndarray:
+    """The inverse of :func:`map_from_world`: map-frame points or poses to the world frame."""
+    ox, oy, oyaw = map_origin(world)
+    p = np.array(pose, dtype=np.float64)
+    c, s = math.cos(oyaw), math.sin(oyaw)
+    dx, dy = p[..., 0] - ox, p[..., 1] - oy
+    p[..., 0], p[..., 1] = c * dx + s * dy, -s * dx + c * dy
+    if p.shape[-1] >= 3:
+        p[..., 2] = (p[..., 2] - oyaw + math.pi) % (2 * math.pi) - math.pi
+    return p
 
 
 # --------------------------------------------------------------------------------------------
@@ -1255,6 +1341,21 @@ def describe(world: World) -> dict[str, Any]:
         "boxes": len(world.boxes),
         "obstacles": sum(by_kind.values()),
         "obstacles_by_kind": dict(sorted(by_kind.items())),
+        **_map_frame(world),
+    }
+
+
+def _map_frame(world: World) -> dict[str, Any]:
+    """A ROS map's frame for ``describe``: where pew-nav's world (0, 0) lies in it (the YAML's
+    origin) and the known area's bounding box in map coordinates."""
+    if world.meta.get("source") != "ros_map":
+        return {}
+    return {
+        "map_frame": {
+            "origin": [float(v) for v in map_origin(world)],
+            "known_box": [round(v, 6) for v in view_box(world)],
+            "mode": world.meta.get("mode", "trinary"),
+        }
     }
 
 
@@ -1288,15 +1389,24 @@ def plot_world(
     """
     from matplotlib.collections import PatchCollection
     from matplotlib.patches import Patch, Polygon, Rectangle
+    from matplotlib.transforms import Affine2D
     from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
     width, height = world.size_m
-    ax.add_patch(Rectangle((0, 0), width, height, facecolor=(0.98, 0.97, 0.94), zorder=0))
+    # Everything is given in the world frame and drawn in the map's (identity for a generated
+    # world): a ROS map's axes read as on the robot, its origin yaw included.
+    ox, oy, oyaw = map_origin(world)
+    tr = Affine2D().rotate(oyaw).translate(ox, oy) + ax.transData
+    ax.add_patch(
+        Rectangle((0, 0), width, height, facecolor=(0.98, 0.97, 0.94), zorder=0, transform=tr)
+    )
     patches = [Polygon(b.corners(), closed=True) for b in world.boxes]
     faces = [b.color for b in world.boxes]
     edges = [tuple(0.6 * c for c in b.color) for b in world.boxes]
     ax.add_collection(
-        PatchCollection(patches, facecolors=faces, edgecolors=edges, linewidths=0.5, zorder=2)
+        PatchCollection(
+            patches, facecolors=faces, edgecolors=edges, linewidths=0.5, zorder=2, transform=tr
+        )
     )
     for room in world.rooms if room_labels else ():
         ax.add_patch(
@@ -1309,6 +1419,7 @@ def plot_world(
                 linewidth=0.8,
                 edgecolor=(0.5, 0.5, 0.5),
                 zorder=1,
+                transform=tr,
             )
         )
         ax.text(
@@ -1320,13 +1431,25 @@ def plot_world(
             fontsize=7,
             color=(0.3, 0.3, 0.3),
             zorder=3,
+            transform=tr,
         )
     for item in trajectories or ():
         xy, label, colour = _trajectory_parts(item)
-        ax.plot(xy[:, 0], xy[:, 1], "-", linewidth=1.5, color=colour, label=label or None, zorder=4)
+        ax.plot(
+            xy[:, 0],
+            xy[:, 1],
+            "-",
+            linewidth=1.5,
+            color=colour,
+            label=label or None,
+            zorder=4,
+            transform=tr,
+        )
     for item in points or ():
         x, y, label, colour = _point_parts(item)
-        ax.plot([x], [y], "o", markersize=6, color=colour, label=label or None, zorder=5)
+        ax.plot(
+            [x], [y], "o", markersize=6, color=colour, label=label or None, zorder=5, transform=tr
+        )
     kinds = sorted({b.kind for b in world.boxes if b.kind in COLORS})
     handles = [Patch(facecolor=COLORS[k], edgecolor="0.4", label=k) for k in kinds]
     handles += ax.get_legend_handles_labels()[0]
@@ -1343,15 +1466,29 @@ def plot_world(
         bbox_transform=ax.transAxes,
     )
     ax.add_artist(scale_bar)
-    ax.set_xlim(-0.2, width + 0.2)
-    ax.set_ylim(-0.2, height + 0.2)
+    x0, y0, x1, y1 = view_box(world)
+    ax.set_xlim(x0 - 0.2, x1 + 0.2)
+    ax.set_ylim(y0 - 0.2, y1 + 0.2)
     ax.set_aspect("equal")
-    ax.set_xticks(np.arange(0, width + 1e-9, 1.0), minor=True)
-    ax.set_yticks(np.arange(0, height + 1e-9, 1.0), minor=True)
+    ax.set_xticks(np.arange(math.ceil(x0), x1 + 1e-9, 1.0), minor=True)
+    ax.set_yticks(np.arange(math.ceil(y0), y1 + 1e-9, 1.0), minor=True)
     ax.grid(which="minor", color=(0.9, 0.9, 0.9), linewidth=0.4)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
+    frame = ", map frame" if world.meta.get("source") == "ros_map" else ""
+    ax.set_xlabel(f"x [m{frame}]")
+    ax.set_ylabel(f"y [m{frame}]")
     return ax
+
+
+def view_box(world: World) -> tuple[float, float, float, float]:
+    """What a picture shows, in the map frame: the whole plan of a generated world, the known
+    cells' bounding box of a ROS map (its unknown border left out)."""
+    box = world.meta.get("known_box")
+    if world.meta.get("source") != "ros_map" or box is None:
+        return (0.0, 0.0, float(world.size_m[0]), float(world.size_m[1]))
+    bx0, by0, bx1, by1 = box
+    corners = map_from_world(world, [[bx0, by0], [bx1, by0], [bx1, by1], [bx0, by1]])
+    (x0, y0), (x1, y1) = corners.min(axis=0), corners.max(axis=0)
+    return (float(x0), float(y0), float(x1), float(y1))
 
 
 def draw_world(
@@ -1370,7 +1507,8 @@ def draw_world(
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    width, height = world.size_m
+    x0, y0, x1, y1 = view_box(world)
+    width, height = x1 - x0, y1 - y0
     inch_per_m = min(0.6, 14.0 / max(width, height))  # homes at 0.6 in/m, big maps capped
     fig = Figure(figsize=(2.5 + inch_per_m * width, 0.9 + inch_per_m * height))
     FigureCanvasAgg(fig)
