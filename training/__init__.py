@@ -8,3 +8,12 @@ import os
 # speed. Passive waiting costs nothing measurable for our single-threaded loops. This must be
 # set before torch loads libgomp, so it lives in the package's first import.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+try:  # gymnasium comes with the train extra; without it there is nothing to register
+    import gymnasium as _gymnasium  # noqa: F401
+except ImportError:
+    pass
+else:
+    from training.gym_register import register_envs
+
+    register_envs()
