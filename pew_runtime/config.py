@@ -197,6 +197,20 @@ class SensorsConfig:
 
 
 @dataclass(frozen=True)
+class TfConfig:
+    """TF (pew_runtime.tf_buffer): goals in other frames, the lidar's mount from tf_static."""
+
+    enabled: bool = True  # subscribe tf and tf_static; false: goals must be in the odom frame
+    buffer_s: float = 10.0  # how much of each moving transform is kept
+    base_frame: str = "base_link"  # the robot's frame the lidar's static mount is read in
+
+    def __post_init__(self) -> None:
+        _positive("tf", self, "buffer_s")
+        if not self.base_frame:
+            raise ConfigError("tf.base_frame must not be empty")
+
+
+@dataclass(frozen=True)
 class TopicsConfig:
     """Topic remaps, as ROS remapping rules (``scan = "base_scan"``): a relative name stays
     under the namespace, an absolute one ("/scan") does not. None: the standard topic."""
@@ -211,6 +225,8 @@ class TopicsConfig:
     subgoal: str | None = None  # PointStamped out ("pew/subgoal")
     pew_values: str | None = None  # Float32MultiArray out ("pew/values")
     diagnostics: str | None = None  # DiagnosticArray out ("diagnostics")
+    tf: str | None = None  # tf2_msgs/TFMessage in ("tf"; "/tf" when not namespaced)
+    tf_static: str | None = None  # tf2_msgs/TFMessage in ("tf_static")
 
     def __post_init__(self) -> None:
         for name, topic in self.remaps().items():
@@ -250,6 +266,7 @@ class RuntimeConfig:
     navigation: NavigationConfig = field(default_factory=NavigationConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     sensors: SensorsConfig = field(default_factory=SensorsConfig)
+    tf: TfConfig = field(default_factory=TfConfig)
     topics: TopicsConfig = field(default_factory=TopicsConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
 

@@ -258,6 +258,29 @@ class TwistStamped(_ArrayEq):
 
 
 @dataclass(eq=False)
+class Transform(_ArrayEq):
+    """geometry_msgs/msg/TransformStamped reduced to the plane: ``child_frame_id``'s pose
+    (x, y, yaw) in ``frame_id``; ``z`` kept for completeness (a lidar's mount height)."""
+
+    stamp: float
+    frame_id: str
+    child_frame_id: str
+    x: float = 0.0
+    y: float = 0.0
+    yaw: float = 0.0
+    z: float = 0.0
+
+
+@dataclass(eq=False)
+class TFMessage(_ArrayEq):
+    """tf2_msgs/msg/TFMessage: what ``tf`` and ``tf_static`` carry."""
+
+    ROS_TYPE: ClassVar[str] = "tf2_msgs/msg/TFMessage"
+
+    transforms: list[Transform] = field(default_factory=list)
+
+
+@dataclass(eq=False)
 class Subgoal(_ArrayEq):
     """geometry_msgs/msg/PointStamped: the subgoal the HL policy chose."""
 
@@ -326,6 +349,7 @@ Message = (
     | WheelCommand
     | Twist
     | TwistStamped
+    | TFMessage
     | Subgoal
     | PewValues
     | Diagnostics
@@ -604,6 +628,42 @@ def _twist_stamped_from_ros(r: Any) -> TwistStamped:
     )
 
 
+def _tf_to_ros(m: TFMessage) -> Any:
+    out = []
+    for t in m.transforms:
+        qx, qy, qz, qw = yaw_to_quaternion(t.yaw)
+        transform = _T["geometry_msgs/msg/Transform"](
+            translation=_vector3(t.x, t.y, t.z),
+            rotation=_T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
+        )
+        out.append(
+            _T["geometry_msgs/msg/TransformStamped"](
+                header=_header(t.stamp, t.frame_id),
+                child_frame_id=t.child_frame_id,
+                transform=transform,
+            )
+        )
+    return _T[TFMessage.ROS_TYPE](transforms=out)
+
+
+def _tf_from_ros(r: Any) -> TFMessage:
+    out = []
+    for t in r.transforms:
+        tr, q = t.transform.translation, t.transform.rotation
+        out.append(
+            Transform(
+                stamp=_stamp(t.header),
+                frame_id=t.header.frame_id,
+                child_frame_id=t.child_frame_id,
+                x=tr.x,
+                y=tr.y,
+                yaw=quaternion_to_yaw(q.x, q.y, q.z, q.w),
+                z=tr.z,
+            )
+        )
+    return TFMessage(transforms=out)
+
+
 def _subgoal_to_ros(m: Subgoal) -> Any:
     point = _T["geometry_msgs/msg/Point"](x=m.x, y=m.y, z=m.z)
     return _T[Subgoal.ROS_TYPE](header=_header(m.stamp, m.frame_id), point=point)
@@ -700,6 +760,7 @@ _CODECS: dict[type, _Codec] = {
     WheelCommand: _Codec(_wheels_to_ros, _wheels_from_ros),
     Twist: _Codec(_twist_to_ros, _twist_from_ros),
     TwistStamped: _Codec(_twist_stamped_to_ros, _twist_stamped_from_ros),
+    TFMessage: _Codec(_tf_to_ros, _tf_from_ros),
     Subgoal: _Codec(_subgoal_to_ros, _subgoal_from_ros),
     PewValues: _Codec(_pew_to_ros, _pew_from_ros),
     Diagnostics: _Codec(_diagnostics_to_ros, _diagnostics_from_ros),
@@ -848,6 +909,8 @@ TOPICS: dict[str, tuple[str, type | None]] = {
     "pew_values": ("pew/values", PewValues),
     "diagnostics": ("diagnostics", Diagnostics),
     "clock": ("clock", Clock),
+    "tf": ("tf", TFMessage),  # remap to "/tf" where the robot's TF is not namespaced
+    "tf_static": ("tf_static", TFMessage),
     "reset": ("sim/reset", None),  # the sim bridge's reset queryable
 }
 
@@ -867,6 +930,8 @@ class Keys:
     pew_values: str
     diagnostics: str
     clock: str
+    tf: str
+    tf_static: str
     reset: str
 
     def as_dict(self) -> dict[str, str]:

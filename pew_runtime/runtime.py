@@ -93,8 +93,9 @@ from pew_runtime.observation import (
     rotation_angles,
     to_world_frame,
 )
-from pew_runtime.sensor_adapt import AdaptError, ImageAdapter, ScanAdapter
+from pew_runtime.sensor_adapt import AdaptError, ImageAdapter, Mount, ScanAdapter
 from pew_runtime.spec import Spec
+from pew_runtime.tf_buffer import TfBuffer
 from pew_runtime.tick_trace import (
     CHECKED,
     CLAIMED,
@@ -295,13 +296,16 @@ class Stream(Generic[M]):
         }
 
 
-def _goal_validator(odom_frame: str) -> Callable[[GoalPose], list[str]]:
+def _goal_validator(odom_frame: str, any_frame: bool) -> Callable[[GoalPose], list[str]]:
+    """``any_frame`` (TF on): a goal in another frame is taken once TF links it to the odometry
+    frame (``Runtime._poll_goal``); without TF it is refused here."""
+
     def validate(goal: GoalPose) -> list[str]:
         problems = []
         if not (math.isfinite(goal.x) and math.isfinite(goal.y)):
             problems.append("goal position not finite")
-        if goal.frame_id not in ("", odom_frame):
-            problems.append(f"goal frame {goal.frame_id!r}, expected {odom_frame!r}")
+        if not any_frame and goal.frame_id not in ("", odom_frame):
+            problems.append(f"goal frame {goal.frame_id!r}, expected {odom_frame!r} (tf off)")
         return problems
 
     return validate
@@ -319,6 +323,7 @@ class Inputs:
     _subscribers: list[Any] = field(default_factory=list)
     # Converts and resizes images for the PEW model (None: images must be the spec's already).
     image_adapter: ImageAdapter | None = None
+    tf: TfBuffer | None = None  # tf + tf_static (None: tf.enabled = false)
 
     @classmethod
     def create(cls, spec: Spec, config: RuntimeConfig, clock: Clock) -> Inputs:
@@ -326,10 +331,22 @@ class Inputs:
         # (see Stream). Goals may legitimately repeat or carry an older stamp (a new position),
         # and the clock is only read in lockstep, where the bridge never reorders.
         wd, sensors = config.watchdog, config.sensors
+        tf = TfBuffer(config.tf.buffer_s) if config.tf.enabled else None
+        mount_of = None
+        if tf is not None:
+            base = config.tf.base_frame
+
+            def mount_of(frame: str) -> Mount | None:
+                pose = tf.static_pose(base, frame) if frame else None
+                return None if pose is None else Mount(pose.x, pose.y, pose.yaw)
+
         # Other lidar layouts are resampled in the callback (tens of us); images are converted
         # in the PEW tick (milliseconds for 640x480, never on the scan's callback thread), so
-        # the callback only refuses the images that cannot be adapted.
-        scan_adapter = ScanAdapter(spec.lidar, sensors.lidar_mount()) if sensors.adapt else None
+        # the callback only refuses the images that cannot be adapted. The lidar's mount comes
+        # from the config or else from tf_static (base_link -> the scan's frame).
+        scan_adapter = (
+            ScanAdapter(spec.lidar, sensors.lidar_mount(), mount_of) if sensors.adapt else None
+        )
         image_adapter = ImageAdapter(spec.camera) if sensors.adapt else None
         image_check = image_adapter.problems if image_adapter else lambda m: validate_image(m, spec)
         return cls(
@@ -343,9 +360,15 @@ class Inputs:
             ),
             image=Stream("image", Image, clock, image_check, wd.image_timeout_s),
             odom=Stream("odom", Odometry, clock, validate_odometry, wd.odom_timeout_s),
-            goal=Stream("goal", GoalPose, clock, _goal_validator(config.navigation.odom_frame)),
+            goal=Stream(
+                "goal",
+                GoalPose,
+                clock,
+                _goal_validator(config.navigation.odom_frame, tf is not None),
+            ),
             clock=Stream("clock", ClockMsg, clock),
             image_adapter=image_adapter,
+            tf=tf,
         )
 
     def streams(self) -> dict[str, Stream[Any]]:
@@ -359,6 +382,16 @@ class Inputs:
                 stream.offer_bytes(sample.payload.to_bytes())
 
             self._subscribers.append(session.declare_subscriber(key, on_sample))
+        if self.tf is not None:
+            for key, static in ((k.tf, False), (k.tf_static, True)):
+
+                def on_tf(sample: zenoh.Sample, static: bool = static) -> None:
+                    assert self.tf is not None
+                    self.tf.offer_bytes(sample.payload.to_bytes(), static)
+
+                # tf_static publishers are transient-local in ROS: a late joiner asks for it
+                # again via the bridge; here it simply arrives with the next republish.
+                self._subscribers.append(session.declare_subscriber(key, on_tf))
 
     def close(self) -> None:
         for sub in self._subscribers:
@@ -596,6 +629,7 @@ class Runtime:
                 "commands",
                 "zero_commands",
                 "goal_repeats",
+                "goals_waiting_for_tf",
                 "stale_stops",
                 "ll_ticks_without_new_scan",
                 "scans_skipped",
@@ -618,7 +652,12 @@ class Runtime:
         self._cmd_lock = threading.Lock()  # cmd_wheels order, and nothing after the final zero
         self._pew: tuple[np.ndarray, float] | None = None  # values (9, 5) and when computed
         self._goal_seq = 0
-        self._goal_key: tuple[float, float, float] | None = None
+        self._goal_key: tuple[float, float, float, str] | None = None
+        # The goal waiting for its transform (counted once, however often it is re-sent).
+        self._goal_waiting: tuple[float, float, float, str] | None = None
+        self._goal_frame = ""  # the frame the current goal was given in
+        self._goal_raw = (0.0, 0.0)  # its position there
+        self.goal_problem = ""  # why the newest goal is not taken yet ('' if it is)
         self._ll_scan_seq = 0
         self._pew_image_seq = 0
         self._last_cmd_time = self.clock.now()
@@ -667,17 +706,54 @@ class Runtime:
         """
         goal = self.inputs.goal.latest()
         if goal is None or goal.seq == self._goal_seq:
+            self._follow_goal_frame()
             return False
         if self.sim and now is not None and goal.value.stamp > now + _SIM_EPS_S:
             return False
-        self._goal_seq = goal.seq
-        key = (goal.value.stamp, goal.value.x, goal.value.y)
+        key = (goal.value.stamp, goal.value.x, goal.value.y, goal.value.frame_id)
         if key == self._goal_key:
+            self._goal_seq = goal.seq
             self.counts["goal_repeats"] += 1
             return False
-        self._goal_key = key
-        self.nav.set_goal(np.array([goal.value.x, goal.value.y]))
+        xy = self._goal_in_odom(goal.value)
+        if xy is None:
+            # Not consumed: every tick tries again, so the goal is taken the moment its
+            # transform appears. Counted once per goal.
+            if self._goal_waiting != key:  # (a repeat of the same goal is the same goal)
+                self._goal_waiting = key
+                self.counts["goals_waiting_for_tf"] += 1
+            return False
+        self._goal_seq, self._goal_key, self.goal_problem = goal.seq, key, ""
+        self._goal_frame = goal.value.frame_id
+        self._goal_raw = (goal.value.x, goal.value.y)
+        self.nav.set_goal(xy)
         return True
+
+    def _goal_in_odom(self, goal: GoalPose) -> np.ndarray | None:
+        """The goal in the odometry frame, through TF if it was given in another frame; None
+        (and the reason in ``goal_problem``) while no transform links the two."""
+        odom = self.config.navigation.odom_frame
+        if goal.frame_id in ("", odom):
+            return np.array([goal.x, goal.y])
+        tf = self.inputs.tf
+        pose = None if tf is None else tf.lookup(odom, goal.frame_id)
+        if pose is None:
+            self.goal_problem = (
+                f"goal in frame {goal.frame_id!r}: no transform to {odom!r} yet; waiting for tf"
+            )
+            return None
+        return np.array(pose.apply(goal.x, goal.y))
+
+    def _follow_goal_frame(self) -> None:
+        """A goal given in a frame that moves against odom (map -> odom, as localisation
+        corrects drift) follows it: the same map point, at the newest transform."""
+        if self._goal_frame in ("", self.config.navigation.odom_frame) or self.nav.goal is None:
+            return
+        if self.nav.state != NavState.NAVIGATING or self.inputs.tf is None:
+            return
+        pose = self.inputs.tf.lookup(self.config.navigation.odom_frame, self._goal_frame)
+        if pose is not None:
+            self.nav.goal[:] = pose.apply(*self._goal_raw)
 
     def _infer(self, role: str, **inputs: np.ndarray) -> dict[str, np.ndarray]:
         t0 = time.perf_counter()
@@ -1066,13 +1142,17 @@ class Runtime:
             sg = nav.subgoal or nav.last_subgoal
             navigation: dict[str, Any] = {
                 "state": str(self._state_locked()),
-                "reason": nav.reason or (self.stale_reason if nav.goal is not None else ""),
+                "reason": nav.reason
+                or (self.stale_reason if nav.goal is not None else "")
+                or self.goal_problem,
                 **nav.counts,
                 "goal": None if nav.goal is None else tuple(float(v) for v in nav.goal),
                 "subgoal_action": None if sg is None else sg.action,
                 "subgoal_kind": None if sg is None else sg.kind,
                 "subgoal_active": nav.subgoal is not None,
                 "pew_age_s": math.nan if self._pew is None else self._now() - self._pew[1],
+                "goal_frame": self._goal_frame,
+                "goal_problem": self.goal_problem,
             }
             if sg is not None and sg.rotation is not None:
                 navigation["subgoal_rotation_rad"] = sg.rotation.relative
@@ -1087,6 +1167,7 @@ class Runtime:
             "inputs": {name: s.counts() for name, s in self.inputs.streams().items()},
             "last_problem": {n: s.last_problem for n, s in self.inputs.streams().items()},
             "counts": dict(self.counts),
+            "tf": {} if self.inputs.tf is None else self.inputs.tf.counts(),
             "last_error": self.last_error,
             "sim": {
                 "enabled": self.sim,
@@ -1166,6 +1247,9 @@ class Runtime:
             if snap["last_problem"][name]:
                 inputs[f"{name}_last_problem"] = snap["last_problem"][name]
         inputs.update({k: str(v) for k, v in snap["counts"].items()})
+        inputs.update({f"tf_{k}": str(v) for k, v in snap["tf"].items()})
+        if self.inputs.tf is not None and self.inputs.tf.last_problem:
+            inputs["tf_last_problem"] = self.inputs.tf.last_problem
         if snap["last_error"]:
             inputs["last_error"] = snap["last_error"]
         statuses.append(

@@ -30,6 +30,7 @@ gather and a reduction (``benchmarks/bench_sensor_adapt.py`` measures it).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,6 +60,9 @@ class Mount:
     @property
     def translated(self) -> bool:
         return self.x != 0.0 or self.y != 0.0
+
+
+_CENTRE = Mount()  # the lidar at base_link's origin, facing forward: nothing to move
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:
@@ -116,25 +120,39 @@ class _ScanPlan:
 class ScanAdapter:
     """``adapter(scan) -> scan in the spec's layout`` (the same object when it already is)."""
 
-    def __init__(self, lidar: LidarSpec, mount: Mount = Mount()) -> None:
-        self.lidar, self.mount = lidar, mount
+    def __init__(
+        self,
+        lidar: LidarSpec,
+        mount: Mount = Mount(),
+        mount_of: Callable[[str], Mount | None] | None = None,
+    ) -> None:
+        """``mount``: the lidar's mount from the config; when it is the default (centre,
+        unturned), ``mount_of(scan.frame_id)`` may give it instead (the static TF
+        ``base_link -> <scan frame>``; None while unknown)."""
+        self.lidar, self.mount, self._mount_of = lidar, mount, mount_of
         self._angle_min = float(np.float32(lidar.angle_min))
         self._inc = float(np.float32(lidar.angle_increment))
-        self._plans: dict[tuple[int, float, float], _ScanPlan] = {}
-        self._trig: dict[tuple[int, float, float], tuple[np.ndarray, np.ndarray]] = {}
+        self._plans: dict[tuple[int, float, float, Mount], _ScanPlan] = {}
+        self._trig: dict[tuple[int, float, float, Mount], tuple[np.ndarray, np.ndarray]] = {}
 
-    def matches(self, scan: Scan) -> bool:
+    def mount_for(self, frame_id: str) -> Mount:
+        if self.mount != _CENTRE or self._mount_of is None:
+            return self.mount
+        return self._mount_of(frame_id) or _CENTRE
+
+    def matches(self, scan: Scan, mount: Mount | None = None) -> bool:
         """The scan is the spec's layout already (and the lidar sits at the centre, unturned)."""
         lidar = self.lidar
         return (
             len(scan.ranges) == lidar.beams
             and abs(scan.angle_min - lidar.angle_min) <= _ANGLE_TOL
             and abs(scan.angle_increment - lidar.angle_increment) <= _ANGLE_TOL / lidar.beams
-            and self.mount == Mount()
+            and (self.mount_for(scan.frame_id) if mount is None else mount) == _CENTRE
         )
 
     def __call__(self, scan: Scan) -> Scan:
-        if self.matches(scan):
+        mount = self.mount_for(scan.frame_id)
+        if self.matches(scan, mount):
             return scan
         n = len(scan.ranges)
         inc, a0 = float(scan.angle_increment), float(scan.angle_min)
@@ -147,15 +165,15 @@ class ScanAdapter:
         if len(scan.intensities) not in (0, n):
             raise AdaptError(f"scan has {len(scan.intensities)} intensities for {n} ranges")
         ranges = self._sensor_ranges(scan)
-        key = (n, a0, inc)
-        if self.mount.translated:
+        key = (n, a0, inc, mount)
+        if mount.translated:
             out = self._project(ranges, key)
         else:
             plan = self._plans.get(key)
             if plan is None:
                 if len(self._plans) > 16:  # a driver changing layout every scan: keep it bounded
                     self._plans.clear()
-                plan = self._plans[key] = _ScanPlan(n, a0, inc, self.lidar, self.mount.yaw)
+                plan = self._plans[key] = _ScanPlan(n, a0, inc, self.lidar, mount.yaw)
             out = plan.apply(ranges)
         return Scan(
             stamp=scan.stamp,
@@ -179,13 +197,15 @@ class ScanAdapter:
         out[r == -np.inf] = -np.inf  # "too close to measure" stays an obstacle
         return out
 
-    def _project(self, ranges: np.ndarray, key: tuple[int, float, float]) -> np.ndarray:
+    def _project(self, ranges: np.ndarray, key: tuple[int, float, float, Mount]) -> np.ndarray:
         """A lidar mounted off the centre: each return as a point in base_link, then its
         direction and distance from the centre (only returns move; no return stays none)."""
+        n, a0, inc, mount = key
         trig = self._trig.get(key)
         if trig is None:
-            n, a0, inc = key
-            theta = a0 + self.mount.yaw + inc * np.arange(n, dtype=np.float64)
+            if len(self._trig) > 16:
+                self._trig.clear()
+            theta = a0 + mount.yaw + inc * np.arange(n, dtype=np.float64)
             trig = self._trig[key] = (np.cos(theta), np.sin(theta))
         cos, sin = trig
         lidar = self.lidar
@@ -193,8 +213,8 @@ class ScanAdapter:
         # "Too close to measure" (-inf): an obstacle at the lidar itself.
         r = np.where(ranges == -np.inf, np.float32(0.0), ranges).astype(np.float64)
         hit = np.isfinite(r)
-        px = self.mount.x + r[hit] * cos[hit]
-        py = self.mount.y + r[hit] * sin[hit]
+        px = mount.x + r[hit] * cos[hit]
+        py = mount.y + r[hit] * sin[hit]
         j, keep = _spec_beam(np.arctan2(py, px), lidar)
         np.minimum.at(out, j[keep], np.hypot(px, py)[keep].astype(np.float32))
         return out

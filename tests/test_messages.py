@@ -27,6 +27,8 @@ from pew_runtime.messages import (
     PewValues,
     Scan,
     Subgoal,
+    TFMessage,
+    Transform,
     Twist,
     TwistStamped,
     WheelCommand,
@@ -59,6 +61,12 @@ def sample_messages() -> list[Any]:
         WheelCommand(stamp=12.25, left=7.5, right=-3.25),
         Twist(vx=0.25, wz=1.5),
         TwistStamped(stamp=9.5, vx=-0.125, wz=0.5),
+        TFMessage(
+            [
+                Transform(10.0, "map", "odom", x=1.5, y=-0.25, yaw=0.5),
+                Transform(10.5, "base_link", "base_scan", x=-0.032, z=0.172),
+            ]
+        ),
         Subgoal(stamp=6.0, x=1.0, y=0.5),
         PewValues(values=rng.random((9, 5), dtype=np.float32)),
         Diagnostics(
@@ -107,6 +115,10 @@ MSG_TEXT = {
     "geometry_msgs/Twist": "Vector3 linear\nVector3 angular",
     "geometry_msgs/PoseWithCovariance": "Pose pose\nfloat64[36] covariance",
     "geometry_msgs/TwistWithCovariance": "Twist twist\nfloat64[36] covariance",
+    "geometry_msgs/Transform": "Vector3 translation\nQuaternion rotation",
+    "geometry_msgs/TransformStamped": (
+        "std_msgs/Header header\nstring child_frame_id\nTransform transform"
+    ),
     "std_msgs/MultiArrayDimension": "string label\nuint32 size\nuint32 stride",
     "std_msgs/MultiArrayLayout": "MultiArrayDimension[] dim\nuint32 data_offset",
     "diagnostic_msgs/KeyValue": "string key\nstring value",
@@ -136,6 +148,7 @@ TOP_TEXT = {
     ),
     "geometry_msgs/msg/Twist": "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular",
     "geometry_msgs/msg/TwistStamped": "std_msgs/Header header\ngeometry_msgs/Twist twist",
+    "tf2_msgs/msg/TFMessage": "geometry_msgs/TransformStamped[] transforms",
     "geometry_msgs/msg/PointStamped": "std_msgs/Header header\ngeometry_msgs/Point point",
     "std_msgs/msg/Float32MultiArray": "std_msgs/MultiArrayLayout layout\nfloat32[] data",
     "diagnostic_msgs/msg/DiagnosticArray": (
@@ -204,6 +217,18 @@ def expected_fields(msg: Any) -> dict[str, Any]:
         return {"stamp": msg.stamp, "name": list(WHEEL_JOINT_NAMES), "velocity": [7.5, -3.25]}
     if isinstance(msg, Twist):
         return {"linear.x": msg.vx, "angular.z": msg.wz, "linear.y": 0.0}
+    if isinstance(msg, TFMessage):
+        return {
+            "transforms.0.header.frame_id": "map",
+            "transforms.0.child_frame_id": "odom",
+            "transforms.0.transform.translation.x": 1.5,
+            "transforms.0.transform.translation.y": -0.25,
+            "transforms.0.transform.rotation.z": math.sin(0.25),
+            "transforms.0.transform.rotation.w": math.cos(0.25),
+            "transforms.1.child_frame_id": "base_scan",
+            "transforms.1.transform.translation.z": 0.172,
+            "transforms.1.header.stamp.nanosec": 500_000_000,
+        }
     if isinstance(msg, TwistStamped):
         return {
             "stamp": msg.stamp,

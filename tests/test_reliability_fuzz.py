@@ -31,7 +31,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pew_runtime.config import RuntimeConfig
+from pew_runtime.config import RuntimeConfig, SensorsConfig, TfConfig
 from pew_runtime.loops import FakeClock
 from pew_runtime.messages import (
     IMAGE_CHANNELS,
@@ -390,10 +390,16 @@ def stream_feed(draw: st.DrawFn) -> tuple[str, list[tuple[float, str, bytes]]]:
     return name, [(s, *draw(CASES[name](s))) for s in stamps]
 
 
+# The verdicts above are the strict contract: the spec's own sensor layout, goals in the odom
+# frame. What sensors.adapt and tf change (other layouts resampled, other frames waited for)
+# is tested in test_sensor_adapt and test_tf.
+STRICT = RuntimeConfig(sensors=SensorsConfig(adapt=False), tf=TfConfig(enabled=False))
+
+
 def _feeds_are_counted_exactly(feed: tuple[str, list[tuple[float, str, bytes]]]) -> None:
     name, items = feed
     clock = FakeClock(start=1000.0)  # time stands still: every reorder is within the window
-    inputs = Inputs.create(SPEC, RuntimeConfig(), clock)
+    inputs = Inputs.create(SPEC, STRICT, clock)
     stream = inputs.streams()[name]
     want = Counter()
     newest, last_valid = -math.inf, None
@@ -422,7 +428,7 @@ def _feeds_are_counted_exactly(feed: tuple[str, list[tuple[float, str, bytes]]])
     if want[UNDECODABLE] + want[INVALID] + want["out_of_order"]:
         assert stream.last_problem
     # The same figures reach diagnostics, where an operator reads them.
-    rt = Runtime(_stubs(), inputs, _NullOutputs(), SPEC, RuntimeConfig(), clock=clock)
+    rt = Runtime(_stubs(), inputs, _NullOutputs(), SPEC, STRICT, clock=clock)
     values = next(s for s in rt.diagnostics_message().status if s.name.endswith("inputs")).values
     for key, value in counts.items():
         assert values[f"{name}_{key}"] == str(value)

@@ -14,6 +14,8 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from test_runtime import SPEC, StubModel, fake_runtime, stub_models, wait_until
 
 from pew_runtime.config import ConfigError, RuntimeConfig, SensorsConfig, TopicsConfig
@@ -308,3 +310,28 @@ def test_a_turtlebot3_layout_robot_is_understood_over_zenoh() -> None:
     # ahead, spec beam 180) sent 0.0, the LDS's "no return".
     assert latest.ranges[181] == pytest.approx(3.0 / math.cos(math.radians(1)), abs=1e-4)
     assert latest.ranges[180] == np.inf
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    n=st.integers(0, 3000),
+    angle_min=st.floats(-10.0, 10.0),
+    inc=st.one_of(st.floats(-0.1, 0.1), st.sampled_from([0.0, math.nan, math.inf])),
+    fill=st.sampled_from([0.0, 0.5, 3.0, 50.0, math.nan, math.inf, -math.inf, -1.0]),
+    mount=st.sampled_from([Mount(), Mount(yaw=1.0), Mount(x=0.2, y=-0.1, yaw=-2.0)]),
+)
+def test_any_layout_adapts_to_the_spec_beams_or_says_why(
+    n: int, angle_min: float, inc: float, fill: float, mount: Mount
+) -> None:
+    ranges = np.full(n, fill, np.float32)
+    if n:
+        ranges[:: max(1, n // 7)] = 2.0
+    try:
+        out = ScanAdapter(LIDAR, mount)(sensor_scan(n, angle_min, inc, ranges))
+    except AdaptError as exc:
+        assert str(exc)
+        return
+    assert len(out.ranges) == LIDAR.beams and out.ranges.dtype == np.float32
+    assert not np.isnan(out.ranges).any()
+    finite = out.ranges[np.isfinite(out.ranges)]
+    assert np.all(finite >= 0) and np.all(finite <= 12.0 + 0.3)
