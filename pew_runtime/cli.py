@@ -20,6 +20,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "train": ("training.cli", "train", "generate data, train and evaluate the learned models"),
     "export": ("export.cli", "export", "export checkpoints to ONNX with the runtime's contract"),
     "run": ("pew_runtime.run_cli", "runtime", "run the onboard runtime"),
+    "replay": ("pew_runtime.replay_cli", "runtime", "replay a recorded bag in lockstep, compare"),
     "demo": ("sim_bridge.demo", "sim", "bridge + runtime over loopback zenoh: drive to a goal"),
     "bench": ("export.bench_cli", "export", "latency benchmark: models, runtime end to end, loops"),
 }

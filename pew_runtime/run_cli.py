@@ -2,7 +2,7 @@
 
     pew-nav run --models models/ [--config FILE.toml] [--ns NS] [--sim-time]
                 [--connect tcp/127.0.0.1:7447 ...] [--listen EP ...] [--zenoh-config FILE]
-                [--cmd-vel twist|twist-stamped|off] [--no-cmd-wheels]
+                [--cmd-vel twist|twist-stamped|off] [--no-cmd-wheels] [--record BAG]
                 [--duration S] [--print-config]
 
 The models are loaded and checked against the spec before any zenoh session opens, so a robot
@@ -31,7 +31,9 @@ from typing import Any
 
 import zenoh
 
+from pew_runtime.bag import INPUT_ROLES, BagRecorder, stack_topics
 from pew_runtime.config import ConfigError, RuntimeConfig, load_config
+from pew_runtime.messages import Twist, TwistStamped
 from pew_runtime.models import LoadedModel, ModelError, load_model_set, read_manifest
 from pew_runtime.runtime import LIDAR_ROLES, ROLES, zenoh_runtime
 from pew_runtime.spec import Spec
@@ -71,6 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-cmd-wheels",
         action="store_true",
         help="do not publish cmd_wheels (drive through cmd_vel alone)",
+    )
+    p.add_argument(
+        "--record", type=Path, metavar="BAG", help="record every topic to a new rosbag2 (MCAP) bag"
     )
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument(
@@ -116,6 +121,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--models DIR is required")
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0, got {args.duration}")
+    record = getattr(args, "record", None)
+    if record is not None and (record.exists() or not record.parent.is_dir()):
+        raise UsageError(f"--record {record}: must be a new directory in an existing one")
     cpus = set(cfg.loops.cpus)
     allowed = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
     for name, wanted in (("cpus", cpus), ("pew_cpus", set(cfg.loops.pew_cpus))):
@@ -171,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
     # session opens: zenoh's and the runtime's threads, created later, inherit it.
     previous_cpus = _pin_threads(cpus) if cpus else {}
     try:
-        status, snap = _serve(conf, models, spec, cfg, stop, reason, args.duration)
+        status, snap = _serve(conf, models, spec, cfg, stop, reason, args.duration, record)
     except zenoh.ZError as exc:  # e.g. a listen endpoint already taken
         print(f"{PROG}: error: zenoh session failed: {exc}", file=sys.stderr)
         return 1
@@ -216,11 +224,16 @@ def _serve(
     stop: threading.Event,
     reason: list[str],
     duration: float | None,
+    record: Path | None = None,
 ) -> tuple[int, dict[str, Any]]:
     """Run until ``stop``, ``duration`` or a dead loop; the final zero goes out on every path."""
     status = 0
     with open_session(conf) as session:
-        runtime = zenoh_runtime(session, models, spec, cfg)
+        # The recorder subscribes first, so it holds every message the runtime acts on, and
+        # closes last, after the final zero command.
+        recorder = _recorder(session, record, cfg, spec) if record is not None else None
+        tap = recorder.write if recorder is not None else None
+        runtime = zenoh_runtime(session, models, spec, cfg, tap=tap)
         try:
             runtime.start()
             end = math.inf if duration is None else time.monotonic() + duration
@@ -234,7 +247,17 @@ def _serve(
             reason[0], status = f"{type(exc).__name__}: {exc}", 1
         finally:
             runtime.stop()  # the final zero command goes out before the session closes
+            if recorder is not None:
+                time.sleep(0.05)  # the final zero's local delivery to the recorder
+                recorder.close()
     return status, runtime.snapshot()
+
+
+def _recorder(session: zenoh.Session, path: Path, cfg: RuntimeConfig, spec: Spec) -> BagRecorder:
+    cmd_vel = {"twist": Twist.ROS_TYPE, "twist-stamped": TwistStamped.ROS_TYPE}
+    topics = stack_topics(cfg.keys(), cmd_vel.get(cfg.navigation.cmd_vel))
+    extra = {"recorded_by": PROG, "runtime_config": cfg.to_dict(), "spec": spec.to_json()}
+    return BagRecorder(session, path, topics, extra, tapped=INPUT_ROLES)
 
 
 def main(argv: list[str] | None = None) -> int:

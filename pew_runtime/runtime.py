@@ -36,6 +36,7 @@ zero command as the last message published.
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import threading
@@ -135,6 +136,11 @@ class Sample(Generic[M]):
     value: M
     received: float  # runtime clock seconds when it arrived
     seq: int  # 1 for the first valid sample, +1 for each after
+    order: int = 0  # arrival index across all streams of one Inputs (Stream.arrival_order)
+
+
+def _no_order(_: Any) -> int:
+    return 0
 
 
 class Stream(Generic[M]):
@@ -182,6 +188,12 @@ class Stream(Generic[M]):
         self.on_arrival: Callable[[float], None] | None = None
         self.last_payload: bytes | bytearray | memoryview | None = None  # for a dry decode
         self.trace: TickTrace | None = None  # stage timestamps (loops.ll_trace_file)
+        # Shared by the streams of one Inputs (``Inputs.arrival``): every arrival, good or
+        # bad, takes the next number, so lockstep can order a goal against the scan of a step
+        # (Runtime.sim_step), and a recorder given the payload at that moment holds the inputs
+        # in exactly that order (pew-nav run --record; replays reproduce it).
+        self.arrival_order: Callable[[Any], int] = _no_order
+        self.last_order = 0
 
     # Called from zenoh's threads (or a test) ---------------------------------------------
     def offer_bytes(self, payload: bytes | bytearray | memoryview) -> None:
@@ -193,33 +205,34 @@ class Stream(Generic[M]):
         try:
             value = decode(self.kind, payload)
         except DecodeError as exc:
-            self._store(None, now, [f"undecodable: {exc}"])
+            self._store(None, now, [f"undecodable: {exc}"], payload)
             return
         if trace is not None:
             trace.mark(DECODED)
-        self._offer(value, now)
+        self._offer(value, now, payload)
 
     def offer(self, value: M) -> None:
         """An already decoded message (in-process feeds, tests)."""
         self._offer(value, self._clock.now())
 
-    def _offer(self, value: M, now: float) -> None:
+    def _offer(self, value: M, now: float, payload: Any = None) -> None:
         if self._adapt is not None:
             try:
                 value = self._adapt(value)
             except AdaptError as exc:
-                self._store(value, now, [f"cannot adapt: {exc}"])
+                self._store(value, now, [f"cannot adapt: {exc}"], payload)
                 return
         try:
             problems = self._validate(value) if self._validate else []
         except Exception as exc:  # a validator tripping on odd content is still bad input
             problems = [f"validation failed: {exc}"]
-        self._store(value, now, problems)
+        self._store(value, now, problems, payload)
 
-    def _store(self, value: M | None, now: float, problems: list[str]) -> None:
+    def _store(self, value: M | None, now: float, problems: list[str], payload: Any = None) -> None:
         with self._cond:
             self._arrivals += 1
             self._last_arrival = now
+            self.last_order = arrival = self.arrival_order(payload)
             if value is None:
                 self.decode_errors += 1
                 self.last_problem = problems[0]
@@ -233,7 +246,7 @@ class Stream(Generic[M]):
                     self.last_problem = "; ".join(problems)
                 else:
                     self.valid += 1
-                    self._latest = Sample(value, now, self.valid)
+                    self._latest = Sample(value, now, self.valid, arrival)
             self._cond.notify_all()
         if self.trace is not None:
             self.trace.mark(STORED)
@@ -371,8 +384,35 @@ class Inputs:
             tf=tf,
         )
 
+    def __post_init__(self) -> None:
+        self._counter = itertools.count(1)  # next() on it is atomic under the GIL
+        self._tap: Callable[[str, Any], None] | None = None
+        self._tap_lock = threading.Lock()
+        for name, stream in self.streams().items():
+            stream.arrival_order = self.arrival(name)
+
+    def arrival(self, name: str) -> Callable[[Any], int]:
+        """Stream ``name``'s arrival numbering. With a tap, the number and the tap's copy of
+        the payload are taken under one lock, so the recording's order is the numbering."""
+        count = self._counter.__next__
+
+        def arrival(payload: Any) -> int:
+            tap = self._tap
+            if tap is None or payload is None:
+                return count()
+            with self._tap_lock:
+                tap(name, payload)
+                return count()
+
+        return arrival
+
     def streams(self) -> dict[str, Stream[Any]]:
         return {s.name: s for s in (self.scan, self.image, self.odom, self.goal, self.clock)}
+
+    def set_tap(self, tap: Callable[[str, bytes | bytearray | memoryview], None]) -> None:
+        """Hand every input payload, as it arrives, to ``tap(topic, payload)`` (topic: scan,
+        image, odom, goal, clock, tf, tf_static): a recording in the runtime's own order."""
+        self._tap = tap
 
     def subscribe(self, session: zenoh.Session, k: Keys) -> None:
         for name, stream in self.streams().items():
@@ -383,11 +423,14 @@ class Inputs:
 
             self._subscribers.append(session.declare_subscriber(key, on_sample))
         if self.tf is not None:
+            tf_arrival = self.arrival
             for key, static in ((k.tf, False), (k.tf_static, True)):
 
                 def on_tf(sample: zenoh.Sample, static: bool = static) -> None:
                     assert self.tf is not None
-                    self.tf.offer_bytes(sample.payload.to_bytes(), static)
+                    payload = sample.payload.to_bytes()
+                    tf_arrival("tf_static" if static else "tf")(payload)  # numbered, recorded
+                    self.tf.offer_bytes(payload, static)
 
                 # tf_static publishers are transient-local in ROS: a late joiner asks for it
                 # again via the bridge; here it simply arrives with the next republish.
@@ -666,6 +709,7 @@ class Runtime:
         self._sim_zeroed_at = -math.inf
         self._sim_first_clock: float | None = None
         self._sim_image_stamps: list[float] = []
+        self._sim_scan_order = 0  # arrival index of the scan the current step answers
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._started = False
@@ -710,6 +754,8 @@ class Runtime:
             return False
         if self.sim and now is not None and goal.value.stamp > now + _SIM_EPS_S:
             return False
+        if self.sim and goal.order > self._sim_scan_order:
+            return False  # arrived after this step's scan: the next step takes it
         key = (goal.value.stamp, goal.value.x, goal.value.y, goal.value.frame_id)
         if key == self._goal_key:
             self._goal_seq = goal.seq
@@ -1039,6 +1085,10 @@ class Runtime:
         ):
             self.counts["sim_odom_unsynced"] += 1
         self._sim_note_image()
+        # A goal counts for this step only if it arrived before the step's scan: what a step
+        # does is then a function of the arrival order alone (replays reproduce it), not of
+        # whether a goal slipped in while the step was under way.
+        self._sim_scan_order = self.inputs.scan.last_order
         with self._lock:
             new_goal = self._poll_goal(now)
         if new_goal:
@@ -1413,11 +1463,15 @@ def zenoh_runtime(
     config: RuntimeConfig,
     *,
     clock: Clock | None = None,
+    tap: Callable[[str, bytes | bytearray | memoryview], None] | None = None,
 ) -> Runtime:
-    """A runtime bound to ``session`` under ``config.namespace`` (not started yet)."""
+    """A runtime bound to ``session`` under ``config.namespace`` (not started yet); ``tap``
+    gets every input payload as it arrives (``Inputs.set_tap``; ``pew-nav run --record``)."""
     clock = clock or MonotonicClock()
     k = config.keys()
     inputs = Inputs.create(spec, config, clock)
+    if tap is not None:
+        inputs.set_tap(tap)
     outputs = ZenohOutputs(session, k)
     inputs.subscribe(session, k)
     return Runtime(models, inputs, outputs, spec, config, clock=clock)

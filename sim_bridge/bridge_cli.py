@@ -16,6 +16,7 @@ import contextlib
 import signal
 import sys
 from collections.abc import Iterator
+from pathlib import Path
 from typing import NoReturn
 
 import zenoh
@@ -91,6 +92,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--start", type=_pose, help="episode start pose (with --goal)")
     p.add_argument("--goal", type=_point, help="start an episode to this goal")
     p.add_argument("--time-limit", type=float, default=DEFAULT_TIME_LIMIT_S, help="sim s")
+    p.add_argument(
+        "--record", type=Path, metavar="BAG", help="record every topic to a new rosbag2 bag"
+    )
     p.add_argument("--cmd-timeout", type=float, default=0.5, help="wall s without a command")
     p.add_argument("--lockstep-timeout", type=float, default=1.0, help="wall s for an answer")
     p.add_argument("--odom-noise", type=float, default=0.0, help="odometry noise std")
@@ -141,6 +145,25 @@ def _config(args: argparse.Namespace) -> BridgeConfig:
 
 
 @contextlib.contextmanager
+def _recording(path: Path | None, config: BridgeConfig) -> Iterator[None]:
+    """``--record``: a peer session on the bridge's port writes every stack topic to a bag."""
+    if path is None:
+        yield
+        return
+    from pew_runtime.bag import BagRecorder, stack_topics
+    from pew_runtime.messages import keys
+    from pew_runtime.transport import open_session, zenoh_config
+
+    topics = stack_topics(keys(config.ns), None)
+    extra = {"recorded_by": PROG, "namespace": config.ns}
+    with (
+        open_session(zenoh_config(connect=[f"tcp/127.0.0.1:{config.port}"])) as session,
+        BagRecorder(session, path, topics, extra),
+    ):
+        yield
+
+
+@contextlib.contextmanager
 def _stop_on_signals(bridge: Bridge) -> Iterator[None]:
     """SIGINT/SIGTERM end the loop; the handler only flips a flag (no locks in a handler)."""
     handler = lambda signum, frame: bridge.request_stop()  # noqa: E731
@@ -154,7 +177,10 @@ def _stop_on_signals(bridge: Bridge) -> Iterator[None]:
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        config = _config(_parser().parse_args(argv))
+        args = _parser().parse_args(argv)
+        config = _config(args)
+        if args.record is not None and (args.record.exists() or not args.record.parent.is_dir()):
+            raise _UsageError(f"--record {args.record}: must be a new directory in an existing one")
     except _UsageError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
@@ -172,7 +198,8 @@ def main(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
                 flush=True,
             )
-            bridge.run()
+            with _recording(args.record, config):
+                bridge.run()
     except zenoh.ZError as exc:
         print(f"{PROG}: error: zenoh: {exc}", file=sys.stderr)
         return 1

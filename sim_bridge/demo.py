@@ -133,6 +133,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", action="store_true", help="wall-clock speed instead of lockstep")
     p.add_argument("--time-limit", type=float, default=120.0, help="episode limit, sim seconds")
     p.add_argument("--port", type=int, help="bridge port on 127.0.0.1 (default: a free one)")
+    p.add_argument(
+        "--record",
+        type=Path,
+        metavar="BAG",
+        help="the runtime records every topic to this new rosbag2 bag (pew-nav replay BAG)",
+    )
     return p
 
 
@@ -164,6 +170,8 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
     if not args.realtime:
         bridge.append("--lockstep")
         runtime.append("--sim-time")
+    if args.record is not None:
+        runtime += ["--record", str(args.record)]
     rec = Recorder()
     ns_keys = keys("robot0")
     with (

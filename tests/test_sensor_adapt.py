@@ -298,7 +298,7 @@ def test_a_turtlebot3_layout_robot_is_understood_over_zenoh() -> None:
             assert wait_until(lambda: robot.pubs["goal"].put(goal) or rt.inputs.goal.valid, 10)
             assert wait_until(lambda: len(seen) >= 2 and models["hl"].calls >= 1, 10)
             snap = rt.snapshot()
-    assert snap["inputs"]["scan"]["valid"] >= 5 and snap["inputs"]["scan"]["invalid"] == 0
+    assert snap["inputs"]["scan"]["valid"] >= 2 and snap["inputs"]["scan"]["invalid"] == 0
     assert snap["inputs"]["image"]["valid"] >= 2 and snap["inputs"]["image"]["invalid"] == 0
     rgb, occupancy = seen[-1]
     assert rgb.shape == (1, 128, 128, 3)

@@ -1,0 +1,112 @@
+"""Record (rosbag2 directory: metadata.yaml + MCAP with message definitions) and bit-exact
+lockstep replay: a recorded demo replayed in this process gives the very same commands."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rosbags.rosbag2 import Reader
+
+from pew_runtime import replay_cli
+from pew_runtime.messages import Scan, WheelCommand, keys
+from pew_runtime.spec import DEFAULT_SPEC
+from pew_runtime.transport import (
+    Publisher,
+    bridge_listen,
+    free_loopback_port,
+    open_session,
+    zenoh_config,
+)
+from sim_bridge import bridge_cli
+from sim_bridge.demo import main as demo_main
+
+pytestmark = pytest.mark.timeout(180)
+MODELS = Path(__file__).resolve().parents[1] / "models"
+
+
+@pytest.fixture(scope="module")
+def demo_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("demo")
+    bag = out / "bag"
+    argv = ["--world", "test-b", "--distance", "2-3", "--seed", "0", "--models", str(MODELS)]
+    argv += ["--time-limit", "15", "--png", str(out / "d.png"), "--json", str(out / "d.json")]
+    assert demo_main([*argv, "--record", str(bag)]) == 0
+    return bag
+
+
+def test_the_bag_is_a_rosbag2_mcap_with_definitions_embedded(demo_bag: Path) -> None:
+    files = sorted(p.name for p in demo_bag.iterdir())
+    assert files == ["bag.mcap", "metadata.yaml", "pew_nav.json"]
+    meta = (demo_bag / "metadata.yaml").read_text()
+    assert "storage_identifier: mcap" in meta and "RIHS01_" in meta
+    ns = keys("robot0")
+    expected = {
+        f"/{k}" for k in (ns.scan, ns.image, ns.odom, ns.goal, ns.clock, ns.cmd_wheels, ns.subgoal)
+    }
+    # mcap-ros2-support decodes every message from the schemas in the file alone.
+    topics: dict[str, int] = {}
+    with open(demo_bag / "bag.mcap", "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for schema, channel, _, decoded in reader.iter_decoded_messages():
+            assert schema.encoding == "ros2msg" and schema.data
+            if channel.topic == f"/{ns.scan}":  # nested types' definitions come along
+                assert b"MSG: std_msgs/Header" in schema.data
+            topics[channel.topic] = topics.get(channel.topic, 0) + 1
+            if channel.topic == f"/{ns.cmd_wheels}":
+                assert list(decoded.name) == ["wheel_left_joint", "wheel_right_joint"]
+    assert expected <= set(topics) and topics[f"/{ns.scan}"] >= 100
+    with Reader(demo_bag) as bag:  # and rosbags reads the directory as ros2 bag does
+        assert bag.message_count == sum(topics.values())
+
+
+def test_a_recorded_demo_replays_bit_exact(demo_bag: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "replay.json"
+    rc = replay_cli.main([str(demo_bag), "--models", str(MODELS), "--json", str(out)])
+    result = json.loads(out.read_text())
+    assert rc == 0, result
+    assert result["commands"] >= 100 and result["matched"] == result["commands"]
+    assert result["max_abs_diff"] == 0.0 and result["missing"] == 0
+    assert json.loads(capsys.readouterr().out) == result
+
+
+def test_compare_counts_differences() -> None:
+    rec = [WheelCommand(0.1, 1.0, 2.0), WheelCommand(0.2, 1.0, 2.0), WheelCommand(0.2, 0.0, 0.0)]
+    rep = [WheelCommand(0.1, 1.0, 2.0), WheelCommand(0.2, 1.0, 2.5)]
+    got = replay_cli.compare(rec, rep)
+    assert (got["commands"], got["matched"], got["missing"]) == (2, 1, 0)
+    assert got["max_abs_diff"] == 0.5
+    assert replay_cli.compare(rec, rep[:1])["missing"] == 1
+
+
+def test_replay_refuses_what_is_not_a_recording(tmp_path: Path, capsys) -> None:
+    assert replay_cli.main([str(tmp_path), "--models", str(MODELS)]) == 2
+    assert "no pew_nav.json" in capsys.readouterr().err
+
+
+def test_sim_record_writes_what_the_bridge_publishes(tmp_path: Path) -> None:
+    port = free_loopback_port()
+    bag = tmp_path / "sim_bag"
+    config = SimpleNamespace(ns="rec", port=port)
+    k = keys("rec")
+    with open_session(zenoh_config(listen=bridge_listen(port), connect=[])) as bridge:
+        pub = Publisher(bridge, k.scan)
+        with bridge_cli._recording(bag, config):
+            scan = Scan.for_spec(1.5, np.full(360, 2.0, np.float32), DEFAULT_SPEC)
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline and not any(bag.glob("*.mcap")):
+                time.sleep(0.05)
+            for _ in range(20):
+                pub.put(scan)
+                time.sleep(0.05)
+    sidecar = json.loads((bag / "pew_nav.json").read_text())
+    assert sidecar["recorded_by"] == "pew-nav sim" and sidecar["namespace"] == "rec"
+    with Reader(bag) as reader:
+        scans = [raw for c, _, raw in reader.messages() if c.topic == "/rec/scan"]
+    assert scans and bytes(scans[0]) == bytes(scans[-1])
