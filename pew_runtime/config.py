@@ -240,6 +240,9 @@ class TopicsConfig:
         return {f.name: v for f in dataclasses.fields(self) if (v := getattr(self, f.name))}
 
 
+KEY_LAYOUTS = ("bridge", "rmw_zenoh")
+
+
 @dataclass(frozen=True)
 class ZenohConfig:
     """The zenoh session. Defaults obey the network rule: loopback only, no multicast."""
@@ -248,12 +251,29 @@ class ZenohConfig:
     connect: tuple[str, ...] = (BRIDGE_ENDPOINT,)  # the bridge / robot router
     listen: tuple[str, ...] = (EPHEMERAL_ENDPOINT,)
     config_file: str | None = None  # a zenoh JSON5 file; its values win over these
+    # "bridge": keys as zenoh-bridge-ros2dds carries topics (robot0/scan). "rmw_zenoh": as
+    # rmw_zenoh does (<domain>/<topic>/<type>/<hash>, liveliness tokens, attachments).
+    key_layout: str = "bridge"
+    domain_id: int = 0  # ROS_DOMAIN_ID, for the rmw_zenoh layout
+    node_name: str = "pew_runtime"  # the node the rmw_zenoh layout shows in the ROS graph
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "connect", tuple(self.connect))
         object.__setattr__(self, "listen", tuple(self.listen))
         if self.mode not in ("peer", "client", "router"):
             raise ConfigError(f"zenoh.mode must be peer, client or router, got {self.mode!r}")
+        if self.key_layout not in KEY_LAYOUTS:
+            raise ConfigError(
+                f"zenoh.key_layout must be one of {', '.join(KEY_LAYOUTS)}, got {self.key_layout!r}"
+            )
+        if not 0 <= self.domain_id <= 232:  # ROS 2's range for ROS_DOMAIN_ID
+            raise ConfigError(f"zenoh.domain_id must be in 0..232, got {self.domain_id}")
+        try:
+            validate_namespace(self.node_name)
+        except ValueError as exc:
+            raise ConfigError(f"zenoh.node_name: {exc}") from exc
+        if not self.node_name or "/" in self.node_name:
+            raise ConfigError(f"zenoh.node_name must be one ROS name token, got {self.node_name!r}")
 
 
 @dataclass(frozen=True)

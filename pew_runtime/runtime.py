@@ -60,8 +60,8 @@ from pew_runtime.loops import (
     RollingStats,
     SimSchedule,
 )
-from pew_runtime.messages import Clock as ClockMsg
 from pew_runtime.messages import (
+    TOPICS,
     DecodeError,
     DiagnosticLevel,
     Diagnostics,
@@ -74,6 +74,7 @@ from pew_runtime.messages import (
     PewValues,
     Scan,
     Subgoal,
+    TFMessage,
     Twist,
     TwistStamped,
     WheelCommand,
@@ -83,6 +84,7 @@ from pew_runtime.messages import (
     validate_odometry,
     validate_scan,
 )
+from pew_runtime.messages import Clock as ClockMsg
 from pew_runtime.observation import (
     LLObservationBuffer,
     clean_ranges,
@@ -94,6 +96,8 @@ from pew_runtime.observation import (
     rotation_angles,
     to_world_frame,
 )
+from pew_runtime.rmw_zenoh import Graph, rmw_keys
+from pew_runtime.rmw_zenoh import Node as RmwNode
 from pew_runtime.sensor_adapt import AdaptError, ImageAdapter, Mount, ScanAdapter
 from pew_runtime.spec import Spec
 from pew_runtime.tf_buffer import TfBuffer
@@ -461,8 +465,12 @@ class Outputs(Protocol):
 class ZenohOutputs:
     """One :class:`~pew_runtime.transport.Publisher` per output topic."""
 
-    def __init__(self, session: zenoh.Session, k: Keys) -> None:
-        self._publishers = {t: Publisher(session, getattr(k, t)) for t in OUTPUT_TOPICS}
+    def __init__(self, session: zenoh.Session, k: Keys, graph: Graph | None = None) -> None:
+        attach = graph.attachments if graph is not None else {}
+        self._publishers = {
+            t: Publisher(session, getattr(k, t), attachment=attach.get(t)) for t in OUTPUT_TOPICS
+        }
+        self._graph = graph  # rmw_zenoh layout: the liveliness tokens, gone on close
 
     def put(self, topic: str, msg: Message) -> None:
         self._publishers[topic].put(msg)
@@ -473,6 +481,8 @@ class ZenohOutputs:
                 pub.close()
             except zenoh.ZError:
                 pass
+        if self._graph is not None:
+            self._graph.close()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -1472,6 +1482,40 @@ def zenoh_runtime(
     inputs = Inputs.create(spec, config, clock)
     if tap is not None:
         inputs.set_tap(tap)
+    if config.zenoh.key_layout == "rmw_zenoh":
+        k_in, k_out, graph = _rmw_zenoh_layout(session, config, k)
+        outputs = ZenohOutputs(session, k_out, graph)
+        inputs.subscribe(session, k_in)
+        return Runtime(models, inputs, outputs, spec, config, clock=clock)
     outputs = ZenohOutputs(session, k)
     inputs.subscribe(session, k)
     return Runtime(models, inputs, outputs, spec, config, clock=clock)
+
+
+def _rmw_zenoh_layout(session: zenoh.Session, config: RuntimeConfig, k: Keys) -> tuple[Any, ...]:
+    """Input keys (any type hash), output keys (ours) and the liveliness tokens."""
+    nav = config.navigation
+    cmd_vel = {"twist": Twist.ROS_TYPE, "twist-stamped": TwistStamped.ROS_TYPE}.get(nav.cmd_vel)
+    inputs = {r: TOPICS[r][1].ROS_TYPE for r in ("scan", "image", "odom", "goal", "clock")}
+    if config.tf.enabled:
+        inputs |= {r: TFMessage.ROS_TYPE for r in ("tf", "tf_static")}
+    outputs = {r: TOPICS[r][1].ROS_TYPE for r in ("subgoal", "pew_values", "diagnostics")}
+    if nav.cmd_wheels:
+        outputs["cmd_wheels"] = WheelCommand.ROS_TYPE
+    if cmd_vel is not None:
+        outputs["cmd_vel"] = cmd_vel
+    z = config.zenoh
+    # Publishers a config leaves unused keep a key nobody reads, and no token.
+    all_out = {**outputs, "cmd_wheels": WheelCommand.ROS_TYPE, "cmd_vel": cmd_vel or Twist.ROS_TYPE}
+    k_in = rmw_keys(k, z.domain_id, inputs, any_hash=True)
+    k_out = rmw_keys(k, z.domain_id, all_out, any_hash=False)
+    node = RmwNode(
+        z.domain_id, str(session.zid()), z.node_name, "/" + k.namespace if k.namespace else ""
+    )
+    graph = Graph(
+        session,
+        node,
+        {r: ("/" + getattr(k, r), t) for r, t in inputs.items()},
+        {r: ("/" + getattr(k, r), t) for r, t in outputs.items()},
+    )
+    return k_in, k_out, graph

@@ -254,9 +254,11 @@ class Publisher:
         express: bool = True,
         congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.DROP,
         priority: zenoh.Priority = zenoh.Priority.DATA,
+        attachment: Callable[[], bytes] | None = None,
     ) -> None:
         self.key = key
         self.sent = 0
+        self._attachment = attachment  # called per sample (rmw_zenoh: seq, stamp, GID)
         self._closed = False
         self._publisher = session.declare_publisher(
             key,
@@ -269,7 +271,10 @@ class Publisher:
     def put(self, msg: Message) -> None:
         """Encode and send. Raises ``zenoh.ZError`` once the session is closed, so a shutdown
         path must send its final zero command before closing the session."""
-        self._publisher.put(encode(msg))
+        if self._attachment is None:
+            self._publisher.put(encode(msg))
+        else:
+            self._publisher.put(encode(msg), attachment=self._attachment())
         self.sent += 1
 
     def put_bytes(self, payload: bytes) -> None:
