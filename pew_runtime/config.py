@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_type_hints
 
+from pew_runtime.dwa import DWAConfig
 from pew_runtime.messages import Keys, keys, validate_namespace, validate_topic
 from pew_runtime.sensor_adapt import Mount
 from pew_runtime.spec import DEFAULT_SPEC, Spec, SpecError
@@ -130,9 +131,17 @@ class NavigationConfig:
     cmd_vel: str = "off"
     cmd_vel_frame: str = "base_link"  # TwistStamped header.frame_id
     cmd_wheels: bool = True  # publish sensor_msgs/JointState wheel speeds on cmd_wheels
+    # "learned": the PEW/HL/LL models of --models. "dwa": the classical Dynamic Window Approach
+    # of pew_runtime.dwa (parameters in [dwa]) drives straight at the goal; no model is loaded.
+    controller: str = "learned"
 
     def __post_init__(self) -> None:
         _positive("navigation", self, "pew_max_age_s")
+        if self.controller not in CONTROLLERS:
+            raise ConfigError(
+                f"navigation.controller must be one of {', '.join(CONTROLLERS)}, "
+                f"got {self.controller!r}"
+            )
         if self.cmd_vel not in CMD_VEL_MODES:
             raise ConfigError(
                 f"navigation.cmd_vel must be one of {', '.join(CMD_VEL_MODES)}, "
@@ -151,6 +160,7 @@ class NavigationConfig:
             )
 
 
+CONTROLLERS = ("learned", "dwa")
 SIM_DECISIONS = ("schedule", "subgoal-end")
 
 
@@ -289,6 +299,7 @@ class RuntimeConfig:
     tf: TfConfig = field(default_factory=TfConfig)
     topics: TopicsConfig = field(default_factory=TopicsConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    dwa: DWAConfig = field(default_factory=DWAConfig)  # with navigation.controller = "dwa"
 
     def __post_init__(self) -> None:
         try:
@@ -388,6 +399,8 @@ def _build(cls: type, data: Any, prefix: str) -> Any:
         return cls(**kwargs)
     except TypeError as exc:
         raise ConfigError(f"{prefix or 'config'}: {exc}") from exc
+    except ValueError as exc:  # a section's own check (e.g. DWAConfig) names the field
+        raise ConfigError(str(exc)) from exc
 
 
 def load_config(path: str | Path | None) -> RuntimeConfig:
