@@ -20,7 +20,8 @@ from pathlib import Path
 from typing import Any, get_type_hints
 
 from pew_runtime.dwa import DWAConfig
-from pew_runtime.messages import validate_namespace
+from pew_runtime.messages import Keys, keys, validate_namespace, validate_topic
+from pew_runtime.sensor_adapt import Mount
 from pew_runtime.spec import DEFAULT_SPEC, Spec, SpecError
 from pew_runtime.transport import BRIDGE_ENDPOINT, EPHEMERAL_ENDPOINT
 
@@ -112,6 +113,9 @@ class WatchdogConfig:
         _positive("watchdog", self, *(f.name for f in dataclasses.fields(self)))
 
 
+CMD_VEL_MODES = ("off", "twist", "twist-stamped")
+
+
 @dataclass(frozen=True)
 class NavigationConfig:
     """HL decisions and the commands the runtime publishes."""
@@ -121,7 +125,12 @@ class NavigationConfig:
     # fail the goal (as a collision ends a training episode). None: the robot's body radius;
     # 0 turns the check off.
     odom_frame: str = "odom"  # goals must be in this frame (or have an empty frame_id)
-    publish_cmd_vel: bool = False  # also publish geometry_msgs/Twist on cmd_vel
+    # Body velocity on cmd_vel: "off", "twist" (geometry_msgs/Twist) or "twist-stamped"
+    # (geometry_msgs/TwistStamped, what Jazzy's diff_drive_controller takes); beside
+    # cmd_wheels, or instead of it with cmd_wheels = false. Every stop zeroes both.
+    cmd_vel: str = "off"
+    cmd_vel_frame: str = "base_link"  # TwistStamped header.frame_id
+    cmd_wheels: bool = True  # publish sensor_msgs/JointState wheel speeds on cmd_wheels
     # "learned": the PEW/HL/LL models of --models. "dwa": the classical Dynamic Window Approach
     # of pew_runtime.dwa (parameters in [dwa]) drives straight at the goal; no model is loaded.
     controller: str = "learned"
@@ -132,6 +141,16 @@ class NavigationConfig:
             raise ConfigError(
                 f"navigation.controller must be one of {', '.join(CONTROLLERS)}, "
                 f"got {self.controller!r}"
+            )
+        if self.cmd_vel not in CMD_VEL_MODES:
+            raise ConfigError(
+                f"navigation.cmd_vel must be one of {', '.join(CMD_VEL_MODES)}, "
+                f"got {self.cmd_vel!r}"
+            )
+        if self.cmd_vel == "off" and not self.cmd_wheels:
+            raise ConfigError(
+                "navigation.cmd_wheels = false with navigation.cmd_vel = 'off': "
+                "nothing would drive the robot"
             )
         if self.contact_distance_m is not None and not (
             math.isfinite(self.contact_distance_m) and self.contact_distance_m >= 0
@@ -165,6 +184,76 @@ class SimConfig:
 
 
 @dataclass(frozen=True)
+class SensorsConfig:
+    """How the robot's own lidar and camera are brought to the spec's (pew_runtime.sensor_adapt)."""
+
+    # Resample other lidar layouts and convert/resize other images; false: refuse them.
+    adapt: bool = True
+    # The lidar's mount on base_link (m, m, rad); applied when resampling its scans.
+    lidar_x: float = 0.0
+    lidar_y: float = 0.0
+    lidar_yaw: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("lidar_x", "lidar_y", "lidar_yaw"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or abs(value) > 10.0:
+                raise ConfigError(f"sensors.{name} must be finite and within 10, got {value!r}")
+        if not self.adapt and self.lidar_mount() != Mount():
+            raise ConfigError("sensors.lidar_x/y/yaw need sensors.adapt = true")
+
+    def lidar_mount(self) -> Mount:
+        return Mount(self.lidar_x, self.lidar_y, self.lidar_yaw)
+
+
+@dataclass(frozen=True)
+class TfConfig:
+    """TF (pew_runtime.tf_buffer): goals in other frames, the lidar's mount from tf_static."""
+
+    enabled: bool = True  # subscribe tf and tf_static; false: goals must be in the odom frame
+    buffer_s: float = 10.0  # how much of each moving transform is kept
+    base_frame: str = "base_link"  # the robot's frame the lidar's static mount is read in
+
+    def __post_init__(self) -> None:
+        _positive("tf", self, "buffer_s")
+        if not self.base_frame:
+            raise ConfigError("tf.base_frame must not be empty")
+
+
+@dataclass(frozen=True)
+class TopicsConfig:
+    """Topic remaps, as ROS remapping rules (``scan = "base_scan"``): a relative name stays
+    under the namespace, an absolute one ("/scan") does not. None: the standard topic."""
+
+    scan: str | None = None  # sensor_msgs/LaserScan in ("scan")
+    image: str | None = None  # sensor_msgs/Image in ("camera/image_raw")
+    odom: str | None = None  # nav_msgs/Odometry in ("odom")
+    goal: str | None = None  # geometry_msgs/PoseStamped in ("goal_pose")
+    clock: str | None = None  # rosgraph_msgs/Clock in, lockstep ("clock")
+    cmd_wheels: str | None = None  # JointState out ("cmd_wheels")
+    cmd_vel: str | None = None  # Twist / TwistStamped out ("cmd_vel")
+    subgoal: str | None = None  # PointStamped out ("pew/subgoal")
+    pew_values: str | None = None  # Float32MultiArray out ("pew/values")
+    diagnostics: str | None = None  # DiagnosticArray out ("diagnostics")
+    tf: str | None = None  # tf2_msgs/TFMessage in ("tf"; "/tf" when not namespaced)
+    tf_static: str | None = None  # tf2_msgs/TFMessage in ("tf_static")
+
+    def __post_init__(self) -> None:
+        for name, topic in self.remaps().items():
+            try:
+                validate_topic(topic)
+            except ValueError as exc:
+                raise ConfigError(f"topics.{name}: {exc}") from exc
+
+    def remaps(self) -> dict[str, str]:
+        """The remapped topics only (attribute of ``messages.Keys`` -> topic)."""
+        return {f.name: v for f in dataclasses.fields(self) if (v := getattr(self, f.name))}
+
+
+KEY_LAYOUTS = ("bridge", "rmw_zenoh")
+
+
+@dataclass(frozen=True)
 class ZenohConfig:
     """The zenoh session. Defaults obey the network rule: loopback only, no multicast."""
 
@@ -172,12 +261,29 @@ class ZenohConfig:
     connect: tuple[str, ...] = (BRIDGE_ENDPOINT,)  # the bridge / robot router
     listen: tuple[str, ...] = (EPHEMERAL_ENDPOINT,)
     config_file: str | None = None  # a zenoh JSON5 file; its values win over these
+    # "bridge": keys as zenoh-bridge-ros2dds carries topics (robot0/scan). "rmw_zenoh": as
+    # rmw_zenoh does (<domain>/<topic>/<type>/<hash>, liveliness tokens, attachments).
+    key_layout: str = "bridge"
+    domain_id: int = 0  # ROS_DOMAIN_ID, for the rmw_zenoh layout
+    node_name: str = "pew_runtime"  # the node the rmw_zenoh layout shows in the ROS graph
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "connect", tuple(self.connect))
         object.__setattr__(self, "listen", tuple(self.listen))
         if self.mode not in ("peer", "client", "router"):
             raise ConfigError(f"zenoh.mode must be peer, client or router, got {self.mode!r}")
+        if self.key_layout not in KEY_LAYOUTS:
+            raise ConfigError(
+                f"zenoh.key_layout must be one of {', '.join(KEY_LAYOUTS)}, got {self.key_layout!r}"
+            )
+        if not 0 <= self.domain_id <= 232:  # ROS 2's range for ROS_DOMAIN_ID
+            raise ConfigError(f"zenoh.domain_id must be in 0..232, got {self.domain_id}")
+        try:
+            validate_namespace(self.node_name)
+        except ValueError as exc:
+            raise ConfigError(f"zenoh.node_name: {exc}") from exc
+        if not self.node_name or "/" in self.node_name:
+            raise ConfigError(f"zenoh.node_name must be one ROS name token, got {self.node_name!r}")
 
 
 @dataclass(frozen=True)
@@ -189,6 +295,9 @@ class RuntimeConfig:
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
     navigation: NavigationConfig = field(default_factory=NavigationConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    sensors: SensorsConfig = field(default_factory=SensorsConfig)
+    tf: TfConfig = field(default_factory=TfConfig)
+    topics: TopicsConfig = field(default_factory=TopicsConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     dwa: DWAConfig = field(default_factory=DWAConfig)  # with navigation.controller = "dwa"
 
@@ -197,6 +306,10 @@ class RuntimeConfig:
             validate_namespace(self.namespace)
         except ValueError as exc:
             raise ConfigError(f"namespace: {exc}") from exc
+
+    def keys(self) -> Keys:
+        """Every key expression: the namespace with the ``[topics]`` remaps applied."""
+        return keys(self.namespace, self.topics.remaps())
 
     # ------------------------------------------------------------------------ (de)serialise
     @classmethod

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from enum import IntEnum
 from typing import Any, ClassVar, TypeVar
@@ -241,6 +241,46 @@ class Twist(_ArrayEq):
 
 
 @dataclass(eq=False)
+class TwistStamped(_ArrayEq):
+    """geometry_msgs/msg/TwistStamped: a Twist with a header (what Jazzy's diff_drive_controller
+    takes on ``cmd_vel``); ``stamp`` is the scan the command answers, as for ``cmd_wheels``."""
+
+    ROS_TYPE: ClassVar[str] = "geometry_msgs/msg/TwistStamped"
+
+    stamp: float
+    vx: float = 0.0
+    wz: float = 0.0
+    frame_id: str = "base_link"
+    vy: float = 0.0
+    vz: float = 0.0
+    wx: float = 0.0
+    wy: float = 0.0
+
+
+@dataclass(eq=False)
+class Transform(_ArrayEq):
+    """geometry_msgs/msg/TransformStamped reduced to the plane: ``child_frame_id``'s pose
+    (x, y, yaw) in ``frame_id``; ``z`` kept for completeness (a lidar's mount height)."""
+
+    stamp: float
+    frame_id: str
+    child_frame_id: str
+    x: float = 0.0
+    y: float = 0.0
+    yaw: float = 0.0
+    z: float = 0.0
+
+
+@dataclass(eq=False)
+class TFMessage(_ArrayEq):
+    """tf2_msgs/msg/TFMessage: what ``tf`` and ``tf_static`` carry."""
+
+    ROS_TYPE: ClassVar[str] = "tf2_msgs/msg/TFMessage"
+
+    transforms: list[Transform] = field(default_factory=list)
+
+
+@dataclass(eq=False)
 class Subgoal(_ArrayEq):
     """geometry_msgs/msg/PointStamped: the subgoal the HL policy chose."""
 
@@ -308,6 +348,8 @@ Message = (
     | GoalPose
     | WheelCommand
     | Twist
+    | TwistStamped
+    | TFMessage
     | Subgoal
     | PewValues
     | Diagnostics
@@ -565,6 +607,63 @@ def _twist_from_ros(r: Any) -> Twist:
     return Twist(vx=lin.x, vy=lin.y, vz=lin.z, wx=ang.x, wy=ang.y, wz=ang.z)
 
 
+def _twist_stamped_to_ros(m: TwistStamped) -> Any:
+    twist = _T[Twist.ROS_TYPE](
+        linear=_vector3(m.vx, m.vy, m.vz), angular=_vector3(m.wx, m.wy, m.wz)
+    )
+    return _T[TwistStamped.ROS_TYPE](header=_header(m.stamp, m.frame_id), twist=twist)
+
+
+def _twist_stamped_from_ros(r: Any) -> TwistStamped:
+    lin, ang = r.twist.linear, r.twist.angular
+    return TwistStamped(
+        stamp=_stamp(r.header),
+        vx=lin.x,
+        wz=ang.z,
+        frame_id=r.header.frame_id,
+        vy=lin.y,
+        vz=lin.z,
+        wx=ang.x,
+        wy=ang.y,
+    )
+
+
+def _tf_to_ros(m: TFMessage) -> Any:
+    out = []
+    for t in m.transforms:
+        qx, qy, qz, qw = yaw_to_quaternion(t.yaw)
+        transform = _T["geometry_msgs/msg/Transform"](
+            translation=_vector3(t.x, t.y, t.z),
+            rotation=_T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
+        )
+        out.append(
+            _T["geometry_msgs/msg/TransformStamped"](
+                header=_header(t.stamp, t.frame_id),
+                child_frame_id=t.child_frame_id,
+                transform=transform,
+            )
+        )
+    return _T[TFMessage.ROS_TYPE](transforms=out)
+
+
+def _tf_from_ros(r: Any) -> TFMessage:
+    out = []
+    for t in r.transforms:
+        tr, q = t.transform.translation, t.transform.rotation
+        out.append(
+            Transform(
+                stamp=_stamp(t.header),
+                frame_id=t.header.frame_id,
+                child_frame_id=t.child_frame_id,
+                x=tr.x,
+                y=tr.y,
+                yaw=quaternion_to_yaw(q.x, q.y, q.z, q.w),
+                z=tr.z,
+            )
+        )
+    return TFMessage(transforms=out)
+
+
 def _subgoal_to_ros(m: Subgoal) -> Any:
     point = _T["geometry_msgs/msg/Point"](x=m.x, y=m.y, z=m.z)
     return _T[Subgoal.ROS_TYPE](header=_header(m.stamp, m.frame_id), point=point)
@@ -660,6 +759,8 @@ _CODECS: dict[type, _Codec] = {
     GoalPose: _Codec(_goal_to_ros, _goal_from_ros),
     WheelCommand: _Codec(_wheels_to_ros, _wheels_from_ros),
     Twist: _Codec(_twist_to_ros, _twist_from_ros),
+    TwistStamped: _Codec(_twist_stamped_to_ros, _twist_stamped_from_ros),
+    TFMessage: _Codec(_tf_to_ros, _tf_from_ros),
     Subgoal: _Codec(_subgoal_to_ros, _subgoal_from_ros),
     PewValues: _Codec(_pew_to_ros, _pew_from_ros),
     Diagnostics: _Codec(_diagnostics_to_ros, _diagnostics_from_ros),
@@ -808,6 +909,8 @@ TOPICS: dict[str, tuple[str, type | None]] = {
     "pew_values": ("pew/values", PewValues),
     "diagnostics": ("diagnostics", Diagnostics),
     "clock": ("clock", Clock),
+    "tf": ("tf", TFMessage),  # remap to "/tf" where the robot's TF is not namespaced
+    "tf_static": ("tf_static", TFMessage),
     "reset": ("sim/reset", None),  # the sim bridge's reset queryable
 }
 
@@ -827,6 +930,8 @@ class Keys:
     pew_values: str
     diagnostics: str
     clock: str
+    tf: str
+    tf_static: str
     reset: str
 
     def as_dict(self) -> dict[str, str]:
@@ -850,11 +955,35 @@ def validate_namespace(ns: str) -> str:
     return ns
 
 
-def keys(ns: str = "robot0") -> Keys:
-    """Key expressions under namespace ``ns`` (see DESIGN.md section 5)."""
+def validate_topic(name: str) -> str:
+    """Return ``name`` if it is a usable topic remap: ROS name tokens split by '/', relative
+    ("base_scan", "camera/color/image_raw") or absolute ("/tf": no namespace in front)."""
+    if not isinstance(name, str) or name in ("", "/"):
+        raise ValueError(f"topic must be a non-empty string, got {name!r}")
+    try:
+        validate_namespace(name.removeprefix("/"))
+    except ValueError as exc:
+        raise ValueError(f"topic {name!r}: {exc}".replace("namespace ", "name ")) from exc
+    return name
+
+
+def keys(ns: str = "robot0", remap: Mapping[str, str] | None = None) -> Keys:
+    """Key expressions under namespace ``ns`` (see DESIGN.md section 5).
+
+    ``remap`` replaces the topic of an attribute (``{"scan": "base_scan"}``), as a ROS remap
+    does: a relative name stays under the namespace, an absolute one ("/scan") does not.
+    """
     ns = validate_namespace(ns)
     prefix = f"{ns}/" if ns else ""
-    return Keys(namespace=ns, **{name: prefix + topic for name, (topic, _) in TOPICS.items()})
+    remap = dict(remap or {})
+    unknown = sorted(set(remap) - set(TOPICS))
+    if unknown:
+        raise ValueError(f"cannot remap unknown topic(s) {unknown}; known: {', '.join(TOPICS)}")
+    out = {}
+    for name, (topic, _) in TOPICS.items():
+        topic = validate_topic(remap.get(name, topic))
+        out[name] = topic[1:] if topic.startswith("/") else prefix + topic
+    return Keys(namespace=ns, **out)
 
 
 # The hot-path codecs import the dataclasses above, so they are imported last (encode and decode

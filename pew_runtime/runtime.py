@@ -36,6 +36,7 @@ zero command as the last message published.
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import threading
@@ -59,8 +60,8 @@ from pew_runtime.loops import (
     RollingStats,
     SimSchedule,
 )
-from pew_runtime.messages import Clock as ClockMsg
 from pew_runtime.messages import (
+    TOPICS,
     DecodeError,
     DiagnosticLevel,
     Diagnostics,
@@ -73,15 +74,17 @@ from pew_runtime.messages import (
     PewValues,
     Scan,
     Subgoal,
+    TFMessage,
     Twist,
+    TwistStamped,
     WheelCommand,
     decode,
     encode,
-    keys,
     validate_image,
     validate_odometry,
     validate_scan,
 )
+from pew_runtime.messages import Clock as ClockMsg
 from pew_runtime.observation import (
     LLObservationBuffer,
     clean_ranges,
@@ -93,7 +96,11 @@ from pew_runtime.observation import (
     rotation_angles,
     to_world_frame,
 )
+from pew_runtime.rmw_zenoh import Graph, rmw_keys
+from pew_runtime.rmw_zenoh import Node as RmwNode
+from pew_runtime.sensor_adapt import AdaptError, ImageAdapter, Mount, ScanAdapter
 from pew_runtime.spec import Spec
+from pew_runtime.tf_buffer import TfBuffer
 from pew_runtime.tick_trace import (
     CHECKED,
     CLAIMED,
@@ -137,6 +144,11 @@ class Sample(Generic[M]):
     value: M
     received: float  # runtime clock seconds when it arrived
     seq: int  # 1 for the first valid sample, +1 for each after
+    order: int = 0  # arrival index across all streams of one Inputs (Stream.arrival_order)
+
+
+def _no_order(_: Any) -> int:
+    return 0
 
 
 class Stream(Generic[M]):
@@ -162,8 +174,12 @@ class Stream(Generic[M]):
         clock: Clock,
         validate: Callable[[M], list[str]] | None = None,
         reorder_window_s: float | None = None,
+        adapt: Callable[[M], M] | None = None,
     ) -> None:
         self.name, self.kind, self._clock, self._validate = name, kind, clock, validate
+        # Brings another sensor layout to the spec's before validation (sensor_adapt); raises
+        # AdaptError when it cannot, which makes the message invalid with that reason.
+        self._adapt = adapt
         self._reorder_window_s = reorder_window_s
         self.out_of_order = 0
         self._cond = threading.Condition(threading.Lock())
@@ -180,6 +196,12 @@ class Stream(Generic[M]):
         self.on_arrival: Callable[[float], None] | None = None
         self.last_payload: bytes | bytearray | memoryview | None = None  # for a dry decode
         self.trace: TickTrace | None = None  # stage timestamps (loops.ll_trace_file)
+        # Shared by the streams of one Inputs (``Inputs.arrival``): every arrival, good or
+        # bad, takes the next number, so lockstep can order a goal against the scan of a step
+        # (Runtime.sim_step), and a recorder given the payload at that moment holds the inputs
+        # in exactly that order (pew-nav run --record; replays reproduce it).
+        self.arrival_order: Callable[[Any], int] = _no_order
+        self.last_order = 0
 
     # Called from zenoh's threads (or a test) ---------------------------------------------
     def offer_bytes(self, payload: bytes | bytearray | memoryview) -> None:
@@ -191,27 +213,34 @@ class Stream(Generic[M]):
         try:
             value = decode(self.kind, payload)
         except DecodeError as exc:
-            self._store(None, now, [f"undecodable: {exc}"])
+            self._store(None, now, [f"undecodable: {exc}"], payload)
             return
         if trace is not None:
             trace.mark(DECODED)
-        self._offer(value, now)
+        self._offer(value, now, payload)
 
     def offer(self, value: M) -> None:
         """An already decoded message (in-process feeds, tests)."""
         self._offer(value, self._clock.now())
 
-    def _offer(self, value: M, now: float) -> None:
+    def _offer(self, value: M, now: float, payload: Any = None) -> None:
+        if self._adapt is not None:
+            try:
+                value = self._adapt(value)
+            except AdaptError as exc:
+                self._store(value, now, [f"cannot adapt: {exc}"], payload)
+                return
         try:
             problems = self._validate(value) if self._validate else []
         except Exception as exc:  # a validator tripping on odd content is still bad input
             problems = [f"validation failed: {exc}"]
-        self._store(value, now, problems)
+        self._store(value, now, problems, payload)
 
-    def _store(self, value: M | None, now: float, problems: list[str]) -> None:
+    def _store(self, value: M | None, now: float, problems: list[str], payload: Any = None) -> None:
         with self._cond:
             self._arrivals += 1
             self._last_arrival = now
+            self.last_order = arrival = self.arrival_order(payload)
             if value is None:
                 self.decode_errors += 1
                 self.last_problem = problems[0]
@@ -225,7 +254,7 @@ class Stream(Generic[M]):
                     self.last_problem = "; ".join(problems)
                 else:
                     self.valid += 1
-                    self._latest = Sample(value, now, self.valid)
+                    self._latest = Sample(value, now, self.valid, arrival)
             self._cond.notify_all()
         if self.trace is not None:
             self.trace.mark(STORED)
@@ -288,13 +317,16 @@ class Stream(Generic[M]):
         }
 
 
-def _goal_validator(odom_frame: str) -> Callable[[GoalPose], list[str]]:
+def _goal_validator(odom_frame: str, any_frame: bool) -> Callable[[GoalPose], list[str]]:
+    """``any_frame`` (TF on): a goal in another frame is taken once TF links it to the odometry
+    frame (``Runtime._poll_goal``); without TF it is refused here."""
+
     def validate(goal: GoalPose) -> list[str]:
         problems = []
         if not (math.isfinite(goal.x) and math.isfinite(goal.y)):
             problems.append("goal position not finite")
-        if goal.frame_id not in ("", odom_frame):
-            problems.append(f"goal frame {goal.frame_id!r}, expected {odom_frame!r}")
+        if not any_frame and goal.frame_id not in ("", odom_frame):
+            problems.append(f"goal frame {goal.frame_id!r}, expected {odom_frame!r} (tf off)")
         return problems
 
     return validate
@@ -310,25 +342,85 @@ class Inputs:
     goal: Stream[GoalPose]
     clock: Stream[ClockMsg]
     _subscribers: list[Any] = field(default_factory=list)
+    # Converts and resizes images for the PEW model (None: images must be the spec's already).
+    image_adapter: ImageAdapter | None = None
+    tf: TfBuffer | None = None  # tf + tf_static (None: tf.enabled = false)
 
     @classmethod
     def create(cls, spec: Spec, config: RuntimeConfig, clock: Clock) -> Inputs:
         # Sensor streams refuse reordered and duplicated stamps within their watchdog timeout
         # (see Stream). Goals may legitimately repeat or carry an older stamp (a new position),
         # and the clock is only read in lockstep, where the bridge never reorders.
-        wd = config.watchdog
-        return cls(
-            scan=Stream("scan", Scan, clock, lambda m: validate_scan(m, spec), wd.scan_timeout_s),
-            image=Stream(
-                "image", Image, clock, lambda m: validate_image(m, spec), wd.image_timeout_s
-            ),
-            odom=Stream("odom", Odometry, clock, validate_odometry, wd.odom_timeout_s),
-            goal=Stream("goal", GoalPose, clock, _goal_validator(config.navigation.odom_frame)),
-            clock=Stream("clock", ClockMsg, clock),
+        wd, sensors = config.watchdog, config.sensors
+        tf = TfBuffer(config.tf.buffer_s) if config.tf.enabled else None
+        mount_of = None
+        if tf is not None:
+            base = config.tf.base_frame
+
+            def mount_of(frame: str) -> Mount | None:
+                pose = tf.static_pose(base, frame) if frame else None
+                return None if pose is None else Mount(pose.x, pose.y, pose.yaw)
+
+        # Other lidar layouts are resampled in the callback (tens of us); images are converted
+        # in the PEW tick (milliseconds for 640x480, never on the scan's callback thread), so
+        # the callback only refuses the images that cannot be adapted. The lidar's mount comes
+        # from the config or else from tf_static (base_link -> the scan's frame).
+        scan_adapter = (
+            ScanAdapter(spec.lidar, sensors.lidar_mount(), mount_of) if sensors.adapt else None
         )
+        image_adapter = ImageAdapter(spec.camera) if sensors.adapt else None
+        image_check = image_adapter.problems if image_adapter else lambda m: validate_image(m, spec)
+        return cls(
+            scan=Stream(
+                "scan",
+                Scan,
+                clock,
+                lambda m: validate_scan(m, spec),
+                wd.scan_timeout_s,
+                adapt=scan_adapter,
+            ),
+            image=Stream("image", Image, clock, image_check, wd.image_timeout_s),
+            odom=Stream("odom", Odometry, clock, validate_odometry, wd.odom_timeout_s),
+            goal=Stream(
+                "goal",
+                GoalPose,
+                clock,
+                _goal_validator(config.navigation.odom_frame, tf is not None),
+            ),
+            clock=Stream("clock", ClockMsg, clock),
+            image_adapter=image_adapter,
+            tf=tf,
+        )
+
+    def __post_init__(self) -> None:
+        self._counter = itertools.count(1)  # next() on it is atomic under the GIL
+        self._tap: Callable[[str, Any], None] | None = None
+        self._tap_lock = threading.Lock()
+        for name, stream in self.streams().items():
+            stream.arrival_order = self.arrival(name)
+
+    def arrival(self, name: str) -> Callable[[Any], int]:
+        """Stream ``name``'s arrival numbering. With a tap, the number and the tap's copy of
+        the payload are taken under one lock, so the recording's order is the numbering."""
+        count = self._counter.__next__
+
+        def arrival(payload: Any) -> int:
+            tap = self._tap
+            if tap is None or payload is None:
+                return count()
+            with self._tap_lock:
+                tap(name, payload)
+                return count()
+
+        return arrival
 
     def streams(self) -> dict[str, Stream[Any]]:
         return {s.name: s for s in (self.scan, self.image, self.odom, self.goal, self.clock)}
+
+    def set_tap(self, tap: Callable[[str, bytes | bytearray | memoryview], None]) -> None:
+        """Hand every input payload, as it arrives, to ``tap(topic, payload)`` (topic: scan,
+        image, odom, goal, clock, tf, tf_static): a recording in the runtime's own order."""
+        self._tap = tap
 
     def subscribe(self, session: zenoh.Session, k: Keys) -> None:
         for name, stream in self.streams().items():
@@ -338,6 +430,19 @@ class Inputs:
                 stream.offer_bytes(sample.payload.to_bytes())
 
             self._subscribers.append(session.declare_subscriber(key, on_sample))
+        if self.tf is not None:
+            tf_arrival = self.arrival
+            for key, static in ((k.tf, False), (k.tf_static, True)):
+
+                def on_tf(sample: zenoh.Sample, static: bool = static) -> None:
+                    assert self.tf is not None
+                    payload = sample.payload.to_bytes()
+                    tf_arrival("tf_static" if static else "tf")(payload)  # numbered, recorded
+                    self.tf.offer_bytes(payload, static)
+
+                # tf_static publishers are transient-local in ROS: a late joiner asks for it
+                # again via the bridge; here it simply arrives with the next republish.
+                self._subscribers.append(session.declare_subscriber(key, on_tf))
 
     def close(self) -> None:
         for sub in self._subscribers:
@@ -364,8 +469,12 @@ class Outputs(Protocol):
 class ZenohOutputs:
     """One :class:`~pew_runtime.transport.Publisher` per output topic."""
 
-    def __init__(self, session: zenoh.Session, k: Keys) -> None:
-        self._publishers = {t: Publisher(session, getattr(k, t)) for t in OUTPUT_TOPICS}
+    def __init__(self, session: zenoh.Session, k: Keys, graph: Graph | None = None) -> None:
+        attach = graph.attachments if graph is not None else {}
+        self._publishers = {
+            t: Publisher(session, getattr(k, t), attachment=attach.get(t)) for t in OUTPUT_TOPICS
+        }
+        self._graph = graph  # rmw_zenoh layout: the liveliness tokens, gone on close
 
     def put(self, topic: str, msg: Message) -> None:
         self._publishers[topic].put(msg)
@@ -376,6 +485,8 @@ class ZenohOutputs:
                 pub.close()
             except zenoh.ZError:
                 pass
+        if self._graph is not None:
+            self._graph.close()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -579,6 +690,7 @@ class Runtime:
                 "commands",
                 "zero_commands",
                 "goal_repeats",
+                "goals_waiting_for_tf",
                 "stale_stops",
                 "ll_ticks_without_new_scan",
                 "scans_skipped",
@@ -601,7 +713,12 @@ class Runtime:
         self._cmd_lock = threading.Lock()  # cmd_wheels order, and nothing after the final zero
         self._pew: tuple[np.ndarray, float] | None = None  # values (9, 5) and when computed
         self._goal_seq = 0
-        self._goal_key: tuple[float, float, float] | None = None
+        self._goal_key: tuple[float, float, float, str] | None = None
+        # The goal waiting for its transform (counted once, however often it is re-sent).
+        self._goal_waiting: tuple[float, float, float, str] | None = None
+        self._goal_frame = ""  # the frame the current goal was given in
+        self._goal_raw = (0.0, 0.0)  # its position there
+        self.goal_problem = ""  # why the newest goal is not taken yet ('' if it is)
         self._ll_scan_seq = 0
         self._pew_image_seq = 0
         self._last_cmd_time = self.clock.now()
@@ -610,6 +727,7 @@ class Runtime:
         self._sim_zeroed_at = -math.inf
         self._sim_first_clock: float | None = None
         self._sim_image_stamps: list[float] = []
+        self._sim_scan_order = 0  # arrival index of the scan the current step answers
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._started = False
@@ -650,17 +768,56 @@ class Runtime:
         """
         goal = self.inputs.goal.latest()
         if goal is None or goal.seq == self._goal_seq:
+            self._follow_goal_frame()
             return False
         if self.sim and now is not None and goal.value.stamp > now + _SIM_EPS_S:
             return False
-        self._goal_seq = goal.seq
-        key = (goal.value.stamp, goal.value.x, goal.value.y)
+        if self.sim and goal.order > self._sim_scan_order:
+            return False  # arrived after this step's scan: the next step takes it
+        key = (goal.value.stamp, goal.value.x, goal.value.y, goal.value.frame_id)
         if key == self._goal_key:
+            self._goal_seq = goal.seq
             self.counts["goal_repeats"] += 1
             return False
-        self._goal_key = key
-        self.nav.set_goal(np.array([goal.value.x, goal.value.y]))
+        xy = self._goal_in_odom(goal.value)
+        if xy is None:
+            # Not consumed: every tick tries again, so the goal is taken the moment its
+            # transform appears. Counted once per goal.
+            if self._goal_waiting != key:  # (a repeat of the same goal is the same goal)
+                self._goal_waiting = key
+                self.counts["goals_waiting_for_tf"] += 1
+            return False
+        self._goal_seq, self._goal_key, self.goal_problem = goal.seq, key, ""
+        self._goal_frame = goal.value.frame_id
+        self._goal_raw = (goal.value.x, goal.value.y)
+        self.nav.set_goal(xy)
         return True
+
+    def _goal_in_odom(self, goal: GoalPose) -> np.ndarray | None:
+        """The goal in the odometry frame, through TF if it was given in another frame; None
+        (and the reason in ``goal_problem``) while no transform links the two."""
+        odom = self.config.navigation.odom_frame
+        if goal.frame_id in ("", odom):
+            return np.array([goal.x, goal.y])
+        tf = self.inputs.tf
+        pose = None if tf is None else tf.lookup(odom, goal.frame_id)
+        if pose is None:
+            self.goal_problem = (
+                f"goal in frame {goal.frame_id!r}: no transform to {odom!r} yet; waiting for tf"
+            )
+            return None
+        return np.array(pose.apply(goal.x, goal.y))
+
+    def _follow_goal_frame(self) -> None:
+        """A goal given in a frame that moves against odom (map -> odom, as localisation
+        corrects drift) follows it: the same map point, at the newest transform."""
+        if self._goal_frame in ("", self.config.navigation.odom_frame) or self.nav.goal is None:
+            return
+        if self.nav.state != NavState.NAVIGATING or self.inputs.tf is None:
+            return
+        pose = self.inputs.tf.lookup(self.config.navigation.odom_frame, self._goal_frame)
+        if pose is not None:
+            self.nav.goal[:] = pose.apply(*self._goal_raw)
 
     def _infer(self, role: str, **inputs: np.ndarray) -> dict[str, np.ndarray]:
         t0 = time.perf_counter()
@@ -674,10 +831,17 @@ class Runtime:
         with self._cmd_lock:
             if self._closed:
                 return  # after the final zero nothing else may reach the wheels
-            self.outputs.put("cmd_wheels", WheelCommand(stamp=stamp, left=left, right=right))
-            if self.config.navigation.publish_cmd_vel:
-                v, w = wheels_to_body(np.array([left, right]), self.spec)
-                self.outputs.put("cmd_vel", Twist(vx=float(v), wz=float(w)))
+            nav = self.config.navigation
+            if nav.cmd_wheels:
+                self.outputs.put("cmd_wheels", WheelCommand(stamp=stamp, left=left, right=right))
+            if nav.cmd_vel != "off":
+                # Zero wheels give exactly 0.0 here too, so every stop zeroes cmd_vel as well.
+                v, w = (float(x) for x in wheels_to_body(np.array([left, right]), self.spec))
+                if nav.cmd_vel == "twist":
+                    self.outputs.put("cmd_vel", Twist(vx=v, wz=w))
+                else:
+                    msg = TwistStamped(stamp=stamp, vx=v, wz=w, frame_id=nav.cmd_vel_frame)
+                    self.outputs.put("cmd_vel", msg)
             self._last_cmd_time = self.clock.now()
             self.counts["commands"] += 1
             self.counts["zero_commands"] += left == 0.0 and right == 0.0
@@ -849,7 +1013,9 @@ class Runtime:
             self.counts["images_skipped"] += max(0, image.seq - self._pew_image_seq - 1)
         self._pew_image_seq = image.seq
         occupancy = occupancy_view(scan.value.ranges, self.spec.lidar, self.spec.occupancy)
-        rgb = np.ascontiguousarray(image.value.data)[None]
+        adapter = self.inputs.image_adapter
+        data = adapter.rgb(image.value) if adapter else np.ascontiguousarray(image.value.data)
+        rgb = data[None]
         values = np.asarray(self._infer("pew", rgb=rgb, occupancy=occupancy[None])["pew"][0])
         if values.shape != (self.spec.subgoals.n_grid, 5) or not np.all(np.isfinite(values)):
             raise ValueError(f"PEW model gave values of shape {values.shape} (or not finite)")
@@ -946,6 +1112,10 @@ class Runtime:
         ):
             self.counts["sim_odom_unsynced"] += 1
         self._sim_note_image()
+        # A goal counts for this step only if it arrived before the step's scan: what a step
+        # does is then a function of the arrival order alone (replays reproduce it), not of
+        # whether a goal slipped in while the step was under way.
+        self._sim_scan_order = self.inputs.scan.last_order
         with self._lock:
             new_goal = self._poll_goal(now)
         if new_goal:
@@ -1049,13 +1219,17 @@ class Runtime:
             sg = nav.subgoal or nav.last_subgoal
             navigation: dict[str, Any] = {
                 "state": str(self._state_locked()),
-                "reason": nav.reason or (self.stale_reason if nav.goal is not None else ""),
+                "reason": nav.reason
+                or (self.stale_reason if nav.goal is not None else "")
+                or self.goal_problem,
                 **nav.counts,
                 "goal": None if nav.goal is None else tuple(float(v) for v in nav.goal),
                 "subgoal_action": None if sg is None else sg.action,
                 "subgoal_kind": None if sg is None else sg.kind,
                 "subgoal_active": nav.subgoal is not None,
                 "pew_age_s": math.nan if self._pew is None else self._now() - self._pew[1],
+                "goal_frame": self._goal_frame,
+                "goal_problem": self.goal_problem,
             }
             if sg is not None and sg.rotation is not None:
                 navigation["subgoal_rotation_rad"] = sg.rotation.relative
@@ -1070,6 +1244,7 @@ class Runtime:
             "inputs": {name: s.counts() for name, s in self.inputs.streams().items()},
             "last_problem": {n: s.last_problem for n, s in self.inputs.streams().items()},
             "counts": dict(self.counts),
+            "tf": {} if self.inputs.tf is None else self.inputs.tf.counts(),
             "last_error": self.last_error,
             "sim": {
                 "enabled": self.sim,
@@ -1149,6 +1324,9 @@ class Runtime:
             if snap["last_problem"][name]:
                 inputs[f"{name}_last_problem"] = snap["last_problem"][name]
         inputs.update({k: str(v) for k, v in snap["counts"].items()})
+        inputs.update({f"tf_{k}": str(v) for k, v in snap["tf"].items()})
+        if self.inputs.tf is not None and self.inputs.tf.last_problem:
+            inputs["tf_last_problem"] = self.inputs.tf.last_problem
         if snap["last_error"]:
             inputs["last_error"] = snap["last_error"]
         statuses.append(
@@ -1312,11 +1490,49 @@ def zenoh_runtime(
     config: RuntimeConfig,
     *,
     clock: Clock | None = None,
+    tap: Callable[[str, bytes | bytearray | memoryview], None] | None = None,
 ) -> Runtime:
-    """A runtime bound to ``session`` under ``config.namespace`` (not started yet)."""
+    """A runtime bound to ``session`` under ``config.namespace`` (not started yet); ``tap``
+    gets every input payload as it arrives (``Inputs.set_tap``; ``pew-nav run --record``)."""
     clock = clock or MonotonicClock()
-    k = keys(config.namespace)
+    k = config.keys()
     inputs = Inputs.create(spec, config, clock)
+    if tap is not None:
+        inputs.set_tap(tap)
+    if config.zenoh.key_layout == "rmw_zenoh":
+        k_in, k_out, graph = _rmw_zenoh_layout(session, config, k)
+        outputs = ZenohOutputs(session, k_out, graph)
+        inputs.subscribe(session, k_in)
+        return Runtime(models, inputs, outputs, spec, config, clock=clock)
     outputs = ZenohOutputs(session, k)
     inputs.subscribe(session, k)
     return Runtime(models, inputs, outputs, spec, config, clock=clock)
+
+
+def _rmw_zenoh_layout(session: zenoh.Session, config: RuntimeConfig, k: Keys) -> tuple[Any, ...]:
+    """Input keys (any type hash), output keys (ours) and the liveliness tokens."""
+    nav = config.navigation
+    cmd_vel = {"twist": Twist.ROS_TYPE, "twist-stamped": TwistStamped.ROS_TYPE}.get(nav.cmd_vel)
+    inputs = {r: TOPICS[r][1].ROS_TYPE for r in ("scan", "image", "odom", "goal", "clock")}
+    if config.tf.enabled:
+        inputs |= {r: TFMessage.ROS_TYPE for r in ("tf", "tf_static")}
+    outputs = {r: TOPICS[r][1].ROS_TYPE for r in ("subgoal", "pew_values", "diagnostics")}
+    if nav.cmd_wheels:
+        outputs["cmd_wheels"] = WheelCommand.ROS_TYPE
+    if cmd_vel is not None:
+        outputs["cmd_vel"] = cmd_vel
+    z = config.zenoh
+    # Publishers a config leaves unused keep a key nobody reads, and no token.
+    all_out = {**outputs, "cmd_wheels": WheelCommand.ROS_TYPE, "cmd_vel": cmd_vel or Twist.ROS_TYPE}
+    k_in = rmw_keys(k, z.domain_id, inputs, any_hash=True)
+    k_out = rmw_keys(k, z.domain_id, all_out, any_hash=False)
+    node = RmwNode(
+        z.domain_id, str(session.zid()), z.node_name, "/" + k.namespace if k.namespace else ""
+    )
+    graph = Graph(
+        session,
+        node,
+        {r: ("/" + getattr(k, r), t) for r, t in inputs.items()},
+        {r: ("/" + getattr(k, r), t) for r, t in outputs.items()},
+    )
+    return k_in, k_out, graph

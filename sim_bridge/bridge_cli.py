@@ -16,6 +16,7 @@ import contextlib
 import signal
 import sys
 from collections.abc import Iterator
+from pathlib import Path
 from typing import NoReturn
 
 import zenoh
@@ -59,6 +60,23 @@ def _point(text: str) -> tuple[float, float]:
     return x, y
 
 
+def _from_map_frame(
+    path: str, start: tuple[float, ...] | None, goal: tuple[float, float]
+) -> tuple[tuple[float, ...] | None, tuple[float, float]]:
+    """A ROS map's --start/--goal are in the map's frame (as RViz shows them): to the world's."""
+    from sim_bridge.world import load_world, world_from_map
+
+    try:
+        world = load_world(path)
+    except (ValueError, OSError) as exc:
+        raise _UsageError(str(exc)) from None
+    gx, gy = world_from_map(world, goal).tolist()
+    if start is None:
+        return None, (gx, gy)
+    sx, sy, syaw = world_from_map(world, start).tolist()
+    return (sx, sy, syaw), (gx, gy)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description="Run the pybullet robot bridge over zenoh.")
     world = p.add_mutually_exclusive_group(required=True)
@@ -74,6 +92,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--start", type=_pose, help="episode start pose (with --goal)")
     p.add_argument("--goal", type=_point, help="start an episode to this goal")
     p.add_argument("--time-limit", type=float, default=DEFAULT_TIME_LIMIT_S, help="sim s")
+    p.add_argument(
+        "--record", type=Path, metavar="BAG", help="record every topic to a new rosbag2 bag"
+    )
     p.add_argument("--cmd-timeout", type=float, default=0.5, help="wall s without a command")
     p.add_argument("--lockstep-timeout", type=float, default=1.0, help="wall s for an answer")
     p.add_argument("--odom-noise", type=float, default=0.0, help="odometry noise std")
@@ -99,6 +120,9 @@ def _config(args: argparse.Namespace) -> BridgeConfig:
         raise _UsageError("--camera-every-step needs --lockstep")
     if not 0 < args.port < 65536:
         raise _UsageError(f"--port must be 1-65535, got {args.port}")
+    start, goal = args.start, args.goal
+    if args.world and args.world.lower().endswith((".yaml", ".yml")) and goal is not None:
+        start, goal = _from_map_frame(args.world, start, goal)
     try:
         return BridgeConfig(
             world=args.seed if args.seed is not None else args.world,
@@ -107,8 +131,8 @@ def _config(args: argparse.Namespace) -> BridgeConfig:
             zenoh_config_file=args.zenoh_config,
             lockstep=args.lockstep,
             gui=args.gui,
-            start=args.start,
-            goal=args.goal,
+            start=start,
+            goal=goal,
             time_limit_s=args.time_limit,
             cmd_timeout_s=args.cmd_timeout,
             lockstep_timeout_s=args.lockstep_timeout,
@@ -118,6 +142,25 @@ def _config(args: argparse.Namespace) -> BridgeConfig:
         )
     except ValueError as exc:
         raise _UsageError(str(exc)) from None
+
+
+@contextlib.contextmanager
+def _recording(path: Path | None, config: BridgeConfig) -> Iterator[None]:
+    """``--record``: a peer session on the bridge's port writes every stack topic to a bag."""
+    if path is None:
+        yield
+        return
+    from pew_runtime.bag import BagRecorder, stack_topics
+    from pew_runtime.messages import keys
+    from pew_runtime.transport import open_session, zenoh_config
+
+    topics = stack_topics(keys(config.ns), None)
+    extra = {"recorded_by": PROG, "namespace": config.ns}
+    with (
+        open_session(zenoh_config(connect=[f"tcp/127.0.0.1:{config.port}"])) as session,
+        BagRecorder(session, path, topics, extra),
+    ):
+        yield
 
 
 @contextlib.contextmanager
@@ -134,7 +177,10 @@ def _stop_on_signals(bridge: Bridge) -> Iterator[None]:
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        config = _config(_parser().parse_args(argv))
+        args = _parser().parse_args(argv)
+        config = _config(args)
+        if args.record is not None and (args.record.exists() or not args.record.parent.is_dir()):
+            raise _UsageError(f"--record {args.record}: must be a new directory in an existing one")
     except _UsageError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
@@ -152,7 +198,8 @@ def main(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
                 flush=True,
             )
-            bridge.run()
+            with _recording(args.record, config):
+                bridge.run()
     except zenoh.ZError as exc:
         print(f"{PROG}: error: zenoh: {exc}", file=sys.stderr)
         return 1

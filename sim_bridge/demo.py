@@ -40,7 +40,7 @@ from sim_bridge.episode_protocol import (
     episode_status,
     reset_episode,
 )
-from sim_bridge.world import draw_world, load_world
+from sim_bridge.world import draw_world, load_world, map_from_world
 
 ENDED = ("arrived", "collision", "timeout")
 
@@ -133,6 +133,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", action="store_true", help="wall-clock speed instead of lockstep")
     p.add_argument("--time-limit", type=float, default=120.0, help="episode limit, sim seconds")
     p.add_argument("--port", type=int, help="bridge port on 127.0.0.1 (default: a free one)")
+    p.add_argument(
+        "--record",
+        type=Path,
+        metavar="BAG",
+        help="the runtime records every topic to this new rosbag2 bag (pew-nav replay BAG)",
+    )
     return p
 
 
@@ -164,6 +170,8 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
     if not args.realtime:
         bridge.append("--lockstep")
         runtime.append("--sim-time")
+    if args.record is not None:
+        runtime += ["--record", str(args.record)]
     rec = Recorder()
     ns_keys = keys("robot0")
     with (
@@ -220,14 +228,16 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
         result = {
             "outcome": status.state,
             "world": str(args.world),
-            "start": list(reply.start),
-            "goal": list(reply.goal),
+            # In the map's own frame for a ROS map (its origin applied), else the world's.
+            "frame": "map" if world.meta.get("source") == "ros_map" else "world",
+            "start": map_from_world(world, reply.start).tolist(),
+            "goal": map_from_world(world, reply.goal).tolist(),
             "euclidean_m": reply.euclidean_m,
             "geodesic_m": reply.geodesic_m,
             "path_length_m": status.path_length_m,
             "time_s": status.time_s,
             "wall_s": wall,
-            "subgoals": [list(s) for s in rec.subgoals],
+            "subgoals": [map_from_world(world, s).tolist() for s in rec.subgoals],
             # Commands stamped inside the episode: the bridge keeps stepping after it ends.
             "ll_ticks": sum(
                 reply.stamp <= t <= reply.stamp + status.time_s + 1e-6 for t in rec.command_stamps
