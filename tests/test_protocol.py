@@ -22,7 +22,12 @@ from sim_bridge.splits import (
     expand_entries,
 )
 from sim_bridge.world import describe, load_world, world_split
-from training.episodes import behaviour_counts, build_episode_set, world_identity
+from training.episodes import (
+    behaviour_counts,
+    build_episode_set,
+    episode_record,
+    world_identity,
+)
 from training.eval_stats import comparisons, mcnemar_exact
 
 BINS = ((2.0, 5.0), (5.0, 8.0))
@@ -93,6 +98,12 @@ def test_map_worlds_are_keyed_by_content(tmp_path: Path) -> None:
     assert ids[0] == ids[1] and ids[0].startswith("map:")
     eps = [build_episode_set((str(tmp_path / n / "m.yaml"),), BINS[:1], 3, 0, SPEC) for n in "ab"]
     assert [e.start for e in eps[0].cells[(0, 0)]] == [e.start for e in eps[1].cells[(0, 0)]]
+    # records of a map world are in the map's own frame: the world frame plus the origin
+    e = eps[0].cells[(0, 0)][0]
+    raw = {"outcome": "timeout", "path_length_m": 1.0, "time_s": 2.0}
+    rec = episode_record(eps[0], e, raw)
+    assert rec["start"][:2] == pytest.approx([e.start[0] - 1.0, e.start[1] + 2.0])
+    assert rec["goal"] == pytest.approx([e.goal[0] - 1.0, e.goal[1] + 2.0])
 
 
 def test_mcnemar_exact_matches_the_binomial_by_hand() -> None:

@@ -24,7 +24,7 @@ import numpy as np
 from pew_runtime.spec import Spec
 from sim_bridge.floorplan import World
 from sim_bridge.splits import NAMED_WORLDS, entry_worlds
-from sim_bridge.world import WorldMap, load_world, sample_start_goal
+from sim_bridge.world import WorldMap, load_world, map_from_world, sample_start_goal
 
 _SEED_NAME = re.compile(r"(?:seed-)?(\d+)")
 
@@ -115,15 +115,6 @@ def build_episode_set(
 # Per-episode records
 
 
-def map_frame(world: World) -> tuple[float, float]:
-    """Offset from the world frame to the frame reports use: a ROS map's own frame (its
-    ``origin``), the world frame otherwise."""
-    origin = world.meta.get("ros_origin")
-    if world.meta.get("source") == "ros_map" and origin:
-        return float(origin[0]), float(origin[1])
-    return 0.0, 0.0
-
-
 def behaviour_counts(actions: Sequence[int], ends: Sequence[str], spec: Spec) -> dict[str, int]:
     """What the HL did in one episode, from its actions and how each subgoal ended.
 
@@ -147,13 +138,15 @@ def episode_record(eps: EpisodeSet, episode: Episode, raw: dict[str, Any]) -> di
     """The report's record of one episode (coordinates in the map's frame for map worlds);
     ``raw`` is what the env or the runtime run returned."""
     world = eps.worlds[episode.world]
-    ox, oy = map_frame(world)
-    x, y, yaw = episode.start
+    # In a ROS map world, report in the map's own frame (origin and yaw applied); elsewhere
+    # map_from_world is the identity.
+    start = [float(v) for v in map_from_world(world, episode.start)]
+    goal = [float(v) for v in map_from_world(world, episode.goal)]
     rec: dict[str, Any] = {
         "world": eps.names[episode.world],
         "index": episode.index,
-        "start": [x + ox, y + oy, yaw],
-        "goal": [episode.goal[0] + ox, episode.goal[1] + oy],
+        "start": start,
+        "goal": goal,
         "geodesic_m": episode.geodesic,
         "outcome": raw["outcome"],
         "path_length_m": raw["path_length_m"],
