@@ -42,6 +42,7 @@ import math
 import os
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -203,6 +204,12 @@ class LoopStats:
     jitter_max_s: float
     work_p50_s: float
     work_p99_s: float
+    rate_recent_hz: float = math.nan  # achieved over the last RATE_WINDOW_S (5 s)
+
+
+# The window the LL's rate is held over (issue 12: within 2 % of the spec's over any 5 s) and
+# diagnostics measure ``rate_recent_hz`` over.
+RATE_WINDOW_S = 5.0
 
 
 # ----------------------------------------------------------------------------------------------
@@ -317,6 +324,13 @@ class RateLoop:
         self.jitter = RollingStats(window)
         self.work = RollingStats(window)
         self._starts = RollingStats(window)
+        self._recent: deque[float] = deque()  # tick starts of the last RATE_WINDOW_S
+        # Phase budget of an aligned loop: the grid's corrections (re-phasing to events) sum, over
+        # any RATE_WINDOW_S, to at most this in either direction (see _budgeted).
+        self._budget_s = 0.0
+        if alignment is not None:
+            self._budget_s = max(0.0, 0.95 * period_s - alignment.early_s - alignment.slack_s)
+        self._prefix: deque[tuple[float, float]] = deque([(-math.inf, 0.0)])
         # Claims: the window state is shared by the loop's thread and the trigger's thread.
         self._claims = False
         self._cond = threading.Condition(threading.Lock())
@@ -484,6 +498,10 @@ class RateLoop:
         self._index += 1
         self.jitter.add(max(0.0, start - due))
         self._starts.add(start)
+        recent = self._recent
+        recent.append(start)
+        while len(recent) > 2 and recent[1] <= start - RATE_WINDOW_S:
+            recent.popleft()
         return tick
 
     def finish(self, tick: Tick) -> None:
@@ -508,16 +526,46 @@ class RateLoop:
         period = self.period_s
         if tick.anchor is None:
             nxt = tick.deadline + period  # no events: the grid stays put
+            if self.alignment is not None:
+                return self._budgeted(tick, nxt)
             return nxt if self.between is None else nxt + self.between.shift(nxt, tick.start)
         if tick.aligned:
-            return tick.anchor + period  # re-phase the grid to the event that started the tick
-        # The stream leads the grid: move the next window onto the event's next predicted
-        # arrival, but never open it sooner than half a period after this tick (no bursts).
+            # Re-phase the grid to the event that started the tick (within the budget).
+            return self._budgeted(tick, tick.anchor + period)
+        # The stream leads the grid (its event came before the window opened): move the next
+        # window onto the event's predicted arrival, the nearer way round (within the budget).
+        grid = tick.deadline + period
+        shift = (tick.anchor + period - grid + period / 2) % period - period / 2
+        return self._budgeted(tick, grid + shift)
+
+    def _budgeted(self, tick: Tick, wanted: float) -> float:
+        """The next deadline of an aligned loop: ``wanted``, with its phase correction (the
+        shift from the fixed grid, ``tick.deadline + period``) clamped so that the corrections
+        of any run of ticks within :data:`RATE_WINDOW_S` sum to at most ``_budget_s`` either way.
+
+        Why: every aligned tick used to re-phase the grid to its event, so events early in each
+        window (junk at 100 Hz, a 10 kHz flood) pulled the LL to 13 Hz, and late ones would drag
+        it down. With the budget, the starts of the ticks in any window W lie on a grid whose
+        span differs from (n - 1) periods by at most the budget, and each start lies within
+        [deadline - early, deadline + slack]; budget + early + slack < period then gives
+        W / period +- 1 ticks in any window (10 Hz over 5 s: 49-51, within 2 %), whatever
+        arrives. Lock-on to a new stream phase (up to the budget, 50 ms by default) is still
+        immediate; a steady stream costs nothing (its corrections sum to its jitter)."""
+        period = self.period_s
+        grid = tick.deadline + period
+        prefix = self._prefix
+        while len(prefix) > 2 and prefix[1][0] < tick.start - RATE_WINDOW_S - period:
+            prefix.popleft()
+        last = prefix[-1][1]
+        sums = [p for _, p in prefix]
+        budget = self._budget_s
+        lo, hi = max(sums) - budget - last, min(sums) + budget - last
         assert self.alignment is not None
-        nxt = tick.anchor + period
-        while nxt - self.alignment.early_s < tick.start + period / 2:
-            nxt += period
-        return nxt
+        # Never open the next window before this tick started (the tick would follow at once).
+        floor = tick.start + self.alignment.early_s - grid
+        correction = min(max(wanted - grid, lo, floor), max(hi, floor))
+        prefix.append((tick.start, last + correction))
+        return grid + correction
 
     def run(self, step: Callable[[Tick], None]) -> None:
         """Call ``step(tick)`` every period until ``stop()``; an exception ends the loop."""
@@ -535,6 +583,18 @@ class RateLoop:
         span = float(starts.max() - starts.min())
         return (len(starts) - 1) / span if span > 0 else math.nan
 
+    def recent_rate_hz(self) -> float:
+        """Ticks per second over the last :data:`RATE_WINDOW_S` before the newest tick (over
+        what there is, while the loop has run for less)."""
+        recent = list(self._recent)
+        if len(recent) < 2:
+            return math.nan
+        newest = recent[-1]
+        if recent[0] <= newest - RATE_WINDOW_S:  # a full window: count what lies inside it
+            return sum(1 for t in recent if t > newest - RATE_WINDOW_S) / RATE_WINDOW_S
+        span = newest - recent[0]
+        return (len(recent) - 1) / span if span > 0 else math.nan
+
     def stats(self) -> LoopStats:
         return LoopStats(
             name=self.name,
@@ -549,6 +609,7 @@ class RateLoop:
             jitter_max_s=self.jitter.max(),
             work_p50_s=self.work.percentile(50),
             work_p99_s=self.work.percentile(99),
+            rate_recent_hz=self.recent_rate_hz(),
         )
 
 

@@ -65,6 +65,7 @@ from pew_runtime.messages import (
     DiagnosticLevel,
     Diagnostics,
     DiagnosticStatus,
+    EncodeError,
     GoalPose,
     Image,
     Keys,
@@ -78,9 +79,11 @@ from pew_runtime.messages import (
     decode,
     encode,
     keys,
+    validate_goal,
     validate_image,
     validate_odometry,
     validate_scan,
+    validate_stamp,
 )
 from pew_runtime.observation import (
     LLObservationBuffer,
@@ -115,6 +118,7 @@ LIDAR_ROLES = ("hl-lidar", "ll")
 _SIM_EPS_S = 1e-6
 BACKGROUND_NICE = 10  # PEW and diagnostics threads: below the LL path (see _lower_thread_priority)
 DIAGNOSTIC_PREFIX = "pew_runtime: "
+RATE_WARN_FRACTION = 0.05  # a loop's 5 s rate this far from its target: diagnostics warn
 
 
 class ModelLike(Protocol):
@@ -139,9 +143,11 @@ class Stream(Generic[M]):
     """Keep the newest valid sample of one topic; count undecodable and invalid ones.
 
     Decoding and validation run in zenoh's callback (tens of microseconds) so every bad
-    message is counted when it arrives, and a bad one never replaces the last good one. Any
-    arrival, good or bad, wakes a loop aligned to this stream (:class:`~pew_runtime.loops.
-    Trigger`): the LL then ticks and treats a bad scan as no new scan.
+    message is counted when it arrives, and a bad one never replaces the last good one. Only
+    valid samples pace a loop aligned to this stream (:attr:`valid_trigger`, ``on_arrival``):
+    bad ones, at any rate, neither start nor re-phase an LL tick (issue 12: junk at 40-100 Hz
+    next to the scans drove the LL to 13 Hz). Lockstep still answers every arrival
+    (``arrivals``, ``wait_arrival``, ``last_decoded``).
 
     With ``reorder_window_s`` a stamped sample no newer than the newest valid one (delivered
     out of order, or a duplicate) is refused and counted as invalid (and in ``out_of_order``):
@@ -171,7 +177,7 @@ class Stream(Generic[M]):
         self.decode_errors = 0
         self.invalid = 0
         self.last_problem = ""
-        # Called with the arrival time after every arrival, good or bad, in the thread that
+        # Called with the arrival time after every valid arrival, in the thread that
         # delivered it (outside the lock); the runtime runs claimed LL ticks from it.
         self.on_arrival: Callable[[float], None] | None = None
         self.last_payload: bytes | bytearray | memoryview | None = None  # for a dry decode
@@ -199,7 +205,10 @@ class Stream(Generic[M]):
 
     def _offer(self, value: M, now: float) -> None:
         try:
-            problems = self._validate(value) if self._validate else []
+            # Every input's stamp may be echoed (cmd_wheels answers the scan's, a subgoal the
+            # odometry's): one no Time can carry is refused here, before anything uses it.
+            problems = validate_stamp(getattr(value, "stamp", 0.0))
+            problems += self._validate(value) if self._validate else []
         except Exception as exc:  # a validator tripping on odd content is still bad input
             problems = [f"validation failed: {exc}"]
         self._store(value, now, problems)
@@ -226,7 +235,8 @@ class Stream(Generic[M]):
         if self.trace is not None:
             self.trace.mark(STORED)
         hook = self.on_arrival
-        if hook is not None:
+        # Only a valid sample may start (claim) a tick: junk at any rate must not pace the LL.
+        if hook is not None and not problems and value is not None:
             hook(now)
 
     def _order_problem(self, value: M, now: float) -> str:
@@ -266,6 +276,12 @@ class Stream(Generic[M]):
             return self._last_arrival
         return None
 
+    @property
+    def valid_trigger(self) -> ValidArrivals:
+        """This stream's valid samples as a loop trigger (alignment, ``Between``): bad ones,
+        however many, neither start nor re-phase a tick."""
+        return ValidArrivals(self)
+
     def wait_valid(self, predicate: Callable[[Sample[M]], bool], until: float) -> bool:
         """Wait until the newest valid sample satisfies ``predicate`` (or ``until``)."""
 
@@ -284,16 +300,30 @@ class Stream(Generic[M]):
         }
 
 
-def _goal_validator(odom_frame: str) -> Callable[[GoalPose], list[str]]:
-    def validate(goal: GoalPose) -> list[str]:
-        problems = []
-        if not (math.isfinite(goal.x) and math.isfinite(goal.y)):
-            problems.append("goal position not finite")
-        if goal.frame_id not in ("", odom_frame):
-            problems.append(f"goal frame {goal.frame_id!r}, expected {odom_frame!r}")
-        return problems
+class ValidArrivals:
+    """A :class:`~pew_runtime.loops.Trigger` over a stream's valid samples only."""
 
-    return validate
+    def __init__(self, stream: Stream[Any]) -> None:
+        self._stream = stream
+
+    @property
+    def arrivals(self) -> int:
+        return self._stream.valid
+
+    @property
+    def last_arrival(self) -> float:
+        latest = self._stream.latest()
+        return math.nan if latest is None else latest.received
+
+    def wait_arrival(self, after: int, until: float) -> float | None:
+        s = self._stream
+        if s._clock.wait_for(s._cond, lambda: s.valid > after, until):
+            return self.last_arrival
+        return None
+
+
+def _goal_validator(odom_frame: str) -> Callable[[GoalPose], list[str]]:
+    return lambda goal: validate_goal(goal, odom_frame)
 
 
 @dataclass
@@ -318,7 +348,9 @@ class Inputs:
             image=Stream(
                 "image", Image, clock, lambda m: validate_image(m, spec), wd.image_timeout_s
             ),
-            odom=Stream("odom", Odometry, clock, validate_odometry, wd.odom_timeout_s),
+            odom=Stream(
+                "odom", Odometry, clock, lambda m: validate_odometry(m, spec), wd.odom_timeout_s
+            ),
             goal=Stream("goal", GoalPose, clock, _goal_validator(config.navigation.odom_frame)),
             clock=Stream("clock", ClockMsg, clock),
         )
@@ -551,10 +583,11 @@ class Runtime:
         ll_period = spec.control.ll_period_s
         pew_period = 1.0 / (loops.pew_rate_hz or spec.control.pew_rate_hz)
         hl_period = 1.0 / (loops.hl_rate_hz or spec.control.hl_rate_hz)
-        align = Alignment(inputs.scan, loops.align_early_s, loops.align_slack_s)
+        align = Alignment(inputs.scan.valid_trigger, loops.align_early_s, loops.align_slack_s)
         self.ll_loop = RateLoop("ll", ll_period, self.clock, alignment=align, window=window)
         # The other loops tick midway between scans, never on top of the scan's callback.
-        between = Between(inputs.scan, 1.0 / spec.lidar.rate_hz) if loops.between_scans else None
+        scans = inputs.scan.valid_trigger
+        between = Between(scans, 1.0 / spec.lidar.rate_hz) if loops.between_scans else None
         kw = {"between": between, "window": window}
         self.pew_loop = RateLoop("pew", pew_period, self.clock, **kw)
         self.hl_loop = RateLoop("hl", hl_period, self.clock, **kw)
@@ -584,6 +617,7 @@ class Runtime:
                 "sim_undecodable_scans",
                 "sim_image_unsynced",
                 "prewarm_errors",
+                "unencodable_stamps",
             ),
             0,
         )
@@ -598,6 +632,7 @@ class Runtime:
         self._pew_image_seq = 0
         self._last_cmd_time = self.clock.now()
         self._last_stamp = 0.0
+        self._good_stamp = 0.0  # the newest stamp a command carried (lockstep's fallback)
         self._sim_consumed = 0
         self._sim_zeroed_at = -math.inf
         self._sim_first_clock: float | None = None
@@ -666,7 +701,15 @@ class Runtime:
         with self._cmd_lock:
             if self._closed:
                 return  # after the final zero nothing else may reach the wheels
-            self.outputs.put("cmd_wheels", WheelCommand(stamp=stamp, left=left, right=right))
+            try:
+                self.outputs.put("cmd_wheels", WheelCommand(stamp=stamp, left=left, right=right))
+                self._good_stamp = stamp
+            except EncodeError:
+                # A stamp no Time can carry. Inputs refuse those, but no command, and above all
+                # no zero, may ever depend on an input's stamp: stamp it with our own clock.
+                self.counts["unencodable_stamps"] += 1
+                fallback = self._good_stamp if self.sim else time.time()
+                self.outputs.put("cmd_wheels", WheelCommand(fallback, left, right))
             if self.config.navigation.publish_cmd_vel:
                 v, w = wheels_to_body(np.array([left, right]), self.spec)
                 self.outputs.put("cmd_vel", Twist(vx=float(v), wz=float(w)))
@@ -1088,9 +1131,11 @@ class Runtime:
             )
         ]
         for name, stats in snap["loops"].items():
+            target = 1.0 / stats.period_s
             values = {
                 "rate_hz": _fmt(stats.rate_hz),
-                "target_hz": _fmt(1.0 / stats.period_s),
+                "rate_5s_hz": _fmt(stats.rate_recent_hz),
+                "target_hz": _fmt(target),
                 "ticks": str(stats.ticks),
                 "overruns": str(stats.overruns),
                 "missed": str(stats.missed),
@@ -1104,12 +1149,19 @@ class Runtime:
                 values["aligned_ticks"] = str(stats.aligned)
                 values["data_age_p50_ms"] = _ms(snap["data_age"][0])
                 values["data_age_p99_ms"] = _ms(snap["data_age"][1])
-            warn = stats.overruns > 0
+            # A loop off its rate by more than 5 % over the last 5 s (the LL was trained at
+            # the spec's) warns, whatever the cause: starved CPU, a stuck thread.
+            off_rate = not abs(stats.rate_recent_hz - target) <= RATE_WARN_FRACTION * target
+            warn = stats.overruns > 0 or (stats.ticks >= 2 and off_rate)
+            message = f"{stats.rate_hz:.1f} Hz, {stats.overruns} overruns"
+            if stats.ticks >= 2 and off_rate:
+                message = f"rate {stats.rate_recent_hz:.2f} Hz over 5 s, target {target:.4g} Hz; "
+                message += f"{stats.overruns} overruns"
             statuses.append(
                 DiagnosticStatus(
                     name=f"{DIAGNOSTIC_PREFIX}{name} loop",
                     level=DiagnosticLevel.WARN if warn else DiagnosticLevel.OK,
-                    message=f"{stats.rate_hz:.1f} Hz, {stats.overruns} overruns",
+                    message=message,
                     values=values,
                 )
             )
