@@ -362,7 +362,12 @@ def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
 
 
 def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
-    """Heading of any quaternion (the z-axis Euler angle), so a tilted robot still reads right."""
+    """Heading of any quaternion (the z-axis Euler angle), so a tilted robot still reads right.
+
+    NaN when a component is not finite: ``atan2(inf, -inf)`` would otherwise read a broken
+    orientation as a plausible 135 degrees, which validation could not tell from a real one."""
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z) and math.isfinite(w)):
+        return math.nan
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 

@@ -961,6 +961,10 @@ class Runtime:
         if scan is None:  # garbage with no stamp to answer
             self.counts["sim_undecodable_scans"] += 1
             return True
+        if validate_stamp(scan.stamp):  # no Time can carry it: answer zero, sim time stays put
+            self.counts["unencodable_stamps"] += 1
+            self._publish_wheels(self._good_stamp, _ZERO)
+            return True
         now = scan.stamp
         self._last_stamp = now  # so that even a fault's zero command answers this scan
         self.counts["sim_steps"] += 1

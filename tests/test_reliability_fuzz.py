@@ -35,7 +35,9 @@ from pew_runtime.config import RuntimeConfig
 from pew_runtime.loops import FakeClock
 from pew_runtime.messages import (
     IMAGE_CHANNELS,
+    MAX_POSITION_M,
     MESSAGE_TYPES,
+    TWIST_MARGIN,
     TYPESTORE,
     Clock,
     DecodeError,
@@ -340,7 +342,18 @@ def odom_case(draw: st.DrawFn, stamp: float) -> tuple[str, bytes]:
     data = encode(Odometry(stamp, **values, **frames))
     if draw(st.integers(0, 7)) == 0:
         return UNDECODABLE, _junk(draw, data)
-    return (INVALID if bad else VALID), data
+    return (INVALID if bad or _odom_out_of_bounds(values) else VALID), data
+
+
+def _odom_out_of_bounds(v: dict[str, float]) -> bool:
+    """The documented bounds (docs/reliability.md, "Input bounds"): a pose within
+    MAX_POSITION_M, a twist within TWIST_MARGIN times the spec robot's top speeds."""
+    robot = SPEC.robot
+    return (
+        max(abs(v["x"]), abs(v["y"])) > MAX_POSITION_M
+        or math.hypot(v["vx"], v["vy"]) > TWIST_MARGIN * robot.max_linear_speed
+        or abs(v["wz"]) > TWIST_MARGIN * robot.max_angular_speed
+    )
 
 
 @st.composite
@@ -350,12 +363,14 @@ def goal_case(draw: st.DrawFn, stamp: float) -> tuple[str, bytes]:
     nonfinite = draw(st.booleans()) and draw(st.booleans())
     if nonfinite:
         x = draw(_NONFINITE)
-    data = encode(
-        GoalPose(stamp, x, y, yaw=draw(st.one_of(_FINITE, st.just(math.nan))), frame_id=frame)
-    )
+    yaw = draw(st.one_of(_FINITE, st.just(math.nan)))
+    data = encode(GoalPose(stamp, x, y, yaw=yaw, frame_id=frame))
+    # The wire carries a quaternion: a yaw too large for sin/cos to keep is still a finite one.
+    nonfinite = nonfinite or math.isnan(yaw)
+    far = max(abs(x), abs(y)) > MAX_POSITION_M
     if draw(st.integers(0, 7)) == 0:
         return UNDECODABLE, _junk(draw, data)
-    return (INVALID if nonfinite or frame not in ("", "odom") else VALID), data
+    return (INVALID if nonfinite or far or frame not in ("", "odom") else VALID), data
 
 
 @st.composite
