@@ -106,9 +106,12 @@ class WatchdogConfig:
     odom_timeout_s: float = 0.5  # newest valid odometry older than this: stop
     image_timeout_s: float = 1.0  # PEW skips its tick when the newest valid image is older
     stall_timeout_s: float = 0.25  # no LL command for this long (LL thread stuck): send zero
+    # Timeouts are held to a few control periods (config_limits); true allows up to 60 s.
+    long_timeouts: bool = False
 
     def __post_init__(self) -> None:
-        _positive("watchdog", self, *(f.name for f in dataclasses.fields(self)))
+        timeouts = (f.name for f in dataclasses.fields(self) if f.name.endswith("_timeout_s"))
+        _positive("watchdog", self, *timeouts)
 
 
 @dataclass(frozen=True)
@@ -215,6 +218,8 @@ class RuntimeConfig:
             return Spec.from_json(path.read_text())
         except OSError as exc:
             raise ConfigError(f"spec_file {path}: {exc.strerror or exc}") from exc
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"spec_file {path} is not UTF-8 text (byte {exc.start})") from exc
         except SpecError as exc:
             raise ConfigError(f"spec_file {path}: {exc}") from exc
 
@@ -237,8 +242,8 @@ def _check_type(where: str, value: Any, hint: Any) -> Any:
         return None
     if text.startswith("tuple"):
         element = int if "int" in text else str
-        ok = all(isinstance(v, element) and not isinstance(v, bool) for v in value)
-        if isinstance(value, list | tuple) and ok:
+        listed = isinstance(value, list | tuple)  # a scalar (cpus = 5) is not a list of one
+        if listed and all(isinstance(v, element) and not isinstance(v, bool) for v in value):
             return tuple(value)
     elif "bool" in text:
         if isinstance(value, bool):
@@ -286,6 +291,8 @@ def load_config(path: str | Path | None) -> RuntimeConfig:
         data = tomllib.loads(path.read_text())
     except OSError as exc:
         raise ConfigError(f"cannot read config {path}: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"config {path} is not UTF-8 text (byte {exc.start})") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config {path} is not valid TOML: {exc}") from exc
     try:

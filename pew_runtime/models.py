@@ -355,12 +355,31 @@ def read_manifest(directory: str | Path) -> dict[str, Any]:
     for entry in manifest["models"]:
         if not isinstance(entry, dict) or not {"file", "role", "sha256", "size"} <= set(entry):
             raise ModelError(f"{path}: a models entry lacks file/role/sha256/size: {entry!r}")
+        # Types too: a list as a role or a number as a file name used to end in a traceback.
+        for key, kind in (("file", str), ("role", str), ("sha256", str), ("size", int)):
+            value = entry[key]
+            if not isinstance(value, kind) or isinstance(value, bool):
+                raise ModelError(
+                    f"{path}: models entry {key!r} must be a {kind.__name__}, got {value!r}"
+                )
+        _inside(Path(directory), entry["file"], path)
     return manifest
+
+
+def _inside(directory: Path, name: str, manifest: Path) -> Path:
+    """``directory / name`` if it stays inside ``directory`` (links resolved), else refuse:
+    a manifest must not make the runtime load a file from elsewhere (``../../x.onnx``, an
+    absolute path, a symlink out)."""
+    path = directory / name
+    root = directory.resolve()
+    if Path(name).is_absolute() or not path.resolve().is_relative_to(root):
+        raise ModelError(f"{manifest}: models entry file {name!r} is outside {directory}")
+    return path
 
 
 def verify_file(directory: Path, entry: Mapping[str, Any]) -> Path:
     """Size, then sha256, of one manifest entry's file; a mismatch names both values."""
-    path = Path(directory) / entry["file"]
+    path = _inside(Path(directory), entry["file"], Path(directory) / MANIFEST_NAME)
     if not path.is_file():
         raise ModelError(f"{path} is listed in {MANIFEST_NAME} but missing")
     size = path.stat().st_size

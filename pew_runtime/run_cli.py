@@ -31,10 +31,12 @@ from typing import Any
 import zenoh
 
 from pew_runtime.config import ConfigError, RuntimeConfig, load_config
+from pew_runtime.config_limits import check_limits
 from pew_runtime.models import LoadedModel, ModelError, load_model_set, read_manifest
 from pew_runtime.runtime import LIDAR_ROLES, ROLES, zenoh_runtime
 from pew_runtime.spec import Spec
-from pew_runtime.transport import check_network_rule, open_session, zenoh_config
+from pew_runtime.transport import check_network_rule, open_session
+from pew_runtime.zenoh_checks import checked_zenoh_config
 
 PROG = "pew-nav run"
 
@@ -108,6 +110,8 @@ def run(args: argparse.Namespace) -> int:
             )
     try:
         spec = cfg.spec()
+        check_limits(cfg, spec)  # every numeric setting in its range (docs/runtime.md 6)
+        conf = checked_zenoh_config(cfg.zenoh)  # endpoints, config file: before any model
     except ConfigError as exc:
         raise UsageError(str(exc)) from exc
     try:
@@ -123,7 +127,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"{PROG}: error: models refused, nothing started: {exc}", file=sys.stderr)
         return 1
 
-    conf = zenoh_config(cfg.zenoh.mode, cfg.zenoh.listen, cfg.zenoh.connect, cfg.zenoh.config_file)
     for problem in check_network_rule(conf):
         print(f"{PROG}: note: zenoh config leaves loopback: {problem}", file=sys.stderr)
     stop = threading.Event()

@@ -49,6 +49,7 @@ import numpy as np
 import zenoh
 
 from pew_runtime.config import RuntimeConfig
+from pew_runtime.config_limits import check_limits
 from pew_runtime.controllers import RotationTask, wheels_to_body
 from pew_runtime.loops import (
     Alignment,
@@ -561,6 +562,7 @@ class Runtime:
                 f"runtime needs models for roles {list(ROLES)} or {list(LIDAR_ROLES)}; "
                 f"missing {missing}"
             )
+        check_limits(config, spec)  # the ranges pew-nav run refuses at start (ConfigError)
         self.hl_role = roles[-2]
         self.uses_pew = "pew" in roles
         self.models, self.inputs, self.outputs = models, inputs, outputs

@@ -134,6 +134,62 @@ def bad_duration(good: Path, tmp: Path) -> list[str]:
     return ["--models", str(good), "--duration", "-1"]
 
 
+def _config_bytes(data: bytes) -> Callable[[Path, Path], list[str]]:
+    def setup(good: Path, tmp: Path) -> list[str]:
+        path = tmp / "bad.toml"
+        path.write_bytes(data)
+        return ["--models", str(good), "--config", str(path)]
+
+    return setup
+
+
+def _args(*argv: str) -> Callable[[Path, Path], list[str]]:
+    return lambda good, tmp: ["--models", str(good), *argv]
+
+
+def _zenoh_file(text: str, via: str) -> Callable[[Path, Path], list[str]]:
+    def setup(good: Path, tmp: Path) -> list[str]:
+        path = tmp / "zenoh.json5"
+        path.write_text(text)
+        if via == "flag":
+            return ["--models", str(good), "--zenoh-config", str(path)]
+        (tmp / "z.toml").write_text(f'[zenoh]\nconfig_file = "{path}"\n')
+        return ["--models", str(good), "--config", str(tmp / "z.toml")]
+
+    return setup
+
+
+def _manifest_entry(**changes: object) -> Callable[[Path, Path], list[str]]:
+    def setup(good: Path, tmp: Path) -> list[str]:
+        root = _copy_models(good, tmp / "m")
+        manifest = json.loads((root / MANIFEST_NAME).read_text())
+        entry = next(e for e in manifest["models"] if e["file"] == "ll.onnx")
+        entry.update(changes)
+        (root / MANIFEST_NAME).write_text(json.dumps(manifest))
+        return ["--models", str(root)]
+
+    return setup
+
+
+def manifest_escapes(good: Path, tmp: Path) -> list[str]:
+    # A manifest naming a file outside its directory, which exists and matches its listing:
+    # only the path itself can refuse it.
+    root = _copy_models(good, tmp / "m")
+    outside = tmp / "x.onnx"
+    shutil.copy(root / "ll.onnx", outside)
+    manifest = json.loads((root / MANIFEST_NAME).read_text())
+    for entry in manifest["models"]:
+        if entry["file"] == "ll.onnx":
+            entry["file"] = "../x.onnx"
+    (root / MANIFEST_NAME).write_text(json.dumps(manifest))
+    return ["--models", str(root)]
+
+
+def spec_not_utf8(good: Path, tmp: Path) -> list[str]:
+    (tmp / "s.json").write_bytes(b"\xff{")
+    return _config(f'spec_file = "{tmp / "s.json"}"\n')(good, tmp)
+
+
 def control(good: Path, tmp: Path) -> list[str]:
     return ["--models", str(good), "--duration", "1.5"]
 
@@ -187,6 +243,120 @@ CASES = [
         "spec_file /nonexistent/spec.json",
     ),
     Case("bad_duration", bad_duration, 2, "--duration must be > 0"),
+    # Issue 12, defect 4: each of these used to end in a traceback or a misleading message.
+    Case("config_cpus_scalar", _config("[loops]\ncpus = 5\n"), 2, "loops.cpus must be"),
+    Case("config_connect_scalar", _config("[zenoh]\nconnect = 5\n"), 2, "zenoh.connect must be"),
+    Case("config_not_utf8", _config_bytes(b'namespace = "\xff\xfe"\n'), 2, "is not UTF-8"),
+    Case("spec_file_not_utf8", spec_not_utf8, 2, "s.json is not UTF-8 text"),
+    Case(
+        "zenoh_config_flag_missing",
+        _args("--zenoh-config", "/nonexistent/zenoh.json5"),
+        2,
+        "zenoh.config_file /nonexistent/zenoh.json5: no such file",
+    ),
+    Case(
+        "zenoh_config_key_missing",
+        _config('[zenoh]\nconfig_file = "/nonexistent/z.json5"\n'),
+        2,
+        "zenoh.config_file /nonexistent/z.json5: no such file",
+    ),
+    Case(
+        "zenoh_config_flag_malformed",
+        _zenoh_file("{ bad json5", "flag"),
+        2,
+        "zenoh.json5 is not a valid zenoh config",
+    ),
+    Case(
+        "zenoh_config_key_malformed",
+        _zenoh_file('{ "mode": 5 }', "key"),
+        2,
+        "zenoh.json5 is not a valid zenoh config",
+    ),
+    Case("connect_garbage", _args("--connect", "garbage"), 2, "zenoh.connect endpoint 'garbage'"),
+    Case("listen_garbage", _args("--listen", "garbage"), 2, "zenoh.listen endpoint 'garbage'"),
+    Case(
+        "stats_window_huge",
+        _config("[loops]\nstats_window = 10000000000000\n"),
+        2,
+        "loops.stats_window must be in [2, 100000]",
+    ),
+    Case(
+        "pew_rate_tiny",
+        _config("[loops]\npew_rate_hz = 1e-300\n"),
+        2,
+        "loops.pew_rate_hz must be in [1, 10] Hz",
+    ),
+    Case(
+        "hl_rate_tiny",
+        _config("[loops]\nhl_rate_hz = 1e-300\n"),
+        2,
+        "loops.hl_rate_hz must be in [0.5, 10] Hz",
+    ),
+    Case(
+        "diagnostics_rate_tiny",
+        _config("[loops]\ndiagnostics_rate_hz = 1e-300\n"),
+        2,
+        "loops.diagnostics_rate_hz must be in",
+    ),
+    Case(
+        "threads_float_huge",
+        _config("[models]\nthreads = 1e20\n"),
+        2,
+        "models.threads must be int, got 1e+20",
+    ),
+    Case(
+        "threads_int_huge",
+        _config("[models]\nthreads = 100000000000000000000\n"),
+        2,
+        "models.threads must be in [1, ",
+    ),
+    # Defect 5: no upper bounds.
+    Case(
+        "pew_rate_huge",
+        _config("[loops]\npew_rate_hz = 1e9\n"),
+        2,
+        "loops.pew_rate_hz must be in [1, 10] Hz",
+    ),
+    Case("threads_100000", _config("[models]\nthreads = 100000\n"), 2, "models.threads must be"),
+    Case(
+        "scan_timeout_huge",
+        _config("[watchdog]\nscan_timeout_s = 1e9\n"),
+        2,
+        "watchdog.scan_timeout_s must be in [0.1, 1] s",
+    ),
+    Case(
+        "scan_timeout_huge_even_with_the_flag",
+        _config("[watchdog]\nlong_timeouts = true\nscan_timeout_s = 1e9\n"),
+        2,
+        "watchdog.scan_timeout_s must be in [0.1, 60] s",
+    ),
+    Case(
+        "align_window_too_wide",
+        _config("[loops]\nalign_early_s = 0.04\nalign_slack_s = 0.04\nll_prewarm_s = 0.002\n"),
+        2,
+        "loops.align_early_s + loops.align_slack_s must be in [0, 0.05] s",
+    ),
+    Case(
+        "contact_distance_huge",
+        _config("[navigation]\ncontact_distance_m = 1e9\n"),
+        2,
+        "navigation.contact_distance_m must be in [0, 5.6] m",
+    ),
+    # The manifest (exit 1: the models are refused, as for every other manifest fault).
+    Case(
+        "manifest_file_not_string",
+        _manifest_entry(file=5),
+        1,
+        "models entry 'file' must be a str, got 5",
+    ),
+    Case(
+        "manifest_role_list",
+        _manifest_entry(role=["ll"]),
+        1,
+        "models entry 'role' must be a str, got ['ll']",
+    ),
+    # Defect 7: a manifest path out of the models directory.
+    Case("manifest_path_escapes", manifest_escapes, 1, "models entry file '../x.onnx' is outside"),
 ]
 
 
@@ -276,3 +446,26 @@ def test_the_control_run_is_heard(attempts: tuple[dict, list[str]]) -> None:
     assert f"{control_run.ns}/cmd_wheels" in heard
     # ...and only the control run was heard at all.
     assert all(key.startswith(control_run.ns + "/") for key in heard), set(heard)
+
+
+def test_every_numeric_setting_has_a_checked_and_documented_range() -> None:
+    # Issue 12, defect 5: a range for every int/float setting, enforced (config_limits) and
+    # printed in docs/runtime.md's "Valid ranges" table.
+    from pew_runtime.config import RuntimeConfig
+    from pew_runtime.config_limits import limits
+
+    cfg = RuntimeConfig()
+    checked = {limit.key for limit in limits(cfg, DEFAULT_SPEC)}
+    docs = (REPO / "docs" / "runtime.md").read_text()
+    ranges = docs[docs.index("### Valid ranges") :]
+    numeric = [
+        f"{section}.{f.name}"
+        for section, values in cfg.to_dict().items()
+        if isinstance(values, dict)
+        for f in dataclasses.fields(getattr(cfg, section))
+        if "float" in str(f.type) or str(f.type) in ("int", "int | None")
+    ]
+    assert len(numeric) >= 15
+    for key in numeric:
+        assert key in checked, f"{key} has no range in pew_runtime/config_limits.py"
+        assert f"`{key}`" in ranges, f"docs/runtime.md lists no range for {key}"
