@@ -19,6 +19,7 @@ import time
 import traceback
 from collections import deque
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import TracebackType
 from typing import Any
 
@@ -58,6 +59,7 @@ from sim_bridge.episode_protocol import (
 from sim_bridge.floorplan import World
 from sim_bridge.sim import PybulletSim
 from sim_bridge.world import WorldMap, load_world, sample_start_goal
+from sim_bridge.world_access import network_world
 
 # Falling further behind the wall-clock schedule than this means the machine cannot keep up
 # (or a world reload blocked the loop): re-anchor instead of racing through a backlog of steps,
@@ -100,6 +102,9 @@ class BridgeConfig:
     # Lockstep only: publish the camera every control period instead of at the camera rate,
     # so a runtime deciding the moment a subgoal ends sees the image of that very step.
     camera_every_step: bool = False
+    # Directories whose ROS map files a sim/reset may name (--maps); none: no map files over
+    # the network, only test worlds and seeds (sim_bridge.world_access).
+    maps: tuple[str, ...] = ()
     spec: Spec = DEFAULT_SPEC
 
     def __post_init__(self) -> None:
@@ -110,6 +115,10 @@ class BridgeConfig:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.start is not None and self.goal is None:
             raise ValueError("start needs a goal")
+        object.__setattr__(self, "maps", tuple(str(d) for d in self.maps))
+        for directory in self.maps:
+            if not Path(directory).is_dir():
+                raise ValueError(f"--maps {directory}: not a directory")
 
     @property
     def mode(self) -> BridgeMode:
@@ -729,7 +738,7 @@ class Bridge:
         """Validate everything first, then commit: a refused reset leaves the bridge as it was."""
         world, world_map = self.world, self.world_map
         if request.world is not None and _world_key(request.world) != self.world.name:
-            world = load_world(request.world)
+            world = network_world(request.world, self.config.maps)  # never any file elsewhere
             world_map = WorldMap(world, self.spec.robot.body_radius)
         assert self.sim is not None
         same_world = world is self.world

@@ -1,6 +1,6 @@
 """``pew-nav sim``: run the pybullet robot bridge over zenoh (protocol: docs/bridge.md).
 
-    pew-nav sim --world NAME | --seed N [--ns NS] [--lockstep] [--gui] [--port 7447]
+    pew-nav sim --world NAME | --seed N [--ns NS] [--lockstep] [--gui] [--port 7447] [--maps DIR]
                 [--zenoh-config FILE] [--start x,y,yaw --goal x,y | --goal x,y]
                 [--physics pybullet|kinematic] [--camera-every-step]
 
@@ -71,6 +71,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--gui", action="store_true", help="open the pybullet GUI")
     p.add_argument("--port", type=int, default=BRIDGE_PORT, help="listen on 127.0.0.1:PORT")
     p.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config (wins over ours)")
+    p.add_argument(
+        "--maps",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="a directory whose ROS map files a sim/reset may name (repeat); without it a reset "
+        "may name only test worlds and seeds",
+    )
     p.add_argument("--start", type=_pose, help="episode start pose (with --goal)")
     p.add_argument("--goal", type=_point, help="start an episode to this goal")
     p.add_argument("--time-limit", type=float, default=DEFAULT_TIME_LIMIT_S, help="sim s")
@@ -115,6 +123,7 @@ def _config(args: argparse.Namespace) -> BridgeConfig:
             odom_noise=args.odom_noise,
             physics=args.physics,
             camera_every_step=args.camera_every_step,
+            maps=tuple(args.maps),
         )
     except ValueError as exc:
         raise _UsageError(str(exc)) from None

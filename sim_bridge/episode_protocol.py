@@ -158,7 +158,8 @@ def dumps(data: Mapping[str, Any]) -> bytes:
 class ResetRequest:
     """Start a new episode. Every field is optional:
 
-    * ``world``: name, seed or map path; the bridge reloads when it differs from the loaded one.
+    * ``world``: name, seed or a map file in the bridge's ``--maps`` directories; the bridge
+      reloads when it differs from the loaded one.
     * ``start`` [x, y] or [x, y, yaw] and ``goal`` [x, y] (world/odom frame, m, rad): a given
       task. ``goal`` alone starts from where the robot stands (no teleport).
     * ``band`` [lo, hi] (m) and ``seed``: sample start and goal with ``sample_start_goal``
