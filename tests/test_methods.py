@@ -195,7 +195,7 @@ def test_a_checkpoint_whose_network_mismatches_its_role_is_refused(models, tmp_p
 
     from training.checkpoint import load_checkpoint
 
-    state = torch.load(models / "hl_lidar.pt", weights_only=False)
+    state = torch.load(models / "hl_lidar.pt", weights_only=True)
     state["role"] = "pew"
     torch.save(state, tmp_path / "bad.pt")
     with pytest.raises(ValueError, match="does not match its role 'pew'"):

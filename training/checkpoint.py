@@ -8,14 +8,25 @@ A checkpoint is a ``torch.save`` dict:
 ``spec``      the spec dict it was trained for;
 ``config``    the resolved training config; ``step`` and ``wall_s`` how far it got;
 ``train_state`` (optional) whatever else resuming needs (critic, targets, optimisers, replay).
+
+Checkpoints hold tensors and plain data only (dicts, lists, tuples, str, int, float, bool,
+None): :func:`save_checkpoint` turns numpy arrays into tensors and numpy scalars into Python
+numbers, and :func:`read_checkpoint` loads with ``torch.load(weights_only=True)``, so a crafted
+checkpoint cannot run code when training resumes, exports or publishes it (issue 12, defect 8).
+A file that needs more is refused with a message saying how to convert it if it is trusted:
+``python -m training.checkpoint --convert FILE``.
 """
 
 from __future__ import annotations
 
+import argparse
 import hashlib
+import pickle
+import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from pew_runtime.spec import Spec
@@ -64,6 +75,69 @@ def build_network(role: str, spec: Spec, net: dict[str, Any]) -> torch.nn.Module
     raise ValueError(f"unknown role {role!r}; known: {', '.join(ROLES)}")
 
 
+def plain(obj: Any) -> Any:
+    """``obj`` with numpy arrays as tensors and numpy scalars as Python numbers, recursively:
+    what ``torch.load(weights_only=True)`` accepts. Anything else non-plain is an error here,
+    at save time, rather than a checkpoint that cannot be read back."""
+    if isinstance(obj, np.generic):  # first: np.float64 is also a float, but pickles as numpy
+        return obj.item()
+    if obj is None or type(obj) in (str, bool, int, float) or isinstance(obj, torch.Tensor):
+        return obj
+    for kind in (bool, str, int, float):  # enums and other subclasses pickle as their class
+        if isinstance(obj, kind):
+            return kind(obj.value if kind is str and hasattr(obj, "value") else obj)
+    if isinstance(obj, np.ndarray):
+        return torch.from_numpy(np.ascontiguousarray(obj))
+    if isinstance(obj, dict):
+        if type(obj) is not dict and all(isinstance(v, torch.Tensor) for v in obj.values()):
+            return obj  # a state_dict (OrderedDict of tensors): kept whole, with its _metadata
+        return {k: plain(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return type(obj)(plain(v) for v in obj)
+    raise TypeError(f"a checkpoint holds tensors and plain data only, not {type(obj).__name__}")
+
+
+def read_checkpoint(path: Path) -> dict[str, Any]:
+    """The checkpoint dict, loaded with ``weights_only=True`` (no code runs while loading).
+
+    Raises FileNotFoundError, or ValueError naming the file and, for one that holds Python
+    objects, how to convert it if its source is trusted."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    try:
+        state = torch.load(path, weights_only=True, map_location="cpu")
+    except pickle.UnpicklingError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ValueError(
+            f"{path} is not a weights-only checkpoint (it holds Python objects, which could run "
+            f"code when loaded: {first[:160]}); if you trust its source, convert it with "
+            f"'python -m training.checkpoint --convert {path}'"
+        ) from None
+    except Exception as exc:  # torch raises several types for a damaged file
+        raise ValueError(f"{path} is not a readable checkpoint: {exc}") from exc
+    if not isinstance(state, dict):
+        raise ValueError(f"{path} is not a pew-nav checkpoint (not a dict)")
+    return state
+
+
+def convert_checkpoint(path: Path) -> bool:
+    """Re-save a *trusted* checkpoint so it loads with ``weights_only=True``; returns whether
+    it needed converting. This is the one place that unpickles arbitrary objects, on request."""
+    path = Path(path)
+    try:
+        read_checkpoint(path)
+        return False
+    except ValueError:
+        pass
+    state = torch.load(path, weights_only=False, map_location="cpu")  # trusted: the caller said
+    tmp = path.with_suffix(".tmp")
+    torch.save(plain(state), tmp)
+    tmp.replace(path)
+    read_checkpoint(path)  # it reads back safely now
+    return True
+
+
 def _scale(net: dict[str, Any], default: torch.Tensor) -> torch.Tensor:
     return torch.ones(net["obs_dim"]) if "obs_dim" in net else default
 
@@ -85,19 +159,17 @@ def save_checkpoint(
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
-    torch.save(
-        {
-            "role": role,
-            "model": model.state_dict(),
-            "net": net,
-            "spec": spec.to_dict(),
-            "config": config,
-            "step": step,
-            "wall_s": wall_s,
-            **extra,
-        },
-        tmp,
-    )
+    state = {
+        "role": role,
+        "model": model.state_dict(),
+        "net": net,
+        "spec": spec.to_dict(),
+        "config": config,
+        "step": step,
+        "wall_s": wall_s,
+        **extra,
+    }
+    torch.save(plain(state), tmp)
     tmp.replace(path)  # atomic: an interrupted save never leaves a half-written checkpoint
     return path
 
@@ -117,12 +189,7 @@ def save_fresh_checkpoint(
 def load_checkpoint(path: Path) -> tuple[torch.nn.Module, Spec, dict[str, Any]]:
     """(network in eval mode, its spec, the checkpoint dict)."""
     path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"no checkpoint at {path}")
-    try:
-        state = torch.load(path, weights_only=False, map_location="cpu")
-    except Exception as exc:  # torch raises several types for a damaged file
-        raise ValueError(f"{path} is not a readable checkpoint: {exc}") from exc
+    state = read_checkpoint(path)
     for key in ("role", "model", "net", "spec"):
         if key not in state:
             raise ValueError(f"{path} is not a pew-nav checkpoint (no '{key}')")
@@ -143,3 +210,22 @@ def file_sha256(path: Path) -> str:
         for block in iter(lambda: fh.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m training.checkpoint --convert FILE...``: re-save trusted checkpoints."""
+    p = argparse.ArgumentParser(prog="python -m training.checkpoint")
+    p.add_argument("--convert", nargs="+", type=Path, required=True, metavar="FILE")
+    args = p.parse_args(argv)
+    for path in args.convert:
+        try:
+            done = convert_checkpoint(path)
+        except (OSError, ValueError, TypeError) as exc:
+            print(f"error: {path}: {exc}", file=sys.stderr)
+            return 1
+        print(f"{path}: {'converted' if done else 'already weights-only'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

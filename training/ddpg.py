@@ -32,7 +32,7 @@ from torch import nn
 from tqdm import tqdm
 
 from pew_runtime.spec import Spec
-from training.checkpoint import save_checkpoint
+from training.checkpoint import read_checkpoint, save_checkpoint
 from training.curves import EpisodeLog, plot_learning_curve
 from training.policy_nets import Actor, Critic
 from training.replay import ReplayBuffer, log_finished_episodes, next_obs_for_replay
@@ -145,7 +145,7 @@ def train(
     log = EpisodeLog()
     step, updates, wall = 0, 0, 0.0
     if ckpt.exists():
-        state = torch.load(ckpt, weights_only=False)
+        state = read_checkpoint(ckpt)
         actor.load_state_dict(state["model"])
         ts = state["train_state"]
         if "critic" in ts:  # written before twin critics existed

@@ -22,7 +22,7 @@ from torch import nn
 from tqdm import tqdm
 
 from pew_runtime.spec import Spec
-from training.checkpoint import save_checkpoint
+from training.checkpoint import read_checkpoint, save_checkpoint
 from training.curves import EpisodeLog, plot_learning_curve
 from training.policy_nets import QNet
 from training.replay import ReplayBuffer, log_finished_episodes, next_obs_for_replay
@@ -105,7 +105,7 @@ def train(
     log = EpisodeLog()
     step, updates, wall = 0, 0, 0.0
     if ckpt.exists():
-        state = torch.load(ckpt, weights_only=False)
+        state = read_checkpoint(ckpt)
         q.load_state_dict(state["model"])
         ts = state["train_state"]
         q_t.load_state_dict(ts["q_t"])

@@ -29,7 +29,7 @@ def evaluate_checkpoints(
     pred, _ = evaluate(net, val)
     labels = val.labels[: len(pred)]
     errors = pew_errors(pred, labels)
-    baseline = np.broadcast_to(state["label_mean"], labels.shape)
+    baseline = np.broadcast_to(np.asarray(state["label_mean"]), labels.shape)
     base_errors = pew_errors(baseline, labels)
     report: dict[str, Any] = {
         "model": str(model),

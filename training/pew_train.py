@@ -19,7 +19,7 @@ import torch
 from tqdm import tqdm
 
 from pew_runtime.spec import Spec
-from training.checkpoint import build_network, save_checkpoint
+from training.checkpoint import build_network, read_checkpoint, save_checkpoint
 from training.pew_dataset import PewArrays, flip_left_right, load_split, read_manifest
 from training.pew_labels import PEW_NAMES
 from training.pew_net import PewNetConfig, decode, pew_loss
@@ -197,7 +197,7 @@ def train(cfg: PewTrainConfig) -> Path:
     }
     step, wall = 0, 0.0
     if ckpt_path.exists():
-        state = torch.load(ckpt_path, weights_only=False)
+        state = read_checkpoint(ckpt_path)
         if state["config"] != dataclasses.asdict(cfg) | {"steps": state["config"]["steps"]}:
             raise ValueError(f"{ckpt_path} was trained with another config; use a new --out")
         model.load_state_dict(state["model"])

@@ -14,7 +14,7 @@ from typing import Any
 
 import torch
 
-from training.checkpoint import ROLES, file_sha256
+from training.checkpoint import ROLES, file_sha256, plain, read_checkpoint
 
 CARD = "MODEL_CARD.md"
 
@@ -37,7 +37,7 @@ def publish(source: Path, target: Path, summary: dict[str, Any] | None = None) -
     source, target = Path(source), Path(target)
     if not source.exists():
         raise FileNotFoundError(f"no checkpoint at {source}")
-    state = torch.load(source, weights_only=False, map_location="cpu")
+    state = read_checkpoint(source)
     if "role" not in state:
         raise ValueError(f"{source} is not a pew-nav checkpoint")
     state.pop("train_state", None)
@@ -48,7 +48,7 @@ def publish(source: Path, target: Path, summary: dict[str, Any] | None = None) -
         "summary": summary or {},
     }
     target.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(state, target)
+    torch.save(plain(state), target)
     write_card(target.parent)
     return target
 
@@ -56,7 +56,7 @@ def publish(source: Path, target: Path, summary: dict[str, Any] | None = None) -
 def write_card(directory: Path) -> Path:
     rows = []
     for path in sorted(Path(directory).glob("*.pt")):
-        state = torch.load(path, weights_only=False, map_location="cpu")
+        state = read_checkpoint(path)
         cfg, pub = state.get("config", {}), state.get("published", {})
         size = path.stat().st_size / 1e6
         summary = pub.get("summary", {})
