@@ -12,11 +12,14 @@ sample arriving, say) as time advances, so loop timing is tested exactly and ins
 Phase alignment (:class:`Alignment`): the LL loop keeps its fixed period but starts each tick
 just after a scan arrives, instead of acting on data up to one period old. The tick's window
 opens ``early_s`` before its deadline and closes ``slack_s`` after it; a scan arriving in that
-window starts the tick at once and re-phases the following deadlines to that arrival. A stream
-that runs ahead of the grid (its scan came before the window opened) moves the next window onto
-its predicted next arrival, never less than half a period after the current tick, so the loop
-locks on within two ticks and never bursts. When the stream stops, the loop carries on at its
-own rate, ticking at deadline + slack (the watchdog decides what to command).
+window starts the tick at once and re-phases the following deadlines towards that arrival. A
+stream that runs ahead of the grid (its scan came before the window opened) moves the next
+window onto its predicted next arrival, the nearer way round. Every re-phasing is a correction
+of the fixed grid, and the corrections within any :data:`RATE_WINDOW_S` are held to a phase
+budget (:meth:`RateLoop._budgeted`), so no pattern of arrivals can change the loop's rate by
+more than one tick per window (issue 12: junk or floods on ``scan`` drove it to 13 Hz). When the
+stream stops, the loop carries on at its own rate, ticking at deadline + slack (the watchdog
+decides what to command).
 
 Claims (:meth:`RateLoop.enable_claims`): waking the loop's thread when a scan arrives costs a
 thread hand-over (a wake-up, the GIL, the scheduler: 0.2 ms at p50 and tens of ms at p99 on a
