@@ -12,7 +12,9 @@ between healthy stretches; for each the script reports, from the commands it rec
 * ``max gap``: longest time between two commands (a silenced runtime shows here);
 * RSS of the runtime process before and after (VmRSS, /proc), and its error count at the end.
 
-Run: ``.venv/bin/python benchmarks/bench_attacks.py [--attack-s 6] [--json F] [--md F]``
+Run: ``.venv/bin/python benchmarks/bench_attacks.py [--attack-s 6] [--json F] [--md F]``;
+``--runtime-src DIR`` runs the runtime from another tree's sources (``git archive main
+pew_runtime | tar -x -C DIR``), for a before/after comparison on the same machine.
 """
 
 from __future__ import annotations
@@ -245,6 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--models", type=Path, default=REPO / "models")
     p.add_argument("--attack-s", type=float, default=6.0)
     p.add_argument("--healthy-s", type=float, default=2.5)
+    p.add_argument("--runtime-src", type=Path, help="run pew_runtime from this source tree")
     p.add_argument("--json", type=Path)
     p.add_argument("--md", type=Path)
     args = p.parse_args(argv)
@@ -256,8 +259,14 @@ def main(argv: list[str] | None = None) -> int:
     with open_session(conf) as session:
         robot = Robot(session, ns)
         robot.start()
-        cmd = [sys.executable, "-m", "pew_runtime.cli", "run", "--models", str(args.models),
-               "--ns", ns, "--connect", f"tcp/127.0.0.1:{port}"]  # fmt: skip
+        cmd = [sys.executable, "-m", "pew_runtime.cli"]
+        if args.runtime_src is not None:  # past this tree's editable install, onto that tree
+            boot = ("import sys; sys.meta_path = [m for m in sys.meta_path if 'editable' not in "
+                    f"repr(m).lower()]; sys.path.insert(0, {str(args.runtime_src)!r}); "
+                    "from pew_runtime.cli import main; sys.exit(main())")  # fmt: skip
+            cmd = [sys.executable, "-c", boot]
+        cmd += ["run", "--models", str(args.models), "--ns", ns,
+                "--connect", f"tcp/127.0.0.1:{port}"]  # fmt: skip
         proc = subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
         try:
             deadline = time.monotonic() + 60
