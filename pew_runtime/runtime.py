@@ -1157,10 +1157,12 @@ class Runtime:
                 values["data_age_p99_ms"] = _ms(snap["data_age"][1])
             # A loop off its rate by more than 5 % over the last 5 s (the LL was trained at
             # the spec's) warns, whatever the cause: starved CPU, a stuck thread.
+            # (After 2 s of ticks: the first lock-on to the scans may shift one tick.)
             off_rate = not abs(stats.rate_recent_hz - target) <= RATE_WARN_FRACTION * target
-            warn = stats.overruns > 0 or (stats.ticks >= 2 and off_rate)
+            off_rate = off_rate and stats.ticks * stats.period_s >= 2.0
+            warn = stats.overruns > 0 or off_rate
             message = f"{stats.rate_hz:.1f} Hz, {stats.overruns} overruns"
-            if stats.ticks >= 2 and off_rate:
+            if off_rate:
                 message = f"rate {stats.rate_recent_hz:.2f} Hz over 5 s, target {target:.4g} Hz; "
                 message += f"{stats.overruns} overruns"
             statuses.append(

@@ -179,8 +179,8 @@ def test_diagnostics_warn_when_the_5s_rate_leaves_5_percent_of_target() -> None:
     cfg = RuntimeConfig()
     rt = Runtime(stubs(), Inputs.create(SPEC, cfg, clock), Outputs(clock), SPEC, cfg, clock=clock)
 
-    def ll_status(rate: float, overruns: int = 0) -> Any:
-        stats = LoopStats("ll", PERIOD, 100, overruns, 0, 0, rate, *[0.0] * 5, rate)
+    def ll_status(rate: float, overruns: int = 0, ticks: int = 100) -> Any:
+        stats = LoopStats("ll", PERIOD, ticks, overruns, 0, 0, rate, *[0.0] * 5, rate)
         rt.ll_loop.stats = lambda: stats  # type: ignore[method-assign]
         return next(s for s in rt.diagnostics_message().status if s.name.endswith("ll loop"))
 
@@ -193,6 +193,7 @@ def test_diagnostics_warn_when_the_5s_rate_leaves_5_percent_of_target() -> None:
         if level == DiagnosticLevel.WARN:
             assert "target 10 Hz" in status.message
     assert ll_status(10.0, overruns=1).level == DiagnosticLevel.WARN  # as before
+    assert ll_status(12.0, ticks=15).level == DiagnosticLevel.OK  # the first 2 s: lock-on
 
 
 # ----------------------------------------------------------------------------------------------
