@@ -367,14 +367,15 @@ def read_manifest(directory: str | Path) -> dict[str, Any]:
 
 
 def _inside(directory: Path, name: str, manifest: Path) -> Path:
-    """``directory / name`` if it stays inside ``directory`` (links resolved), else refuse:
-    a manifest must not make the runtime load a file from elsewhere (``../../x.onnx``, an
-    absolute path, a symlink out)."""
-    path = directory / name
-    root = directory.resolve()
-    if Path(name).is_absolute() or not path.resolve().is_relative_to(root):
+    """``directory / name`` if the name stays inside ``directory``, else refuse: a manifest must
+    not make the runtime load a file from elsewhere (``../../x.onnx``, an absolute path). The
+    check is on the name: a link placed in the directory is its owner's doing (whoever can
+    place one could replace the file itself), and ``pew-nav eval --through-runtime`` builds
+    model directories of links to the shipped files."""
+    parts = Path(name).parts
+    if not parts or Path(name).is_absolute() or ".." in parts:
         raise ModelError(f"{manifest}: models entry file {name!r} is outside {directory}")
-    return path
+    return directory / name
 
 
 def verify_file(directory: Path, entry: Mapping[str, Any]) -> Path:

@@ -357,6 +357,12 @@ CASES = [
     ),
     # Defect 7: a manifest path out of the models directory.
     Case("manifest_path_escapes", manifest_escapes, 1, "models entry file '../x.onnx' is outside"),
+    Case(
+        "manifest_path_absolute",
+        _manifest_entry(file="/etc/hostname"),
+        1,
+        "models entry file '/etc/hostname' is outside",
+    ),
 ]
 
 
