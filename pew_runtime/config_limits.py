@@ -115,6 +115,19 @@ def limits(cfg: RuntimeConfig, spec: Spec) -> list[Limit]:
             "0 turns the check off; beyond the lidar's range every scan is contact",
         ),
         Limit("sim.sync_timeout_s", 0.0, MAX_SYNC_TIMEOUT_S, "s", "", lo_open=True),
+        # The DWA controller (navigation.controller = "dwa"): its rollouts cost
+        # wheel_samples^2 * horizon_s / step_s steps per tick, so those are bounded too.
+        Limit("dwa.wheel_accel", 0.0, 1000.0, "rad/s^2", "", lo_open=True),
+        Limit("dwa.horizon_s", 0.0, 5.0, "s", "rollout length", lo_open=True),
+        Limit("dwa.step_s", 0.01, cfg.dwa.horizon_s, "s", "at most 500 steps per rollout"),
+        Limit("dwa.margin", 0.0, 1.0, "m", ""),
+        Limit("dwa.clearance_cap", 0.0, spec.lidar.range_max, "m", "", lo_open=True),
+        *(
+            Limit(f"dwa.{w}", 0.0, 100.0, "", "a score weight")
+            for w in ("heading", "progress", "clearance", "speed")
+        ),
+        Limit("dwa.wheel_samples", 3, 41, "", "per wheel"),
+        Limit("dwa.sector_points", 1, 9, "", ""),
     ]
 
 
