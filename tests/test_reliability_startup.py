@@ -342,6 +342,12 @@ CASES = [
         2,
         "navigation.contact_distance_m must be in [0, 5.6] m",
     ),
+    Case(
+        "dwa_horizon_huge",
+        _config('[navigation]\ncontroller = "dwa"\n[dwa]\nhorizon_s = 1e9\n'),
+        2,
+        "dwa.horizon_s must be in (0, 5] s",
+    ),
     # The manifest (exit 1: the models are refused, as for every other manifest fault).
     Case(
         "manifest_file_not_string",
