@@ -32,7 +32,7 @@ from torch import nn
 from tqdm import tqdm
 
 from pew_runtime.spec import Spec
-from training.checkpoint import save_checkpoint, trained_on
+from training.checkpoint import read_checkpoint, save_checkpoint, trained_on
 from training.curves import EpisodeLog, plot_learning_curve
 from training.policy_nets import Actor, Critic
 from training.replay import ReplayBuffer, log_finished_episodes, next_obs_for_replay
@@ -149,7 +149,7 @@ class DDPGLearner:
         # The checkpoint's ``worlds`` entry: set from the env by whoever drives the learner.
         self.worlds: dict[str, list[str]] = {"trained": [], "selected": []}
         if self.ckpt.exists():
-            self._load(torch.load(self.ckpt, weights_only=False))
+            self._load(read_checkpoint(self.ckpt))
 
     def _load(self, state: dict) -> None:
         cfg, ckpt = self.cfg, self.ckpt

@@ -22,7 +22,7 @@ from torch import nn
 from tqdm import tqdm
 
 from pew_runtime.spec import Spec
-from training.checkpoint import save_checkpoint, trained_on
+from training.checkpoint import read_checkpoint, save_checkpoint, trained_on
 from training.curves import EpisodeLog, plot_learning_curve
 from training.policy_nets import QNet
 from training.replay import ReplayBuffer, log_finished_episodes, next_obs_for_replay
@@ -105,7 +105,7 @@ class DQNLearner:
         # The checkpoint's ``worlds`` entry: set from the env by whoever drives the learner.
         self.worlds: dict[str, list[str]] = {"trained": [], "selected": []}
         if self.ckpt.exists():
-            state = torch.load(self.ckpt, weights_only=False)
+            state = read_checkpoint(self.ckpt)
             self.q.load_state_dict(state["model"])
             ts = state["train_state"]
             self.q_t.load_state_dict(ts["q_t"])
