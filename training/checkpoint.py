@@ -217,10 +217,21 @@ def file_sha256(path: Path) -> str:
 def checkpoint_worlds(path: Path) -> dict[str, list[str]] | None:
     """The worlds a checkpoint records: ``{"trained": [...], "selected": [...]}`` (world names:
     ``seed-N``, ``val-03``, ...), or None for a checkpoint from before the splits existed."""
-    worlds = load_checkpoint(path)[2].get("worlds")
+    worlds = read_checkpoint(path).get("worlds")
     if worlds is None:
         return None
     return {k: list(worlds.get(k, ())) for k in ("trained", "selected")}
+
+
+def record_worlds(path: Path, trained: list[str], selected: list[str]) -> None:
+    """Write a checkpoint's ``worlds`` (e.g. for one trained before checkpoints recorded
+    them, from the preset that trained it); weights and everything else stay as they are.
+    Exported ONNX files then need ``python -m export.relink`` (the checkpoint's sha changed)."""
+    state = read_checkpoint(path)
+    state["worlds"] = {"trained": list(trained), "selected": list(selected)}
+    tmp = Path(path).with_suffix(".tmp")
+    torch.save(state, tmp)
+    tmp.replace(path)
 
 
 def trained_on(env: Any) -> dict[str, list[str]]:
