@@ -159,7 +159,7 @@ class ScanAdapter:
         if not 0 < n <= _MAX_SCAN_BEAMS:
             raise AdaptError(f"cannot adapt a scan of {n} beams")
         if not (math.isfinite(inc) and math.isfinite(a0)) or inc == 0.0:
-            raise AdaptError(f"cannot adapt a scan with angle_increment {inc} from {a0}")
+            raise AdaptError(f"cannot adapt a scan with angle_increment {inc} from angle_min {a0}")
         if abs(inc) * (n - 1) > 2.0 * math.pi + 1e-3:
             raise AdaptError(f"scan of {n} beams of {inc:.6g} rad spans more than a full turn")
         if len(scan.intensities) not in (0, n):

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from pew_runtime.config import RuntimeConfig
+from pew_runtime.config import RuntimeConfig, SensorsConfig
 from pew_runtime.loops import FakeClock
 from pew_runtime.messages import (
     TYPESTORE,
@@ -242,16 +242,24 @@ SCAN_FAULTS = [
 ]  # fmt: skip
 
 
+# The spec's scan layout only: with sensors.adapt (the default) another angle_min is another
+# lidar layout, resampled rather than refused (test_sensor_adapt.py); non-finite ones are
+# refused on both paths (below).
+STRICT = RuntimeConfig(sensors=SensorsConfig(adapt=False))
+
+
 @pytest.mark.parametrize(("field", "value"), SCAN_FAULTS, ids=[f"{f}={v}" for f, v in SCAN_FAULTS])
 def test_every_scan_float_field_is_checked(field: str, value: float) -> None:
     good = Scan.for_spec(1.0, OPEN_ROOM, SPEC)
     assert validate_scan(good, SPEC) == []
     bad = dataclasses.replace(good, **{field: value})
     # Through the wire and the stream, as the runtime receives it (float32 fields).
-    stream = Inputs.create(SPEC, RuntimeConfig(), FakeClock()).scan
-    stream.offer_bytes(encode(bad))
-    assert stream.counts()["invalid"] == 1 and stream.latest() is None, stream.last_problem
-    assert field in stream.last_problem
+    configs = [STRICT] + ([RuntimeConfig()] if not math.isfinite(value) else [])
+    for cfg in configs:
+        stream = Inputs.create(SPEC, cfg, FakeClock()).scan
+        stream.offer_bytes(encode(bad))
+        assert stream.counts()["invalid"] == 1 and stream.latest() is None, stream.last_problem
+        assert field in stream.last_problem
 
 
 ODOM_FAULTS = [
