@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import types
 from pathlib import Path
 
 import numpy as np
@@ -262,17 +263,6 @@ def test_all_named_worlds_load() -> None:
     assert all(load_world(n).name == n for n in NAMED_WORLDS)
 
 
-class _Outputs:
-    def __init__(self) -> None:
-        self.sent: list[tuple[str, object]] = []
-
-    def put(self, topic: str, msg: object) -> None:
-        self.sent.append((topic, msg))
-
-    def close(self) -> None:
-        pass
-
-
 def test_runtime_with_the_dwa_controller_drives_to_the_goal_without_models() -> None:
     import dataclasses
 
@@ -284,9 +274,11 @@ def test_runtime_with_the_dwa_controller_drives_to_the_goal_without_models() -> 
 
     cfg = RuntimeConfig(navigation=NavigationConfig(controller="dwa"))
     cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, enabled=True))
+    sent: list[tuple[str, object]] = []
+    out = types.SimpleNamespace(put=lambda topic, msg: sent.append((topic, msg)), close=list)
     with pytest.raises(ValueError, match="missing"):
-        Runtime({}, Inputs.create(SPEC, cfg, FakeClock()), _Outputs(), SPEC, cfg)
-    clock, out = FakeClock(), _Outputs()
+        Runtime({}, Inputs.create(SPEC, cfg, FakeClock()), out, SPEC, cfg)
+    clock = FakeClock()
     rt = Runtime(
         {"ll": DWAModel(SPEC)}, Inputs.create(SPEC, cfg, clock), out, SPEC, cfg, clock=clock
     )
@@ -298,7 +290,7 @@ def test_runtime_with_the_dwa_controller_drives_to_the_goal_without_models() -> 
         rt.inputs.odom.offer(Odometry(t, x, 0.0, 0.0, vx=v))
         rt.inputs.scan.offer(Scan.for_spec(t, np.full(SPEC.lidar.beams, 5.0, np.float32), SPEC))
         assert rt.sim_step(wait_s=0.0)
-        wheels = [m for topic, m in out.sent if topic == "cmd_wheels"][-1]
+        wheels = [m for topic, m in sent if topic == "cmd_wheels"][-1]
         v = SPEC.robot.wheel_radius * (wheels.left + wheels.right) / 2
         x += 0.1 * v
         if rt.state() == NavState.ARRIVED:
@@ -307,5 +299,5 @@ def test_runtime_with_the_dwa_controller_drives_to_the_goal_without_models() -> 
     assert rt.state() == NavState.ARRIVED and snap["counts"]["errors"] == 0
     assert rt.nav.counts["decisions"] == 1  # the goal itself, once: never abandoned
     assert rt.nav.counts["abandoned"] == rt.nav.counts["timed_out"] == 0
-    subgoals = [m for topic, m in out.sent if topic == "subgoal"]
+    subgoals = [m for topic, m in sent if topic == "subgoal"]
     assert len(subgoals) == 1 and (subgoals[0].x, subgoals[0].y) == (3.0, 0.0)
