@@ -128,6 +128,13 @@ def limits(cfg: RuntimeConfig, spec: Spec) -> list[Limit]:
         ),
         Limit("dwa.wheel_samples", 3, 41, "", "per wheel"),
         Limit("dwa.sector_points", 1, 9, "", ""),
+        # ROS 2 integration (docs/ros2.md): the lidar's mount on base_link, the TF buffer, the
+        # rmw_zenoh domain.
+        Limit("sensors.lidar_x", -10.0, 10.0, "m", "a mount on the robot"),
+        Limit("sensors.lidar_y", -10.0, 10.0, "m", "a mount on the robot"),
+        Limit("sensors.lidar_yaw", -2 * math.pi, 2 * math.pi, "rad", ""),
+        Limit("tf.buffer_s", 0.0, 60.0, "s", "moving transforms kept", lo_open=True),
+        Limit("zenoh.domain_id", 0, 232, "", "ROS 2's valid domain IDs"),
     ]
 
 

@@ -38,7 +38,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pew_runtime.config import RuntimeConfig
+from pew_runtime.config import RuntimeConfig, SensorsConfig, TfConfig
 from pew_runtime.loops import FakeClock
 from pew_runtime.messages import (
     MAX_POSITION_M,
@@ -65,7 +65,10 @@ pytestmark = [
 SPEC = DEFAULT_SPEC
 LIDAR, CAM, ROBOT = SPEC.lidar, SPEC.camera, SPEC.robot
 PERIOD = SPEC.control.ll_period_s
-CFG = RuntimeConfig()
+# The spec's own layouts, as the bounds below state them: with sensors.adapt (the default) other
+# lidar layouts and image sizes are resampled instead of refused, which test_sensor_adapt.py
+# fuzzes on its own; TF off, so a goal in another frame is bad input here.
+CFG = RuntimeConfig(sensors=SensorsConfig(adapt=False), tf=TfConfig(enabled=False))
 SLACK = CFG.loops.align_slack_s
 HEALTH = [HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much]
 END_S = 4.0  # healthy data and fuzz until here; the LL runs on to END_S + 1 = 5 s
@@ -239,7 +242,8 @@ def within_bounds(name: str, m: Any) -> bool:
         return bool(
             all(math.isfinite(v) for v in (m.x, m.y, m.yaw))
             and max(abs(m.x), abs(m.y)) <= MAX_POSITION_M
-            and m.frame_id in ("", "odom")
+            # with TF on, a goal in another frame is held until TF links it to odom
+            and (CFG.tf.enabled or m.frame_id in ("", "odom"))
         )
     return True  # clock: a carriable stamp
 
