@@ -266,9 +266,7 @@ def method_runs(cfg: EvalConfig) -> list[tuple[str, int | None, Path | None]]:
     return runs
 
 
-def split_warnings(
-    cfg: EvalConfig, eps: EpisodeSet, runs: list[tuple[str, int | None, Path | None]]
-) -> list[str]:
+def split_warnings(eps: EpisodeSet, runs: list[tuple[str, int | None, Path | None]]) -> list[str]:
     """One line per checkpoint that trained or was selected on a world being evaluated, and
     per checkpoint that records no worlds at all (so nobody can tell)."""
     from training.checkpoint import checkpoint_worlds
@@ -315,7 +313,7 @@ def _evaluate(
 ) -> tuple[dict[str, Any], dict[tuple[str, int, int], list[dict]]]:
     worlds, eps = episode_set(cfg, spec)
     runs = method_runs(cfg)
-    warnings = split_warnings(cfg, eps, runs)
+    warnings = split_warnings(eps, runs)
     for line in warnings:
         print(f"pew-nav eval: warning: {line}", file=sys.stderr)
     total = len(runs) * sum(len(t) for t in eps.cells.values())

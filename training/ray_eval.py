@@ -132,7 +132,7 @@ def evaluate_on_ray(
     # drawn once, here, and shipped; the workers drive the worlds).
     eps = build_episode_set(cfg.worlds, cfg.bins, cfg.episodes, cfg.seed, spec)
     runs = method_runs(cfg)
-    warnings = split_warnings(cfg, eps, runs)
+    warnings = split_warnings(eps, runs)
     for line in warnings:
         print(f"pew-nav eval: warning: {line}", file=sys.stderr)
     jobs = [
