@@ -234,10 +234,13 @@ def record_worlds(path: Path, trained: list[str], selected: list[str]) -> None:
     tmp.replace(path)
 
 
-def trained_on(env: Any) -> dict[str, list[str]]:
-    """The ``worlds`` entry of a checkpoint trained in ``env`` (any env with ``.worlds``)."""
-    names = sorted({w.world.name for w in getattr(env, "worlds", [])})
-    return {"trained": names, "selected": []}
+def trained_on(env: Any, previous: dict[str, list[str]] | None = None) -> dict[str, list[str]]:
+    """The ``worlds`` entry of a checkpoint trained in ``env``: every world it has run in so far
+    (``worlds_seen`` of a streamed env, else its ``.worlds``)."""
+    seen = getattr(env, "worlds_seen", None)
+    names = set(seen if seen is not None else {w.world.name for w in getattr(env, "worlds", [])})
+    names |= set((previous or {}).get("trained", ()))  # a resumed run keeps its earlier homes
+    return {"trained": sorted(names), "selected": list((previous or {}).get("selected", ()))}
 
 
 def main(argv: list[str] | None = None) -> int:

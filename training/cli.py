@@ -44,30 +44,28 @@ def _parser() -> argparse.ArgumentParser:
     add_dataclass_options(pew, PewTrainConfig)
 
     ll = sub.add_parser("ll", help="train the low-level DDPG policy (resumable)")
-    from training.ll_train import PRESETS as LL_PRESETS
+    from training.presets import FLAT_PRESETS, HL_PRESETS, LL_PRESETS, typed_preset_help
 
     ll.add_argument(
         "--preset",
         choices=sorted(LL_PRESETS),
         default="default",
-        help=preset_help(LL_PRESETS, "DDPG budget (total_steps) and network (hidden)"),
+        help=typed_preset_help(LL_PRESETS),
     )
     ll.add_argument("--out", help="run directory (default runs/ll)")
     ll.add_argument("--seed", type=int, help="random seed (default 0)")
     add_collect_options(ll)
 
-    from training.methods import FLAT_PRESETS, HL_METHODS, HL_PRESETS, METHODS
+    from training.methods import HL_METHODS, METHODS
 
     for method in METHODS:
         m = sub.add_parser(method, help=f"train {method} (resumable)")
         presets = HL_PRESETS if method in HL_METHODS else FLAT_PRESETS
-        what = (
-            "HL decisions (dqn.total_steps), Q-net (dqn.hidden), worlds"
-            if method in HL_METHODS
-            else "env steps (algo.total_steps), worlds; hidden_small: 32-wide nets"
-        )
         m.add_argument(
-            "--preset", choices=sorted(presets), default="default", help=preset_help(presets, what)
+            "--preset",
+            choices=sorted(presets),
+            default="default",
+            help=typed_preset_help(presets),
         )
         m.add_argument("--out", help=f"run directory (default runs/{method})")
         m.add_argument("--seed", type=int, default=0, help="random seed of the run (default 0)")

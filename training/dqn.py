@@ -26,6 +26,7 @@ from training.checkpoint import read_checkpoint, save_checkpoint, trained_on
 from training.curves import EpisodeLog, plot_learning_curve
 from training.policy_nets import QNet
 from training.replay import ReplayBuffer, log_finished_episodes, next_obs_for_replay
+from training.threads import set_threads
 
 
 @dataclass
@@ -89,7 +90,7 @@ class DQNLearner:
     ``training.ray_collect`` feeds it transitions from Ray rollout actors instead."""
 
     def __init__(self, cfg: DQNConfig, spec: Spec, obs_scale: torch.Tensor, n_actions: int) -> None:
-        torch.set_num_threads(cfg.threads)
+        set_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
         self.cfg, self.spec, self.obs_scale, self.n_actions = cfg, spec, obs_scale, n_actions
         self.rng = np.random.default_rng(cfg.seed)
@@ -170,7 +171,7 @@ def train(
 ) -> Path:
     learner = DQNLearner(cfg, spec, obs_scale, n_actions)
     q, rng, log = learner.q, learner.rng, learner.log
-    learner.worlds = trained_on(env)
+    learner.worlds = trained_on(env, learner.worlds)
     obs = env.reset(seed=int(rng.integers(2**31)))
     n_envs = len(obs)
     ep_return = np.zeros(n_envs)
@@ -203,8 +204,10 @@ def train(
         if log.returns:
             bar.set_postfix(ret=f"{log.recent_mean():.2f}", success=f"{log.recent_success():.2f}")
         if learner.step >= next_save:
+            learner.worlds = trained_on(env, learner.worlds)  # a streamed env's homes grow
             learner.save()
             next_save += cfg.save_every
     bar.close()
+    learner.worlds = trained_on(env, learner.worlds)  # a streamed env's homes grow
     learner.save()
     return learner.ckpt

@@ -19,6 +19,7 @@ METHOD_TITLES = {
     "hl-lidar": "Lidar + Target",
     "hl-lidar-rgb": "Lidar + Target + RGB",
     "dwa": "DWA (classical)",
+    "hl-oracle": "Oracle PEW (ground truth)",
 }
 
 

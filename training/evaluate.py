@@ -27,7 +27,8 @@ from training.flat_env import FlatEnvConfig, FlatNavVecEnv
 from training.hl_env import HLEnvConfig, HLVecEnv, Task
 from training.methods import FLAT_METHODS, HL_METHODS, actor_policy
 from training.nav_worlds import NavWorld
-from training.perception import NoPerception, model_perception
+from training.perception import NoPerception, PewLabelPerception, model_perception
+from training.threads import threads
 
 # Where each method's checkpoints live inside the models directory.
 CHECKPOINTS = {
@@ -36,6 +37,7 @@ CHECKPOINTS = {
     "hl-lidar-rgb": {"policy": "hl_lidar_rgb.pt", "ll": "ll.pt", "pew": "pew_lite.pt"},
     "ddpg-flat": {"policy": "ddpg_flat.pt"},
     "ddqn-discrete": {"policy": "ddqn_discrete.pt"},
+    "hl-oracle": {"policy": "hl_oracle.pt", "ll": "ll.pt"},  # ground-truth PEW: experiment only
     "dwa": {},  # classical: no checkpoint, parameters from --dwa-config (pew_runtime.dwa)
 }
 METRICS = ("success_rate", "collision_rate", "timeout_rate", "spl", "sct")
@@ -154,7 +156,9 @@ def make_env(
         return env, policy
     _, state = HL_METHODS[method]
     perception: Any = NoPerception()
-    if state in ("pew", "lidar-rgb"):
+    if state == "pew-labels":
+        perception = PewLabelPerception(worlds, spec)
+    elif state in ("pew", "lidar-rgb"):
         pew_path = _checkpoint(models, method, "pew")
         # The exported model when it is there: what the robot runs, and 2.5-3.9x faster
         # than torch eager (perception.py).
@@ -300,12 +304,8 @@ def evaluate(
     ``raw`` keys are ``(method, entry, bin)`` for single-seed methods and
     ``("method#seed", entry, bin)`` for the extra seeds; raw records keep the trajectories.
     """
-    previous_threads = torch.get_num_threads()
-    torch.set_num_threads(cfg.torch_threads)
-    try:
+    with threads(cfg.torch_threads):
         return _evaluate(cfg, spec, progress)
-    finally:
-        torch.set_num_threads(previous_threads)
 
 
 def _evaluate(

@@ -19,9 +19,11 @@ import numpy as np
 from pew_runtime.controllers import body_to_wheels
 from pew_runtime.observation import ll_observation, polar, policy_beams
 from pew_runtime.spec import DEFAULT_SPEC, Spec
-from sim_bridge.world import WorldMap, sample_start_goal
+from sim_bridge.world import sample_start_goal
 from training.hl_env import TIME_EPS_S, Task
 from training.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
+from training.world_slots import WorldSlots
+from training.world_stream import WorldStream
 
 DISCRETE_ACTIONS = ("forward", "left-slow", "right-slow", "left-fast", "right-fast")
 
@@ -49,6 +51,7 @@ class FlatEnvConfig:
     r_arrive: float = 20.0
     r_collision: float = -3.0
     c_d: float = 10.0
+    sequence_episodes: int = 0  # > 0: the fixed worlds in turn (training.world_slots)
 
 
 class FlatNavVecEnv:
@@ -58,18 +61,20 @@ class FlatNavVecEnv:
         spec: Spec = DEFAULT_SPEC,
         seed: int = 0,
         worlds: list[NavWorld] | None = None,
+        stream: WorldStream | None = None,
     ) -> None:
         if cfg.action_mode not in ("continuous", "discrete"):
             raise ValueError(f"action_mode must be continuous or discrete, got {cfg.action_mode!r}")
         self.cfg, self.spec = cfg, spec
-        self.worlds = worlds if worlds is not None else load_nav_worlds(cfg.world_seeds, spec)
-        self.maps = [WorldMap(w.world, spec.robot.body_radius) for w in self.worlds]
+        worlds = worlds if worlds is not None else load_nav_worlds(cfg.world_seeds, spec)
+        self.slots = WorldSlots(worlds, cfg.n_envs, spec, stream, cfg.sequence_episodes)
+        self.worlds, self.maps = self.slots.worlds, self.slots.maps  # change in place on swaps
         self.rng = np.random.default_rng(seed)
         n = cfg.n_envs
         self.discrete = cfg.action_mode == "discrete"
         self.n_actions = len(DISCRETE_ACTIONS)
         self.obs_dim = spec.lidar.policy_beams + 2 + (0 if self.discrete else 2)
-        self.world_of = np.arange(n) % len(self.worlds)
+        self.world_of = self.slots.world_of
         self.poses, self.goals = np.zeros((n, 3)), np.zeros((n, 2))
         self.wheels = np.zeros((n, 2))
         self.scans = np.zeros((n, spec.lidar.beams), dtype=np.float32)
@@ -83,7 +88,7 @@ class FlatNavVecEnv:
         if self.tasks is not None:
             task = self.tasks.pop(0)
         else:
-            w = int(self.world_of[k])
+            w = self.slots.next_episode(k)
             pair = sample_start_goal(self.maps[w], self.rng, self.cfg.distance_band, n=1)[0]
             task = Task(w, (*pair.start, pair.yaw), pair.goal, pair.geodesic)
         self.world_of[k] = task.world
@@ -93,6 +98,14 @@ class FlatNavVecEnv:
         self.scans[k] = self.worlds[task.world].backend.cast(self.poses[k])
         self.dist[k] = np.hypot(*(self.goals[k] - self.poses[k, :2]))
         self.trajectories[k] = [tuple(task.start[:2])]
+
+    @property
+    def worlds_seen(self) -> set[str]:
+        return self.slots.seen
+
+    def close(self) -> None:
+        if self.slots.stream is not None:
+            self.slots.stream.close()
 
     def observe(self, idx: np.ndarray | None = None) -> np.ndarray:
         idx = np.arange(self.cfg.n_envs) if idx is None else idx

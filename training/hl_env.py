@@ -29,10 +29,12 @@ from pew_runtime.observation import (
     to_world_frame,
 )
 from pew_runtime.spec import DEFAULT_SPEC, Spec
-from sim_bridge.world import WorldMap, sample_start_goal
+from sim_bridge.world import sample_start_goal
 from training.episodes import behaviour_counts
 from training.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
 from training.perception import NoPerception, Perception
+from training.world_slots import WorldSlots
+from training.world_stream import WorldStream
 
 LLPolicy = Callable[[np.ndarray], np.ndarray]  # LL observations (n, 44) -> actions in [-1, 1]
 # Episode time is a float sum of 0.1 s ticks (1200 of them make 119.99999999999746), so the
@@ -50,6 +52,8 @@ class HLEnvConfig:
     r_collision: float = -3.0
     r_overtime: float = -3.0
     c_r: float = 0.05
+    # > 0: the fixed worlds in turn, this many episodes each (the paper's sequential training)
+    sequence_episodes: int = 0
 
 
 @dataclass
@@ -71,16 +75,24 @@ class HLVecEnv:
         spec: Spec = DEFAULT_SPEC,
         seed: int = 0,
         worlds: list[NavWorld] | None = None,
+        stream: WorldStream | None = None,
     ) -> None:
+        """``worlds``: the fixed worlds, or with ``stream`` one starting world per slot (see
+        :class:`training.world_slots.WorldSlots`)."""
         self.cfg, self.spec, self.ll_policy = cfg, spec, ll_policy
         self.perception = perception or NoPerception()
-        self.worlds = worlds if worlds is not None else load_nav_worlds(cfg.world_seeds, spec)
-        self.maps = [WorldMap(w.world, spec.robot.body_radius) for w in self.worlds]
-        self.rng = np.random.default_rng(seed)
+        worlds = worlds if worlds is not None else load_nav_worlds(cfg.world_seeds, spec)
         n = cfg.n_envs
+        self.slots = WorldSlots(worlds, n, spec, stream, cfg.sequence_episodes)
+        # Views of the slots' lists: they change in place when a slot moves to a new world.
+        self.worlds, self.maps = self.slots.worlds, self.slots.maps
+        self.world_of = self.slots.world_of
+        set_world = getattr(self.perception, "set_world", None)
+        if set_world is not None:
+            self.slots.on_swap.append(set_world)
+        self.rng = np.random.default_rng(seed)
         self.n_actions = spec.subgoals.n_actions
         self.obs_dim = spec.lidar.policy_beams + 2 + self.perception.dim
-        self.world_of = np.arange(n) % len(self.worlds)
         self.poses = np.zeros((n, 3))
         self.goals = np.zeros((n, 2))
         self.wheels = np.zeros((n, 2))
@@ -122,7 +134,19 @@ class HLVecEnv:
     def _next_task(self, k: int) -> Task:
         if self.tasks is not None:
             return self.tasks.pop(0)
-        return self.draw_task(int(self.world_of[k]))
+        return self.draw_task(self.slots.next_episode(k))
+
+    @property
+    def worlds_seen(self) -> set[str]:
+        return self.slots.seen
+
+    def close(self) -> None:
+        """Stop the world stream and the renderer's pybullet scenes."""
+        if self.slots.stream is not None:
+            self.slots.stream.close()
+        renderer = getattr(self.perception, "renderer", None)
+        if renderer is not None:
+            renderer.close()
 
     def observe(self, idx: np.ndarray | None = None) -> np.ndarray:
         idx = np.arange(self.cfg.n_envs) if idx is None else idx

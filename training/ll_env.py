@@ -21,6 +21,8 @@ import numpy as np
 from pew_runtime.observation import ll_observation, polar
 from pew_runtime.spec import DEFAULT_SPEC, Spec
 from training.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
+from training.world_slots import WorldSlots
+from training.world_stream import WorldStream
 
 
 @dataclass
@@ -34,6 +36,7 @@ class LLEnvConfig:
     subgoal_min_m: float = 0.5
     subgoal_half_square_m: float = 2.0  # the 4 m square of IV-A
     clearance_m: float = 0.05
+    sequence_episodes: int = 0  # > 0: the fixed worlds in turn (training.world_slots)
 
 
 class LLVecEnv:
@@ -46,12 +49,16 @@ class LLVecEnv:
         spec: Spec = DEFAULT_SPEC,
         seed: int = 0,
         worlds: list[NavWorld] | None = None,
+        stream: WorldStream | None = None,
     ) -> None:
         self.cfg, self.spec = cfg, spec
-        self.worlds = worlds if worlds is not None else load_nav_worlds(cfg.world_seeds, spec)
-        self.rng = np.random.default_rng(seed)
+        worlds = worlds if worlds is not None else load_nav_worlds(cfg.world_seeds, spec)
         n = cfg.n_envs
-        self.world_of = np.arange(n) % len(self.worlds)
+        # The LL samples poses from the grid, not start-goal pairs: no WorldMap needed.
+        self.slots = WorldSlots(worlds, n, spec, stream, cfg.sequence_episodes, with_maps=False)
+        self.worlds = self.slots.worlds  # changes in place on swaps
+        self.rng = np.random.default_rng(seed)
+        self.world_of = self.slots.world_of
         self.poses = np.zeros((n, 3))
         self.goals = np.zeros((n, 2))
         self.wheels = np.zeros((n, 2))
@@ -67,6 +74,8 @@ class LLVecEnv:
                 self.scans[sel] = nav.backend.cast(self.poses[sel])
 
     def _reset_slots(self, idx: np.ndarray) -> None:
+        for k in idx:  # one LL episode is one subgoal: worlds move on per episode
+            self.slots.next_episode(int(k))
         for w, nav in enumerate(self.worlds):
             sel = idx[self.world_of[idx] == w]
             if not len(sel):
@@ -83,6 +92,14 @@ class LLVecEnv:
         self.steps[idx] = 0
         self._cast(idx)
         self.dist[idx] = np.hypot(*(self.goals[idx] - self.poses[idx, :2]).T)
+
+    @property
+    def worlds_seen(self) -> set[str]:
+        return self.slots.seen
+
+    def close(self) -> None:
+        if self.slots.stream is not None:
+            self.slots.stream.close()
 
     def observe(self, idx: np.ndarray | None = None) -> np.ndarray:
         idx = np.arange(self.cfg.n_envs) if idx is None else idx

@@ -4,7 +4,10 @@
 * ``hl-lidar``     ablation: HL without PEW (Lidar + Target);
 * ``hl-lidar-rgb`` ablation: HL with ResNet18 RGB features (the PEW model's encoder, frozen);
 * ``ddpg-flat``    baseline, Tai et al. 2017: flat DDPG to the final target;
-* ``ddqn-discrete`` baseline, Marchesini & Farinelli 2020: Double DQN over 5 discrete actions.
+* ``ddqn-discrete`` baseline, Marchesini & Farinelli 2020: Double DQN over 5 discrete actions;
+* ``hl-oracle``    experiment: the paper's HL fed ground-truth PEW (an upper bound for PEW).
+
+Presets (budgets, networks, worlds) live in :mod:`training.presets`.
 
 The HL methods need a trained LL checkpoint (``pew-nav train ll``) and, for ``pew-hrl`` and
 ``hl-lidar-rgb``, a trained PEW checkpoint (``pew-nav train pew``).
@@ -17,69 +20,30 @@ import functools
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from pew_runtime.spec import DEFAULT_SPEC, Spec
 from training.checkpoint import load_checkpoint
-from training.ddpg import DDPGConfig
 from training.ddpg import train as train_ddpg
 from training.dqn import DQNConfig
 from training.dqn import train as train_dqn
-from training.flat_env import FlatEnvConfig, FlatNavVecEnv
-from training.hl_env import HLEnvConfig, HLVecEnv
-from training.nav_worlds import load_nav_worlds, policy_world_seeds
+from training.fast_policy import NumpyMLP
+from training.flat_env import FlatNavVecEnv
+from training.hl_env import HLVecEnv
 from training.perception import NoPerception, PewLabelPerception, model_perception
 from training.policy_nets import hl_obs_scale, ll_obs_scale
+from training.presets import FLAT_PRESETS, HL_PRESETS
 
 HL_METHODS = {
     "pew-hrl": ("hl", "pew"),
     "hl-lidar": ("hl-lidar", "lidar"),
     "hl-lidar-rgb": ("hl-lidar-rgb", "lidar-rgb"),
+    # The oracle: the paper's HL fed ground-truth PEW (no model error). An upper bound for what
+    # a better PEW model could give; nothing a robot can run.
+    "hl-oracle": ("hl", "pew-labels"),
 }
 FLAT_METHODS = {"ddpg-flat": "continuous", "ddqn-discrete": "discrete"}
 METHODS = (*HL_METHODS, *FLAT_METHODS)
-
-# Budgets: decisions for the HL (the paper: 60,000 episodes), env steps for the flat baselines.
-HL_PRESETS: dict[str, dict[str, Any]] = {
-    "ci": dict(
-        dqn=dict(
-            total_steps=64,
-            hidden=(32, 16),
-            learning_starts=16,
-            batch_size=16,
-            buffer_size=500,
-            save_every=10**9,
-        ),
-        env=dict(n_envs=4),
-        worlds=1,
-    ),
-    "default": dict(dqn=dict(total_steps=40_000), env=dict(n_envs=16), worlds=10),
-    "paper": dict(
-        dqn=dict(total_steps=600_000, buffer_size=300_000), env=dict(n_envs=16), worlds=10
-    ),
-}
-FLAT_PRESETS: dict[str, dict[str, Any]] = {
-    "ci": dict(
-        algo=dict(
-            total_steps=400, learning_starts=100, batch_size=16, buffer_size=1000, save_every=10**9
-        ),
-        hidden_small=True,
-        env=dict(n_envs=4),
-        worlds=1,
-    ),
-    # The continuous baseline takes the LL's TD3-style stabilisers in "default" (see ll_train).
-    # 400k steps at 0.25 updates per step keeps each baseline near 30 minutes of one core here.
-    "default": dict(
-        algo=dict(total_steps=400_000, updates_per_env_step=0.25),
-        ddpg=dict(twin_critics=True, target_noise=0.2),
-        env=dict(n_envs=16),
-        worlds=10,
-    ),
-    "paper": dict(
-        algo=dict(total_steps=2_000_000, buffer_size=1_000_000), env=dict(n_envs=16), worlds=10
-    ),
-}
 
 
 def flat_obs_scale(spec: Spec) -> torch.Tensor:
@@ -90,13 +54,9 @@ def flat_obs_scale(spec: Spec) -> torch.Tensor:
 
 
 def actor_policy(path: Path) -> Any:
+    """A DDPG checkpoint's actor as a numpy function (obs -> actions), for env rollouts."""
     actor, _, _ = load_checkpoint(path)
-
-    @torch.no_grad()
-    def act(obs: np.ndarray) -> np.ndarray:
-        return actor(torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))).numpy()
-
-    return act
+    return NumpyMLP(actor)
 
 
 def build_hl_env(
@@ -112,18 +72,23 @@ def build_hl_env(
     rollout actor calls this too, to build its own)."""
     _, state = HL_METHODS[method]
     p = HL_PRESETS[preset]
-    worlds = load_nav_worlds(policy_world_seeds(p["worlds"]), spec)
+    if state in ("pew", "lidar-rgb") and pew_checkpoint is None and pew_source != "labels":
+        raise ValueError(f"{method} needs a PEW checkpoint (--pew)")
+    ll = actor_policy(ll_checkpoint)  # before the worlds: a bad file fails fast
+    worlds, stream = p.worlds.build(p.env.n_envs, spec, seed)
     perception: Any = NoPerception()
-    if state in ("pew", "lidar-rgb"):
-        if state == "pew" and pew_source == "labels":
-            perception = PewLabelPerception(worlds, spec)
-        else:
-            if pew_checkpoint is None:
-                raise ValueError(f"{method} needs a PEW checkpoint (--pew)")
-            # An .onnx path is the exported model: 2.5-3.9x faster per image than torch.
-            perception = model_perception(state, pew_checkpoint, worlds, spec)
-    env_cfg = HLEnvConfig(**{**p["env"], "world_seeds": tuple(w.world.seed for w in worlds)})
-    return HLVecEnv(env_cfg, actor_policy(ll_checkpoint), perception, spec, seed, worlds)
+    if state == "pew-labels" or (state == "pew" and pew_source == "labels"):
+        perception = PewLabelPerception(worlds, spec)
+    elif state in ("pew", "lidar-rgb"):
+        assert pew_checkpoint is not None
+        # An .onnx path is the exported model: 2.5-3.9x faster per image than torch.
+        perception = model_perception(state, pew_checkpoint, worlds, spec)
+    env_cfg = dataclasses.replace(
+        p.env,
+        world_seeds=tuple(w.world.seed for w in worlds),
+        sequence_episodes=p.worlds.sequence_episodes,
+    )
+    return HLVecEnv(env_cfg, ll, perception, spec, seed, worlds, stream)
 
 
 def train_hl(
@@ -143,16 +108,10 @@ def train_hl(
     p = HL_PRESETS[preset]
 
     def make_cfg(perception_dim: int) -> tuple[DQNConfig, torch.Tensor]:
-        extra_dim = {"pew": None, "lidar": 0}.get(state, perception_dim)
+        extra_dim = {"pew": None, "pew-labels": None, "lidar": 0}.get(state, perception_dim)
         net_extra = {"rgb_features": perception_dim} if state == "lidar-rgb" else {}
-        cfg = DQNConfig(
-            **{
-                "out": out or f"runs/{method}",
-                "role": role,
-                "seed": seed,
-                "net_extra": net_extra,
-                **p["dqn"],
-            }
+        cfg = dataclasses.replace(
+            p.dqn, out=out or f"runs/{method}", role=role, seed=seed, net_extra=net_extra
         )
         return cfg, hl_obs_scale(spec, extra_dim)
 
@@ -176,15 +135,23 @@ def train_hl(
 
         return train_on_ray("dqn", factory, learner, collect, progress=progress)
     env = factory(seed=seed)
-    cfg, scale = make_cfg(env.perception.dim)
-    return train_dqn(cfg, env, spec, scale, n_actions, progress=progress)
+    try:
+        cfg, scale = make_cfg(env.perception.dim)
+        return train_dqn(cfg, env, spec, scale, n_actions, progress=progress)
+    finally:
+        env.close()
 
 
 def _flat_env(preset: str, mode: str, spec: Spec = DEFAULT_SPEC, seed: int = 0) -> FlatNavVecEnv:
     p = FLAT_PRESETS[preset]
-    seeds = policy_world_seeds(p["worlds"])
-    env_cfg = FlatEnvConfig(**{**p["env"], "world_seeds": seeds, "action_mode": mode})
-    return FlatNavVecEnv(env_cfg, spec, seed)
+    worlds, stream = p.worlds.build(p.env.n_envs, spec, seed)
+    env_cfg = dataclasses.replace(
+        p.env,
+        world_seeds=tuple(w.world.seed for w in worlds),
+        action_mode=mode,
+        sequence_episodes=p.worlds.sequence_episodes,
+    )
+    return FlatNavVecEnv(env_cfg, spec, seed, worlds, stream)
 
 
 def train_flat(
@@ -200,11 +167,9 @@ def train_flat(
     mode = FLAT_METHODS[method]
     p = FLAT_PRESETS[preset]
     factory = functools.partial(_flat_env, preset, mode, spec)
-    common = {"out": out or f"runs/{method}", "role": method, "seed": seed, **p["algo"]}
+    common = {"out": out or f"runs/{method}", "role": method, "seed": seed}
     if mode == "continuous":
-        ddpg_cfg = DDPGConfig(
-            **common, **p.get("ddpg", {}), hidden=32 if p.get("hidden_small") else 256
-        )
+        ddpg_cfg = dataclasses.replace(p.ddpg, **common)
         if collect is not None:
             from training.ddpg import DDPGLearner
             from training.ray_collect import train_on_ray
@@ -214,13 +179,11 @@ def train_flat(
 
             return train_on_ray("ddpg", factory, ddpg_learner, collect, progress=progress)
         env = factory(seed=seed)
-        return train_ddpg(ddpg_cfg, env, spec, flat_obs_scale(spec), progress=progress)
-    fields = {f.name for f in dataclasses.fields(DQNConfig)}
-    cfg = DQNConfig(
-        **{k: v for k, v in common.items() if k in fields},
-        double=True,
-        hidden=(32, 16) if p.get("hidden_small") else (512, 256),
-    )
+        try:
+            return train_ddpg(ddpg_cfg, env, spec, flat_obs_scale(spec), progress=progress)
+        finally:
+            env.close()
+    cfg = dataclasses.replace(p.dqn, **common)
     if collect is not None:
         from training.dqn import DQNLearner
         from training.ray_collect import train_on_ray
@@ -230,4 +193,7 @@ def train_flat(
 
         return train_on_ray("dqn", factory, dqn_learner, collect, progress=progress)
     env = factory(seed=seed)
-    return train_dqn(cfg, env, spec, hl_obs_scale(spec, 0), env.n_actions, progress=progress)
+    try:
+        return train_dqn(cfg, env, spec, hl_obs_scale(spec, 0), env.n_actions, progress=progress)
+    finally:
+        env.close()

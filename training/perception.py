@@ -64,12 +64,24 @@ class Renderer:
         self.renders += len(poses)
         return out
 
+    def set_world(self, i: int, world: NavWorld) -> None:
+        """World ``i`` is now ``world`` (a streamed env moved a slot to a fresh home)."""
+        self.sims[i].close()
+        self.sims[i] = PybulletSim(world.world, self.spec)
+
     def close(self) -> None:
         for sim in self.sims:
             sim.close()
 
 
-class PewModelPerception:
+class _RenderedPerception:
+    renderer: Renderer
+
+    def set_world(self, i: int, world: NavWorld) -> None:
+        self.renderer.set_world(i, world)
+
+
+class PewModelPerception(_RenderedPerception):
     """The paper's HL input: PEW predicted from RGB + occupancy view."""
 
     def __init__(self, model: torch.nn.Module, renderer: Renderer, spec: Spec) -> None:
@@ -85,7 +97,7 @@ class PewModelPerception:
         return decode(self.model(rgb, views)).reshape(len(poses), -1).numpy()
 
 
-class OnnxPerception:
+class OnnxPerception(_RenderedPerception):
     """The same inputs from exported models through onnxruntime, as the robot runs them.
 
     ``role="pew"``: the PEW model (rgb + occupancy view -> 45 values); ``role="rgb-features"``:
@@ -119,9 +131,14 @@ class OnnxPerception:
 
 
 class PewLabelPerception:
+    """Ground-truth PEW (the oracle): labels computed from the world itself, no image."""
+
     def __init__(self, worlds: list[NavWorld], spec: Spec) -> None:
-        self.worlds, self.spec = worlds, spec
+        self.worlds, self.spec = list(worlds), spec
         self.dim = spec.pew_dim
+
+    def set_world(self, i: int, world: NavWorld) -> None:
+        self.worlds[i] = world
 
     def __call__(self, world_idx: np.ndarray, poses: np.ndarray, scans: np.ndarray) -> np.ndarray:
         out = np.zeros((len(poses), self.dim), dtype=np.float32)
@@ -133,7 +150,7 @@ class PewLabelPerception:
         return out
 
 
-class RgbFeaturePerception:
+class RgbFeaturePerception(_RenderedPerception):
     """Frozen ResNet18 trunk of the trained PEW model, global-average-pooled."""
 
     def __init__(self, pew_model: torch.nn.Module, renderer: Renderer) -> None:

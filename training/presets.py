@@ -1,0 +1,182 @@
+"""Training presets as typed configs: each names a budget, its networks and where its worlds
+come from, and ``--help`` prints what it changes from the config defaults.
+
+Families, the same for every trainer:
+
+* ``ci``: seconds-long smoke runs for the tests;
+* ``fixed10``: the budgets the shipped models trained with, on ten fixed worlds side by side
+  (kept to measure what the stream changes);
+* ``default``: the same budgets on a stream of fresh homes (``training.world_stream``);
+* ``long``: ten times the HL's default budget, on the stream (issue 14's budget);
+* ``paper``: the paper's algorithms and budgets on its ten worlds trained in turn (plain DDPG,
+  no TD3 stabilisers or policy delay; DQN as in the paper).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from training.ddpg import DDPGConfig
+from training.dqn import DQNConfig
+from training.flat_env import FlatEnvConfig
+from training.hl_env import HLEnvConfig
+from training.ll_env import LLEnvConfig
+from training.world_slots import Worlds
+from training.world_stream import StreamConfig
+
+STREAM = Worlds(fixed=0, stream=StreamConfig())
+
+
+def changes(config: Any, prefix: str = "") -> list[str]:
+    """``name=value`` for every field of a config dataclass that differs from its default."""
+    default = type(config)()
+    out = []
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if f.name in ("out", "role", "seed", "world_seeds") or value == getattr(default, f.name):
+            continue
+        out.append(f"{prefix}{f.name}={value}")
+    return out
+
+
+@dataclass(frozen=True)
+class HLPreset:
+    about: str
+    dqn: DQNConfig = field(default_factory=DQNConfig)
+    env: HLEnvConfig = field(default_factory=HLEnvConfig)
+    worlds: Worlds = field(default_factory=Worlds)
+
+    def describe(self) -> str:
+        return ", ".join(
+            [self.about, *changes(self.dqn), *changes(self.env), self.worlds.describe()]
+        )
+
+
+@dataclass(frozen=True)
+class FlatPreset:
+    about: str
+    ddpg: DDPGConfig = field(default_factory=DDPGConfig)  # ddpg-flat
+    dqn: DQNConfig = field(default_factory=lambda: DQNConfig(double=True))  # ddqn-discrete
+    env: FlatEnvConfig = field(default_factory=FlatEnvConfig)
+    worlds: Worlds = field(default_factory=Worlds)
+
+    def describe(self) -> str:
+        parts = [f"ddpg-flat: {', '.join(changes(self.ddpg)) or 'defaults'}"]
+        parts.append(f"ddqn-discrete: {', '.join(changes(self.dqn)) or 'defaults'}")
+        return ", ".join([self.about, *parts, *changes(self.env), self.worlds.describe()])
+
+
+@dataclass(frozen=True)
+class LLPreset:
+    about: str
+    ddpg: DDPGConfig = field(default_factory=DDPGConfig)
+    env: LLEnvConfig = field(default_factory=LLEnvConfig)
+    worlds: Worlds = field(default_factory=Worlds)
+
+    def describe(self) -> str:
+        return ", ".join(
+            [self.about, *changes(self.ddpg), *changes(self.env), self.worlds.describe()]
+        )
+
+
+def typed_preset_help(presets: dict[str, Any]) -> str:
+    """``--preset`` help written from the presets themselves, so it cannot drift from them."""
+    listed = "; ".join(f"{k}: {p.describe()}" for k, p in presets.items())
+    return f"presets -- {listed} (default: default)"
+
+
+_CI_DQN = DQNConfig(
+    total_steps=64,
+    hidden=(32, 16),
+    learning_starts=16,
+    batch_size=16,
+    buffer_size=500,
+    save_every=10**9,
+)
+_HL_DEFAULT = DQNConfig(total_steps=40_000)
+
+# Budgets are HL decisions summed over the envs (the paper: 60,000 episodes, ~600k decisions).
+HL_PRESETS: dict[str, HLPreset] = {
+    "ci": HLPreset("smoke run", _CI_DQN, HLEnvConfig(n_envs=4), Worlds(fixed=1)),
+    "fixed10": HLPreset("the shipped HLs' budget", _HL_DEFAULT, HLEnvConfig(n_envs=16)),
+    "default": HLPreset("the shipped budget on the stream", _HL_DEFAULT, worlds=STREAM),
+    "long": HLPreset(
+        "10x the shipped budget",
+        DQNConfig(total_steps=400_000, buffer_size=300_000),
+        worlds=STREAM,
+    ),
+    "paper": HLPreset(
+        "the paper's budget",
+        DQNConfig(total_steps=600_000, buffer_size=300_000),
+        worlds=Worlds(fixed=10, sequence_episodes=6_000),
+    ),
+}
+
+# Continuous: the LL's TD3-style stabilisers (see LL_PRESETS); 400k steps at 0.25 updates per
+# step kept each baseline near 30 minutes of one core here.
+_FLAT_DDPG = DDPGConfig(
+    total_steps=400_000, updates_per_env_step=0.25, hidden=256, twin_critics=True, target_noise=0.2
+)
+_FLAT_DQN = DQNConfig(total_steps=400_000, updates_per_env_step=0.25, double=True)
+FLAT_PRESETS: dict[str, FlatPreset] = {
+    "ci": FlatPreset(
+        "smoke run",
+        DDPGConfig(
+            total_steps=400,
+            learning_starts=100,
+            batch_size=16,
+            buffer_size=1000,
+            save_every=10**9,
+            hidden=32,
+        ),
+        DQNConfig(
+            total_steps=400,
+            learning_starts=100,
+            batch_size=16,
+            buffer_size=1000,
+            save_every=10**9,
+            hidden=(32, 16),
+            double=True,
+        ),
+        FlatEnvConfig(n_envs=4),
+        Worlds(fixed=1),
+    ),
+    "fixed10": FlatPreset("the shipped baselines' budget", _FLAT_DDPG, _FLAT_DQN),
+    "default": FlatPreset("the shipped budget on the stream", _FLAT_DDPG, _FLAT_DQN, worlds=STREAM),
+    "paper": FlatPreset(
+        "plain DDPG / Double DQN, 2M steps",
+        DDPGConfig(total_steps=2_000_000, buffer_size=1_000_000, hidden=512, policy_delay=1),
+        DQNConfig(total_steps=2_000_000, buffer_size=1_000_000, double=True),
+        worlds=Worlds(fixed=10, sequence_episodes=2_000),
+    ),
+}
+
+# The paper trains 1M steps of plain DDPG with 3x512 networks ("paper"). The shipped LL uses
+# 256-wide networks (3x cheaper updates: 6.8 vs 20 ms per update here) and TD3's twin critics +
+# target smoothing, because plain DDPG collapsed on this task (0.7 -> 0.27 success between 50k
+# and 89k steps).
+_LL_DEFAULT = DDPGConfig(total_steps=200_000, hidden=256, twin_critics=True, target_noise=0.2)
+LL_PRESETS: dict[str, LLPreset] = {
+    "ci": LLPreset(
+        "smoke run",
+        DDPGConfig(
+            total_steps=600,
+            hidden=32,
+            learning_starts=200,
+            batch_size=32,
+            buffer_size=2000,
+            save_every=10**9,
+        ),
+        LLEnvConfig(n_envs=4),
+        Worlds(fixed=1),
+    ),
+    "fixed10": LLPreset("the shipped LL (0.83 held-out subgoal success)", _LL_DEFAULT),
+    "default": LLPreset("the shipped budget on the stream", _LL_DEFAULT, worlds=STREAM),
+    "paper": LLPreset(
+        "plain DDPG, 1M steps",
+        DDPGConfig(total_steps=1_000_000, hidden=512, buffer_size=1_000_000, policy_delay=1),
+        worlds=Worlds(fixed=10, sequence_episodes=20_000),
+    ),
+}
