@@ -26,6 +26,13 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
 }
 
 
+# ``pew-nav <command> <sub>`` routed elsewhere than the command's own module: the pipeline runs
+# every training stage and then the export, so it lives in the export layer.
+NESTED: dict[tuple[str, str], tuple[str, str]] = {
+    ("train", "pipeline"): ("export.train_pipeline", "export"),
+}
+
+
 def _usage() -> str:
     lines = ["usage: pew-nav <command> [options]", "", "commands:"]
     width = max(len(name) for name in SUBCOMMANDS)
@@ -46,6 +53,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"pew-nav: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
     module_name, extra, _ = SUBCOMMANDS[name]
+    if rest and (name, rest[0]) in NESTED:
+        (module_name, extra), rest = NESTED[(name, rest[0])], rest[1:]
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:

@@ -1,4 +1,7 @@
-"""``pew-nav train ...``: data generation, training and evaluation of the learned parts."""
+"""``pew-nav train ...``: data generation, training and evaluation of the learned parts.
+
+``pew-nav train pipeline`` runs every stage in order, then the export and a validation
+evaluation (``pew-nav train pipeline --help``; it lives in export.train_pipeline)."""
 
 from __future__ import annotations
 
@@ -20,7 +23,11 @@ def _parser() -> argparse.ArgumentParser:
     from training.pew_data import PewDataConfig
     from training.pew_train import PRESETS, PewTrainConfig
 
-    parser = argparse.ArgumentParser(prog="pew-nav train", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="pew-nav train",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = parser.add_subparsers(dest="what", required=True, metavar="WHAT")
 
     data = sub.add_parser("pew-data", help="generate the PEW data set (resumable)")

@@ -12,44 +12,45 @@ from __future__ import annotations
 import numpy as np
 from torch import nn
 
-from training.policy_nets import Actor, ObsScale
+from training.policy_nets import Actor, ObsScale, QNet
 
 
 class NumpyMLP:
-    """``x -> tanh|identity(W_n relu(... relu(W_1 (x * scale) + b_1)))`` in float32."""
+    """A torch module that is a chain ``ObsScale -> Linear/ReLU/Tanh ...`` (the Actor and the
+    QNet: their ``forward`` applies their leaf modules in registration order), in float32."""
 
     def __init__(self, module: nn.Module) -> None:
-        scale: np.ndarray | None = None
-        layers: list[tuple[np.ndarray, np.ndarray]] = []
-        acts: list[str] = []
-        for m in module.modules():
+        ops: list[tuple[str, np.ndarray | None, np.ndarray | None]] = []
+        for _, m in module.named_modules(remove_duplicate=False):
             if isinstance(m, ObsScale):
-                scale = m.scale.detach().numpy().astype(np.float32)
+                ops.append(("scale", m.scale.detach().numpy().astype(np.float32), None))
             elif isinstance(m, nn.Linear):
-                layers.append(
-                    (
-                        m.weight.detach().numpy().T.astype(np.float32).copy(),
-                        m.bias.detach().numpy().astype(np.float32).copy(),
-                    )
-                )
-            elif isinstance(m, (nn.ReLU, nn.Tanh)):
-                acts.append(type(m).__name__)
-            elif not isinstance(m, (nn.Sequential, Actor)) and list(m.children()) == []:
+                w = m.weight.detach().numpy().T.astype(np.float32).copy()
+                ops.append(("linear", w, m.bias.detach().numpy().astype(np.float32).copy()))
+            elif isinstance(m, nn.ReLU):
+                ops.append(("relu", None, None))
+            elif isinstance(m, nn.Tanh):
+                ops.append(("tanh", None, None))
+            elif not isinstance(m, (nn.Sequential, Actor, QNet)):
                 raise TypeError(f"NumpyMLP cannot run {type(m).__name__}")
-        if not layers:
+        if not any(op == "linear" for op, _, _ in ops):
             raise TypeError("NumpyMLP needs at least one Linear layer")
-        if scale is not None:  # x * s @ W == x @ (s[:, None] * W)
-            w0, b0 = layers[0]
-            layers[0] = (w0 * scale[:, None], b0)
-        self.layers = layers
-        self.out_tanh = len(acts) == len(layers) and acts[-1] == "Tanh"
+        if len(ops) > 1 and ops[0][0] == "scale" and ops[1][0] == "linear":
+            scale, (_, w, b) = ops[0][1], ops[1]
+            assert scale is not None and w is not None
+            ops[:2] = [("linear", w * scale[:, None], b)]  # x * s @ W == x @ (s[:, None] * W)
+        self.ops = ops
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         x = np.asarray(obs, dtype=np.float32)
-        last = len(self.layers) - 1
-        for k, (w, b) in enumerate(self.layers):
-            x = x @ w
-            x += b
-            if k < last:
+        for op, a, b in self.ops:
+            if op == "linear":
+                x = x @ a
+                x += b
+            elif op == "relu":
                 np.maximum(x, 0.0, out=x)
-        return np.tanh(x) if self.out_tanh else x
+            elif op == "tanh":
+                x = np.tanh(x)
+            else:
+                x = x * a
+        return x
