@@ -7,28 +7,29 @@ callbacks never touch any of it; they only drop decoded commands and raw queries
 :class:`_Inbox` and wake the sim thread, so a callback never blocks zenoh and pybullet is only
 ever called from one thread. Queries are therefore answered between physics steps, at most one
 1/120 s step late in real-time mode and at once while lockstep waits for a command.
+
+This module is the zenoh node: the session, its publishers, subscribers and queryables, the
+sensor publications and diagnostics. The rest of the bridge lives by concern, and the names
+other code imports are re-exported here: :mod:`sim_bridge.bridge_config` (settings,
+counters), :mod:`sim_bridge.bridge_episodes` (tasks, episodes, world loading),
+:mod:`sim_bridge.bridge_loops` (the real-time and lockstep loops and the inbox) and
+:mod:`sim_bridge.sim_backend` (the physics interface and its two implementations).
 """
 
 from __future__ import annotations
 
 import contextlib
-import math
 import sys
 import threading
 import time
 import traceback
-from collections import deque
-from dataclasses import dataclass, field
-from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-import numpy as np
 import zenoh
 
 from pew_runtime.messages import (
     Clock,
-    DecodeError,
     DiagnosticLevel,
     Diagnostics,
     DiagnosticStatus,
@@ -36,273 +37,38 @@ from pew_runtime.messages import (
     Image,
     Odometry,
     Scan,
-    WheelCommand,
-    decode,
     keys,
     wire_stamp,
 )
-from pew_runtime.spec import DEFAULT_SPEC, Spec
-from pew_runtime.transport import BRIDGE_PORT, Publisher, bridge_listen, open_session, zenoh_config
+from pew_runtime.transport import Publisher, bridge_listen, open_session, zenoh_config
+from sim_bridge.bridge_config import PHYSICS, BridgeConfig, BridgeStats, _Schedule
+from sim_bridge.bridge_episodes import Task, _Episode, _EpisodeHost, home_pose, plan_task
+from sim_bridge.bridge_loops import MAX_LAG_S, _Inbox, _Loops
 from sim_bridge.episode_protocol import (
-    DEFAULT_BAND,
-    DEFAULT_TIME_LIMIT_S,
-    BridgeMode,
     EpisodeState,
-    EpisodeStatus,
     ProtocolError,
-    ResetReply,
     ResetRequest,
     error_payload,
     parse_status_request,
     sim_keys,
 )
 from sim_bridge.floorplan import World
-from sim_bridge.sim import PybulletSim
-from sim_bridge.world import WorldMap, load_world, sample_start_goal
-from sim_bridge.world_access import network_world
+from sim_bridge.sim_backend import SimBackend
+from sim_bridge.world import load_world
 
-# Falling further behind the wall-clock schedule than this means the machine cannot keep up
-# (or a world reload blocked the loop): re-anchor instead of racing through a backlog of steps,
-# which would publish a burst of stale-in-wall-time sensor data.
-MAX_LAG_S = 0.25
-# Longest single wait in the loops, so a stop request set from a signal handler (which only
-# flips a flag, see Bridge.request_stop) is noticed promptly.
-_WAIT_SLICE_S = 0.05
-_EPS = 1e-6  # s; sim times are sums of 1/120 s steps and carry float fuzz
-
-
-PHYSICS = ("pybullet", "kinematic")
+__all__ = [
+    "MAX_LAG_S",
+    "PHYSICS",
+    "Bridge",
+    "BridgeConfig",
+    "BridgeStats",
+    "Task",
+    "home_pose",
+    "plan_task",
+]
 
 
-@dataclass(frozen=True)
-class BridgeConfig:
-    """Everything ``pew-nav sim`` can set. ``world`` may also be a :class:`World` (tests)."""
-
-    world: str | int | World = "test-a"
-    ns: str = "robot0"
-    port: int = BRIDGE_PORT
-    zenoh_config_file: str | None = None
-    lockstep: bool = False
-    gui: bool = False
-    start: tuple[float, float, float] | None = None  # with goal: an episode from launch
-    goal: tuple[float, float] | None = None
-    time_limit_s: float = DEFAULT_TIME_LIMIT_S
-    cmd_timeout_s: float = 0.5  # real-time mode: wall seconds without a command -> zero
-    lockstep_timeout_s: float = 1.0  # lockstep: wall seconds to wait for the answer
-    odom_rate_hz: float = 50.0
-    odom_noise: float = 0.0
-    seed: int = 0  # odometry noise
-    diagnostics_period_s: float = 1.0  # wall
-    goal_repeat_s: float = 1.0  # sim; re-send goal_pose for late joiners
-    # "pybullet": dynamics, rayTestBatch lidar, contact points (the robot stand-in).
-    # "kinematic": the training env's arc kinematics, grid lidar and disc-vs-cells collision
-    # (sim_bridge.kinematic_sim), camera still rendered by pybullet: for evaluation that must
-    # reproduce the in-process numbers.
-    physics: str = "pybullet"
-    # Lockstep only: publish the camera every control period instead of at the camera rate,
-    # so a runtime deciding the moment a subgoal ends sees the image of that very step.
-    camera_every_step: bool = False
-    # Directories whose ROS map files a sim/reset may name (--maps); none: no map files over
-    # the network, only test worlds and seeds (sim_bridge.world_access).
-    maps: tuple[str, ...] = ()
-    spec: Spec = DEFAULT_SPEC
-
-    def __post_init__(self) -> None:
-        if self.physics not in PHYSICS:
-            raise ValueError(f"physics must be one of {', '.join(PHYSICS)}, got {self.physics!r}")
-        for name in ("time_limit_s", "cmd_timeout_s", "lockstep_timeout_s", "odom_rate_hz"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if self.start is not None and self.goal is None:
-            raise ValueError("start needs a goal")
-        object.__setattr__(self, "maps", tuple(str(d) for d in self.maps))
-        for directory in self.maps:
-            if not Path(directory).is_dir():
-                raise ValueError(f"--maps {directory}: not a directory")
-
-    @property
-    def mode(self) -> BridgeMode:
-        return BridgeMode.LOCKSTEP if self.lockstep else BridgeMode.REALTIME
-
-
-@dataclass
-class BridgeStats:
-    """Counters since the bridge started (diagnostics report them; tests read them)."""
-
-    commands_received: int = 0
-    bad_commands: int = 0  # undecodable or non-finite
-    stale_commands: int = 0  # lockstep: stamp did not match the awaited scan
-    command_timeouts: int = 0
-    collisions: int = 0
-    slips: int = 0  # real-time mode: re-anchored after falling behind
-    steps: int = 0  # physics steps
-    periods: int = 0  # lockstep control periods
-    scans_sent: int = 0
-    images_sent: int = 0
-    odoms_sent: int = 0
-    max_late_s: float = 0.0  # real-time mode: worst tick lateness in the current window
-
-
-@dataclass
-class _Episode:
-    id: int = 0
-    state: EpisodeState = EpisodeState.IDLE
-    start: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    goal: tuple[float, float] | None = None
-    start_time: float = 0.0
-    end_time: float | None = None
-    time_limit_s: float = DEFAULT_TIME_LIMIT_S
-    path_length_m: float = 0.0
-    collisions: int = 0
-
-    def advance(
-        self,
-        moved_m: float,
-        distance_to_goal_m: float,
-        colliding: bool,
-        contact_began: bool,
-        now: float,
-        goal_radius: float,
-    ) -> tuple[bool, bool]:
-        """Book one physics step; (a collision was counted, the episode ended now)."""
-        if self.state is EpisodeState.IDLE:
-            # Nothing ends before the first episode, but a contact is still a collision.
-            self.collisions += int(contact_began)
-            return contact_began, False
-        if self.state.terminal:
-            return False, False  # resting where it ended; nothing more to count
-        self.path_length_m += moved_m
-        if colliding:  # any contact ends the episode, even one it started in
-            self.collisions += 1
-            return True, self._end(EpisodeState.COLLISION, now)
-        if distance_to_goal_m <= goal_radius:
-            return False, self._end(EpisodeState.ARRIVED, now)
-        if now - self.start_time >= self.time_limit_s - _EPS:
-            return False, self._end(EpisodeState.TIMEOUT, now)
-        return False, False
-
-    def _end(self, state: EpisodeState, now: float) -> bool:
-        self.state, self.end_time = state, now
-        return True
-
-
-@dataclass
-class _Schedule:
-    """Deadlines on a sim-time grid ``k * period``; a missed deadline is skipped, not queued."""
-
-    period: float
-    next_due: float = 0.0
-
-    def align(self, now: float) -> None:
-        self.next_due = math.ceil((now - _EPS) / self.period) * self.period
-
-    def due(self, now: float) -> bool:
-        if now + _EPS < self.next_due:
-            return False
-        self.next_due = (math.floor((now + _EPS) / self.period) + 1) * self.period
-        return True
-
-
-@dataclass
-class _Inbox:
-    """What zenoh callbacks hand to the sim thread: decoded commands and pending queries."""
-
-    cond: threading.Condition = field(default_factory=threading.Condition)
-    commands: deque[WheelCommand] = field(default_factory=lambda: deque(maxlen=64))
-    queries: deque[tuple[str, zenoh.Query]] = field(default_factory=deque)
-    bad_commands: int = 0
-    commands_received: int = 0
-
-    def put_command(self, payload: bytes) -> None:
-        try:
-            cmd = decode(WheelCommand, payload)
-        except DecodeError:
-            cmd = None
-        with self.cond:
-            self.commands_received += 1
-            if cmd is None or not (math.isfinite(cmd.left) and math.isfinite(cmd.right)):
-                self.bad_commands += 1
-            else:
-                self.commands.append(cmd)
-            self.cond.notify_all()
-
-    def put_query(self, kind: str, query: zenoh.Query) -> None:
-        with self.cond:
-            self.queries.append((kind, query))
-            self.cond.notify_all()
-
-    def take(self) -> tuple[list[WheelCommand], list[tuple[str, zenoh.Query]]]:
-        with self.cond:
-            commands, queries = list(self.commands), list(self.queries)
-            self.commands.clear()
-            self.queries.clear()
-            return commands, queries
-
-    def wait(self, timeout: float) -> None:
-        """Until something arrives, a notify, or ``timeout`` (capped, see _WAIT_SLICE_S)."""
-        with self.cond:
-            if not self.commands and not self.queries:
-                self.cond.wait(min(max(timeout, 0.0), _WAIT_SLICE_S))
-
-
-def home_pose(world_map: WorldMap) -> tuple[float, float, float]:
-    """The free cell farthest from any obstacle, facing +x: a safe place to stand when idle."""
-    clearance = np.where(world_map.free, world_map.clearance, -1.0)
-    row, col = np.unravel_index(int(np.argmax(clearance)), clearance.shape)
-    if clearance[row, col] < 0:
-        raise ValueError(f"world {world_map.name!r} has no free space for the robot")
-    x, y = world_map.cell_center((int(row), int(col)))
-    return float(x), float(y), 0.0
-
-
-def _world_key(world: str | int) -> str:
-    """The name ``load_world`` would give, without loading when it can be told from the text."""
-    text = str(world).strip()
-    return f"seed-{text}" if text.isdigit() else text
-
-
-@dataclass(frozen=True)
-class Task:
-    """Where an episode starts and where it must get to."""
-
-    start: tuple[float, float, float]
-    goal: tuple[float, float]
-    euclidean_m: float
-    geodesic_m: float | None  # None: unreachable
-
-
-def plan_task(
-    request: ResetRequest,
-    world_map: WorldMap,
-    here: tuple[float, float, float],
-    episode_id: int,
-) -> Task:
-    """The task a reset asks for, or ValueError saying why it cannot be had.
-
-    ``here`` is where a goal-only request starts (the robot's pose, or the home pose of a world
-    being loaded); ``episode_id`` seeds the sampler when the request gives no seed.
-    """
-    if request.goal is None:
-        band = request.band or DEFAULT_BAND
-        seed = episode_id if request.seed is None else request.seed
-        sampled = sample_start_goal(world_map, np.random.default_rng(seed), band)[0]
-        start = (*sampled.start, sampled.yaw)
-        return Task(start, sampled.goal, sampled.euclidean, sampled.geodesic)
-    start = here if request.start is None else request.start
-    goal = request.goal
-    if not world_map.is_free(start[:2]):
-        raise ValueError(
-            f"start ({start[0]:g}, {start[1]:g}) is not in the robot's free space of "
-            f"world {world_map.name!r}"
-        )
-    if world_map.cell(goal) is None:
-        raise ValueError(f"goal ({goal[0]:g}, {goal[1]:g}) is outside world {world_map.name!r}")
-    geodesic = world_map.geodesic(start[:2], goal)
-    euclidean = math.hypot(goal[0] - start[0], goal[1] - start[1])
-    return Task(start, goal, euclidean, geodesic if math.isfinite(geodesic) else None)
-
-
-class Bridge:
+class Bridge(_EpisodeHost, _Loops):
     """The simulated robot. ``with Bridge(cfg) as b: b.run()`` (or ``b.start()`` for a thread).
 
     Entering opens the zenoh session and declares every key; leaving stops the loop, zeroes the
@@ -322,7 +88,7 @@ class Bridge:
         self._session: zenoh.Session | None = None
         self._opened = False  # every publisher declared (so the shutdown path may publish)
         self._clock_offset = 0.0  # sim time carried over world reloads, so /clock never rewinds
-        self.sim: Any = None  # PybulletSim, or a KinematicSim (the same interface)
+        self.sim: SimBackend | None = None  # set by _install_world
         world = config.world if isinstance(config.world, World) else load_world(config.world)
         self._install_world(world)
         self.episode = _Episode(time_limit_s=config.time_limit_s)
@@ -465,144 +231,6 @@ class Bridge:
         """``now`` as receivers will decode it (so echoed stamps compare equal)."""
         return wire_stamp(self.now)
 
-    # ------------------------------------------------------------------------------ loops
-    def _run_realtime(self) -> None:
-        assert self.sim is not None
-        dt = self.sim.time_step
-        anchor_wall, anchor_sim = time.monotonic(), self.now
-        while not self._stop:
-            if self._reanchor:
-                anchor_wall, anchor_sim, self._reanchor = time.monotonic(), self.now, False
-            self._publish_due()
-            deadline = anchor_wall + (self.now + dt - anchor_sim)
-            self._sleep_until(deadline)
-            if self._stop or self._reanchor:
-                continue  # a reset moved the clock: re-anchor before stepping on
-            late = time.monotonic() - deadline
-            self.stats.max_late_s = max(self.stats.max_late_s, late)
-            if late > MAX_LAG_S:
-                self.stats.slips += 1
-                self._reanchor = True
-            self._check_command_timeout()
-            self._physics_step()
-            self._maybe_diagnostics()
-
-    def _sleep_until(self, deadline: float) -> None:
-        while not self._stop:
-            self._service_inbox()
-            remaining = deadline - time.monotonic()
-            if remaining <= 0 or self._reanchor:
-                return
-            self._inbox.wait(remaining)
-
-    def _run_lockstep(self) -> None:
-        while not self._stop:
-            self._service_inbox()
-            stamp = self._publish_due(force_scan=True)
-            answered, command = self._await_answer(stamp)
-            if not answered:
-                continue  # stopped, or a reset voided this scan: publish the new state
-            self._apply(command)
-            for _ in range(self._steps_per_period):
-                self._physics_step()
-            self.stats.periods += 1
-            self._maybe_diagnostics()
-
-    def _await_answer(self, stamp: float) -> tuple[bool, WheelCommand | None]:
-        """(True, command) for the answer to ``stamp``, (True, None) on timeout (counted),
-        (False, None) when stopped or when a reset voided the scan."""
-        deadline = time.monotonic() + self.config.lockstep_timeout_s
-        episode_id = self.episode.id
-        while not self._stop:
-            commands, queries = self._inbox.take()
-            self._sync_inbox_counters()
-            answer = None
-            for cmd in commands:
-                if answer is None and cmd.stamp == stamp:
-                    answer = cmd
-                else:
-                    self.stats.stale_commands += 1
-            self._answer_queries(queries)
-            if self.episode.id != episode_id:
-                return False, None
-            if answer is not None:
-                return True, answer
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                self.stats.command_timeouts += 1
-                return True, None
-            self._inbox.wait(remaining)
-        return False, None
-
-    # ------------------------------------------------------------------------------ inbox
-    def _sync_inbox_counters(self) -> None:
-        self.stats.commands_received = self._inbox.commands_received
-        self.stats.bad_commands = self._inbox.bad_commands
-
-    def _service_inbox(self) -> None:
-        """Real-time mode applies the newest command; lockstep leaves commands for the wait."""
-        if self.config.lockstep:
-            with self._inbox.cond:
-                queries = list(self._inbox.queries)
-                self._inbox.queries.clear()
-            self._answer_queries(queries)
-            return
-        commands, queries = self._inbox.take()
-        self._sync_inbox_counters()
-        if commands:
-            self._apply(commands[-1])
-            if not self.episode.state.terminal:  # ignored commands cannot time out either
-                self._last_command_wall = time.monotonic()
-        self._answer_queries(queries)
-
-    def _apply(self, command: WheelCommand | None) -> None:
-        assert self.sim is not None
-        if command is None or self.episode.state.terminal:
-            self.sim.set_wheel_speeds(0.0, 0.0)  # an ended episode holds the robot still
-        else:
-            self.sim.set_wheel_speeds(command.left, command.right)
-
-    def _check_command_timeout(self) -> None:
-        last = self._last_command_wall
-        if last is not None and time.monotonic() - last > self.config.cmd_timeout_s:
-            assert self.sim is not None
-            self.sim.set_wheel_speeds(0.0, 0.0)
-            self.stats.command_timeouts += 1
-            self._last_command_wall = None  # one timeout per silence, not one per tick
-
-    # ------------------------------------------------------------------------------ physics
-    def _physics_step(self) -> None:
-        assert self.sim is not None
-        before = self.sim.pose()
-        self.sim.step(self.sim.time_step)
-        self.stats.steps += 1
-        self._track_episode(before)
-
-    def _track_episode(self, before: tuple[float, float, float]) -> None:
-        assert self.sim is not None
-        colliding = self.sim.in_collision()
-        contact_began = colliding and not self._was_colliding
-        self._was_colliding = colliding
-        x, y, _ = self.sim.pose()
-        goal = self.episode.goal
-        counted, ended = self.episode.advance(
-            moved_m=math.hypot(x - before[0], y - before[1]),
-            distance_to_goal_m=math.inf if goal is None else math.hypot(x - goal[0], y - goal[1]),
-            colliding=colliding,
-            contact_began=contact_began,
-            now=self.now,
-            goal_radius=self.spec.control.goal_radius,
-        )
-        self.stats.collisions += int(counted)
-        if ended:
-            self._on_episode_end()
-
-    def _on_episode_end(self) -> None:
-        assert self.sim is not None
-        self.sim.set_wheel_speeds(0.0, 0.0)
-        self._last_command_wall = None
-        self._pub_episode.put(self.status().to_json())
-
     # ------------------------------------------------------------------------------ publishing
     def _publish_due(self, *, force_scan: bool = False) -> float:
         """Publish every sensor due now, the scan last (docs/bridge.md: order); the stamp."""
@@ -683,31 +311,6 @@ class Bridge:
         self._diag_mark = (self.now, s.steps, s.periods, s.command_timeouts)
         s.max_late_s = 0.0
 
-    # ------------------------------------------------------------------------------ episodes
-    def status(self) -> EpisodeStatus:
-        """The episode as ``sim/status`` reports it (call from the sim thread)."""
-        assert self.sim is not None
-        ep = self.episode
-        pose = self.sim.pose()
-        distance = (
-            None if ep.goal is None else math.hypot(pose[0] - ep.goal[0], pose[1] - ep.goal[1])
-        )
-        end = self.now if ep.end_time is None else ep.end_time
-        return EpisodeStatus(
-            episode=ep.id,
-            state=ep.state,
-            world=self.world.name,
-            mode=self.config.mode,
-            sim_time_s=self.now,
-            time_s=0.0 if ep.id == 0 else end - ep.start_time,
-            time_limit_s=ep.time_limit_s,
-            path_length_m=ep.path_length_m,
-            pose=pose,
-            goal=ep.goal,
-            distance_to_goal_m=distance,
-            collisions=ep.collisions,
-        )
-
     def _answer_queries(self, queries: list[tuple[str, zenoh.Query]]) -> None:
         for kind, query in queries:
             self._answer(kind, query)
@@ -733,77 +336,3 @@ class Bridge:
     @staticmethod
     def _reply_error(query: zenoh.Query, message: str) -> None:
         query.reply_err(error_payload(message), encoding=zenoh.Encoding.APPLICATION_JSON)
-
-    def _start_episode(self, request: ResetRequest) -> ResetReply:
-        """Validate everything first, then commit: a refused reset leaves the bridge as it was."""
-        world, world_map = self.world, self.world_map
-        if request.world is not None and _world_key(request.world) != self.world.name:
-            world = network_world(request.world, self.config.maps)  # never any file elsewhere
-            world_map = WorldMap(world, self.spec.robot.body_radius)
-        assert self.sim is not None
-        same_world = world is self.world
-        here = self.sim.pose() if same_world else home_pose(world_map)
-        episode_id = self.episode.id + 1
-        task = plan_task(request, world_map, here, episode_id)
-        if not same_world:
-            self._install_world(world, world_map)
-            assert self.sim is not None
-        self.sim.reset(task.start)
-        self._settle()
-        limit = self.config.time_limit_s if request.time_limit_s is None else request.time_limit_s
-        self.episode = _Episode(
-            id=episode_id,
-            state=EpisodeState.RUNNING,
-            start=task.start,
-            goal=task.goal,
-            start_time=self.now,
-            time_limit_s=limit,
-        )
-        self._last_command_wall = None
-        self._reanchor = True
-        self._goals.align(self.now)  # due now: the goal goes out before the first scan
-        self._publish_goal()
-        self._goals.due(self.now)
-        self._pub_episode.put(self.status().to_json())
-        return ResetReply(
-            episode=episode_id,
-            world=world.name,
-            start=task.start,
-            goal=task.goal,
-            euclidean_m=task.euclidean_m,
-            geodesic_m=task.geodesic_m,
-            time_limit_s=limit,
-            stamp=self.stamp(),
-        )
-
-    def _settle(self) -> None:
-        """One control period at rest after placing the robot: it lands on its wheels, and the
-        next stamp is certainly newer than any scan an old answer could refer to."""
-        assert self.sim is not None
-        self.sim.set_wheel_speeds(0.0, 0.0)
-        for _ in range(self._steps_per_period):
-            self.sim.step(self.sim.time_step)
-            self.stats.steps += 1
-        self._was_colliding = self.sim.in_collision()
-
-    def _install_world(self, world: World, world_map: WorldMap | None = None) -> None:
-        """Build the physics for ``world`` (replacing the current one) and place the robot."""
-        cfg = self.config
-        if world_map is None:
-            world_map = WorldMap(world, self.spec.robot.body_radius)
-        pose = home_pose(world_map)
-        old = self.sim
-        if old is not None and cfg.gui:
-            old.close()  # pybullet allows one GUI per process: the old one must go first
-        kind: Any = PybulletSim
-        if cfg.physics == "kinematic":
-            from sim_bridge.kinematic_sim import KinematicSim  # numba: only when asked for
-
-            kind = KinematicSim
-        sim = kind(world, self.spec, gui=cfg.gui, seed=cfg.seed, odom_noise=cfg.odom_noise)
-        if old is not None:
-            # Carry the clock over, one period on, so stamps keep increasing.
-            self._clock_offset += old.time + self.spec.control.ll_period_s
-            old.close()
-        self.sim, self.world, self.world_map = sim, world, world_map
-        sim.reset(pose)

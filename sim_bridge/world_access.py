@@ -23,7 +23,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from sim_bridge.floorplan import World
-from sim_bridge.world import TEST_WORLDS, _parse_map_yaml, load_ros_map, load_world
+from sim_bridge.ros_map import _parse_map_yaml, load_ros_map
+from sim_bridge.world import TEST_WORLDS, load_world
 
 MAP_SUFFIXES = (".yaml", ".yml")
 
