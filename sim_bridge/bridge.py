@@ -91,6 +91,7 @@ class Bridge(_EpisodeHost, _Loops):
         self.sim: SimBackend | None = None  # set by _install_world
         world = config.world if isinstance(config.world, World) else load_world(config.world)
         self._install_world(world)
+        assert self.sim is not None
         self.episode = _Episode(time_limit_s=config.time_limit_s)
         self._was_colliding = False
         self._last_command_wall: float | None = None  # None: no command since the last zeroing
@@ -105,7 +106,7 @@ class Bridge(_EpisodeHost, _Loops):
         self._diag_mark = (self.now, self.stats.steps, self.stats.periods, 0)
         if config.goal is not None:
             # Validate the launch task now, so the CLI fails before opening any session.
-            self._launch = ResetRequest(start=config.start, goal=config.goal)
+            self._launch: ResetRequest | None = ResetRequest(start=config.start, goal=config.goal)
             plan_task(self._launch, self.world_map, self.sim.pose(), episode_id=1)
         else:
             self._launch = None

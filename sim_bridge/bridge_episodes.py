@@ -12,11 +12,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+import zenoh
 
 from pew_runtime.spec import Spec
-from pew_runtime.transport import Publisher
 from sim_bridge.bridge_config import _EPS, BridgeConfig, BridgeStats, _Schedule
 from sim_bridge.episode_protocol import (
     DEFAULT_BAND,
@@ -27,8 +28,8 @@ from sim_bridge.episode_protocol import (
     ResetRequest,
 )
 from sim_bridge.floorplan import World
+from sim_bridge.reachability import WorldMap, sample_start_goal
 from sim_bridge.sim_backend import SimBackend, open_sim
-from sim_bridge.world import WorldMap, sample_start_goal
 from sim_bridge.world_access import network_world
 
 
@@ -152,10 +153,14 @@ class _EpisodeHost:
     _reanchor: bool
     _goals: _Schedule
     _steps_per_period: int
-    _pub_episode: Publisher
-    now: float  # a property of Bridge
+    _pub_episode: zenoh.Publisher  # JSON, declared on the session directly
     stamp: Callable[[], float]
     _publish_goal: Callable[[], None]
+
+    if TYPE_CHECKING:  # Bridge's read-only clock (a plain annotation would declare it writable)
+
+        @property
+        def now(self) -> float: ...
 
     # ------------------------------------------------------------------------------ physics
     def _physics_step(self) -> None:

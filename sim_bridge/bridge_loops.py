@@ -14,6 +14,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import zenoh
 
@@ -89,11 +90,15 @@ class _Loops:
     _reanchor: bool
     _last_command_wall: float | None
     _steps_per_period: int
-    now: float  # a property of Bridge
     _publish_due: Callable[..., float]
     _physics_step: Callable[[], None]
     _maybe_diagnostics: Callable[[], None]
     _answer_queries: Callable[[list[tuple[str, zenoh.Query]]], None]
+
+    if TYPE_CHECKING:  # Bridge's read-only clock (a plain annotation would declare it writable)
+
+        @property
+        def now(self) -> float: ...
 
     def _run_realtime(self) -> None:
         assert self.sim is not None
