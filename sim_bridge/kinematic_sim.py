@@ -1,8 +1,9 @@
 """The training env's robot behind the bridge's sim interface (``pew-nav sim --physics kinematic``).
 
-:class:`KinematicSim` is a drop-in for :class:`sim_bridge.sim.PybulletSim` as the bridge uses it,
-but the robot moves, senses and collides exactly as in the in-process evaluation
-(``training.hl_env.HLVecEnv`` on :class:`~sim_bridge.fast_backend.GridWorldBackend`):
+:class:`KinematicSim` is a drop-in for :class:`sim_bridge.sim.PybulletSim` as the bridge uses it
+(both are :class:`sim_bridge.sim_backend.SimBackend`), but the robot moves, senses and collides
+exactly as in the in-process evaluation (``training.hl_env.HLVecEnv`` on
+:class:`~sim_bridge.fast_backend.GridWorldBackend`):
 
 * motion: the exact arc of constant wheel speeds over one control period
   (``GridWorldBackend.step_diff_drive``), no dynamics, so a command takes effect at once;
