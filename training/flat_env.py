@@ -19,6 +19,7 @@ import numpy as np
 from pew_runtime.controllers import body_to_wheels
 from pew_runtime.observation import ll_observation, polar, policy_beams
 from pew_runtime.spec import DEFAULT_SPEC, Spec
+from sim_bridge.multi_grid import MultiGrid
 from sim_bridge.world import sample_start_goal
 from training.hl_env import TIME_EPS_S, Task
 from training.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
@@ -69,6 +70,8 @@ class FlatNavVecEnv:
         worlds = worlds if worlds is not None else load_nav_worlds(cfg.world_seeds, spec)
         self.slots = WorldSlots(worlds, cfg.n_envs, spec, stream, cfg.sequence_episodes)
         self.worlds, self.maps = self.slots.worlds, self.slots.maps  # change in place on swaps
+        self.grids = MultiGrid([w.backend for w in self.worlds])
+        self.slots.on_swap.append(lambda i, nav: self.grids.set(i, nav.backend))
         self.rng = np.random.default_rng(seed)
         n = cfg.n_envs
         self.discrete = cfg.action_mode == "discrete"
@@ -135,16 +138,15 @@ class FlatNavVecEnv:
             wheels = np.clip(actions, -1.0, 1.0) * spec.robot.max_wheel_speed
         wheels = np.where(self.alive[:, None], wheels, 0.0)
         collided = np.zeros(cfg.n_envs, dtype=bool)
-        for w, nav in enumerate(self.worlds):
-            sel = np.flatnonzero((self.world_of == w) & self.alive)
-            if not len(sel):
-                continue
+        sel = np.flatnonzero(self.alive)
+        if len(sel):  # every robot in its own world, one kernel call each (multi_grid)
             before = self.poses[sel, :2].copy()
-            self.poses[sel] = nav.backend.step_diff_drive(
+            self.poses[sel] = self.worlds[0].backend.step_diff_drive(
                 self.poses[sel], wheels[sel], spec.control.ll_period_s
             )
-            self.scans[sel] = nav.backend.cast(self.poses[sel])
-            collided[sel] = nav.backend.collides(self.poses[sel, :2])
+            where = self.world_of[sel]
+            self.scans[sel] = self.grids.cast(where, self.poses[sel])
+            collided[sel] = self.grids.collides(where, self.poses[sel, :2])
             self.path[sel] += np.hypot(*(self.poses[sel, :2] - before).T)
             for k in sel:
                 self.trajectories[k].append((self.poses[k, 0], self.poses[k, 1]))

@@ -29,6 +29,7 @@ from pew_runtime.observation import (
     to_world_frame,
 )
 from pew_runtime.spec import DEFAULT_SPEC, Spec
+from sim_bridge.multi_grid import MultiGrid
 from sim_bridge.world import sample_start_goal
 from training.episodes import behaviour_counts
 from training.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
@@ -87,6 +88,8 @@ class HLVecEnv:
         # Views of the slots' lists: they change in place when a slot moves to a new world.
         self.worlds, self.maps = self.slots.worlds, self.slots.maps
         self.world_of = self.slots.world_of
+        self.grids = MultiGrid([w.backend for w in self.worlds])
+        self.slots.on_swap.append(lambda i, nav: self.grids.set(i, nav.backend))
         set_world = getattr(self.perception, "set_world", None)
         if set_world is not None:
             self.slots.on_swap.append(set_world)
@@ -173,17 +176,14 @@ class HLVecEnv:
     def _move(self, idx: np.ndarray, wheels: np.ndarray) -> np.ndarray:
         """Advance ``idx`` robots one control period; returns their collision flags."""
         dt = self.spec.control.ll_period_s
-        collided = np.zeros(len(idx), dtype=bool)
-        for w, nav in enumerate(self.worlds):
-            sel = np.flatnonzero(self.world_of[idx] == w)
-            if not len(sel):
-                continue
-            rows = idx[sel]
-            before = self.poses[rows, :2].copy()
-            self.poses[rows] = nav.backend.step_diff_drive(self.poses[rows], wheels[sel], dt)
-            self.scans[rows] = nav.backend.cast(self.poses[rows])
-            collided[sel] = nav.backend.collides(self.poses[rows, :2])
-            self.path[rows] += np.hypot(*(self.poses[rows, :2] - before).T)
+        before = self.poses[idx, :2].copy()
+        # Kinematics do not depend on the world; lidar and contact run for every robot in its
+        # own world in one call each (sim_bridge.multi_grid).
+        self.poses[idx] = self.worlds[0].backend.step_diff_drive(self.poses[idx], wheels, dt)
+        where = self.world_of[idx]
+        self.scans[idx] = self.grids.cast(where, self.poses[idx])
+        collided = self.grids.collides(where, self.poses[idx, :2])
+        self.path[idx] += np.hypot(*(self.poses[idx, :2] - before).T)
         self.wheels[idx] = wheels
         self.time[idx] += dt
         return collided

@@ -20,6 +20,7 @@ import numpy as np
 
 from pew_runtime.observation import ll_observation, polar
 from pew_runtime.spec import DEFAULT_SPEC, Spec
+from sim_bridge.multi_grid import MultiGrid
 from training.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
 from training.world_slots import WorldSlots
 from training.world_stream import WorldStream
@@ -57,6 +58,8 @@ class LLVecEnv:
         # The LL samples poses from the grid, not start-goal pairs: no WorldMap needed.
         self.slots = WorldSlots(worlds, n, spec, stream, cfg.sequence_episodes, with_maps=False)
         self.worlds = self.slots.worlds  # changes in place on swaps
+        self.grids = MultiGrid([w.backend for w in self.worlds])
+        self.slots.on_swap.append(lambda i, nav: self.grids.set(i, nav.backend))
         self.rng = np.random.default_rng(seed)
         self.world_of = self.slots.world_of
         self.poses = np.zeros((n, 3))
@@ -68,10 +71,8 @@ class LLVecEnv:
         self.obs_dim = spec.ll_obs_dim
 
     def _cast(self, idx: np.ndarray) -> None:
-        for w, nav in enumerate(self.worlds):
-            sel = idx[self.world_of[idx] == w]
-            if len(sel):
-                self.scans[sel] = nav.backend.cast(self.poses[sel])
+        if len(idx):
+            self.scans[idx] = self.grids.cast(self.world_of[idx], self.poses[idx])
 
     def _reset_slots(self, idx: np.ndarray) -> None:
         for k in idx:  # one LL episode is one subgoal: worlds move on per episode
@@ -119,13 +120,12 @@ class LLVecEnv:
         cfg, spec = self.cfg, self.spec
         self.wheels = np.clip(actions, -1.0, 1.0) * spec.robot.max_wheel_speed
         collided = np.zeros(cfg.n_envs, dtype=bool)
-        for w, nav in enumerate(self.worlds):
-            sel = np.flatnonzero(self.world_of == w)
-            self.poses[sel] = nav.backend.step_diff_drive(
-                self.poses[sel], self.wheels[sel], spec.control.ll_period_s
-            )
-            self.scans[sel] = nav.backend.cast(self.poses[sel])
-            collided[sel] = nav.backend.collides(self.poses[sel, :2])
+        # Every robot in its own world, one kernel call each (sim_bridge.multi_grid).
+        self.poses = self.worlds[0].backend.step_diff_drive(
+            self.poses, self.wheels, spec.control.ll_period_s
+        )
+        self.scans[:] = self.grids.cast(self.world_of, self.poses)
+        collided[:] = self.grids.collides(self.world_of, self.poses[:, :2])
         self.steps += 1
         new_dist = np.hypot(*(self.goals - self.poses[:, :2]).T)
         arrived = (new_dist <= spec.control.subgoal_radius) & ~collided
