@@ -614,35 +614,3 @@ class RateLoop:
             work_p99_s=self.work.percentile(99),
             rate_recent_hz=self.recent_rate_hz(),
         )
-
-
-class SimSchedule:
-    """Fixed-period due times on a simulated time line (PEW/HL in lockstep mode).
-
-    ``due(now)`` is True at most once per period; missed periods are skipped, like
-    :class:`RateLoop` skips overrun deadlines. A tolerance absorbs float noise in sim stamps
-    accumulated as ``t += 0.1``.
-    """
-
-    TOLERANCE_S = 1e-6
-
-    def __init__(self, period_s: float) -> None:
-        if not period_s > 0:
-            raise ValueError(f"period must be > 0, got {period_s}")
-        self.period_s = period_s
-        self._next: float | None = None
-        self.ticks = 0
-
-    def restart(self) -> None:
-        """Make the next ``due`` call true and phase the following periods to it."""
-        self._next = None
-
-    def due(self, now: float) -> bool:
-        if self._next is None:
-            self._next = now
-        if now + self.TOLERANCE_S < self._next:
-            return False
-        skipped = math.floor((now + self.TOLERANCE_S - self._next) / self.period_s) + 1
-        self._next += skipped * self.period_s
-        self.ticks += 1
-        return True

@@ -15,8 +15,8 @@ from pew_runtime.loops import (
     MonotonicClock,
     RateLoop,
     RollingStats,
-    SimSchedule,
 )
+from pew_runtime.runtime.lockstep import SimSchedule
 
 pytestmark = pytest.mark.timeout(30)
 

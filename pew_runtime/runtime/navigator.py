@@ -1,0 +1,142 @@
+"""The runtime's navigation state: the goal, the current subgoal, and why either ended.
+
+Pure (no threads, no I/O); the runtime's threads call it under the runtime's lock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+from pew_runtime.controllers import RotationTask
+from pew_runtime.messages import Odometry
+from pew_runtime.spec import Spec
+
+GOAL_ACTION = -1  # the ActiveSubgoal action of "the goal itself" (DWA)
+# Sim-time comparisons of stamps: sums of 0.1 s steps snapped to nanoseconds carry float fuzz.
+_SIM_EPS_S = 1e-6
+
+
+class NavState(StrEnum):
+    IDLE = "idle"
+    NAVIGATING = "navigating"
+    ARRIVED = "arrived"
+    FAILED = "failed"
+    STALE = "stopped-stale"  # reported while navigating with stale inputs; never stored
+
+
+@dataclass
+class ActiveSubgoal:
+    action: int
+    xy: np.ndarray  # odom frame; for a rotation, where the turn started
+    started: float  # runtime time (sim time in lockstep) of the decision
+    rotation: RotationTask | None = None
+    rotated: bool = False  # set by the LL when the turn is done
+
+    @property
+    def kind(self) -> str:
+        return "grid" if self.rotation is None else "rotation"
+
+
+class Navigator:
+    """Goal, current subgoal and state; the runtime's threads call it under one lock."""
+
+    def __init__(self, spec: Spec, contact_distance: float) -> None:
+        self.spec = spec
+        self.contact_distance = contact_distance
+        self.state = NavState.IDLE
+        self.reason = ""
+        self.goal: np.ndarray | None = None
+        self.goal_version = 0
+        self.subgoal: ActiveSubgoal | None = None
+        self.last_subgoal: ActiveSubgoal | None = None
+        # A grid subgoal this far away cannot be the one the HL chose (at most ~1.6 m ahead):
+        # the pose jumped (odometry reset, relocalisation, a teleport). Steering the LL towards
+        # it, far outside what it was trained on, until the timeout would be blind; end it and
+        # let the HL re-plan from the new pose instead.
+        self.far_subgoal_m = 2.0 * max(math.hypot(x, y) for x, y in spec.subgoals.grid_points())
+        self.counts = dict.fromkeys(
+            (
+                "goals",
+                "decisions",
+                "grid_decisions",
+                "rotation_decisions",
+                "reached",
+                "rotated",
+                "timed_out",
+                "abandoned",
+                "arrivals",
+                "contacts",
+            ),
+            0,
+        )
+
+    def set_goal(self, xy: np.ndarray) -> None:
+        self.goal = np.asarray(xy, dtype=np.float64)
+        self.goal_version += 1
+        self.state, self.reason, self.subgoal = NavState.NAVIGATING, "", None
+        self.counts["goals"] += 1
+
+    def fail(self, reason: str) -> None:
+        if self.state == NavState.NAVIGATING:
+            self.state, self.reason, self.subgoal = NavState.FAILED, reason, None
+
+    def check_terminal(self, pose: np.ndarray, nearest: float) -> bool:
+        """Arrival or contact (as in training, a collision ends the goal); True if it stopped.
+        ``nearest``: the nearest cleaned range (``clean_ranges(...).min()``), m."""
+        if self.state != NavState.NAVIGATING or self.goal is None:
+            return False
+        distance = math.hypot(self.goal[0] - pose[0], self.goal[1] - pose[1])
+        if distance <= self.spec.control.goal_radius:
+            self.state, self.reason, self.subgoal = NavState.ARRIVED, f"{distance:.2f} m", None
+            self.counts["arrivals"] += 1
+            return True
+        if self.contact_distance > 0:
+            if nearest < self.contact_distance:
+                self.fail(f"contact: obstacle at {nearest:.2f} m")
+                self.counts["contacts"] += 1
+                return True
+        return False
+
+    def end_subgoal(self, pose: np.ndarray, now: float) -> str | None:
+        """Why the current subgoal is over (reached, rotated, timed_out, abandoned: the pose
+        jumped far from it), or None if not; an ended subgoal is cleared and counted."""
+        outcome = self.subgoal_outcome(pose, now)
+        if outcome is not None:
+            self.counts[outcome] += 1
+            self.subgoal = None
+        return outcome
+
+    def subgoal_outcome(self, pose: np.ndarray, now: float) -> str | None:
+        """What :meth:`end_subgoal` would say, without ending anything."""
+        sg = self.subgoal
+        if sg is None:
+            return None
+        outcome = None
+        distance = math.hypot(sg.xy[0] - pose[0], sg.xy[1] - pose[1])
+        if sg.action == GOAL_ACTION:
+            return None  # DWA drives to the goal itself: it ends with the goal, never before
+        if sg.rotation is not None:
+            outcome = "rotated" if sg.rotated else None
+        elif distance <= self.spec.control.subgoal_radius:
+            outcome = "reached"
+        elif not distance <= self.far_subgoal_m:  # (a NaN distance too)
+            outcome = "abandoned"
+        # The tolerance makes "T seconds" mean T / period LL ticks in lockstep, as in training
+        # (sim stamps are float sums: 8.2 - 0.2 comes out as 7.999999999999999).
+        timeout = self.spec.control.subgoal_timeout_s - _SIM_EPS_S
+        if outcome is None and now - sg.started >= timeout:
+            outcome = "timed_out"
+        return outcome
+
+    def start_subgoal(self, subgoal: ActiveSubgoal) -> None:
+        self.subgoal = self.last_subgoal = subgoal
+        self.counts["decisions"] += 1
+        self.counts[f"{subgoal.kind}_decisions"] += 1
+
+
+def _pose(odom: Odometry) -> np.ndarray:
+    return np.array([odom.x, odom.y, odom.yaw], dtype=np.float64)
