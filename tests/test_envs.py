@@ -5,6 +5,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from pew_runtime.controllers import body_to_wheels
+from pew_runtime.navigation import SubgoalEnd
 from pew_runtime.spec import DEFAULT_SPEC
 from sim_bridge.floorplan import Box, Room, World
 from training.hl_env import HLEnvConfig, HLVecEnv, Task
@@ -102,5 +103,6 @@ def test_hl_env_overtime_when_subgoal_unreachable(room):
     env = HLVecEnv(HLEnvConfig(n_envs=1), stand_still, worlds=room)
     env.reset(tasks=[Task(0, (2.0, 3.0, 0.0), (6.0, 3.0))])
     _, r, term, trunc, info = env.step(np.array([4]))
-    assert info["step_outcome"][0] == "overtime" and r[0] == -3.0 and not (term[0] or trunc[0])
+    timed_out = info["step_outcome"][0] == SubgoalEnd.TIMED_OUT  # the HL env said "overtime"
+    assert timed_out and r[0] == -3.0 and not (term[0] or trunc[0])
     assert env.time[0] == pytest.approx(SPEC.control.subgoal_timeout_s)

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from pew_runtime.navigation import gave_up
 from pew_runtime.spec import Spec
 from sim_bridge.floorplan import World
 from sim_bridge.splits import NAMED_WORLDS, entry_worlds
@@ -130,7 +131,7 @@ def behaviour_counts(actions: Sequence[int], ends: Sequence[str], spec: Spec) ->
         "decisions": len(actions),
         "rotation_decisions": sum(1 for s in sign if s),
         "turn_reversals": reversals,
-        "abandoned_subgoals": sum(1 for e in ends if e in ("overtime", "timed_out", "abandoned")),
+        "abandoned_subgoals": sum(1 for e in ends if gave_up(e)),
     }
 
 

@@ -14,19 +14,19 @@ bounded by T). Every method gets the same episode limit in simulated seconds.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from pew_runtime.controllers import RotationTask
+from pew_runtime.navigation import SubgoalEnd, decode_action, goal_end, subgoal_end, time_up
 from pew_runtime.observation import (
     grid_subgoals,
     ll_observation,
     polar,
     policy_beams,
-    to_world_frame,
 )
 from pew_runtime.spec import DEFAULT_SPEC, Spec
 from sim_bridge.world import WorldMap, sample_start_goal
@@ -171,20 +171,21 @@ class HLVecEnv:
         d_before = np.hypot(*(self.goals - self.poses[:, :2]).T)
         is_grid = actions < spec.subgoals.n_grid
         subgoal_xy = np.zeros((n, 2))
-        for k in np.flatnonzero(is_grid):
-            subgoal_xy[k] = to_world_frame(self.poses[k], self._grid[actions[k]][None])[0]
-            self.subgoal_log[k].append(tuple(subgoal_xy[k]))
-        rotations = {
-            k: RotationTask(self.poses[k, 2], self._angles[actions[k] - spec.subgoals.n_grid], spec)
-            for k in np.flatnonzero(~is_grid)
-        }
+        rotations = {}
+        for k in range(n):  # (navigation.decode_action: the runtime's decoding too)
+            target = decode_action(int(actions[k]), self.poses[k], spec)
+            if target.rotation is None:
+                subgoal_xy[k] = target.xy
+                self.subgoal_log[k].append(tuple(subgoal_xy[k]))
+            else:
+                rotations[k] = target.rotation
         outcome = np.array([""] * n, dtype=object)
         active = self.alive.copy()
-        max_ticks = round(spec.control.subgoal_timeout_s / spec.control.ll_period_s)
-        for _ in range(max_ticks):
-            idx = np.flatnonzero(active)
-            if not len(idx):
-                break
+        dt = spec.control.ll_period_s
+        ticks = 0  # control periods this decision has run (every robot started together)
+        # Each robot runs until navigation's rules end its subgoal (as on the runtime); the
+        # subgoal timeout T ends every one at the latest.
+        while len(idx := np.flatnonzero(active)):
             wheels = np.zeros((len(idx), 2))
             grid_rows = np.flatnonzero(is_grid[idx])
             if len(grid_rows):
@@ -196,31 +197,38 @@ class HLVecEnv:
             for r in np.flatnonzero(~is_grid[idx]):
                 k = idx[r]
                 cmd, done = rotations[k].command(self.poses[k, 2])
-                if done:
-                    outcome[k], active[k] = "rotated", False
+                if done:  # turned: ends before moving, at the pose the next decision sees
+                    end = subgoal_end(
+                        rotation=True,
+                        distance=math.nan,
+                        turned=True,
+                        elapsed_s=ticks * dt,
+                        spec=spec,
+                    )
+                    outcome[k], active[k] = end, False
                 wheels[r] = cmd
             idx_move = idx[active[idx]]
             wheels = wheels[active[idx]]
             if not len(idx_move):
                 break
             collided = self._move(idx_move, wheels)
+            ticks += 1
             for k in idx_move:
                 self.trajectories[k].append((self.poses[k, 0], self.poses[k, 1]))
             d_goal = np.hypot(*(self.goals[idx_move] - self.poses[idx_move, :2]).T)
             d_sub = np.hypot(*(subgoal_xy[idx_move] - self.poses[idx_move, :2]).T)
             for j, k in enumerate(idx_move):
-                if collided[j]:
-                    outcome[k] = "collision"
-                elif d_goal[j] <= spec.control.goal_radius:
-                    outcome[k] = "arrived"
-                elif is_grid[k] and d_sub[j] <= spec.control.subgoal_radius:
-                    outcome[k] = "reached"
-                elif self.time[k] >= cfg.episode_time_s - TIME_EPS_S:
-                    outcome[k] = "episode-timeout"
-                if outcome[k]:
-                    active[k] = False
-        outcome[active] = np.where(is_grid[active], "overtime", "rotated")
-        outcome[~self.alive] = "idle"
+                end = goal_end(float(d_goal[j]), bool(collided[j]), spec) or subgoal_end(
+                    rotation=not is_grid[k],
+                    distance=float(d_sub[j]),
+                    turned=False,
+                    elapsed_s=ticks * dt,
+                    spec=spec,
+                    episode_over=time_up(float(self.time[k]), cfg.episode_time_s),
+                )
+                if end is not None:
+                    outcome[k], active[k] = end, False
+        outcome[~self.alive] = SubgoalEnd.IDLE
         for k in np.flatnonzero(self.alive):
             self.action_log[k].append(int(actions[k]))
             self.end_log[k].append(str(outcome[k]))
@@ -229,7 +237,7 @@ class HLVecEnv:
         reward = np.where(is_grid, d_before - d_after, 0.0)
         rot_k = np.where(is_grid, 0, actions - spec.subgoals.n_grid) // 2 + 1  # k of +-k pi/7
         reward = np.where(~is_grid, -cfg.c_r * rot_k, reward)
-        reward = np.where(outcome == "overtime", cfg.r_overtime, reward)
+        reward = np.where(outcome == SubgoalEnd.TIMED_OUT, cfg.r_overtime, reward)
         reward = np.where(outcome == "collision", cfg.r_collision, reward)
         reward = np.where(outcome == "arrived", cfg.r_arrive, reward)
         # An episode that hits its time limit mid-subgoal ends too (truncated, not terminal).

@@ -46,7 +46,6 @@ import numpy as np
 
 from pew_runtime.config import RuntimeConfig
 from pew_runtime.config_limits import check_limits
-from pew_runtime.controllers import RotationTask
 from pew_runtime.loops import (
     Alignment,
     Between,
@@ -65,16 +64,14 @@ from pew_runtime.messages import (
     decode,
     encode,
 )
+from pew_runtime.navigation import decode_action
 from pew_runtime.observation import (
     LLObservationBuffer,
     clean_ranges,
-    grid_subgoals,
     hl_lidar_observation,
     hl_observation,
     occupancy_view,
     polar,
-    rotation_angles,
-    to_world_frame,
 )
 from pew_runtime.runtime import diagnostics
 from pew_runtime.runtime.commands import CommandOutput, Outputs
@@ -156,8 +153,6 @@ class Runtime:
         loops, window = config.loops, config.loops.stats_window
         contact = config.navigation.contact_distance_m
         self.nav = Navigator(spec, spec.robot.body_radius if contact is None else contact)
-        self._grid = grid_subgoals(spec)
-        self._angles = rotation_angles(spec)
 
         ll_period = spec.control.ll_period_s
         pew_period = 1.0 / (loops.pew_rate_hz or spec.control.pew_rate_hz)
@@ -439,15 +434,11 @@ class Runtime:
         else:
             obs = hl_observation(scan.value.ranges, goal_polar, pew, self.spec)[None]
         action = int(np.asarray(self._infer("hl", obs=obs)["action"]).reshape(-1)[0])
-        n_grid = self.spec.subgoals.n_grid
-        if not 0 <= action < self.spec.subgoals.n_actions:
-            raise ValueError(f"HL model chose action {action}, outside the action space")
-        if action < n_grid:
-            xy = to_world_frame(pose, self._grid[action][None])[0]
-            subgoal = ActiveSubgoal(action, xy, now)
-        else:
-            turn = RotationTask(float(pose[2]), float(self._angles[action - n_grid]), self.spec)
-            subgoal = ActiveSubgoal(action, pose[:2].copy(), now, rotation=turn)
+        try:
+            target = decode_action(action, pose, self.spec)
+        except ValueError as exc:
+            raise ValueError(f"HL model: {exc}") from None
+        subgoal = ActiveSubgoal(action, target.xy, now, rotation=target.rotation)
         with self._lock:
             if self.nav.state != NavState.NAVIGATING or self.nav.goal_version != version:
                 return  # a new goal (or a stop) came in while the HL ran

@@ -13,11 +13,18 @@ import numpy as np
 
 from pew_runtime.controllers import RotationTask
 from pew_runtime.messages import Odometry
+from pew_runtime.navigation import (
+    TIME_EPS_S,
+    SubgoalEnd,
+    far_subgoal_m,
+    goal_end,
+    subgoal_end,
+)
 from pew_runtime.spec import Spec
 
 GOAL_ACTION = -1  # the ActiveSubgoal action of "the goal itself" (DWA)
 # Sim-time comparisons of stamps: sums of 0.1 s steps snapped to nanoseconds carry float fuzz.
-_SIM_EPS_S = 1e-6
+_SIM_EPS_S = TIME_EPS_S
 
 
 class NavState(StrEnum):
@@ -53,21 +60,19 @@ class Navigator:
         self.goal_version = 0
         self.subgoal: ActiveSubgoal | None = None
         self.last_subgoal: ActiveSubgoal | None = None
-        # A grid subgoal this far away cannot be the one the HL chose (at most ~1.6 m ahead):
-        # the pose jumped (odometry reset, relocalisation, a teleport). Steering the LL towards
-        # it, far outside what it was trained on, until the timeout would be blind; end it and
-        # let the HL re-plan from the new pose instead.
-        self.far_subgoal_m = 2.0 * max(math.hypot(x, y) for x, y in spec.subgoals.grid_points())
+        # A grid subgoal this far away was not chosen from the current pose: the pose jumped;
+        # it is abandoned and the HL re-plans from the new pose (navigation.subgoal_end).
+        self.far_subgoal_m = far_subgoal_m(spec)
         self.counts = dict.fromkeys(
             (
                 "goals",
                 "decisions",
                 "grid_decisions",
                 "rotation_decisions",
-                "reached",
-                "rotated",
-                "timed_out",
-                "abandoned",
+                SubgoalEnd.REACHED.value,
+                SubgoalEnd.ROTATED.value,
+                SubgoalEnd.TIMED_OUT.value,
+                SubgoalEnd.ABANDONED.value,
                 "arrivals",
                 "contacts",
             ),
@@ -85,23 +90,25 @@ class Navigator:
             self.state, self.reason, self.subgoal = NavState.FAILED, reason, None
 
     def check_terminal(self, pose: np.ndarray, nearest: float) -> bool:
-        """Arrival or contact (as in training, a collision ends the goal); True if it stopped.
-        ``nearest``: the nearest cleaned range (``clean_ranges(...).min()``), m."""
+        """Contact or arrival (as in training, a collision ends the goal; ``navigation.goal_end``);
+        True if it stopped. ``nearest``: the nearest cleaned range (``clean_ranges(...).min()``), m.
+        """
         if self.state != NavState.NAVIGATING or self.goal is None:
             return False
         distance = math.hypot(self.goal[0] - pose[0], self.goal[1] - pose[1])
-        if distance <= self.spec.control.goal_radius:
+        contact = self.contact_distance > 0 and nearest < self.contact_distance
+        end = goal_end(distance, contact, self.spec)
+        if end is SubgoalEnd.COLLISION:
+            self.fail(f"contact: obstacle at {nearest:.2f} m")
+            self.counts["contacts"] += 1
+            return True
+        if end is SubgoalEnd.ARRIVED:
             self.state, self.reason, self.subgoal = NavState.ARRIVED, f"{distance:.2f} m", None
             self.counts["arrivals"] += 1
             return True
-        if self.contact_distance > 0:
-            if nearest < self.contact_distance:
-                self.fail(f"contact: obstacle at {nearest:.2f} m")
-                self.counts["contacts"] += 1
-                return True
         return False
 
-    def end_subgoal(self, pose: np.ndarray, now: float) -> str | None:
+    def end_subgoal(self, pose: np.ndarray, now: float) -> SubgoalEnd | None:
         """Why the current subgoal is over (reached, rotated, timed_out, abandoned: the pose
         jumped far from it), or None if not; an ended subgoal is cleared and counted."""
         outcome = self.subgoal_outcome(pose, now)
@@ -110,27 +117,20 @@ class Navigator:
             self.subgoal = None
         return outcome
 
-    def subgoal_outcome(self, pose: np.ndarray, now: float) -> str | None:
-        """What :meth:`end_subgoal` would say, without ending anything."""
+    def subgoal_outcome(self, pose: np.ndarray, now: float) -> SubgoalEnd | None:
+        """What :meth:`end_subgoal` would say, without ending anything (``navigation.subgoal_end``;
+        in lockstep ``now - started`` counts LL ticks, as in training)."""
         sg = self.subgoal
-        if sg is None:
-            return None
-        outcome = None
-        distance = math.hypot(sg.xy[0] - pose[0], sg.xy[1] - pose[1])
-        if sg.action == GOAL_ACTION:
+        if sg is None or sg.action == GOAL_ACTION:
             return None  # DWA drives to the goal itself: it ends with the goal, never before
-        if sg.rotation is not None:
-            outcome = "rotated" if sg.rotated else None
-        elif distance <= self.spec.control.subgoal_radius:
-            outcome = "reached"
-        elif not distance <= self.far_subgoal_m:  # (a NaN distance too)
-            outcome = "abandoned"
-        # The tolerance makes "T seconds" mean T / period LL ticks in lockstep, as in training
-        # (sim stamps are float sums: 8.2 - 0.2 comes out as 7.999999999999999).
-        timeout = self.spec.control.subgoal_timeout_s - _SIM_EPS_S
-        if outcome is None and now - sg.started >= timeout:
-            outcome = "timed_out"
-        return outcome
+        return subgoal_end(
+            rotation=sg.rotation is not None,
+            distance=math.hypot(sg.xy[0] - pose[0], sg.xy[1] - pose[1]),
+            turned=sg.rotated,
+            elapsed_s=now - sg.started,
+            spec=self.spec,
+            far_m=self.far_subgoal_m,
+        )
 
     def start_subgoal(self, subgoal: ActiveSubgoal) -> None:
         self.subgoal = self.last_subgoal = subgoal
