@@ -52,16 +52,15 @@ from typing import Any
 
 import numpy as np
 
-from pew_runtime.messages import (
+# The types and stamp arithmetic only, never the codec (which imports this module): one way.
+from pew_runtime.messages.stamps import quaternion_to_yaw, stamp_to_time, time_to_stamp
+from pew_runtime.messages.types import (
     IMAGE_CHANNELS,
     WHEEL_JOINT_NAMES,
     Image,
     Odometry,
     Scan,
     WheelCommand,
-    quaternion_to_yaw,
-    stamp_to_time,
-    time_to_stamp,
 )
 
 # Encapsulation (uint16 LE 256 is the bytes 00 01: CDR little endian, then 2 option bytes),
