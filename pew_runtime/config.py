@@ -69,7 +69,7 @@ class LoopsConfig:
     ll_spin_s: float = 0.004
     ll_rewarm_s: float = 0.0005  # repeat the dry tick this often while spinning (0: once)
     # PEW, HL, watchdog and diagnostics ticks drift (5 ms a tick at most) to midway between
-    # scans, so their work never meets a scan's callback (pew_runtime.loops.Between).
+    # scans, so their work never meets a scan's callback (pew_runtime.loops.MidpointPhase).
     between_scans: bool = True
     # Pin the runtime's threads (zenoh's too) to these CPUs; [] leaves placement to the OS.
     # One CPU keeps the pre-warmed caches and the scan's callback thread on the same core.

@@ -5,7 +5,7 @@ schedule tick ``k`` at ``t0 + k * period`` instead, so the rate holds whatever t
 and a tick whose work runs past the next deadline is counted as an overrun and the deadlines it
 missed are skipped (never bunched up to "catch up", which would send a burst of commands).
 
-The time source is injectable (:class:`Clock`): :class:`MonotonicClock` on the robot,
+The time source is injectable (:class:`TimeSource`): :class:`MonotonicClock` on the robot,
 :class:`FakeClock` in tests, a discrete-event clock that runs scheduled callbacks (a sensor
 sample arriving, say) as time advances, so loop timing is tested exactly and instantly.
 
@@ -61,8 +61,9 @@ _yield_cpu: Callable[[], None] = getattr(os, "sched_yield", None) or (lambda: ti
 # ----------------------------------------------------------------------------------------------
 
 
-class Clock(Protocol):
-    """Seconds on a monotonic time line, and the two ways a loop waits on it."""
+class TimeSource(Protocol):
+    """Seconds on a monotonic time line, and the two ways a loop waits on it (``MonotonicClock``,
+    ``FakeClock``; not the ``rosgraph_msgs/Clock`` message, ``pew_runtime.messages.Clock``)."""
 
     def now(self) -> float: ...
 
@@ -251,7 +252,7 @@ class Alignment:
 
 
 @dataclass(frozen=True)
-class Between:
+class MidpointPhase:
     """Keep an unaligned loop's ticks midway between the events of a stream.
 
     The PEW, HL, watchdog and diagnostics loops run on their own grids; where one lands on the
@@ -305,10 +306,10 @@ class RateLoop:
         self,
         name: str,
         period_s: float,
-        clock: Clock,
+        clock: TimeSource,
         *,
         alignment: Alignment | None = None,
-        between: Between | None = None,
+        between: MidpointPhase | None = None,
         window: int = 1000,
     ) -> None:
         if not period_s > 0:

@@ -14,7 +14,7 @@ from typing import Any
 import zenoh
 
 from pew_runtime.config import RuntimeConfig
-from pew_runtime.loops import Clock, MonotonicClock
+from pew_runtime.loops import MonotonicClock, TimeSource
 from pew_runtime.messages import (
     TOPICS,
     Keys,
@@ -98,7 +98,7 @@ def zenoh_runtime(
     spec: Spec,
     config: RuntimeConfig,
     *,
-    clock: Clock | None = None,
+    clock: TimeSource | None = None,
     tap: Callable[[str, bytes | bytearray | memoryview], None] | None = None,
 ) -> Runtime:
     """A runtime bound to ``session`` under ``config.namespace`` (not started yet); ``tap``

@@ -10,8 +10,8 @@ import pytest
 
 from pew_runtime.loops import (
     Alignment,
-    Between,
     FakeClock,
+    MidpointPhase,
     MonotonicClock,
     RateLoop,
     RollingStats,
@@ -308,7 +308,7 @@ def test_between_moves_a_loop_to_midway_between_events_and_keeps_its_rate() -> N
     rng = np.random.default_rng(1)
     times = 0.013 + 0.1 * np.arange(60) + rng.uniform(-0.002, 0.002, 60)  # until ~6 s
     events = Events(clock, list(times))
-    loop = RateLoop("pew", 0.2, clock, between=Between(events, 0.1, max_step_s=0.005))
+    loop = RateLoop("pew", 0.2, clock, between=MidpointPhase(events, 0.1, max_step_s=0.005))
     loop.start(at=0.013)  # on top of the first scan
     ticks = run_ticks(loop, 50, lambda tick: clock.advance(0.004))
     starts = np.array([t.start for t in ticks])
@@ -326,13 +326,13 @@ def test_between_moves_a_loop_to_midway_between_events_and_keeps_its_rate() -> N
 def test_between_is_checked_and_exclusive_with_alignment() -> None:
     clock, events = FakeClock(), _Stream()
     with pytest.raises(ValueError, match="between"):
-        Between(events, 0.1, max_step_s=0.05)
+        MidpointPhase(events, 0.1, max_step_s=0.05)
     with pytest.raises(ValueError, match="not both"):
         RateLoop("x", 0.1, clock, alignment=Alignment(events, 0.02, 0.01),
-                 between=Between(events, 0.1))  # fmt: skip
+                 between=MidpointPhase(events, 0.1))  # fmt: skip
     # No event yet: no shift.
-    assert Between(events, 0.1).shift(1.0, 1.0) == 0.0
+    assert MidpointPhase(events, 0.1).shift(1.0, 1.0) == 0.0
     events.last_arrival = 0.95
-    assert Between(events, 0.1).shift(1.0, 1.0) == pytest.approx(0.0, abs=1e-12)  # midway
-    assert Between(events, 0.1).shift(1.02, 1.0) == pytest.approx(-0.005)  # clamped
-    assert Between(events, 0.1).shift(1.0, 1.3) == 0.0  # the newest event is stale
+    assert MidpointPhase(events, 0.1).shift(1.0, 1.0) == pytest.approx(0.0, abs=1e-12)  # midway
+    assert MidpointPhase(events, 0.1).shift(1.02, 1.0) == pytest.approx(-0.005)  # clamped
+    assert MidpointPhase(events, 0.1).shift(1.0, 1.3) == 0.0  # the newest event is stale

@@ -12,7 +12,7 @@ import numpy as np
 
 from pew_runtime.config import NavigationConfig
 from pew_runtime.controllers import wheels_to_body
-from pew_runtime.loops import Clock
+from pew_runtime.loops import TimeSource
 from pew_runtime.messages import EncodeError, Message, Twist, TwistStamped, WheelCommand
 from pew_runtime.spec import Spec
 
@@ -32,7 +32,7 @@ class CommandOutput:
         spec: Spec,
         nav: NavigationConfig,
         counts: dict[str, int],
-        clock: Clock,
+        clock: TimeSource,
         sim: bool,
     ) -> None:
         self._outputs, self._spec, self._nav, self._counts = outputs, spec, nav, counts

@@ -48,11 +48,11 @@ from pew_runtime.config import RuntimeConfig
 from pew_runtime.config_limits import check_limits
 from pew_runtime.loops import (
     Alignment,
-    Between,
-    Clock,
+    MidpointPhase,
     MonotonicClock,
     RateLoop,
     RollingStats,
+    TimeSource,
 )
 from pew_runtime.messages import (
     Diagnostics,
@@ -83,7 +83,7 @@ from pew_runtime.runtime.navigator import (
     ActiveSubgoal,
     Navigator,
     NavState,
-    _pose,
+    odom_pose,
 )
 from pew_runtime.spec import Spec
 from pew_runtime.tick_trace import CHECKED, CLAIMED, INFERRED, OBSERVED, PUBLISHED, TickTrace
@@ -124,7 +124,7 @@ class Runtime:
         spec: Spec,
         config: RuntimeConfig,
         *,
-        clock: Clock | None = None,
+        clock: TimeSource | None = None,
     ) -> None:
         # The HL role decides the set: "hl" needs a PEW model, "hl-lidar" needs none.
         roles = LIDAR_ROLES if "hl-lidar" in models and "hl" not in models else ROLES
@@ -148,7 +148,7 @@ class Runtime:
         # Stage timestamps of claimed LL ticks (loops.ll_trace_file; pew-nav bench --trace).
         self._tick_trace = TickTrace() if config.loops.ll_trace_file else None
         self._traced: TickTrace | None = None  # set while a claimed tick runs
-        self.clock: Clock = clock or MonotonicClock()
+        self.clock: TimeSource = clock or MonotonicClock()
         self.sim = config.sim.enabled
         loops, window = config.loops, config.loops.stats_window
         contact = config.navigation.contact_distance_m
@@ -161,7 +161,7 @@ class Runtime:
         self.ll_loop = RateLoop("ll", ll_period, self.clock, alignment=align, window=window)
         # The other loops tick midway between scans, never on top of the scan's callback.
         scans = inputs.scan.valid_trigger
-        between = Between(scans, 1.0 / spec.lidar.rate_hz) if loops.between_scans else None
+        between = MidpointPhase(scans, 1.0 / spec.lidar.rate_hz) if loops.between_scans else None
         kw = {"between": between, "window": window}
         self.pew_loop = RateLoop("pew", pew_period, self.clock, **kw)
         self.hl_loop = RateLoop("hl", hl_period, self.clock, **kw)
@@ -405,7 +405,7 @@ class Runtime:
             if problem or self.nav.state != NavState.NAVIGATING or self.nav.goal is None:
                 return
             assert scan is not None and odom is not None
-            pose = _pose(odom.value)
+            pose = odom_pose(odom.value)
             if self.nav.check_terminal(
                 pose, float(clean_ranges(scan.value.ranges, self.lidar).min())
             ):

@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
 from pew_runtime.config import RuntimeConfig
-from pew_runtime.loops import Clock
-from pew_runtime.messages import Clock as ClockMsg
+from pew_runtime.loops import TimeSource
 from pew_runtime.messages import (
+    Clock,
     DecodeError,
     GoalPose,
     Image,
@@ -71,7 +71,7 @@ class Stream(Generic[M]):
         self,
         name: str,
         kind: type[M],
-        clock: Clock,
+        clock: TimeSource,
         validate: Callable[[M], list[str]] | None = None,
         reorder_window_s: float | None = None,
         adapt: Callable[[M], M] | None = None,
@@ -205,7 +205,7 @@ class Stream(Generic[M]):
 
     @property
     def valid_trigger(self) -> ValidArrivals:
-        """This stream's valid samples as a loop trigger (alignment, ``Between``): bad ones,
+        """This stream's valid samples as a loop trigger (alignment, ``MidpointPhase``): bad ones,
         however many, neither start nor re-phase a tick."""
         return ValidArrivals(self)
 
@@ -264,7 +264,7 @@ class Inputs:
     image: Stream[Image]
     odom: Stream[Odometry]
     goal: Stream[GoalPose]
-    clock: Stream[ClockMsg]
+    clock: Stream[Clock]
     # Undeclare the transport's subscriptions (zenoh_runtime.subscribe_inputs), run by close().
     _subscribers: list[Callable[[], None]] = field(default_factory=list)
     # Converts and resizes images for the PEW model (None: images must be the spec's already).
@@ -272,7 +272,7 @@ class Inputs:
     tf: TfBuffer | None = None  # tf + tf_static (None: tf.enabled = false)
 
     @classmethod
-    def create(cls, spec: Spec, config: RuntimeConfig, clock: Clock) -> Inputs:
+    def create(cls, spec: Spec, config: RuntimeConfig, clock: TimeSource) -> Inputs:
         # Sensor streams refuse reordered and duplicated stamps within their watchdog timeout
         # (see Stream). Goals may legitimately repeat or carry an older stamp (a new position),
         # and the clock is only read in lockstep, where the bridge never reorders.
@@ -314,7 +314,7 @@ class Inputs:
                 clock,
                 _goal_validator(config.navigation.odom_frame, tf is not None),
             ),
-            clock=Stream("clock", ClockMsg, clock),
+            clock=Stream("clock", Clock, clock),
             image_adapter=image_adapter,
             tf=tf,
         )

@@ -14,7 +14,7 @@ import math
 from typing import TYPE_CHECKING
 
 from pew_runtime.messages import validate_stamp
-from pew_runtime.runtime.navigator import _SIM_EPS_S, NavState, _pose
+from pew_runtime.runtime.navigator import _SIM_EPS_S, NavState, odom_pose
 
 if TYPE_CHECKING:
     from pew_runtime.runtime.core import Runtime
@@ -167,7 +167,7 @@ class Lockstep:
             if sg is None:
                 return True
             assert odom is not None
-            pose = _pose(odom.value)
+            pose = odom_pose(odom.value)
             if sg.rotation is not None and not sg.rotated:
                 _, sg.rotated = sg.rotation.command(float(pose[2]))
             return nav.subgoal_outcome(pose, now) is not None

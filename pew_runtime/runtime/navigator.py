@@ -138,5 +138,6 @@ class Navigator:
         self.counts[f"{subgoal.kind}_decisions"] += 1
 
 
-def _pose(odom: Odometry) -> np.ndarray:
+def odom_pose(odom: Odometry) -> np.ndarray:
+    """(x, y, yaw) of an odometry message, float64: what the navigation rules take."""
     return np.array([odom.x, odom.y, odom.yaw], dtype=np.float64)
