@@ -262,7 +262,7 @@ def _world_key(world: str | int) -> str:
 
 
 @dataclass(frozen=True)
-class Task:
+class EpisodePlan:
     """Where an episode starts and where it must get to."""
 
     start: tuple[float, float, float]
@@ -276,7 +276,7 @@ def plan_task(
     world_map: WorldMap,
     here: tuple[float, float, float],
     episode_id: int,
-) -> Task:
+) -> EpisodePlan:
     """The task a reset asks for, or ValueError saying why it cannot be had.
 
     ``here`` is where a goal-only request starts (the robot's pose, or the home pose of a world
@@ -287,7 +287,7 @@ def plan_task(
         seed = episode_id if request.seed is None else request.seed
         sampled = sample_start_goal(world_map, np.random.default_rng(seed), band)[0]
         start = (*sampled.start, sampled.yaw)
-        return Task(start, sampled.goal, sampled.euclidean, sampled.geodesic)
+        return EpisodePlan(start, sampled.goal, sampled.euclidean, sampled.geodesic)
     start = here if request.start is None else request.start
     goal = request.goal
     if not world_map.is_free(start[:2]):
@@ -299,7 +299,7 @@ def plan_task(
         raise ValueError(f"goal ({goal[0]:g}, {goal[1]:g}) is outside world {world_map.name!r}")
     geodesic = world_map.geodesic(start[:2], goal)
     euclidean = math.hypot(goal[0] - start[0], goal[1] - start[1])
-    return Task(start, goal, euclidean, geodesic if math.isfinite(geodesic) else None)
+    return EpisodePlan(start, goal, euclidean, geodesic if math.isfinite(geodesic) else None)
 
 
 class Bridge:

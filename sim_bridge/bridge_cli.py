@@ -49,7 +49,7 @@ def _numbers(text: str, sizes: tuple[int, ...], what: str) -> tuple[float, ...]:
     return values
 
 
-def _pose(text: str) -> tuple[float, float, float]:
+def _parse_pose(text: str) -> tuple[float, float, float]:
     """``x,y,yaw`` (or ``x,y``, facing +x)."""
     x, y, *yaw = _numbers(text, (2, 3), "x,y[,yaw]")
     return x, y, yaw[0] if yaw else 0.0
@@ -97,7 +97,7 @@ def _parser() -> argparse.ArgumentParser:
         help="a directory whose ROS map files a sim/reset may name (repeat); without it a reset "
         "may name only test worlds and seeds",
     )
-    p.add_argument("--start", type=_pose, help="episode start pose (with --goal)")
+    p.add_argument("--start", type=_parse_pose, help="episode start pose (with --goal)")
     p.add_argument("--goal", type=_point, help="start an episode to this goal")
     p.add_argument("--time-limit", type=float, default=DEFAULT_TIME_LIMIT_S, help="sim s")
     p.add_argument(

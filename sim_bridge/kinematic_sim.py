@@ -29,7 +29,7 @@ import numpy as np
 from pew_runtime.spec import DEFAULT_SPEC, Spec
 from sim_bridge.fast_backend import GridWorldBackend
 from sim_bridge.floorplan import World
-from sim_bridge.sim import Odometry, PybulletSim
+from sim_bridge.sim import PybulletSim, SimOdometry
 
 # The resolution training.nav_worlds.NavWorld rasterises at (GridWorldBackend.from_world's).
 GRID_RESOLUTION_M = 0.05
@@ -106,7 +106,7 @@ class KinematicSim:
     def pose(self) -> tuple[float, float, float]:
         return float(self._pose[0]), float(self._pose[1]), float(self._pose[2])
 
-    def odometry(self) -> Odometry:
+    def odometry(self) -> SimOdometry:
         robot = self.spec.robot
         wl, wr = (float(v) for v in self._applied)
         v = robot.wheel_radius * (wl + wr) / 2.0
@@ -115,7 +115,7 @@ class KinematicSim:
         if self.odom_noise > 0:
             values = values + self._rng.normal(0.0, self.odom_noise, size=values.shape)
             values[2] = math.remainder(values[2], 2.0 * math.pi)
-        return Odometry(*(float(x) for x in values), stamp=self.time)
+        return SimOdometry(*(float(x) for x in values), stamp=self.time)
 
     def in_collision(self) -> bool:
         return bool(self.backend.collides(self._pose[None, :2])[0])

@@ -50,8 +50,9 @@ _LIGHT_DIRECTION = (0.4, 0.3, 1.0)
 
 
 @dataclass(frozen=True)
-class Odometry:
-    """Base pose in the world frame, twist in the robot frame (as ``nav_msgs/Odometry``)."""
+class SimOdometry:
+    """The simulated robot's true state, published as the ``Odometry`` message: base pose in the
+    world frame, twist in the robot frame (as ``nav_msgs/Odometry``)."""
 
     x: float
     y: float
@@ -355,7 +356,7 @@ class PybulletSim:
         origin, rot = self._base_frame()
         return float(origin[0]), float(origin[1]), math.atan2(rot[1, 0], rot[0, 0])
 
-    def odometry(self) -> Odometry:
+    def odometry(self) -> SimOdometry:
         """Ground-truth odometry, plus gaussian noise of std ``odom_noise`` on every field."""
         bc = self.client
         x, y, yaw = self.pose()
@@ -376,7 +377,7 @@ class PybulletSim:
         if self.odom_noise > 0:
             values = values + self._rng.normal(0.0, self.odom_noise, size=values.shape)
             values[2] = math.remainder(values[2], 2.0 * math.pi)
-        return Odometry(*(float(v) for v in values), stamp=self._time)
+        return SimOdometry(*(float(v) for v in values), stamp=self._time)
 
     def in_collision(self) -> bool:
         """Whether any part of the robot touches a world box (the floor does not count)."""

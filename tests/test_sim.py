@@ -14,7 +14,7 @@ pytest.importorskip("pybullet")
 
 from pew_runtime.spec import DEFAULT_SPEC, LidarSpec, RobotSpec, Spec
 from sim_bridge.floorplan import Box, World
-from sim_bridge.sim import Odometry, PybulletSim
+from sim_bridge.sim import PybulletSim, SimOdometry
 
 ROBOT = DEFAULT_SPEC.robot
 LIDAR = DEFAULT_SPEC.lidar
@@ -124,7 +124,7 @@ def test_odometry_is_ground_truth_without_noise(sim: PybulletSim) -> None:
     sim.reset((1.0, 2.0, 0.0))
     drive(sim, 8.0, 8.0, 1.0)
     odom = sim.odometry()
-    assert isinstance(odom, Odometry)
+    assert isinstance(odom, SimOdometry)
     assert (odom.x, odom.y, odom.yaw) == sim.pose()
     assert odom.vx == pytest.approx(ROBOT.wheel_radius * 8.0, rel=0.02)
     assert abs(odom.vy) < 0.01 and abs(odom.wz) < 0.01
