@@ -16,6 +16,8 @@ from pew_runtime.loops import TimeSource
 from pew_runtime.messages import EncodeError, Message, Twist, TwistStamped, WheelCommand
 from pew_runtime.spec import Spec
 
+ZERO = (0.0, 0.0)  # wheel speeds of a stop
+
 
 class Outputs(Protocol):
     def put(self, topic: str, msg: Message) -> None: ...

@@ -74,7 +74,7 @@ from pew_runtime.observation import (
     polar,
 )
 from pew_runtime.runtime import diagnostics
-from pew_runtime.runtime.commands import CommandOutput, Outputs
+from pew_runtime.runtime.commands import ZERO, CommandOutput, Outputs
 from pew_runtime.runtime.goals import GoalIntake
 from pew_runtime.runtime.inputs import Inputs, Sample
 from pew_runtime.runtime.lockstep import Lockstep
@@ -107,8 +107,6 @@ class ModelLike(Protocol):
 # ----------------------------------------------------------------------------------------------
 # The runtime
 # ----------------------------------------------------------------------------------------------
-
-_ZERO = (0.0, 0.0)
 
 
 class Runtime:
@@ -227,7 +225,7 @@ class Runtime:
         with self._lock:
             self.nav.fail(f"error in {where}: {exc}")
         try:
-            self.commands.publish(self._last_stamp, _ZERO)
+            self.commands.publish(self._last_stamp, ZERO)
         except Exception as publish_exc:  # the session is gone; nothing more can be sent
             self.last_error += f" (and zero command failed: {publish_exc})"
 
@@ -269,7 +267,7 @@ class Runtime:
                 o = odom.value
                 if not self.nav.check_terminal((o.x, o.y, o.yaw), nearest):
                     subgoal = self.nav.subgoal
-        wheels = _ZERO
+        wheels = ZERO
         if trace := self._traced:
             trace.mark(CHECKED)
         if subgoal is not None:
@@ -288,7 +286,7 @@ class Runtime:
         """Wheel speeds for the subgoal; ``buf`` holds this tick's scan already."""
         if sg.rotation is not None:
             if sg.rotated:
-                return _ZERO  # turned; the HL picks the next subgoal at its next tick
+                return ZERO  # turned; the HL picks the next subgoal at its next tick
             wheels, done = sg.rotation.command(float(odom.yaw))
             if done:
                 with self._lock:
@@ -452,7 +450,7 @@ class Runtime:
         """The LL thread itself stuck (inference hang, GIL hog): stop the wheels anyway."""
         if now - self.commands.last_time > self.config.watchdog.stall_timeout_s:
             self.counts["stalls"] += 1
-            self.commands.publish(self._last_stamp, _ZERO)
+            self.commands.publish(self._last_stamp, ZERO)
 
     # ----------------------------------------------------------------------------- lockstep
     def sim_step(self, wait_s: float = 0.1) -> bool:
@@ -574,7 +572,7 @@ class Runtime:
             except OSError as exc:  # the trace is a measurement aid; the stop must go on
                 self.last_error = f"ll trace: {exc}"
         try:
-            self.commands.publish(self._last_stamp, _ZERO)
+            self.commands.publish(self._last_stamp, ZERO)
         finally:
             self.commands.close()
             self.outputs.close()

@@ -9,8 +9,9 @@ from __future__ import annotations
 import numpy as np
 
 from pew_runtime.messages import GoalPose
+from pew_runtime.navigation import TIME_EPS_S
 from pew_runtime.runtime.inputs import Stream
-from pew_runtime.runtime.navigator import _SIM_EPS_S, Navigator, NavState
+from pew_runtime.runtime.navigator import Navigator, NavState
 from pew_runtime.tf_buffer import TfBuffer
 
 
@@ -53,7 +54,7 @@ class GoalIntake:
         if goal is None or goal.seq == self._seq:
             self._follow_frame()
             return False
-        if self.sim and now is not None and goal.value.stamp > now + _SIM_EPS_S:
+        if self.sim and now is not None and goal.value.stamp > now + TIME_EPS_S:
             return False
         if self.sim and goal.order > self.scan_order:
             return False  # arrived after this step's scan: the next step takes it

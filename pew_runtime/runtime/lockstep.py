@@ -14,12 +14,12 @@ import math
 from typing import TYPE_CHECKING
 
 from pew_runtime.messages import validate_stamp
-from pew_runtime.runtime.navigator import _SIM_EPS_S, NavState, odom_pose
+from pew_runtime.navigation import TIME_EPS_S
+from pew_runtime.runtime.commands import ZERO
+from pew_runtime.runtime.navigator import NavState, odom_pose
 
 if TYPE_CHECKING:
     from pew_runtime.runtime.core import Runtime
-
-_ZERO = (0.0, 0.0)
 
 
 class SimSchedule:
@@ -82,7 +82,7 @@ class Lockstep:
             return True
         if validate_stamp(scan.stamp):  # no Time can carry it: answer zero, sim time stays put
             rt.counts["unencodable_stamps"] += 1
-            rt.commands.publish(rt.commands.good_stamp, _ZERO)
+            rt.commands.publish(rt.commands.good_stamp, ZERO)
             return True
         now = scan.stamp
         rt._last_stamp = now  # so that even a fault's zero command answers this scan
@@ -137,7 +137,7 @@ class Lockstep:
         seen = self._image_stamps
         every_step = len(seen) == 2 and seen[1] - seen[0] <= rt.spec.control.ll_period_s + 1e-6
         if every_step:
-            earliest = now - _SIM_EPS_S
+            earliest = now - TIME_EPS_S
         else:
             earliest = now - 1.0 / rt.spec.camera.rate_hz + 1e-9
         if not rt.inputs.image.wait_valid(lambda s: s.value.stamp >= earliest, until):
@@ -191,6 +191,6 @@ class Lockstep:
             self._zeroed_at = now
             with rt._lock:
                 rt.stale_reason = problem
-            rt.commands.publish(rt._last_stamp, _ZERO)
+            rt.commands.publish(rt._last_stamp, ZERO)
 
     # ------------------------------------------------------------------------- diagnostics

@@ -14,7 +14,6 @@ import numpy as np
 from pew_runtime.controllers import RotationTask
 from pew_runtime.messages import Odometry
 from pew_runtime.navigation import (
-    TIME_EPS_S,
     SubgoalEnd,
     far_subgoal_m,
     goal_end,
@@ -23,8 +22,6 @@ from pew_runtime.navigation import (
 from pew_runtime.spec import Spec
 
 GOAL_ACTION = -1  # the ActiveSubgoal action of "the goal itself" (DWA)
-# Sim-time comparisons of stamps: sums of 0.1 s steps snapped to nanoseconds carry float fuzz.
-_SIM_EPS_S = TIME_EPS_S
 
 
 class NavState(StrEnum):
