@@ -42,7 +42,7 @@ from pew_runtime.messages import (
 )
 from pew_runtime.transport import Publisher, bridge_listen, open_session, zenoh_config
 from sim_bridge.bridge_config import PHYSICS, BridgeConfig, BridgeStats, _Schedule
-from sim_bridge.bridge_episodes import Task, _Episode, _EpisodeHost, home_pose, plan_task
+from sim_bridge.bridge_episodes import EpisodePlan, _Episode, _EpisodeHost, home_pose, plan_task
 from sim_bridge.bridge_loops import MAX_LAG_S, _Inbox, _Loops
 from sim_bridge.episode_protocol import (
     EpisodeState,
@@ -62,7 +62,7 @@ __all__ = [
     "Bridge",
     "BridgeConfig",
     "BridgeStats",
-    "Task",
+    "EpisodePlan",
     "home_pose",
     "plan_task",
 ]

@@ -15,7 +15,7 @@ import numpy as np
 
 from pew_runtime.spec import Spec
 from sim_bridge.floorplan import World
-from sim_bridge.sim import Odometry, PybulletSim
+from sim_bridge.sim import PybulletSim, SimOdometry
 
 # ``pew-nav sim --physics`` choices, in the order ``--help`` lists them.
 PHYSICS = ("pybullet", "kinematic")
@@ -58,7 +58,7 @@ class SimBackend(Protocol):
         """Ground-truth ``(x, y, yaw)``."""
         ...
 
-    def odometry(self) -> Odometry:
+    def odometry(self) -> SimOdometry:
         """Pose in the world frame and twist in the robot frame, stamped with ``time``."""
         ...
 

@@ -15,7 +15,7 @@ pytest.importorskip("pybullet")
 from pew_runtime.spec import DEFAULT_SPEC
 from sim_bridge.floorplan import Box, World
 from sim_bridge.kinematic_sim import KinematicSim
-from sim_bridge.sim import Odometry, PybulletSim
+from sim_bridge.sim import PybulletSim, SimOdometry
 from sim_bridge.sim_backend import PHYSICS, SimBackend, open_sim
 
 WALL = 0.1
@@ -78,7 +78,7 @@ def test_the_protocol_check_can_fail() -> None:
         def set_wheel_speeds(self, left: float, right: float) -> None: ...
         def step(self, dt: float) -> None: ...
         def pose(self) -> tuple[float, float, float]: ...
-        def odometry(self) -> Odometry: ...
+        def odometry(self) -> SimOdometry: ...
         def in_collision(self) -> bool: ...
         def scan(self) -> np.ndarray: ...
         def close(self) -> None: ...
@@ -129,7 +129,7 @@ def test_backend_drives_senses_and_keeps_time(backend: SimBackend) -> None:
     assert y == pytest.approx(1.5, abs=0.02) and yaw == pytest.approx(0.0, abs=0.05)
 
     odom = backend.odometry()
-    assert isinstance(odom, Odometry)
+    assert isinstance(odom, SimOdometry)
     assert (odom.x, odom.y) == pytest.approx((x, y), abs=1e-6)
     assert odom.vx > 0 and odom.stamp == pytest.approx(backend.time)
 

@@ -26,7 +26,7 @@ OLD_WORLD_NAMES = frozenset(
     "plan_raster plot_world sample_start_goal view_box world_from_map world_split".split()
 )
 OLD_BRIDGE_NAMES = frozenset(
-    "Bridge BridgeConfig BridgeStats MAX_LAG_S PHYSICS Task home_pose plan_task".split()
+    "Bridge BridgeConfig BridgeStats MAX_LAG_S PHYSICS EpisodePlan home_pose plan_task".split()
 )
 FACADES = {
     "world": (
