@@ -23,7 +23,6 @@ import numpy as np
 
 from pew_runtime.navigation import SubgoalEnd, decode_action, goal_end, subgoal_end, time_up
 from pew_runtime.observation import (
-    grid_subgoals,
     ll_observation,
     polar,
     policy_beams,
@@ -106,8 +105,6 @@ class HLVecEnv:
         self.tasks: list[Task] | None = None
         # False for slots left idle once an evaluation's task list runs dry.
         self.alive = np.ones(n, dtype=bool)
-        self._grid = grid_subgoals(spec)
-        self._angles = np.asarray(spec.subgoals.rotation_angles())
         self.trajectories: list[list[tuple[float, float]]] = [[] for _ in range(n)]
         self.subgoal_log: list[list[tuple[float, float]]] = [[] for _ in range(n)]
         # Per slot, this episode's HL actions and how each subgoal ended: the behaviour counts
