@@ -69,9 +69,8 @@ def main(argv: list[str] | None = None) -> int:
             ra = [r for r in runs[a] if band in ("all", r["bin"])]
             rb = [r for r in runs[b] if band in ("all", r["bin"])]
             n, a_only, b_only = _pair(ra, rb)
-            print(
-                f"| {a} | {b} | {band} | {n} | {a_only} | {b_only} | {mcnemar_exact(a_only, b_only):.2g} |"
-            )
+            p_value = mcnemar_exact(a_only, b_only)
+            print(f"| {a} | {b} | {band} | {n} | {a_only} | {b_only} | {p_value:.2g} |")
     return 0
 
 
