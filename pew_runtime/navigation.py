@@ -116,6 +116,22 @@ def decode_action(action: int, pose: np.ndarray, spec: Spec) -> SubgoalTarget:
     return SubgoalTarget(action, pose[:2].copy(), turn)
 
 
+def turn_back_mask(previous: np.ndarray, spec: Spec) -> np.ndarray:
+    """(n, n_actions) bool, the actions allowed after each robot's ``previous`` action (-1: none
+    yet): everything, except that right after a rotation the rotations the other way are not.
+
+    An option of the HL's greedy choice (``navigation.no_turn_back``; off by default, the paper
+    has no such rule): in the shipped HL's timeouts most decisions were a turn undoing the one
+    before (docs/results.md), a two-step loop a greedy Q argmax cannot leave by itself.
+    """
+    n_grid, n_actions = spec.subgoals.n_grid, spec.subgoals.n_actions
+    _, angles = _tables(spec)
+    sign = np.concatenate([np.zeros(n_grid), np.sign(angles)])  # per action: 0, +1 or -1
+    previous = np.asarray(previous, dtype=np.int64).reshape(-1)
+    prev_sign = np.where(previous >= n_grid, sign[np.clip(previous, 0, n_actions - 1)], 0.0)
+    return ~((prev_sign[:, None] != 0) & (sign[None, :] == -prev_sign[:, None]))
+
+
 # ------------------------------------------------------------------------------------------
 # Ends
 

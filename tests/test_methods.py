@@ -4,6 +4,7 @@ fixed episode set and writes the paper-shaped outputs."""
 import json
 import shutil
 
+import numpy as np
 import pytest
 
 from training.cli import main as train_main
@@ -212,3 +213,33 @@ def test_a_checkpoint_whose_network_mismatches_its_role_is_refused(models, tmp_p
     torch.save(state, tmp_path / "bad.pt")
     with pytest.raises(ValueError, match="does not match its role 'pew'"):
         load_checkpoint(tmp_path / "bad.pt")
+
+
+def test_no_turn_back_leaves_no_turn_reversals(models, tmp_path):
+    """The ci HL, greedy, reverses its turns; with --no-turn-back it never does, and the report
+    says the rule was on."""
+    counts = {}
+    for flag in ((), ("--no-turn-back",)):
+        path = tmp_path / f"r{len(flag)}.json"
+        argv = ["--methods", "hl-lidar", "--worlds", "test-b", "--bins", "2-5", "--episodes", "6"]
+        argv += ["--models", str(models), "--episode-time", "30", "--json", str(path), *flag]
+        assert eval_main(argv) == 0
+        report = json.loads(path.read_text())
+        eps = [e for r in report["results"] for e in r["episodes"]]
+        counts[bool(flag)] = sum(e["turn_reversals"] for e in eps)
+        assert report["config"].get("no_turn_back", False) is bool(flag)
+    assert counts[True] == 0
+    assert counts[False] > 0, "the untrained ci HL should reverse some turns without the rule"
+
+
+def test_turn_back_mask_forbids_only_the_opposite_turn_after_a_turn():
+    from pew_runtime.navigation import turn_back_mask
+    from pew_runtime.spec import DEFAULT_SPEC as spec
+
+    n_grid = spec.subgoals.n_grid
+    signs = np.sign(spec.subgoals.rotation_angles())
+    mask = turn_back_mask(np.array([-1, 0, n_grid, n_grid + 1]), spec)
+    assert mask[:2].all()  # first decision, or after a grid subgoal: anything goes
+    for row, sign in ((2, signs[0]), (3, signs[1])):
+        assert mask[row, :n_grid].all()
+        assert (mask[row, n_grid:] == (signs != -sign)).all()

@@ -52,6 +52,12 @@ def _parser() -> argparse.ArgumentParser:
         "default: pew_runtime.dwa.DWAConfig's (tuned on val)",
     )
     p.add_argument("--episode-time", type=float, default=120.0, help="limit in simulated seconds")
+    p.add_argument(
+        "--no-turn-back",
+        action="store_true",
+        help="HL methods: no rotation right after one the other way (in-process only; "
+        "navigation.turn_back_mask)",
+    )
     p.add_argument("--json", type=Path, help="write the results JSON here")
     p.add_argument("--md", type=Path, help="write the markdown tables here")
     p.add_argument("--png", type=Path, help="write the grouped bar chart here")
@@ -210,7 +216,10 @@ def main(argv: list[str] | None = None) -> int:
             episode_time_s=args.episode_time,
             model_seeds=_model_seeds(args.models_seeds, methods),
             dwa=_dwa_params(args.dwa_config),
+            no_turn_back=args.no_turn_back,
         )
+        if args.no_turn_back and (args.through_runtime or args.ray is not None):
+            raise ValueError("--no-turn-back runs in-process only")
         if args.through_runtime:
             report, raw = _through_runtime(cfg, args)
         elif args.ray is not None:

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from pew_runtime.navigation import turn_back_mask
 from pew_runtime.spec import DEFAULT_SPEC, Spec
 from sim_bridge.splits import expand_entries
 from training.checkpoint import load_checkpoint
@@ -60,6 +61,8 @@ class EvalConfig:
     # threads ran ~10x slower than one (0.81 vs 7.98 episodes/s, benchmarks/bench_ray.py);
     # the trainers run one thread for the same reason.
     torch_threads: int = 1
+    # HL methods: no rotation right after one the other way (navigation.turn_back_mask)
+    no_turn_back: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -99,6 +102,19 @@ def episode_set(cfg: EvalConfig, spec: Spec) -> tuple[list[NavWorld], EpisodeSet
 
 def cell_tasks(eps: EpisodeSet, cell: tuple[int, int]) -> list[Task]:
     return [Task(e.world, e.start, e.goal, e.geodesic) for e in eps.cells[cell]]
+
+
+def _masked_q_policy(path: Path, env: HLVecEnv, spec: Spec) -> Any:
+    """Greedy over the actions ``navigation.turn_back_mask`` allows after each slot's last one."""
+    net, _, _ = load_checkpoint(path)
+
+    @torch.no_grad()
+    def act(obs: np.ndarray) -> np.ndarray:
+        q = net(torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))).numpy()
+        q = np.where(turn_back_mask(env.last_action, spec), q, -np.inf)
+        return q.argmax(1)
+
+    return act
 
 
 def _q_policy(path: Path) -> Any:
@@ -168,6 +184,8 @@ def make_env(
     env_cfg = HLEnvConfig(n_envs=cfg.n_envs, world_seeds=(), episode_time_s=cfg.episode_time_s)
     ll = actor_policy(_checkpoint(models, method, "ll"))
     env = HLVecEnv(env_cfg, ll, perception, spec, worlds=worlds)
+    if cfg.no_turn_back:
+        return env, _masked_q_policy(policy_path, env, spec)
     return env, _q_policy(policy_path)
 
 
@@ -356,6 +374,8 @@ def report_config(cfg: EvalConfig, spec: Spec) -> dict[str, Any]:
     }
     if cfg.model_seeds:
         out["model_seeds"] = {m: list(d) for m, d in cfg.model_seeds.items()}
+    if cfg.no_turn_back:
+        out["no_turn_back"] = True
     if "dwa" in cfg.methods:
         from pew_runtime.dwa import DWAConfig
 

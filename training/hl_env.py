@@ -105,6 +105,9 @@ class HLVecEnv:
         self.tasks: list[Task] | None = None
         # False for slots left idle once an evaluation's task list runs dry.
         self.alive = np.ones(n, dtype=bool)
+        # Each slot's previous HL action in this episode, -1 before the first (for
+        # navigation.turn_back_mask).
+        self.last_action = np.full(n, -1, dtype=np.int64)
         self.trajectories: list[list[tuple[float, float]]] = [[] for _ in range(n)]
         self.subgoal_log: list[list[tuple[float, float]]] = [[] for _ in range(n)]
         # Per slot, this episode's HL actions and how each subgoal ended: the behaviour counts
@@ -118,6 +121,7 @@ class HLVecEnv:
         return Task(world, (*pair.start, pair.yaw), pair.goal, pair.geodesic)
 
     def _begin(self, k: int, task: Task) -> None:
+        self.last_action[k] = -1
         self.world_of[k] = task.world
         self.poses[k] = task.start
         self.goals[k] = task.goal
@@ -253,6 +257,7 @@ class HLVecEnv:
         for k in np.flatnonzero(self.alive):
             self.action_log[k].append(int(actions[k]))
             self.end_log[k].append(str(outcome[k]))
+            self.last_action[k] = actions[k]
 
         d_after = np.hypot(*(self.goals - self.poses[:, :2]).T)
         reward = np.where(is_grid, d_before - d_after, 0.0)
