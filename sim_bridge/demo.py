@@ -12,12 +12,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import signal
-import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +37,7 @@ from sim_bridge.episode_protocol import (
     episode_status,
     reset_episode,
 )
+from sim_bridge.launch import BRIDGE_READY, Launcher, pew_nav
 from sim_bridge.world import draw_world, load_world, map_from_world
 
 ENDED = ("arrived", "collision", "timeout")
@@ -90,26 +88,6 @@ class Recorder:
                         self.ll_overruns = int(status.values["overruns"])
 
 
-@contextlib.contextmanager
-def processes(commands: list[list[str]]) -> Iterator[list[subprocess.Popen]]:
-    """Start the commands; on every exit path stop them with SIGTERM (their clean shutdown
-    commands zero wheels), then SIGKILL whatever is still running."""
-    procs = [
-        subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE) for c in commands
-    ]
-    try:
-        yield procs
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-
-
 def _parse_band(text: str) -> tuple[float, float]:
     try:
         lo, hi = (float(v) for v in text.split("-"))
@@ -142,22 +120,12 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _fail(procs: list[subprocess.Popen], what: str) -> str:
-    for p in procs:
-        if p.poll() is not None:
-            err = p.stderr.read().decode(errors="replace").strip() if p.stderr else ""
-            return f"{what}: {' '.join(p.args[2:4])} exited with {p.returncode}: {err[-400:]}"
-    return what
-
-
 def run_demo(args: argparse.Namespace) -> dict[str, Any]:
     world = load_world(args.world)  # fail early, with the world module's message
     if not Path(args.models, "manifest.json").exists():
         raise FileNotFoundError(f"no exported models in {args.models} (run 'pew-nav export')")
     port = args.port or free_loopback_port()
-    py = [sys.executable, "-m", "pew_runtime.cli"]
-    bridge = [
-        *py,
+    bridge = pew_nav(
         "sim",
         "--world",
         str(args.world),
@@ -165,8 +133,8 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
         str(port),
         "--time-limit",
         str(args.time_limit),
-    ]
-    runtime = [*py, "run", "--models", str(args.models), "--connect", f"tcp/127.0.0.1:{port}"]
+    )
+    runtime = pew_nav("run", "--models", str(args.models), "--connect", f"tcp/127.0.0.1:{port}")
     if not args.realtime:
         bridge.append("--lockstep")
         runtime.append("--sim-time")
@@ -174,10 +142,13 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
         runtime += ["--record", str(args.record)]
     rec = Recorder()
     ns_keys = keys("robot0")
-    with (
-        processes([bridge, runtime]) as procs,
-        zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"])) as session,
-    ):
+    with contextlib.ExitStack() as stack:
+        launcher = stack.enter_context(Launcher())
+        sim = launcher.start("pew-nav sim", bridge)
+        launcher.start("pew-nav run", runtime)  # starts while the bridge builds its world
+        launcher.wait_line(sim, BRIDGE_READY)
+        conf = zenoh_config(connect=[f"tcp/127.0.0.1:{port}"])
+        session = stack.enter_context(zenoh.open(conf))
         subs = [
             session.declare_subscriber(ns_keys.odom, rec.on_odom),
             session.declare_subscriber(ns_keys.subgoal, rec.on_subgoal),
@@ -186,11 +157,7 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
         ]
         # The runtime must be answering scans before the episode starts, or the first goal
         # (and the determinism of lockstep) is lost.
-        deadline = time.monotonic() + 60
-        while rec.commands == 0:
-            if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
-                raise RuntimeError(_fail(procs, "bridge and runtime did not start talking"))
-            time.sleep(0.2)
+        launcher.wait_for(lambda: rec.commands, "bridge and runtime did not start talking", 60)
         try:
             request = ResetRequest.from_json(
                 json.dumps(
@@ -217,8 +184,7 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
             bar.set_postfix(state=status.state, to_goal=left_text, subgoals=len(rec.subgoals))
             if status.state in ENDED:
                 break
-            if any(p.poll() is not None for p in procs):
-                raise RuntimeError(_fail(procs, "a process died during the episode"))
+            launcher.check("a process died during the episode")
             time.sleep(0.25)
         bar.close()
         wall = time.monotonic() - t0

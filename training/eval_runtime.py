@@ -20,12 +20,11 @@ import contextlib
 import json
 import math
 import shutil
-import subprocess
 import sys
 import threading
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +57,7 @@ from sim_bridge.episode_protocol import (
     reset_episode,
     sim_keys,
 )
+from sim_bridge.launch import BRIDGE_READY, Launcher, LaunchError, pew_nav
 from sim_bridge.splits import entry_worlds
 from training.episodes import build_episode_set, episode_record
 from training.evaluate import CHECKPOINTS, EvalConfig, report_config, result_row
@@ -223,18 +223,14 @@ class _Listener:
 class _Stack:
     """The bridge and runtime processes of one method, and our session to them."""
 
-    procs: list[subprocess.Popen]
+    launcher: Launcher
     session: zenoh.Session
     listener: _Listener
-    logs: list[Path] = field(default_factory=list)
 
     def dead(self) -> str:
         """'' while both run, else which exited, with the tail of its log."""
-        for p, log in zip(self.procs, self.logs, strict=True):
-            if p.poll() is not None:
-                tail = log.read_text(errors="replace").strip()[-600:] if log.exists() else ""
-                return f"'pew-nav {p.args[3]}' exited with {p.returncode}: {tail}"
-        return ""
+        child = self.launcher.dead()
+        return "" if child is None else child.exit_text()
 
 
 @contextlib.contextmanager
@@ -250,24 +246,24 @@ def _stack(
         text += '[navigation]\ncontroller = "dwa"\n[dwa]\n'
         text += "".join(f"{k} = {v!r}\n" for k, v in cfg.dwa.items())
     config.write_text(text)
-    py = [sys.executable, "-m", "pew_runtime.cli"]
-    bridge = [
-        *py, "sim", "--world", entry_worlds(cfg.worlds[0])[0], "--port", str(port), "--lockstep",
+    bridge = pew_nav(
+        "sim", "--world", entry_worlds(cfg.worlds[0])[0], "--port", str(port), "--lockstep",
         "--physics", opts.physics, "--camera-every-step",
         "--time-limit", str(cfg.episode_time_s), "--lockstep-timeout", str(LOCKSTEP_TIMEOUT_S),
-    ]  # fmt: skip
-    runtime = [
-        *py, "run", *(["--models", str(models)] if method != "dwa" else []), "--sim-time",
+    )  # fmt: skip
+    runtime = pew_nav(
+        "run", *(["--models", str(models)] if method != "dwa" else []), "--sim-time",
         "--config", str(config), "--connect", f"tcp/127.0.0.1:{port}",
-    ]  # fmt: skip
-    log_dir = opts.keep_logs or workdir
-    log_dir.mkdir(parents=True, exist_ok=True)
-    logs = [log_dir / f"{method}-bridge.log", log_dir / f"{method}-runtime.log"]
-    procs: list[subprocess.Popen] = []
-    try:
-        for command, log in zip((bridge, runtime), logs, strict=True):
-            with open(log, "wb") as fh:
-                procs.append(subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=fh))
+    )  # fmt: skip
+    # SIGTERM on the way out: both stop cleanly (the runtime's last message is a zero command).
+    with Launcher(opts.keep_logs or workdir) as launcher:
+        sim = launcher.start("'pew-nav sim'", bridge, log=f"{method}-bridge.log")
+        # Started at once: the runtime loads its models while the bridge builds the world.
+        launcher.start("'pew-nav run'", runtime, log=f"{method}-runtime.log")
+        try:
+            launcher.wait_line(sim, BRIDGE_READY, START_TIMEOUT_S)
+        except LaunchError as exc:
+            raise RuntimeError(f"{method}: the stack did not start: {exc}") from None
         conf = zenoh_config(connect=[f"tcp/127.0.0.1:{port}"])
         assert not check_network_rule(conf)  # loopback only, multicast off
         with open_session(conf) as session:
@@ -280,32 +276,21 @@ def _stack(
                 session.declare_subscriber(k.cmd_wheels, listener.on_command),
                 session.declare_subscriber(k.diagnostics, listener.on_diagnostics),
             ]
-            stack = _Stack(procs, session, listener, logs)
+            stack = _Stack(launcher, session, listener)
             # The runtime must answer scans before the first reset, or it misses the goal
             # (docs/bridge.md section 3).
-            deadline = time.monotonic() + START_TIMEOUT_S
-            while listener.commands == 0:
-                if problem := stack.dead():
-                    raise RuntimeError(f"{method}: the stack did not start: {problem}")
-                if time.monotonic() > deadline:
-                    raise RuntimeError(f"{method}: bridge and runtime did not start talking")
-                time.sleep(0.1)
+            try:
+                launcher.wait_for(
+                    lambda: listener.commands, "bridge and runtime did not start talking",
+                    START_TIMEOUT_S,
+                )  # fmt: skip
+            except LaunchError as exc:
+                raise RuntimeError(f"{method}: the stack did not start: {exc}") from None
             try:
                 yield stack
             finally:
                 for sub in subs:
                     sub.undeclare()
-    finally:
-        # SIGTERM first: both stop cleanly (the runtime's last message is a zero command).
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
 
 
 def _run_episode(stack: _Stack, world: str, task: Task, time_limit_s: float) -> dict[str, Any]:
