@@ -6,9 +6,9 @@ Builds freshly initialised networks at the paper's sizes (PEW full and lite, HL 
 LL 512; latency does not depend on training), exports them with the real pipeline (checks and
 parity included), quantizes the PEW models (and the MLPs, to show whether int8 helps there), and
 times batch-1 calls on one realistic input. Calls are interleaved in rounds across all models
-so that load from other processes on the machine hits every model alike; p50/p99 are over all
-rounds. torch runs under ``inference_mode`` with ``torch.set_num_threads`` equal to the ORT
-intra-op thread count.
+(``export.timing.interleaved``) so that load from other processes on the machine hits every
+model alike; p50/p99 are over all rounds. torch runs under ``inference_mode`` with
+``torch.set_num_threads`` equal to the ORT intra-op thread count.
 """
 
 from __future__ import annotations
@@ -17,9 +17,7 @@ import argparse
 import os
 import platform
 import tempfile
-import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +27,7 @@ import torch
 from export.pipeline import ExportOptions, export_network
 from export.quantize import QuantConfig, int8_accuracy, quantize_model
 from export.samples import real_inputs
+from export.timing import interleaved
 from export.wrappers import deployable
 from pew_runtime.models import load_model
 from pew_runtime.spec import DEFAULT_SPEC
@@ -48,35 +47,6 @@ QUANT_VARIANTS = {
     "int8-s8s8": QuantConfig(activations="int8"),
     "int8-keep-ends": QuantConfig(exclude_first_last=True),
 }
-
-
-@dataclass
-class Candidate:
-    name: str
-    fn: Callable[[], object]
-    samples: list[float] = field(default_factory=list)
-    one_call_s: float = 0.0
-
-    def stats(self) -> tuple[float, float]:
-        ms = np.asarray(self.samples) * 1e3
-        return float(np.percentile(ms, 50)), float(np.percentile(ms, 99))
-
-
-def interleaved(cands: list[Candidate], rounds: int, budget_s: float) -> None:
-    """Each round gives every candidate ~budget_s / rounds of calls, in turn."""
-    for c in cands:  # warm-up, and a first estimate of the call time
-        for _ in range(5):
-            c.fn()
-        t = time.perf_counter()
-        c.fn()
-        c.one_call_s = time.perf_counter() - t
-    for _ in range(rounds):
-        for c in cands:
-            calls = int(min(400, max(10, budget_s / rounds / max(c.one_call_s, 1e-5))))
-            for _ in range(calls):
-                t = time.perf_counter()
-                c.fn()
-                c.samples.append(time.perf_counter() - t)
 
 
 def build(out: Path, key: str) -> tuple[Path, object, object]:
@@ -128,11 +98,11 @@ def main(argv: list[str] | None = None) -> int:
     for threads in args.threads:
         torch.set_num_threads(threads)
         print(f"\n== threads: ORT intra_op={threads} inter_op=1 sequential; torch {threads} ==")
-        cands: list[Candidate] = []
+        cands: dict[str, Callable[[], object]] = {}
         for name, (role, path, wrapper) in files.items():
             model = load_model(path, role, DEFAULT_SPEC, threads=threads, spin=threads > 1)
             one_np, _ = real_inputs(role, DEFAULT_SPEC, 1, list(model.info.inputs), seed=9)
-            cands.append(Candidate(f"{name} ort", lambda m=model, x=one_np: m.run(**x)))
+            cands[f"{name} ort"] = lambda m=model, x=one_np: m.run(**x)
             if wrapper is not None:
                 one_t = [torch.from_numpy(np.ascontiguousarray(v)) for v in one_np.values()]
 
@@ -140,9 +110,14 @@ def main(argv: list[str] | None = None) -> int:
                     with torch.inference_mode():
                         return w(*x)  # type: ignore[operator]
 
-                cands.append(Candidate(f"{name} torch", eager))
-        interleaved(cands, args.rounds, args.budget)
-        stats = {c.name: c.stats() for c in cands}
+                cands[f"{name} torch"] = eager
+        # Each round gives every candidate ~budget / rounds of calls, in turn.
+        samples = interleaved(cands, rounds=args.rounds, budget_s=args.budget, warmup=5,
+                              min_calls=10, max_calls=400)  # fmt: skip
+        stats = {
+            name: (float(np.percentile(ms, 50)), float(np.percentile(ms, 99)))
+            for name, ms in ((n, v * 1e3) for n, v in samples.items())
+        }
         print(f"{'model':28s} {'ORT p50':>9s} {'ORT p99':>9s} {'torch p50':>10s} {'torch p99':>10s}"
               f" {'torch/ORT':>9s} {'vs fp32':>8s}")  # fmt: skip
         for name in files:

@@ -6,8 +6,8 @@
 
 The three-process design that lived here (this process as the robot, ``pew-nav run``, an echo
 process answering scan copies 50 ms after the real ones, for the zenoh round trip of the same
-payloads at the same gaps) moved to ``pew_runtime/bench_e2e.py`` (torch-free), and the command
-to ``export/bench_cli.py``. Every option of ``pew-nav bench`` is accepted; ``--models``
+payloads at the same gaps) is ``benchmarks/bench_e2e.py`` (torch-free), and the command
+``benchmarks/bench_cli.py``. Every option of ``pew-nav bench`` is accepted; ``--models``
 defaults to ``models/``. Figures and how to read them: ``docs/bench.md``.
 """
 
@@ -19,7 +19,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from export.bench_cli import main as bench_main  # noqa: E402
+from benchmarks.bench_cli import main as bench_main  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-OWN_PACKAGES = ("pew_runtime", "sim_bridge", "training", "export")
+OWN_PACKAGES = ("pew_runtime", "sim_bridge", "training", "export", "benchmarks")
 
 # name -> (module with a ``main(argv) -> int``, extra it needs, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
@@ -22,7 +22,11 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "run": ("pew_runtime.run_cli", "runtime", "run the onboard runtime"),
     "replay": ("pew_runtime.replay_cli", "runtime", "replay a recorded bag in lockstep, compare"),
     "demo": ("sim_bridge.demo", "sim", "bridge + runtime over loopback zenoh: drive to a goal"),
-    "bench": ("export.bench_cli", "export", "latency benchmark: models, runtime end to end, loops"),
+    "bench": (
+        "benchmarks.bench_cli",
+        "export",
+        "latency benchmark: models, runtime end to end, loops",
+    ),
 }
 
 

@@ -2,7 +2,7 @@
 figures), FLOP counting against the analytic count, torch-less operation, and bad input.
 
 The e2e phase starts ``pew-nav run`` and an echo process on a free loopback port (never 7447);
-every session obeys the network rule (``pew_runtime.bench_e2e`` checks each config it opens).
+every session obeys the network rule (``benchmarks.bench_e2e`` checks each config it opens).
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from typing import Any
 
 import pytest
 
-from export import bench_cli, bench_models
-from pew_runtime.bench_e2e import cpu_percent, proc_sample
+from benchmarks import bench_cli, bench_models
+from benchmarks.bench_e2e import cpu_percent, proc_sample
 from pew_runtime.spec import DEFAULT_SPEC
 
 pytestmark = pytest.mark.timeout(120)
@@ -146,7 +146,7 @@ def test_models_without_torch_have_null_torch_columns(
 def test_e2e_module_is_torch_free() -> None:
     code = (
         "import sys; sys.modules['torch'] = None; sys.modules['pybullet'] = None\n"
-        "import pew_runtime.bench_e2e\n"
+        "import benchmarks.bench_e2e\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr

@@ -7,16 +7,17 @@ Three phases, all in one run so their figures are comparable (docs/bench.md says
 measures and how to read it):
 
 1. **machine**: CPU, cores, load average, versions, and the fp32 matmul peak
-   (``export.bench_models.matmul_peak``) on the models' thread count;
+   (``benchmarks.bench_models.matmul_peak``) on the models' thread count;
 2. **models**: onnxruntime p50/p99/max at batch 1 and throughput beside torch eager, FLOPs and
    the fraction of the peak, for the model set plus a fresh PEW full and int8 variants
-   (``export.bench_models``);
+   (``benchmarks.bench_models``);
 3. **end to end**: ``pew-nav run`` as its own process against a synthetic sensor publisher or
-   the sim bridge, over loopback zenoh (``pew_runtime.bench_e2e``): scan -> cmd_wheels, the
+   the sim bridge, over loopback zenoh (``benchmarks.bench_e2e``): scan -> cmd_wheels, the
    zenoh round trip of the same payloads, loop timing, CPU and peak RSS.
 
-It lives in ``export`` because it needs torch (optional here) and the exporter for the extra
-models, and may start the sim bridge; the e2e machinery it drives is torch-free.
+It lives in the ``benchmarks`` package, above every other: it needs torch (optional here) and
+the exporter for the extra models, and may start the sim bridge; the e2e machinery it drives
+is torch-free. ``pew-nav bench`` runs it (``pew_runtime.cli``).
 Exit status: 0 on success, 1 when the models or a phase fail, 2 for a bad command line.
 """
 
@@ -30,7 +31,7 @@ import tempfile
 from pathlib import Path
 from typing import Any, NoReturn
 
-from pew_runtime.bench_e2e import E2EOptions, machine_info, measure_e2e
+from benchmarks.bench_e2e import E2EOptions, machine_info, measure_e2e
 from pew_runtime.config import ConfigError, load_config
 from pew_runtime.models import ModelError, read_manifest
 from pew_runtime.spec import DEFAULT_SPEC
@@ -114,7 +115,7 @@ def _bar(total: float, desc: str, unit: str) -> Any:
 
 
 def models_phase(args: argparse.Namespace, extras_dir: Path) -> tuple[list, dict, dict]:
-    from export import bench_models as bm
+    from benchmarks import bench_models as bm
 
     _say(f"{PROG}: measuring the fp32 matmul peak ...")
     peak = bm.matmul_peak(args.threads, n=512 if args.quick else 1024,
@@ -143,7 +144,7 @@ def models_phase(args: argparse.Namespace, extras_dir: Path) -> tuple[list, dict
 
 
 def _sim_hooks(world: str) -> tuple[Any, Any]:
-    """The sim bridge as the sensor side (imported here: pew_runtime may not import it)."""
+    """The sim bridge as the sensor side (imported here: only ``--against sim`` needs it)."""
     from sim_bridge.episode_protocol import ResetRequest, reset_episode
 
     def bridge(port: int) -> list[str]:
@@ -424,7 +425,7 @@ def _trace_panel(ax: Any, trace: dict[str, Any], rtt_p50_us: float | None) -> No
 def run(args: argparse.Namespace, argv: list[str]) -> int:
     from datetime import UTC, datetime
 
-    from export import bench_models as bm
+    from benchmarks import bench_models as bm
 
     _check(args)
     try:

@@ -7,9 +7,10 @@
   model directory is never written to.
 * **Timing**: batch-1 calls on one realistic input (``export.samples``), interleaved in rounds
   across all models so that load from other processes hits every model alike; p50/p99/max over
-  all rounds. onnxruntime sessions are opened exactly as the runtime opens them
-  (``pew_runtime.models.session_options``: ``threads`` intra-op, 1 inter-op, sequential, no
-  spinning); torch runs under ``inference_mode`` with ``torch.set_num_threads(threads)``.
+  all rounds (``export.timing.interleaved``, the project's one call timer). onnxruntime
+  sessions are opened exactly as the runtime opens them (``pew_runtime.models.session_options``:
+  ``threads`` intra-op, 1 inter-op, sequential, no spinning); torch runs under
+  ``inference_mode`` with ``torch.set_num_threads(threads)``.
 * **torch is optional**: without it (a runtime host) the torch columns are None and the report
   says so; the torch module of a manifest entry is its ``source_checkpoint`` next to the ONNX
   file, when that checkpoint is there. int8 files have no eager counterpart (None).
@@ -35,6 +36,7 @@ import numpy as np
 import onnxruntime as ort
 
 from export.samples import random_inputs, real_inputs
+from export.timing import interleaved, ratio
 from pew_runtime.models import (
     LoadedModel,
     ModelError,
@@ -276,15 +278,6 @@ def _loads(path: Path, role: str, spec: Spec) -> bool:
 # ----------------------------------------------------------------------------------------------
 
 
-@dataclass
-class Candidate:
-    model: BenchModel
-    engine: str  # "ort" or "torch"
-    fn: Callable[[], object]
-    samples: list[float] = field(default_factory=list)
-    one_call_s: float = 0.0
-
-
 def _inputs(loaded: LoadedModel, spec: Spec) -> dict[str, np.ndarray]:
     specs: list[TensorSpec] = list(loaded.info.inputs)
     try:
@@ -328,34 +321,19 @@ def time_models(
     """Interleaved batch-1 timing of every model on onnxruntime and (fp32) torch eager."""
     if torch is not None:
         torch.set_num_threads(threads)
-    cands: list[Candidate] = []
-    for m in models:
+    fns: dict[tuple[int, str], Callable[[], object]] = {}  # (model index, engine) -> call
+    for i, m in enumerate(models):
         loaded = load_model(m.path, m.role, spec, threads=threads)
         one = _inputs(loaded, spec)
-        cands.append(Candidate(m, "ort", lambda lm=loaded, x=one: lm.run(**x)))
+        fns[(i, "ort")] = lambda lm=loaded, x=one: lm.run(**x)
         eager = _torch_fn(m, one, spec)
         if eager is not None:
-            cands.append(Candidate(m, "torch", eager))
-    for c in cands:  # warm-up, and a first estimate of one call
-        for _ in range(3):
-            c.fn()
-        t = time.perf_counter()
-        c.fn()
-        c.one_call_s = time.perf_counter() - t
-    total, done = rounds * len(cands), 0
-    for _ in range(rounds):
-        for c in cands:
-            calls = int(min(2000, max(5, budget_s / rounds / max(c.one_call_s, 1e-5))))
-            for _ in range(calls):
-                t = time.perf_counter()
-                c.fn()
-                c.samples.append(time.perf_counter() - t)
-            done += 1
-            if progress:
-                progress(done, total)
+            fns[(i, "torch")] = eager
+    samples = interleaved(fns, rounds=rounds, budget_s=budget_s, warmup=3, min_calls=5,
+                          max_calls=2000, progress=progress)  # fmt: skip
     rows = []
-    for m in models:
-        mine = {c.engine: np.asarray(c.samples) * 1e6 for c in cands if c.model is m}
+    for i, m in enumerate(models):
+        mine = {engine: v * 1e6 for (j, engine), v in samples.items() if j == i}
         ort_us = mine["ort"]
         torch_us = mine.get("torch")
         flops = onnx_flops(m.path)
@@ -374,9 +352,7 @@ def time_models(
             "torch_p50_us": None if torch_us is None else float(np.percentile(torch_us, 50)),
             "torch_p99_us": None if torch_us is None else float(np.percentile(torch_us, 99)),
             "torch_max_us": None if torch_us is None else float(torch_us.max()),
-            "torch_over_ort": None
-            if torch_us is None
-            else float(np.percentile(torch_us, 50) / np.percentile(ort_us, 50)),
+            "torch_over_ort": None if torch_us is None else ratio(torch_us, ort_us),
             "gflops": None if flops is None else flops["flops"] / 1e9,
             "flops_by_op": None if flops is None else flops["by_op"],
             "notes": [*m.notes, *(["int8: no eager torch counterpart"] * (m.dtype == "int8"))],

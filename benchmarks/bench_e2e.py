@@ -11,7 +11,7 @@ Four processes, every zenoh session on 127.0.0.1 with multicast scouting off:
   listens: a scan's "publication" is then its arrival here, which leaves out the bridge ->
   here leg (about the same as the bridge -> runtime leg the runtime sees).
 * **the runtime** under test, ``python -m pew_runtime.cli run``, as a robot would start it.
-* **an echo** (``python -m pew_runtime.bench_e2e --echo PORT``): :class:`EchoProbe` sends it a
+* **an echo** (``python -m benchmarks.bench_e2e --echo PORT``): :class:`EchoProbe` sends it a
   copy of each scan 50 ms after the real one (so the two paths never queue behind each other)
   and it answers at once with a reply the size of a ``cmd_wheels``. That is the zenoh round
   trip of the same payload sizes at the same 10 Hz gaps, in the same run, with no runtime work
@@ -40,12 +40,11 @@ import os
 import platform
 import signal
 import struct
-import subprocess
 import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -53,6 +52,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from export.timing import percentiles
 from pew_runtime import tick_trace
 from pew_runtime.config import RuntimeConfig, load_config
 from pew_runtime.controllers import wheels_to_body
@@ -78,10 +78,12 @@ from pew_runtime.transport import (
     peer_connect,
     zenoh_config,
 )
+from sim_bridge.launch import BRIDGE_READY, Child, Launcher, pew_nav
 
 REPO = Path(__file__).resolve().parent.parent
 ECHO_KEY, REPLY_KEY = "bench_echo/scan", "bench_echo/reply"
 _STAMP = struct.Struct("<iI")  # builtin_interfaces/Time right after the 4-byte CDR header
+ECHO_READY = "bench echo: answering"
 ECHO_OFFSET_S = 0.05  # half a scan period: echo traffic never queues behind the real scan
 LOOPS = ("ll", "pew", "hl")
 GOAL_AHEAD_M, GOAL_EVERY_S = 8.0, 4.0  # synthetic goals (see SyntheticRobot._publish_goal)
@@ -115,6 +117,7 @@ def run_echo(port: int) -> None:
         session.declare_subscriber(
             ECHO_KEY, lambda s: reply.put_bytes(s.payload.to_bytes()[:reply_size])
         )
+        print(ECHO_READY, file=sys.stderr, flush=True)  # the launcher waits for this line
         stop.wait(3600)
 
 
@@ -359,18 +362,6 @@ def cpu_percent(a: ProcSample, b: ProcSample) -> float | None:
 # ----------------------------------------------------------------------------------------------
 
 
-def percentiles(values: list[float]) -> dict[str, float | int | None]:
-    if not values:
-        return {"p50_us": None, "p99_us": None, "max_us": None, "n": 0}
-    a = np.asarray(values, dtype=np.float64)
-    return {
-        "p50_us": float(np.percentile(a, 50)),
-        "p99_us": float(np.percentile(a, 99)),
-        "max_us": float(a.max()),
-        "n": len(a),
-    }
-
-
 def _status(diag: Diagnostics | None, name: str) -> dict[str, str]:
     if diag is None:
         return {}
@@ -443,24 +434,6 @@ class E2EOptions:
     trace: bool = False  # the runtime records its tick stages (loops.ll_trace_file)
 
 
-@contextlib.contextmanager
-def _process(cmd: list[str], cwd: Path, log: Any) -> Iterator[subprocess.Popen]:
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    if cwd != REPO:
-        env["PYTHONPATH"] = os.pathsep.join([str(cwd), env.get("PYTHONPATH", "")]).rstrip(":")
-    proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=log, stderr=log)
-    try:
-        yield proc
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
-
-
 def _runtime_config(
     directory: Path,
     duration_s: float,
@@ -487,15 +460,14 @@ def _runtime_config(
 
 
 def _read_trace(
-    runtime: subprocess.Popen, path: Path, rec: Recorder, t_start: int, t_end: int
+    launcher: Launcher, runtime: Child, path: Path, rec: Recorder, t_start: int, t_end: int
 ) -> dict[str, Any]:
     """Stop the runtime, read its stage trace and join it with this process's send and
     arrival times of the scans in the measured window (``tick_trace.stage_table``)."""
-    runtime.send_signal(signal.SIGTERM)
+    launcher.stop(runtime, 15)  # SIGKILL after 15 s: then there is no trace file
     try:
-        runtime.wait(15)
         _, rows = tick_trace.load(path)
-    except (subprocess.TimeoutExpired, OSError, ValueError, KeyError) as exc:
+    except (OSError, ValueError, KeyError) as exc:
         return {"error": f"no trace from the runtime: {exc}"}
     with rec.lock:
         sent = {s: t for s, t in rec.scan_sent.items() if t_start <= t <= t_end}
@@ -532,8 +504,9 @@ def measure_e2e(
     """Run the runtime against the sensors and return the figures (see the module docstring).
 
     ``against="sim"`` needs ``sensor_process(port) -> argv`` (the bridge, listening on
-    ``port``) and ``start_episode(session)``; both come from the caller because this module
-    must not import the sim bridge (imports flow sim_bridge -> pew_runtime).
+    ``port``) and ``start_episode(session)``; both come from the caller (``bench_cli``: which
+    world, which episode). The processes are started, waited for and stopped by
+    ``sim_bridge.launch.Launcher``; one that exits early is an error with its output's tail.
     ``progress(done_s, total_s)`` is called about once a second while measuring.
     """
     if options.against not in ("synthetic", "sim"):
@@ -544,7 +517,6 @@ def measure_e2e(
     src = options.runtime_src or REPO
     tmp = tempfile.TemporaryDirectory(prefix="pew_bench_")
     tmpdir = Path(tmp.name)
-    log = open(tmpdir / "processes.log", "w+")  # closed by the exit stack below
     trace_file = tmpdir / "ll_trace.json" if options.trace else None
     config, runtime_cfg = _runtime_config(
         tmpdir, options.duration_s, spec.control.ll_rate_hz, options.runtime_config, trace_file
@@ -554,30 +526,27 @@ def measure_e2e(
         conf = zenoh_config(connect=peer_connect(port))
     else:
         conf = zenoh_config(listen=bridge_listen(port), connect=[])
-    runtime_cmd = [
-        sys.executable, "-m", "pew_runtime.cli", "run", "--models", str(Path(models).resolve()),
+    runtime_cmd = pew_nav(
+        "run", "--models", str(Path(models).resolve()),
         "--connect", f"tcp/127.0.0.1:{port}", "--ns", ns, "--config", str(config),
         *options.extra_runtime_args,
-    ]  # fmt: skip
-    echo_cmd = [sys.executable, "-m", "pew_runtime.bench_e2e", "--echo", str(port)]
+    )  # fmt: skip
+    runtime_env = None
+    if src != REPO:  # the runtime from another tree's sources
+        path = os.pathsep.join([str(src), os.environ.get("PYTHONPATH", "")]).rstrip(":")
+        runtime_env = {"PYTHONPATH": path}
+    echo_cmd = [sys.executable, "-m", "benchmarks.bench_e2e", "--echo", str(port)]
     sleeper_out = tmpdir / "sleeper.json"
-    sleeper_cmd = [sys.executable, "-m", "pew_runtime.bench_e2e", "--sleeper", str(sleeper_out)]
-
-    def failure(what: str) -> RuntimeError:
-        log.flush()
-        log.seek(0)
-        tail = "".join(log.readlines()[-20:])
-        return RuntimeError(f"{what}; process output:\n{tail}")
+    sleeper_cmd = [sys.executable, "-m", "benchmarks.bench_e2e", "--sleeper", str(sleeper_out)]
 
     with contextlib.ExitStack() as stack:
         stack.callback(tmp.cleanup)
-        stack.callback(log.close)
+        launcher = stack.enter_context(Launcher(tmpdir / "logs", stop_timeout_s=15))
         if sim:
             assert sensor_process is not None
-            bridge = stack.enter_context(_process(sensor_process(port), REPO, log))
-            time.sleep(0.5)  # the bridge binds its port before the others connect
-            if bridge.poll() is not None:
-                raise failure("the sim bridge exited at start")
+            bridge = launcher.start("the sim bridge", sensor_process(port), cwd=REPO)
+            # The bridge binds its port before the others connect.
+            launcher.wait_line(bridge, BRIDGE_READY, options.startup_timeout_s)
         session = stack.enter_context(open_session(_checked(conf)))
         recorder = Recorder(session, ns)
         echo = EchoProbe(session)
@@ -589,14 +558,13 @@ def measure_e2e(
             robot = SyntheticRobot(session, ns, recorder, echo, spec)
             robot.start()
             stack.callback(robot.stop)
-        stack.enter_context(_process(echo_cmd, REPO, log))
-        sleeper = stack.enter_context(_process(sleeper_cmd, REPO, log))
-        runtime = stack.enter_context(_process(runtime_cmd, src, log))
-        end = time.monotonic() + options.startup_timeout_s
-        while not recorder.cmds and time.monotonic() < end and runtime.poll() is None:
-            time.sleep(0.05)
-        if not recorder.cmds:
-            raise failure("the runtime never answered a scan")
+        echo_proc = launcher.start("the echo", echo_cmd, cwd=REPO)
+        sleeper = launcher.start("the sleeper", sleeper_cmd, cwd=REPO)
+        runtime = launcher.start("the runtime", runtime_cmd, cwd=src, env=runtime_env)
+        launcher.wait_line(echo_proc, ECHO_READY, options.startup_timeout_s)
+        launcher.wait_for(
+            lambda: recorder.cmds, "the runtime never answered a scan", options.startup_timeout_s
+        )
         if sim:
             assert start_episode is not None
             start_episode(session)
@@ -612,8 +580,7 @@ def measure_e2e(
             if progress:
                 progress(options.duration_s - max(0.0, measured_end - time.monotonic()),
                          options.duration_s)  # fmt: skip
-            if runtime.poll() is not None:
-                raise failure("the runtime exited during the measurement")
+            launcher.check("a process exited during the measurement")
         t_end = time.monotonic_ns()
         proc_b = proc_sample(runtime.pid)
         # One more diagnostics message covers the end of the window.
@@ -635,16 +602,15 @@ def measure_e2e(
             time.sleep(1.0)
             zero_s = _zero_after_stop(recorder, last_scan)
         hwm = proc_sample(runtime.pid).hwm_kb
-        sleeper.send_signal(signal.SIGTERM)
+        launcher.stop(sleeper, 10)  # it writes its samples as it stops (SIGKILL: none)
         try:
-            sleeper.wait(10)
             wakeups = [late * 1e-3 for t, late in json.loads(sleeper_out.read_text())
                        if t_start <= t <= t_end]  # fmt: skip
-        except (subprocess.TimeoutExpired, OSError, ValueError):
-            wakeups = []  # no floor figure this time (the exit stack kills a stuck sleeper)
+        except (OSError, ValueError):
+            wakeups = []  # no floor figure this time
         trace: dict[str, Any] | None = None
         if trace_file is not None:  # the runtime writes its trace as it stops
-            trace = _read_trace(runtime, trace_file, recorder, t_start, t_end)
+            trace = _read_trace(launcher, runtime, trace_file, recorder, t_start, t_end)
 
     with recorder.lock:
         e2e = [
@@ -746,7 +712,7 @@ def main(argv: list[str] | None = None) -> int:
         run_sleeper(Path(args[1]))
         return 0
     print(
-        "usage: python -m pew_runtime.bench_e2e --echo PORT | --sleeper OUT.json "
+        "usage: python -m benchmarks.bench_e2e --echo PORT | --sleeper OUT.json "
         "(see pew-nav bench)",
         file=sys.stderr,
     )
