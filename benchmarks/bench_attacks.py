@@ -23,6 +23,7 @@ import argparse
 import json
 import math
 import os
+import signal
 import struct
 import subprocess
 import sys
@@ -55,6 +56,7 @@ from pew_runtime.transport import (
     open_session,
     zenoh_config,
 )
+from sim_bridge.launch import Launcher
 
 REPO = Path(__file__).resolve().parent.parent
 SPEC = DEFAULT_SPEC
@@ -256,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     conf = zenoh_config(listen=bridge_listen(port), connect=[])
     assert check_network_rule(conf) == []
     rows = []
-    with open_session(conf) as session:
+    with open_session(conf) as session, Launcher(stop_timeout_s=30) as launcher:
         robot = Robot(session, ns)
         robot.start()
         cmd = [sys.executable, "-m", "pew_runtime.cli"]
@@ -267,11 +269,9 @@ def main(argv: list[str] | None = None) -> int:
             cmd = [sys.executable, "-c", boot]
         cmd += ["run", "--models", str(args.models), "--ns", ns,
                 "--connect", f"tcp/127.0.0.1:{port}"]  # fmt: skip
-        proc = subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
+        proc = launcher.start("pew-nav run", cmd, cwd=REPO)
         try:
-            deadline = time.monotonic() + 60
-            while not robot.window(0, math.inf) and time.monotonic() < deadline:
-                time.sleep(0.1)
+            launcher.wait_for(lambda: robot.window(0, math.inf), "the runtime never answered", 60)
             robot.goal(50.0, 0.0)
             time.sleep(3.0)
             for name, start, undo in attacks(robot):
@@ -288,8 +288,8 @@ def main(argv: list[str] | None = None) -> int:
                 time.sleep(args.healthy_s)
         finally:
             robot.stop()
-            proc.send_signal(2)
-            _, err = proc.communicate(timeout=30)
+            launcher.stop(proc, signum=signal.SIGINT)
+        err = proc.output()
     summary = err.strip().splitlines()[-1] if err.strip() else ""
     report = {"rows": rows, "runtime_exit": proc.returncode, "runtime_last_line": summary,
               "cpu": _cpu(), "attack_s": args.attack_s}  # fmt: skip

@@ -23,8 +23,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-import signal
-import subprocess
 import sys
 import threading
 import time
@@ -55,28 +53,23 @@ from pew_runtime.transport import (
     peer_connect,
     zenoh_config,
 )
+from sim_bridge.launch import BRIDGE_READY, Launcher, LaunchError, pew_nav
 
 ROOT = Path(__file__).resolve().parents[1]
 K = keys("robot0")
 
 
 @contextmanager
-def bridge_process(world: str, port: int, lockstep: bool) -> Iterator[subprocess.Popen[bytes]]:
-    cmd = [sys.executable, "-m", "pew_runtime.cli", "sim", "--world", world, "--port", str(port)]
+def bridge_process(world: str, port: int, lockstep: bool) -> Iterator[Launcher]:
+    """``pew-nav sim`` on ``port``, listening once this yields; stopped on the way out."""
+    cmd = pew_nav("sim", "--world", world, "--port", str(port))
     if lockstep:
         cmd.append("--lockstep")
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    quiet = subprocess.DEVNULL  # pybullet prints its build banner
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=quiet, stderr=quiet)
-    try:
-        yield proc
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    # Its output (pybullet prints its build banner) goes to the launcher's log, quoted if it fails.
+    with Launcher(stop_timeout_s=15) as launcher:
+        launcher.start("pew-nav sim", cmd, cwd=ROOT, env={"PYTHONPATH": str(ROOT)},
+                       ready_line=BRIDGE_READY)  # fmt: skip
+        yield launcher
 
 
 @contextmanager
@@ -104,12 +97,11 @@ class Stream:
         self.last = msg
 
 
-def wait_for(stream: Stream, timeout: float = 60.0) -> None:
-    end = time.monotonic() + timeout
-    while not stream.arrivals:
-        if time.monotonic() > end:
-            raise SystemExit("no data from the bridge (did pew-nav sim start?)")
-        time.sleep(0.05)
+def wait_for(launcher: Launcher, stream: Stream, timeout: float = 60.0) -> None:
+    try:
+        launcher.wait_for(lambda: stream.arrivals, "no data from the bridge", timeout)
+    except LaunchError as exc:
+        raise SystemExit(str(exc)) from None
 
 
 def diag_value(diags: Stream, name: str) -> str:
@@ -126,7 +118,7 @@ def diag_value(diags: Stream, name: str) -> str:
 def bench_lockstep(world: str, seconds: float) -> dict[str, Any]:
     port = free_loopback_port()
     wheels = 0.6 * DEFAULT_SPEC.robot.max_wheel_speed
-    with bridge_process(world, port, lockstep=True), peer(port) as session:
+    with bridge_process(world, port, lockstep=True) as launcher, peer(port) as session:
         cmd = Publisher(session, K.cmd_wheels)
         scans, diags = Stream(Scan), Stream(Diagnostics)
         lock = threading.Lock()
@@ -138,7 +130,7 @@ def bench_lockstep(world: str, seconds: float) -> dict[str, Any]:
 
         session.declare_subscriber(K.scan, answer)
         session.declare_subscriber(K.diagnostics, diags)
-        wait_for(scans)
+        wait_for(launcher, scans)
         time.sleep(2.0)  # connection settled, first timeouts behind us
         n0, t0 = len(scans.arrivals), time.monotonic()
         timeouts0 = diag_value(diags, "command_timeouts")
@@ -199,7 +191,7 @@ def stream_row(name: str, stream: Stream, n0: int) -> dict[str, Any]:
 
 def bench_realtime(world: str, seconds: float) -> tuple[list[dict[str, Any]], dict[str, str]]:
     port = free_loopback_port()
-    with bridge_process(world, port, lockstep=False), peer(port) as session:
+    with bridge_process(world, port, lockstep=False) as launcher, peer(port) as session:
         streams = {
             "scan": Stream(Scan),
             "camera/image_raw": Stream(Image),
@@ -213,7 +205,7 @@ def bench_realtime(world: str, seconds: float) -> tuple[list[dict[str, Any]], di
             K.diagnostics,
             lambda s: windows.append(decode(Diagnostics, s.payload.to_bytes()).status[0].values),
         )
-        wait_for(streams["scan"])
+        wait_for(launcher, streams["scan"])
         time.sleep(1.0)
         starts = {name: len(s.arrivals) for name, s in streams.items()}
         w0 = len(windows)

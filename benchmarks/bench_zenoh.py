@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import json
 import struct
-import subprocess
 import sys
 import threading
 import time
@@ -54,6 +53,7 @@ from pew_runtime.transport import (
     free_loopback_port,
     zenoh_config,
 )
+from sim_bridge.launch import Launcher
 
 PING, PONG, STOP = "bench/ping", "bench/pong", "bench/stop"
 _STAMP = struct.Struct("<qq")  # (seq, ns) at the start of a payload; CDR content does not matter
@@ -180,11 +180,12 @@ def bench_option(option: str, gaps_ms: list[int], duration_s: float) -> list[dic
             replies.cond.notify_all()
 
     rows = []
-    with zenoh.open(conf) as session:
+    # The launcher stops the child on any way out (it normally exits on STOP, below).
+    with Launcher() as launcher, zenoh.open(conf) as session:
         session.declare_subscriber(PONG, on_pong)
-        child = subprocess.Popen(
-            [sys.executable, str(Path(__file__).resolve()), "--pong", str(port), "--option", option]
-        )
+        pong = [sys.executable, str(Path(__file__).resolve()), "--pong", str(port),
+                "--option", option]  # fmt: skip
+        child = launcher.start("pong", pong)
         try:
             publisher = _publisher(session, PING, option)
             _warm_up(publisher, replies)
@@ -198,8 +199,9 @@ def bench_option(option: str, gaps_ms: list[int], duration_s: float) -> list[dic
                     rows.append(_row(option, name, len(payload), gap, one_way, rtt, lost))
                     _print_row(rows[-1])
         finally:
+            child.expected_exit = True  # it exits on STOP
             session.put(STOP, b"")
-            child.wait(timeout=10)
+            launcher.wait_for(lambda: not child.running(), "the pong child did not stop", 10)
     return rows
 
 

@@ -188,10 +188,13 @@ class Launcher:
         self.wait_for(lambda: text in child.output(), f"{child.name} did not print {text!r}",
                       timeout_s)  # fmt: skip
 
-    def stop(self, child: Child, timeout_s: float | None = None) -> int:
-        """SIGTERM one child and wait for it (SIGKILL after ``timeout_s``); its exit status."""
+    def stop(
+        self, child: Child, timeout_s: float | None = None, signum: int = signal.SIGTERM
+    ) -> int:
+        """SIGTERM (or ``signum``) one child and wait for it (SIGKILL after ``timeout_s``);
+        its exit status."""
         child.expected_exit = True
-        child.signal(signal.SIGTERM)
+        child.signal(signum)
         _wait_or_kill(child.proc, self.stop_timeout_s if timeout_s is None else timeout_s)
         return child.proc.returncode
 

@@ -14,12 +14,9 @@ docs/reliability.md quotes them. Every zenoh session obeys the network rule (mul
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -54,6 +51,7 @@ from pew_runtime.transport import (
     peer_connect,
     zenoh_config,
 )
+from sim_bridge.launch import Child, Launcher, pew_nav
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -297,33 +295,14 @@ needs_stack = pytest.mark.skipif(
 )
 
 
-def _spawn(args: list[str]) -> subprocess.Popen:
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    cmd = [sys.executable, "-m", "pew_runtime.cli", *args]
-    return subprocess.Popen(cmd, cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
+def spawn_bridge(launcher: Launcher, port: int, ns: str) -> Child:
+    args = ["sim", "--seed", WORLD, "--port", str(port), "--ns", ns, "--time-limit", "600"]
+    return launcher.start("pew-nav sim", pew_nav(*args), cwd=REPO)
 
 
-def spawn_bridge(port: int, ns: str) -> subprocess.Popen:
-    return _spawn(["sim", "--seed", WORLD, "--port", str(port), "--ns", ns, "--time-limit", "600"])
-
-
-def spawn_runtime(port: int, ns: str) -> subprocess.Popen:
-    return _spawn(["run", "--models", str(MODELS), "--connect", f"tcp/127.0.0.1:{port}",
-                   "--ns", ns])  # fmt: skip
-
-
-@contextlib.contextmanager
-def killing(*procs: subprocess.Popen) -> Iterator[list[subprocess.Popen]]:
-    """Every process started under this is gone afterwards (SIGKILL if need be)."""
-    alive = list(procs)
-    try:
-        yield alive
-    finally:
-        for p in alive:
-            if p.poll() is None:
-                p.kill()
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                p.wait(timeout=10)
+def spawn_runtime(launcher: Launcher, port: int, ns: str) -> Child:
+    args = ["run", "--models", str(MODELS), "--connect", f"tcp/127.0.0.1:{port}", "--ns", ns]
+    return launcher.start("pew-nav run", pew_nav(*args), cwd=REPO)
 
 
 class Listener:
@@ -367,17 +346,16 @@ def test_bridge_killed_mid_episode_runtime_stops_then_recovers_without_restart()
     pytest.importorskip("pybullet")
     port = free_loopback_port()
     ns = f"k{port}"
-    bridge = spawn_bridge(port, ns)
-    runtime = spawn_runtime(port, ns)
     conf = zenoh_config(connect=peer_connect(port))
     assert check_network_rule(conf) == []
-    with killing(bridge, runtime) as procs, open_session(conf) as session:
+    with Launcher() as launcher, open_session(conf) as session:
+        bridge = spawn_bridge(launcher, port, ns)
+        runtime = spawn_runtime(launcher, port, ns)
         listen = Listener(session, ns)
-        assert wait_until(lambda: listen["cmd_wheels"] and listen["scan"], 60), "stack not up"
+        launcher.wait_for(lambda: listen["cmd_wheels"] and listen["scan"], "stack not up", 60)
         start_episode(session, ns, listen, "first")
 
-        bridge.kill()  # SIGKILL: no goodbye, sensors just stop
-        bridge.wait(10)
+        launcher.kill(bridge)  # SIGKILL: no goodbye, sensors just stop
         last_scan = listen["scan"][-1][0]
         assert wait_until(lambda: listen.runtime_state() == "stopped-stale", 5)
         assert wait_until(
@@ -389,18 +367,17 @@ def test_bridge_killed_mid_episode_runtime_stops_then_recovers_without_restart()
         assert delay <= TIMEOUT + PERIOD + SLACK_S
         time.sleep(1.0)
         assert not any(nonzero(c) for _, c in commands_since(listen.rec, first_zero))
-        assert runtime.poll() is None
+        assert runtime.running()
 
         # The same port again: the runtime's session reconnects by itself, the new bridge's
         # stamps start again from 0 (a new time line), and a new episode is driven.
         down = time.monotonic()
-        bridge = spawn_bridge(port, ns)
-        procs.append(bridge)
+        bridge = spawn_bridge(launcher, port, ns)
         new_scans = lambda: [s for t, s in listen["scan"] if t > down]  # noqa: E731
         assert wait_until(lambda: bool(new_scans()), 60), "no scans from the new bridge"
         back = next(t for t, _ in listen["scan"] if t > down)
         start_episode(session, ns, listen, "second")
-        assert runtime.poll() is None, "the runtime had to be restarted"
+        assert runtime.running(), "the runtime had to be restarted"
         assert wait_until(lambda: listen.runtime_state() == "navigating", 5)
         report(
             "bridge_killed", zero_after_s=round(delay, 3), bridge_restart_s=round(back - down, 1)
@@ -418,16 +395,15 @@ def test_runtime_killed_bridge_command_timeout_stops_the_robot() -> None:
     conf = zenoh_config(connect=peer_connect(port))
     with Bridge(config) as bridge:
         bridge.start()
-        runtime = spawn_runtime(port, ns)
-        with killing(runtime), open_session(conf) as session:
+        with Launcher() as launcher, open_session(conf) as session:
+            runtime = spawn_runtime(launcher, port, ns)
             listen = Listener(session, ns)
-            assert wait_until(lambda: listen["cmd_wheels"], 60), "runtime not up"
+            launcher.wait_for(lambda: listen["cmd_wheels"], "runtime not up", 60)
             start_episode(session, ns, listen, "first")
             assert wait_until(lambda: bridge.sim.wheel_command != (0.0, 0.0), 5)
             timeouts = bridge.stats.command_timeouts
             last_cmd = listen["cmd_wheels"][-1][0]
-            runtime.kill()  # SIGKILL: no final zero command
-            runtime.wait(10)
+            launcher.kill(runtime)  # SIGKILL: no final zero command
             killed = time.monotonic()
             assert wait_until(lambda: bridge.sim.wheel_command == (0.0, 0.0), 3)
             stopped = time.monotonic()

@@ -23,12 +23,12 @@ from typing import Any
 
 import pytest
 import zenoh
-from test_reliability_faults import MODELS, killing, spawn_bridge, spawn_runtime
-from test_runtime import wait_until
+from test_reliability_faults import MODELS, spawn_bridge, spawn_runtime
 
 from pew_runtime.messages import DecodeError, Diagnostics, WheelCommand, decode, keys
 from pew_runtime.transport import check_network_rule, free_loopback_port, open_session, peer_connect
 from pew_runtime.transport import zenoh_config as make_config
+from sim_bridge.launch import Launcher
 
 SOAK_S = float(os.environ.get("PEW_SOAK_S", "600"))
 EPISODE_LIMIT_S = 40.0  # sim s: short episodes, so a soak sees many starts and endings
@@ -85,12 +85,12 @@ def test_soak_closed_loop_real_time(tmp_path: Path) -> None:
     ns = f"soak{port}"
     conf = make_config(connect=peer_connect(port))
     assert check_network_rule(conf) == []
-    bridge, runtime = spawn_bridge(port, ns), spawn_runtime(port, ns)
     episodes: list[dict[str, Any]] = []
     rss: list[tuple[float, int]] = []
-    with killing(bridge, runtime), open_session(conf) as session:
+    with Launcher() as launcher, open_session(conf) as session:
+        bridge, runtime = spawn_bridge(launcher, port, ns), spawn_runtime(launcher, port, ns)
         diags = RuntimeDiagnostics(session, ns)
-        assert wait_until(lambda: diags.commands > 0, 60), "stack did not come up"
+        launcher.wait_for(lambda: diags.commands > 0, "stack did not come up", 60)
         t0 = time.monotonic()
         next_sample = t0 + warmup
         end = t0 + SOAK_S
@@ -126,7 +126,7 @@ def test_soak_closed_loop_real_time(tmp_path: Path) -> None:
                 if now >= next_sample:
                     rss.append((round(now - t0, 1), rss_kib(runtime.pid)))
                     next_sample += SAMPLE_EVERY_S
-                assert bridge.poll() is None and runtime.poll() is None, "a process died"
+                assert bridge.running() and runtime.running(), "a process died"
                 time.sleep(0.25)
         wall = time.monotonic() - t0
         time.sleep(1.5)  # one more diagnostics period
