@@ -9,8 +9,6 @@ from __future__ import annotations
 import itertools
 import math
 import os
-import signal
-import subprocess
 import sys
 import threading
 import time
@@ -48,6 +46,7 @@ from pew_runtime.transport import (
 from sim_bridge import episode_protocol as ep
 from sim_bridge.bridge import Bridge, BridgeConfig
 from sim_bridge.floorplan import Box, World
+from sim_bridge.launch import Launcher
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -512,19 +511,14 @@ def test_cli_runs_until_sigterm_and_stops_the_robot() -> None:
     root = Path(__file__).resolve().parents[1]
     env = {**os.environ, "PYTHONPATH": str(root)}
     cmd = [sys.executable, "-m", "pew_runtime.cli", "sim", "--seed", "1234", "--port", str(port)]
-    proc = subprocess.Popen(cmd, cwd=root, env=env, stderr=subprocess.PIPE, text=True)
-    try:
+    with Launcher() as launcher:
+        proc = launcher.start("pew-nav sim", cmd, cwd=root, env=env)
         with zenoh.open(zenoh_config(connect=peer_connect(port))) as session:
             scans = collect(session, K.scan, Scan)
             odoms = collect(session, K.odom, Odometry)
-            assert wait_until(lambda: len(scans.samples) >= 3, 30.0), "no scans from pew-nav sim"
+            launcher.wait_for(lambda: len(scans.samples) >= 3, "no scans from pew-nav sim", 30.0)
             status = ep.episode_status(session)
             assert status.world == "seed-1234" and status.mode is ep.BridgeMode.REALTIME
-            proc.send_signal(signal.SIGTERM)
-            assert proc.wait(timeout=15) == 0
+            assert launcher.stop(proc, timeout_s=15) == 0  # SIGTERM
             assert abs(odoms.messages[-1].vx) < 0.02
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert "listening on tcp/127.0.0.1:" in proc.stderr.read()
+        assert "listening on tcp/127.0.0.1:" in proc.output()

@@ -58,6 +58,7 @@ from pew_runtime.transport import (
     peer_connect,
     zenoh_config,
 )
+from sim_bridge.launch import Launcher
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -662,20 +663,15 @@ def test_sigterm_sends_zero_as_the_last_command(
     rec = recorder(bridge, ns)
     cmd = [sys.executable, "-m", "pew_runtime.cli", "run", "--models", str(models_dir),
            "--connect", f"tcp/127.0.0.1:{port}", "--ns", ns]  # fmt: skip
-    proc = subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip
-    try:
-        with FakeRobot(bridge, ns) as robot:
-            assert wait_until(lambda: rec["cmd_wheels"], timeout=30), "runtime never started"
-            robot.goal(4.0, 1.0)
-            assert wait_until(lambda: any(nonzero(c) for _, c in rec["cmd_wheels"]), timeout=10)
-            proc.send_signal(signal.SIGTERM)
-            _, err = proc.communicate(timeout=15)
-            time.sleep(0.3)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, err
+    with Launcher() as launcher, FakeRobot(bridge, ns) as robot:
+        proc = launcher.start("pew-nav run", cmd, cwd=REPO)
+        launcher.wait_for(lambda: rec["cmd_wheels"], "runtime never started", 30)
+        robot.goal(4.0, 1.0)
+        assert wait_until(lambda: any(nonzero(c) for _, c in rec["cmd_wheels"]), timeout=10)
+        returncode = launcher.stop(proc, timeout_s=15)  # SIGTERM
+        err = proc.output()
+        time.sleep(0.3)
+    assert returncode == 0, err
     assert "stopped (SIGTERM)" in err
     # The zero command is the last message of all, on every topic the runtime publishes.
     everything = [(t, name, m) for name in OUT_TOPICS for t, m in rec[name]]
@@ -798,16 +794,13 @@ def test_loops_cpus_pins_every_thread_and_refuses_cpus_it_cannot_have(
     config.write_text(f"[loops]\ncpus = [{cpu}]\npew_cpus = [{other}]\n")
     cmd = [sys.executable, "-m", "pew_runtime.cli", "run", "--models", str(models_dir),
            "--connect", f"tcp/127.0.0.1:{port}", "--ns", ns, "--config", str(config)]  # fmt: skip
-    proc = subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
-    try:
-        assert wait_until(lambda: rec["cmd_wheels"], timeout=30), "runtime never started"
+    with Launcher() as launcher:
+        proc = launcher.start("pew-nav run", cmd, cwd=REPO)
+        launcher.wait_for(lambda: rec["cmd_wheels"], "runtime never started", 30)
         allowed = {
             task.name: os.sched_getaffinity(int(task.name))
             for task in Path(f"/proc/{proc.pid}/task").iterdir()
         }
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        proc.communicate(timeout=15)
     # zenoh's threads too (created after the pin), not only the runtime's own; the PEW thread
     # alone on its own CPU (the same one on a 1-CPU machine).
     assert len(allowed) >= 6, allowed
