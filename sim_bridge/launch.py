@@ -90,6 +90,10 @@ class Child:
         tail = self.tail()
         return f"{self.name} exited with {self.returncode}" + (f": {tail}" if tail else "")
 
+    def wait(self, timeout_s: float) -> int:
+        """Its exit status once it ends (``subprocess.TimeoutExpired`` after ``timeout_s``)."""
+        return self.proc.wait(timeout_s)
+
     def signal(self, signum: int) -> None:
         if self.running():
             self.proc.send_signal(signum)
@@ -159,10 +163,13 @@ class Launcher:
         ready_line: str | None = None,
         timeout_s: float = 60.0,
         log: str | None = None,
+        runs_to_end: bool = False,
     ) -> Child:
         """Start ``argv``; with ``ready_line``, return once its output contains that text.
 
-        Its output goes to ``log_dir / log`` (default: named after ``name``)."""
+        Its output goes to ``log_dir / log`` (default: named after ``name``). ``runs_to_end``:
+        a command expected to exit by itself (wait with :meth:`Child.wait`), so its exit is no
+        failure for :meth:`check` and the waits."""
         if self._closed:
             raise LaunchError("the launcher is closed")
         log_path = self.log_dir / (log or f"{_file_name(name)}-{len(self.children)}.log")
@@ -176,7 +183,7 @@ class Launcher:
                 stdout=fh,
                 stderr=subprocess.STDOUT,
             )
-        child = Child(name, proc, log_path)
+        child = Child(name, proc, log_path, expected_exit=runs_to_end)
         self.children.append(child)
         if ready_line is not None:
             self.wait_line(child, ready_line, timeout_s)

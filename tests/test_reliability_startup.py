@@ -17,9 +17,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 import shutil
-import subprocess
 import sys
 import threading
 import time
@@ -39,6 +37,7 @@ from pew_runtime.transport import (
     open_session,
     zenoh_config,
 )
+from sim_bridge.launch import Launcher
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -401,12 +400,12 @@ def attempts(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[dict, l
         with lock:
             heard.append(str(sample.key_expr))
 
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     cases = [*CASES, Case("control", control, 0, "stopped (duration elapsed)")]
     with open_session(conf) as session:
         session.declare_subscriber("**", on_sample)
-        procs = []
-        try:
+        # The launcher stops whatever is still running on the way out (a case that hangs).
+        with Launcher(base / "logs") as launcher:
+            procs = []
             for i, case in enumerate(cases):
                 scratch = base / case.name
                 scratch.mkdir()
@@ -416,19 +415,15 @@ def attempts(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[dict, l
                     argv += ["--ns", ns]
                 cmd = [sys.executable, "-m", "pew_runtime.cli", "run", *argv]
                 started = time.monotonic()
-                proc = subprocess.Popen(cmd, cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
+                proc = launcher.start(case.name, cmd, cwd=REPO, runs_to_end=True)
                 procs.append((case, ns, proc, started))
             results = {}
             for case, ns, proc, started in procs:
-                _, err = proc.communicate(timeout=120)
-                results[case.name] = Attempt(case, ns, proc.returncode, err,
+                rc = proc.wait(120)
+                # stdout and stderr together: stricter than stderr alone (nothing else printed).
+                results[case.name] = Attempt(case, ns, rc, proc.output(),
                                              time.monotonic() - started)  # fmt: skip
-            time.sleep(0.5)  # anything in flight lands
-        finally:
-            for _, _, proc, _ in procs:
-                if proc.poll() is None:
-                    proc.kill()
-                    proc.wait()
+        time.sleep(0.5)  # anything in flight lands
         with lock:
             yield results, list(heard)
 

@@ -7,7 +7,6 @@ its own free port instead of 7447 so test runs in parallel never meet.
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 import textwrap
 import threading
@@ -33,6 +32,7 @@ from pew_runtime.transport import (
     peer_connect,
     zenoh_config,
 )
+from sim_bridge.launch import Launcher
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -268,14 +268,10 @@ def test_subprocess_publisher() -> None:
     port, key = free_loopback_port(), "test/subprocess/scan"
     tests_dir = str(Path(__file__).resolve().parent)
     with open_session(bridge_config(port)) as bridge, LatestValue(bridge, key, Scan) as sub:
-        child = subprocess.Popen(
-            [sys.executable, "-c", PUBLISHER_SCRIPT, str(port), key, tests_dir]
-        )
-        try:
-            assert wait_until(lambda: sub.received >= 3, timeout=20.0)
-        finally:
-            child.terminate()
-            child.wait(timeout=10)
+        with Launcher() as launcher:
+            launcher.start("publisher", [sys.executable, "-c", PUBLISHER_SCRIPT, str(port), key,
+                                         tests_dir])  # fmt: skip
+            launcher.wait_for(lambda: sub.received >= 3, "fewer than 3 samples", 20.0)
         got = sub.latest()
         assert got is not None
         assert got.value == SAMPLES[0]
