@@ -142,8 +142,15 @@ class Launcher:
                 child.expected_exit = True
                 child.signal(signal.SIGTERM)
             deadline = time.monotonic() + self.stop_timeout_s
-            for child in self.children:
-                _wait_or_kill(child.proc, max(0.0, deadline - time.monotonic()))
+            try:
+                for child in self.children:
+                    _wait_or_kill(child.proc, max(0.0, deadline - time.monotonic()))
+            except BaseException:  # a second Ctrl-C while waiting: no more patience
+                for child in self.children:
+                    if child.running():
+                        child.proc.kill()
+                    child.proc.wait()
+                raise
         finally:
             if self._previous_sigterm is not None:
                 signal.signal(signal.SIGTERM, self._previous_sigterm)
