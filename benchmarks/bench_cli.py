@@ -31,7 +31,8 @@ import tempfile
 from pathlib import Path
 from typing import Any, NoReturn
 
-from benchmarks.bench_e2e import E2EOptions, machine_info, measure_e2e
+from benchmarks.bench_e2e import E2EOptions, measure_e2e
+from benchmarks.machine import machine_info
 from pew_runtime.config import ConfigError, load_config
 from pew_runtime.models import ModelError, read_manifest
 from pew_runtime.spec import DEFAULT_SPEC

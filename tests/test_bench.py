@@ -17,7 +17,7 @@ from typing import Any
 import pytest
 
 from benchmarks import bench_cli, bench_models
-from benchmarks.bench_e2e import cpu_percent, proc_sample
+from benchmarks.machine import cpu_percent, proc_sample
 from pew_runtime.spec import DEFAULT_SPEC
 
 pytestmark = pytest.mark.timeout(120)
