@@ -91,6 +91,12 @@ def _parser() -> argparse.ArgumentParser:
                 default="model",
                 help="PEW values from the model (paper) or ground truth (faster)",
             )
+            m.add_argument(
+                "--no-turn-back",
+                action="store_true",
+                help="no rotation right after one the other way, while acting and in the TD "
+                "target (not in the paper; recorded in the checkpoint, applied at evaluation)",
+            )
 
     pub = sub.add_parser("publish", help="ship a checkpoint into models/ and update the card")
     pub.add_argument("source", type=Path, help="run checkpoint, e.g. runs/ll/checkpoint.pt")
@@ -159,6 +165,7 @@ def _run(args: argparse.Namespace) -> int:
             args.seed,
             pew_source=args.pew_source,
             collect=collect_config(args),
+            no_turn_back=args.no_turn_back,
         )
         print(f"checkpoint: {path}")
         return 0

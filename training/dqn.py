@@ -21,6 +21,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from pew_runtime.navigation import turn_back_mask
 from pew_runtime.spec import Spec
 from training.checkpoint import read_checkpoint, save_checkpoint, trained_on
 from training.curves import EpisodeLog, plot_learning_curve
@@ -52,6 +53,9 @@ class DQNConfig:
     save_every: int = 20_000
     threads: int = 1  # 2 torch threads on shared cores ran 15-40x slower (measured)
     net_extra: dict[str, Any] = dataclasses.field(default_factory=dict)
+    # HL only: no rotation right after one the other way, in acting and in the TD target
+    # (pew_runtime.navigation.turn_back_mask); the env must expose ``last_action``.
+    no_turn_back: bool = False
 
 
 def epsilon(cfg: DQNConfig, step: int) -> float:
@@ -68,8 +72,14 @@ def td_update(
 ) -> float:
     with torch.no_grad():
         next_q_t = q_t(batch["next_obs"])
+        allowed = batch.get("next_allowed")
+        if allowed is not None:  # the next state's actions are limited by this one
+            next_q_t = next_q_t.masked_fill(~allowed, -torch.inf)
         if cfg.double:  # the online net picks, the target net evaluates
-            best = q(batch["next_obs"]).argmax(dim=1, keepdim=True)
+            q_next = q(batch["next_obs"])
+            if allowed is not None:
+                q_next = q_next.masked_fill(~allowed, -torch.inf)
+            best = q_next.argmax(dim=1, keepdim=True)
             next_v = next_q_t.gather(1, best).squeeze(1)
         else:
             next_v = next_q_t.max(dim=1).values
@@ -153,6 +163,8 @@ class DQNLearner:
         for _ in range(max(n_updates, 0)):
             batch = self.buffer.sample(self.rng, cfg.batch_size)
             b = {k: torch.from_numpy(v) for k, v in batch.items()}
+            if cfg.no_turn_back:
+                b["next_allowed"] = torch.from_numpy(turn_back_mask(batch["actions"], self.spec))
             td_update(b, self.q, self.q_t, self.opt, cfg)
             with torch.no_grad():
                 torch._foreach_lerp_(
@@ -187,9 +199,17 @@ def train(
     while learner.step < cfg.total_steps:
         t0 = time.perf_counter()
         with torch.no_grad():
-            greedy = q(torch.from_numpy(obs)).argmax(dim=1).numpy()
+            q_values = q(torch.from_numpy(obs)).numpy()
         explore = rng.random(n_envs) < epsilon(cfg, learner.step)
-        actions = np.where(explore, rng.integers(0, n_actions, n_envs), greedy)
+        if cfg.no_turn_back:
+            allowed = turn_back_mask(env.last_action, spec)
+            greedy = np.where(allowed, q_values, -np.inf).argmax(axis=1)
+            # uniform over the allowed actions: the largest of random keys where allowed
+            randoms = np.where(allowed, rng.random(allowed.shape), -1.0).argmax(axis=1)
+        else:
+            greedy = q_values.argmax(axis=1)
+            randoms = rng.integers(0, n_actions, n_envs)
+        actions = np.where(explore, randoms, greedy)
         next_obs, reward, term, trunc, info = env.step(actions)
         stored_next = next_obs_for_replay(next_obs, info)
         k_steps = info.get("discount_steps", np.ones(n_envs))

@@ -22,7 +22,7 @@ from tqdm import tqdm
 from pew_runtime.navigation import turn_back_mask
 from pew_runtime.spec import DEFAULT_SPEC, Spec
 from sim_bridge.splits import expand_entries
-from training.checkpoint import load_checkpoint
+from training.checkpoint import load_checkpoint, read_checkpoint
 from training.episodes import EpisodeSet, build_episode_set, episode_record
 from training.flat_env import FlatEnvConfig, FlatNavVecEnv
 from training.hl_env import HLEnvConfig, HLVecEnv, Task
@@ -184,7 +184,9 @@ def make_env(
     env_cfg = HLEnvConfig(n_envs=cfg.n_envs, world_seeds=(), episode_time_s=cfg.episode_time_s)
     ll = actor_policy(_checkpoint(models, method, "ll"))
     env = HLVecEnv(env_cfg, ll, perception, spec, worlds=worlds)
-    if cfg.no_turn_back:
+    # A policy trained under the rule acts under it (its checkpoint's config says so).
+    trained_with_rule = read_checkpoint(policy_path).get("config", {}).get("no_turn_back", False)
+    if cfg.no_turn_back or trained_with_rule:
         return env, _masked_q_policy(policy_path, env, spec)
     return env, _q_policy(policy_path)
 

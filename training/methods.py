@@ -102,8 +102,10 @@ def train_hl(
     pew_source: str = "model",
     progress: bool = True,
     collect: Any = None,
+    no_turn_back: bool = False,
 ) -> Path:
-    """``collect`` (a ``ray_collect.CollectConfig``): collect with Ray rollout actors."""
+    """``collect`` (a ``ray_collect.CollectConfig``): collect with Ray rollout actors.
+    ``no_turn_back``: train under ``navigation.turn_back_mask`` (recorded in the checkpoint)."""
     role, state = HL_METHODS[method]
     p = HL_PRESETS[preset]
 
@@ -111,7 +113,12 @@ def train_hl(
         extra_dim = {"pew": None, "pew-labels": None, "lidar": 0}.get(state, perception_dim)
         net_extra = {"rgb_features": perception_dim} if state == "lidar-rgb" else {}
         cfg = dataclasses.replace(
-            p.dqn, out=out or f"runs/{method}", role=role, seed=seed, net_extra=net_extra
+            p.dqn,
+            out=out or f"runs/{method}",
+            role=role,
+            seed=seed,
+            net_extra=net_extra,
+            no_turn_back=no_turn_back or p.dqn.no_turn_back,
         )
         return cfg, hl_obs_scale(spec, extra_dim)
 
@@ -125,6 +132,8 @@ def train_hl(
         pew_source=pew_source,
     )
     n_actions = spec.subgoals.n_actions
+    if collect is not None and no_turn_back:
+        raise ValueError("--no-turn-back is not supported with --ray (the actors act unmasked)")
     if collect is not None:
         from training.dqn import DQNLearner
         from training.ray_collect import train_on_ray
