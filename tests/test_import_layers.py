@@ -1,0 +1,59 @@
+"""The import layers hold: export -> training -> sim_bridge -> pew_runtime, and the onboard
+runtime imports no torch, pybullet, numba or matplotlib.
+
+The static part is import-linter's, with the contracts in pyproject.toml. What it cannot see
+are the subcommands ``pew_runtime.cli`` imports by name at run time; those are checked here.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import tomllib
+from pathlib import Path
+
+import pytest
+from importlinter.cli import EXIT_STATUS_SUCCESS, lint_imports
+
+from pew_runtime import cli
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# The extra a subcommand needs -> the one package its module may live in. ``pew-nav run`` on a
+# robot has only the base install, so a "runtime" subcommand must live in pew_runtime itself.
+PACKAGE_OF_EXTRA = {
+    "runtime": "pew_runtime",
+    "sim": "sim_bridge",
+    "train": "training",
+    "export": "export",
+}
+
+
+def test_import_linter_contracts_are_kept(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(ROOT)  # the root packages are found from the repository root
+    status = lint_imports(config_filenames=(str(ROOT / "pyproject.toml"),), no_cache=True)
+    out = capsys.readouterr().out
+    assert status == EXIT_STATUS_SUCCESS, out
+    contracts = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]
+    by_id = {c["id"]: c for c in contracts["contracts"]}
+    assert by_id["layers"]["layers"] == ["export", "training", "sim_bridge", "pew_runtime"]
+    assert {"torch", "pybullet", "numba", "matplotlib"} <= set(
+        by_id["runtime-light"]["forbidden_modules"]
+    )
+    for contract in by_id.values():  # each one was checked, not skipped
+        assert f"{contract['name']} KEPT" in out, out
+
+
+@pytest.mark.parametrize("name", sorted(cli.SUBCOMMANDS))
+def test_string_named_subcommands_resolve_inside_their_layer(name: str) -> None:
+    module_name, extra, _ = cli.SUBCOMMANDS[name]
+    top = module_name.split(".")[0]
+    assert top in cli.OWN_PACKAGES, f"{name}: {module_name} is outside the project"
+    assert extra in PACKAGE_OF_EXTRA, f"{name}: unknown extra {extra!r}"
+    want = PACKAGE_OF_EXTRA[extra]
+    assert top == want, f"{name}: {module_name} is in {top}; its extra {extra!r} installs {want}"
+    assert importlib.util.find_spec(module_name) is not None, f"{name}: no module {module_name}"
+    module = importlib.import_module(module_name)
+    assert callable(getattr(module, "main", None)), f"{name}: {module_name} has no main()"
