@@ -19,7 +19,7 @@ from typing import Any
 
 from export.onnx_export import DEFAULT_OPSET, MIN_OPSET
 from export.parity import MIN_SAMPLES
-from export.quantize import INT8_ROLES
+from pew_runtime.roles import INT8_ROLES
 
 PROG = "pew-nav export"
 

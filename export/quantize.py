@@ -34,7 +34,6 @@ from export.samples import batches
 from pew_runtime.models import META_PREFIX, LoadedModel
 
 QUANTIZABLE = ("Conv", "MatMul", "Gemm")
-INT8_ROLES = ("pew", "rgb-features")  # the MLPs do not get faster: see the benchmark
 
 
 @dataclass(frozen=True)

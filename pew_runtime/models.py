@@ -26,27 +26,19 @@ from typing import Any
 import numpy as np
 import onnxruntime as ort
 
+from pew_runtime.roles import EXPORTED_ROLES, PEW_HRL_ROLES
 from pew_runtime.spec import Spec, SpecError
 
 FORMAT_VERSION = 1  # of the pew_nav.* metadata and the manifest
 META_PREFIX = "pew_nav."
 REQUIRED_META = ("format_version", "role", "spec", "inputs", "outputs", "dtype")
 MANIFEST_NAME = "manifest.json"
-DEFAULT_ROLES = ("pew", "hl", "ll")  # what the onboard runner drives
+DEFAULT_ROLES = PEW_HRL_ROLES  # what the onboard runner drives
 BATCH = "batch"  # name of the dynamic leading axis
 
-# role -> what it is. The training roles plus ``rgb-features``, which is exported from a PEW
-# checkpoint (its ResNet trunk) to feed the hl-lidar-rgb ablation.
-MODEL_ROLES: dict[str, str] = {
-    "pew": "PEW perception model: rgb + occupancy -> pew (B, 9, 5) [S, d1, d2, th1, th2]",
-    "rgb-features": "ResNet trunk of a PEW model, global-average-pooled: rgb -> features (B, C)",
-    "ll": "low-level DDPG actor: obs -> wheel_speeds (B, 2) rad/s",
-    "hl": "high-level DQN with PEW: obs -> q_values (B, n_actions), action (B,) int64",
-    "hl-lidar": "ablation HL without PEW: obs -> q_values, action",
-    "hl-lidar-rgb": "ablation HL with RGB features: obs -> q_values, action",
-    "ddpg-flat": "baseline flat DDPG to the final target: obs -> wheel_speeds (B, 2) rad/s",
-    "ddqn-discrete": "baseline Double DQN with discrete actions: obs -> q_values, action",
-}
+# role -> what its ONNX file is (pew_runtime.roles): the training roles plus ``rgb-features``,
+# which is exported from a PEW checkpoint (its ResNet trunk) to feed the hl-lidar-rgb ablation.
+MODEL_ROLES: dict[str, str] = EXPORTED_ROLES
 
 
 class ModelError(RuntimeError):

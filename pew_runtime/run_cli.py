@@ -37,7 +37,8 @@ from pew_runtime.config_limits import check_limits
 from pew_runtime.dwa import DWAModel
 from pew_runtime.messages import Twist, TwistStamped
 from pew_runtime.models import ModelError, load_model_set, read_manifest
-from pew_runtime.runtime import LIDAR_ROLES, ROLES, zenoh_runtime
+from pew_runtime.roles import LIDAR_ROLES, PEW_HRL_ROLES
+from pew_runtime.runtime import zenoh_runtime
 from pew_runtime.spec import Spec
 from pew_runtime.transport import check_network_rule, open_session
 from pew_runtime.zenoh_checks import checked_zenoh_config
@@ -221,7 +222,7 @@ def model_roles(directory: Path) -> tuple[str, ...]:
     """The roles to load: pew + hl + ll when the manifest lists an ``hl`` model (the paper's
     method; it wins when both are listed), else hl-lidar + ll (the ablation without PEW)."""
     listed = {entry["role"] for entry in read_manifest(directory)["models"]}
-    return LIDAR_ROLES if "hl" not in listed and "hl-lidar" in listed else ROLES
+    return LIDAR_ROLES if "hl" not in listed and "hl-lidar" in listed else PEW_HRL_ROLES
 
 
 def _serve(

@@ -102,6 +102,7 @@ from pew_runtime.observation import (
 )
 from pew_runtime.rmw_zenoh import Graph, rmw_keys
 from pew_runtime.rmw_zenoh import Node as RmwNode
+from pew_runtime.roles import DWA_ROLES, LIDAR_ROLES, PEW_HRL_ROLES
 from pew_runtime.sensor_adapt import AdaptError, ImageAdapter, Mount, ScanAdapter
 from pew_runtime.spec import Spec
 from pew_runtime.tf_buffer import TfBuffer
@@ -118,13 +119,9 @@ from pew_runtime.tick_trace import (
 from pew_runtime.transport import Publisher
 
 M = TypeVar("M")
-ROLES = ("pew", "hl", "ll")
-# The model sets the runtime drives: the paper's method, and the Lidar + Target ablation, whose
-# HL sees [beams || goal polar] only (no PEW model, no camera needed).
-LIDAR_ROLES = ("hl-lidar", "ll")
-# navigation.controller = "dwa": the classical controller in the LL role (pew_runtime.dwa), the
-# goal itself as the one subgoal; no PEW, no HL.
-DWA_ROLES = ("ll",)
+# The model sets the runtime drives (the paper's method, the Lidar + Target ablation, DWA) are
+# in pew_runtime.roles.
+ROLES = PEW_HRL_ROLES
 GOAL_ACTION = -1  # the ActiveSubgoal action of "the goal itself" (DWA)
 # Sim-time comparisons of stamps: sums of 0.1 s steps snapped to nanoseconds carry float fuzz.
 _SIM_EPS_S = 1e-6

@@ -24,13 +24,14 @@ from pew_runtime.models import (
     META_PREFIX,
     MODEL_ROLES,
     REQUIRED_META,
+    file_sha256,
     load_model,
     load_model_set,
     read_manifest,
     role_io,
 )
 from pew_runtime.spec import DEFAULT_SPEC, LidarSpec, Spec
-from training.checkpoint import ROLES, build_network, file_sha256, load_checkpoint, save_checkpoint
+from training.checkpoint import ROLES, build_network, load_checkpoint, save_checkpoint
 from training.pew_dataset import pack_views, write_manifest, write_shard
 from training.pew_net import PewNetConfig, decode
 

@@ -22,7 +22,6 @@ A file that needs more is refused with a message saying how to convert it if it 
 from __future__ import annotations
 
 import argparse
-import hashlib
 import pickle
 import sys
 from pathlib import Path
@@ -31,20 +30,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from pew_runtime.roles import TRAINED_ROLES
 from pew_runtime.spec import Spec
 from training.pew_net import PewNet, PewNetConfig, PewOnly
 from training.policy_nets import Actor, QNet, hl_obs_scale, ll_obs_scale
 
-# role -> what it is
-ROLES = {
-    "pew": "PEW perception model (RGB + occupancy view -> 9x5 PEW values)",
-    "ll": "low-level DDPG actor (beams, subgoal, wheel speeds -> wheel speeds)",
-    "hl": "high-level DQN with PEW (beams, goal, PEW -> 23 Q-values)",
-    "hl-lidar": "ablation: high-level DQN without PEW",
-    "hl-lidar-rgb": "ablation: high-level DQN with ResNet18 RGB features",
-    "ddpg-flat": "baseline (Tai et al. 2017): flat DDPG to the final target",
-    "ddqn-discrete": "baseline (Marchesini & Farinelli 2020): Double DQN, 5 discrete actions",
-}
+# role -> what a checkpoint of it is: the trained roles of pew_runtime.roles
+ROLES = TRAINED_ROLES
 
 
 def build_network(role: str, spec: Spec, net: dict[str, Any]) -> torch.nn.Module:
@@ -204,14 +196,6 @@ def load_checkpoint(path: Path) -> tuple[torch.nn.Module, Spec, dict[str, Any]]:
             f"{path}: its network does not match its role {state['role']!r} ({exc})"
         ) from exc
     return model.eval(), spec, state
-
-
-def file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def checkpoint_worlds(path: Path) -> dict[str, list[str]] | None:

@@ -14,7 +14,8 @@ from typing import Any
 
 import torch
 
-from training.checkpoint import ROLES, file_sha256, plain, read_checkpoint
+from pew_runtime.models import file_sha256
+from training.checkpoint import ROLES, plain, read_checkpoint
 
 CARD = "MODEL_CARD.md"
 
