@@ -28,9 +28,10 @@ import os
 import sys
 import tempfile
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 from pew_runtime.bench_e2e import E2EOptions, machine_info, measure_e2e
+from pew_runtime.cli_base import Parser, UsageError, guard
 from pew_runtime.config import ConfigError, load_config
 from pew_runtime.models import ModelError, read_manifest
 from pew_runtime.spec import DEFAULT_SPEC
@@ -40,17 +41,8 @@ PROG = "pew-nav bench"
 TARGETS = {"runtime_overhead_p50_us": 300.0, "ll_jitter_p99_us": 2000.0}
 
 
-class UsageError(Exception):
-    """A bad command line: one line on stderr, exit 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:  # type: ignore[override]
-        raise UsageError(message)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description="Latency benchmark: models, runtime end to end, loops.")
+    p = Parser(prog=PROG, description="Latency benchmark: models, runtime end to end, loops.")
     p.add_argument("--models", type=Path, required=True, help="model directory (manifest.json)")
     p.add_argument("--duration", type=float, help="measured e2e seconds (default 30; quick 5)")
     p.add_argument("--warmup", type=float, help="seconds before measuring (default 3; quick 2)")
@@ -485,13 +477,7 @@ def run(args: argparse.Namespace, argv: list[str]) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    try:
-        return run(build_parser().parse_args(argv), argv)
-    except UsageError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
+    return guard(PROG, lambda: run(build_parser().parse_args(argv), argv))
 
 
 if __name__ == "__main__":

@@ -19,22 +19,14 @@ from typing import Any
 
 from export.onnx_export import DEFAULT_OPSET, MIN_OPSET
 from export.parity import MIN_SAMPLES
+from pew_runtime.cli_base import Parser, UsageError, guard
 from pew_runtime.roles import INT8_ROLES
 
 PROG = "pew-nav export"
 
 
-class UsageError(Exception):
-    """Bad command line, missing input: one line for the user, exit code 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise UsageError(message)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description="Export checkpoints to ONNX with the runtime's contract.")
+    p = Parser(prog=PROG, description="Export checkpoints to ONNX with the runtime's contract.")
     p.add_argument("--checkpoints", type=Path, required=True, help="directory of *.pt files")
     p.add_argument("--out", type=Path, default=Path("models"), help="output directory")
     p.add_argument("--int8", action="store_true", help="also write int8 PEW models")
@@ -213,14 +205,7 @@ def _check_feature_widths(loaded: dict[Path, Any], done: list[Any]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    try:
-        args = build_parser().parse_args(argv)
-        return run(args)
-    except UsageError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
+    return guard(PROG, lambda: run(build_parser().parse_args(argv)))
 
 
 if __name__ == "__main__":

@@ -27,7 +27,6 @@ command line or a bag that cannot be read.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
@@ -36,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from pew_runtime.bag import BagError, BagMessage, read_bag
+from pew_runtime.cli_base import Parser, error, guard
 from pew_runtime.config import ConfigError, RuntimeConfig
 from pew_runtime.loops import MonotonicClock
 from pew_runtime.messages import (
@@ -175,18 +175,19 @@ def compare(recorded: list[WheelCommand], replayed: list[WheelCommand]) -> dict[
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog=PROG, description="Replay a recorded bag in lockstep.")
+    return guard(PROG, lambda: _main(argv))
+
+
+def _main(argv: list[str] | None) -> int:
+    p = Parser(prog=PROG, description="Replay a recorded bag in lockstep.")
     p.add_argument("bag", type=Path, help="bag directory written by --record")
     p.add_argument("--models", type=Path, required=True, help="model directory (pew-nav export)")
     p.add_argument("--json", type=Path, metavar="F", help="also write the result here")
-    try:
-        args = p.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0)
+    args = p.parse_args(argv)
     try:
         result = replay_bag(args.bag, args.models)
     except (BagError, ModelError) as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        error(PROG, exc)
         return 2
     text = json.dumps(result, indent=2)
     print(text)
@@ -194,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             args.json.write_text(text + "\n")
         except OSError as exc:
-            print(f"{PROG}: error: cannot write {args.json}: {exc.strerror}", file=sys.stderr)
+            error(PROG, f"cannot write {args.json}: {exc.strerror}")
             return 2
     return 0 if result["matched"] == result["commands"] and not result["missing"] else 1
 

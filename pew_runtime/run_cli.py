@@ -32,6 +32,7 @@ from typing import Any
 import zenoh
 
 from pew_runtime.bag import INPUT_ROLES, BagRecorder, stack_topics
+from pew_runtime.cli_base import Parser, UsageError, guard
 from pew_runtime.config import ConfigError, RuntimeConfig, load_config
 from pew_runtime.config_limits import check_limits
 from pew_runtime.dwa import DWAModel
@@ -46,17 +47,8 @@ from pew_runtime.zenoh_checks import checked_zenoh_config
 PROG = "pew-nav run"
 
 
-class UsageError(Exception):
-    """Bad command line or config: one line for the user, exit status 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise UsageError(message)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description="Run the onboard runtime (PEW -> HL -> LL over zenoh).")
+    p = Parser(prog=PROG, description="Run the onboard runtime (PEW -> HL -> LL over zenoh).")
     p.add_argument("--models", type=Path, help="model directory written by 'pew-nav export'")
     p.add_argument("--config", type=Path, help="runtime config (TOML); see docs/runtime.md")
     p.add_argument("--ns", help="namespace of the robot's keys (default: config, robot0)")
@@ -270,13 +262,7 @@ def _recorder(session: zenoh.Session, path: Path, cfg: RuntimeConfig, spec: Spec
 
 
 def main(argv: list[str] | None = None) -> int:
-    try:
-        return run(build_parser().parse_args(argv))
-    except UsageError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
+    return guard(PROG, lambda: run(build_parser().parse_args(argv)))
 
 
 if __name__ == "__main__":

@@ -17,26 +17,15 @@ import signal
 import sys
 from collections.abc import Iterator
 from pathlib import Path
-from typing import NoReturn
 
 import zenoh
 
+from pew_runtime.cli_base import Parser, UsageError, error, guard
 from pew_runtime.transport import BRIDGE_PORT
 from sim_bridge.bridge import PHYSICS, Bridge, BridgeConfig
 from sim_bridge.episode_protocol import DEFAULT_TIME_LIMIT_S
 
 PROG = "pew-nav sim"
-
-
-class _UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse that raises instead of exiting, so main() owns the message and the code."""
-
-    def error(self, message: str) -> NoReturn:
-        raise _UsageError(message)
 
 
 def _numbers(text: str, sizes: tuple[int, ...], what: str) -> tuple[float, ...]:
@@ -69,7 +58,7 @@ def _from_map_frame(
     try:
         world = load_world(path)
     except (ValueError, OSError) as exc:
-        raise _UsageError(str(exc)) from None
+        raise UsageError(str(exc)) from None
     gx, gy = world_from_map(world, goal).tolist()
     if start is None:
         return None, (gx, gy)
@@ -78,7 +67,7 @@ def _from_map_frame(
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description="Run the pybullet robot bridge over zenoh.")
+    p = Parser(prog=PROG, description="Run the pybullet robot bridge over zenoh.")
     world = p.add_mutually_exclusive_group(required=True)
     world.add_argument("--world", help="test world name, seed, or ROS map .yaml path")
     world.add_argument("--seed", type=int, help="generate the world of this seed")
@@ -123,11 +112,11 @@ def _parser() -> argparse.ArgumentParser:
 
 def _config(args: argparse.Namespace) -> BridgeConfig:
     if args.start is not None and args.goal is None:
-        raise _UsageError("--start needs --goal")
+        raise UsageError("--start needs --goal")
     if args.camera_every_step and not args.lockstep:
-        raise _UsageError("--camera-every-step needs --lockstep")
+        raise UsageError("--camera-every-step needs --lockstep")
     if not 0 < args.port < 65536:
-        raise _UsageError(f"--port must be 1-65535, got {args.port}")
+        raise UsageError(f"--port must be 1-65535, got {args.port}")
     start, goal = args.start, args.goal
     if args.world and args.world.lower().endswith((".yaml", ".yml")) and goal is not None:
         start, goal = _from_map_frame(args.world, start, goal)
@@ -150,7 +139,7 @@ def _config(args: argparse.Namespace) -> BridgeConfig:
             maps=tuple(args.maps),
         )
     except ValueError as exc:
-        raise _UsageError(str(exc)) from None
+        raise UsageError(str(exc)) from None
 
 
 @contextlib.contextmanager
@@ -185,18 +174,18 @@ def _stop_on_signals(bridge: Bridge) -> Iterator[None]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    try:
-        args = _parser().parse_args(argv)
-        config = _config(args)
-        if args.record is not None and (args.record.exists() or not args.record.parent.is_dir()):
-            raise _UsageError(f"--record {args.record}: must be a new directory in an existing one")
-    except _UsageError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
+    return guard(PROG, lambda: _main(argv))
+
+
+def _main(argv: list[str] | None) -> int:
+    args = _parser().parse_args(argv)
+    config = _config(args)
+    if args.record is not None and (args.record.exists() or not args.record.parent.is_dir()):
+        raise UsageError(f"--record {args.record}: must be a new directory in an existing one")
     try:
         bridge = Bridge(config)
     except (ValueError, OSError) as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        error(PROG, exc)
         return 1
     try:
         with _stop_on_signals(bridge), bridge:
@@ -210,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
             with _recording(args.record, config):
                 bridge.run()
     except zenoh.ZError as exc:
-        print(f"{PROG}: error: zenoh: {exc}", file=sys.stderr)
+        error(PROG, f"zenoh: {exc}")
         return 1
     return 0
 

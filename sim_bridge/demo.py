@@ -24,6 +24,7 @@ from typing import Any
 import zenoh
 from tqdm import tqdm
 
+from pew_runtime.cli_base import Parser, guard
 from pew_runtime.messages import (
     DecodeError,
     Diagnostics,
@@ -123,7 +124,7 @@ def _parse_band(text: str) -> tuple[float, float]:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="pew-nav demo", description=__doc__)
+    p = Parser(prog="pew-nav demo", description=__doc__)
     p.add_argument("--world", default="test-c", help="world name or seed (default test-c)")
     p.add_argument("--distance", type=_parse_band, default=(8.0, 10.0), help="start-goal band, m")
     p.add_argument("--seed", type=int, default=0, help="seeds the start/goal draw")
@@ -266,6 +267,10 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    return guard("pew-nav demo", lambda: _main(argv))
+
+
+def _main(argv: list[str] | None) -> int:
     args = _parser().parse_args(argv)
     try:
         result = run_demo(args)

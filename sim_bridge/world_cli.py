@@ -14,8 +14,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from typing import Any, NoReturn
+from typing import Any
 
+from pew_runtime.cli_base import Parser, UsageError, guard
 from sim_bridge.splits import (
     NAMED_WORLDS,
     SUITES,
@@ -29,20 +30,9 @@ from sim_bridge.world import describe, draw_world, load_world
 PROG = "pew-nav world"
 
 
-class _UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse that raises instead of printing usage and exiting, so main() owns the message."""
-
-    def error(self, message: str) -> NoReturn:
-        raise _UsageError(message)
-
-
 def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog=PROG, description="Show, draw and list pew-nav worlds.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    parser = Parser(prog=PROG, description="Show, draw and list pew-nav worlds.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     show = sub.add_parser("show", help="summarise one world, optionally draw it")
     show.add_argument("name", nargs="?", help="world name, seed, or ROS map .yaml path")
     show.add_argument("--seed", type=int, help="generate the world of this seed")
@@ -69,7 +59,7 @@ def _summary(info: dict[str, Any]) -> str:
 
 def _show(args: argparse.Namespace) -> int:
     if (args.name is None) == (args.seed is None):
-        raise _UsageError("show needs exactly one of NAME or --seed N")
+        raise UsageError("show needs exactly one of NAME or --seed N")
     try:
         world = load_world(args.seed if args.seed is not None else args.name)
     except (ValueError, OSError) as exc:
@@ -127,14 +117,12 @@ def _list(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point for ``pew-nav world``; returns the exit status."""
-    try:
-        args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
-        return _show(args) if args.command == "show" else _list(args)
-    except _UsageError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
+    return guard(PROG, lambda: _dispatch(sys.argv[1:] if argv is None else argv))
+
+
+def _dispatch(argv: list[str]) -> int:
+    args = _parser().parse_args(argv)
+    return _show(args) if args.command == "show" else _list(args)
 
 
 if __name__ == "__main__":

@@ -301,3 +301,24 @@ def test_runtime_with_the_dwa_controller_drives_to_the_goal_without_models() -> 
     assert rt.nav.counts["abandoned"] == rt.nav.counts["timed_out"] == 0
     subgoals = [m for topic, m in sent if topic == "subgoal"]
     assert len(subgoals) == 1 and (subgoals[0].x, subgoals[0].y) == (3.0, 0.0)
+
+
+def test_one_row_builder_for_every_way_of_running_a_cell() -> None:
+    from training.evaluate import EvalConfig, cell_row, result_row
+
+    cfg = EvalConfig(methods=("ddpg-flat",), worlds=("test-a",), bins=BINS[:1], episodes=2)
+    eps = build_episode_set(cfg.worlds, cfg.bins, cfg.episodes, cfg.seed, SPEC)
+    cell = eps.cells[(0, 0)]
+    raw = [
+        {"outcome": "arrived", "path_length_m": 4.0, "time_s": 9.0, "decisions": 3},
+        {"outcome": "collision", "path_length_m": 1.0, "time_s": 2.0, "decisions": 1},
+    ]
+    row = cell_row(cfg, eps, "ddpg-flat", (0, 0), raw, SPEC)
+    assert [r["world_name"] for r in raw] == ["test-a", "test-a"]  # what trajectories load
+    records = [episode_record(eps, e, r) for e, r in zip(cell, raw, strict=True)]
+    by_hand = result_row("ddpg-flat", "test-a", BINS[0], records, SPEC)
+    assert row == by_hand and list(row) == list(by_hand)
+    assert row["bin"] == "2-5" and row["n"] == 2 and row["success_rate"] == 0.5
+    seeded = cell_row(cfg, eps, "ddpg-flat", (0, 0), raw, SPEC, seed_index=1, models=Path("m1"))
+    assert list(seeded)[:5] == ["method", "world", "bin", "model_seed", "models"]
+    assert (seeded["model_seed"], seeded["models"]) == (1, "m1")

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from pew_runtime.cli_base import Parser, guard
 from training.cli_util import (
     add_collect_options,
     add_dataclass_options,
@@ -15,13 +16,15 @@ from training.cli_util import (
     preset_help,
 )
 
+PROG = "pew-nav train"
+
 
 def _parser() -> argparse.ArgumentParser:
     from training.pew_data import PewDataConfig
     from training.pew_train import PRESETS, PewTrainConfig
 
-    parser = argparse.ArgumentParser(prog="pew-nav train", description=__doc__)
-    sub = parser.add_subparsers(dest="what", required=True, metavar="WHAT")
+    parser = Parser(prog=PROG, description=__doc__)
+    sub = parser.add_subparsers(dest="what", required=True, metavar="WHAT", parser_class=Parser)
 
     data = sub.add_parser("pew-data", help="generate the PEW data set (resumable)")
     from training.pew_data import DATA_PRESETS
@@ -114,11 +117,15 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    return guard(PROG, lambda: _main(argv))
+
+
+def _main(argv: list[str] | None) -> int:
     args = _parser().parse_args(argv)
     try:
         return _run(args)
     except (FileNotFoundError, ValueError) as exc:
-        print(f"pew-nav train {args.what}: {exc}", file=sys.stderr)
+        print(f"{PROG} {args.what}: {exc}", file=sys.stderr)
         return 2
 
 

@@ -12,13 +12,16 @@ import argparse
 import sys
 from pathlib import Path
 
+from pew_runtime.cli_base import Parser, guard
 from training.cli_util import add_ray_option
 from training.eval_runtime import DECISIONS, PHYSICS, RUNTIME_METHODS
 from training.evaluate import CHECKPOINTS, EvalConfig, evaluate, parse_bins
 
+PROG = "pew-nav eval"
+
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="pew-nav eval", description=__doc__)
+    p = Parser(prog=PROG, description=__doc__)
     p.add_argument(
         "--methods",
         default="pew-hrl,ddpg-flat,ddqn-discrete",
@@ -166,6 +169,10 @@ def _write_outputs(report: dict, args: argparse.Namespace) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    return guard(PROG, lambda: _main(argv))
+
+
+def _main(argv: list[str] | None) -> int:
     args = _parser().parse_args(argv)
     if args.merge:
         return _merge(args)

@@ -59,8 +59,8 @@ from sim_bridge.episode_protocol import (
     sim_keys,
 )
 from sim_bridge.splits import entry_worlds
-from training.episodes import build_episode_set, episode_record
-from training.evaluate import CHECKPOINTS, EvalConfig, report_config, result_row
+from training.episodes import build_episode_set
+from training.evaluate import CHECKPOINTS, EvalConfig, cell_row, report_config
 from training.hl_env import Task
 
 # The model sets ``pew-nav run`` drives (pew_runtime.runtime ROLES and LIDAR_ROLES):
@@ -415,15 +415,11 @@ def evaluate_through_runtime(
                         task = Task(e.world, e.start, e.goal, e.geodesic)
                         name = eps.names[e.world]
                         rec = _run_episode(stack, name, task, cfg.episode_time_s)
-                        rec["world_name"] = name
                         records.append(rec)
                         walls.setdefault(method, []).append(rec["wall_s"])
                         bar.update(1)
+                    results.append(cell_row(cfg, eps, method, (wi, bi), records, spec))
                     raw[(method, wi, bi)] = records
-                    episodes = [
-                        episode_record(eps, e, r) for e, r in zip(cell, records, strict=True)
-                    ]
-                    results.append(result_row(method, cfg.worlds[wi], cfg.bins[bi], episodes, spec))
                 counters[method] = {
                     k: v - base.get(k, 0) for k, v in stack.listener.counters().items()
                 }

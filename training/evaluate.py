@@ -252,6 +252,30 @@ def result_row(
     }
 
 
+def cell_row(
+    cfg: EvalConfig,
+    eps: EpisodeSet,
+    method: str,
+    cell: tuple[int, int],
+    records: list[dict],
+    spec: Spec = DEFAULT_SPEC,
+    *,
+    seed_index: int | None = None,
+    models: Path | str | None = None,
+) -> dict[str, Any]:
+    """The results row of one (entry, bin) cell from its raw run records, in task order: the
+    one builder for in-process, Ray and through-the-runtime evaluation, so their rows have the
+    same fields. Labels each raw record with its world's name (what draw_trajectories loads);
+    an extra training seed adds ``model_seed`` and ``models`` to the row."""
+    ei, bi = cell
+    episodes = eps.cells[cell]
+    for e, r in zip(episodes, records, strict=True):
+        r["world_name"] = eps.names[e.world]
+    rows = [episode_record(eps, e, r) for e, r in zip(episodes, records, strict=True)]
+    extra = {} if seed_index is None else {"model_seed": seed_index, "models": str(models)}
+    return result_row(method, cfg.worlds[ei], cfg.bins[bi], rows, spec, **extra)
+
+
 def method_runs(cfg: EvalConfig) -> list[tuple[str, int | None, Path | None]]:
     """(method, training-seed index or None, model directory) for every run to evaluate."""
     runs: list[tuple[str, int | None, Path | None]] = []
@@ -322,17 +346,15 @@ def _evaluate(
     for method, seed_index, models in runs:
         env, policy = make_env(method, cfg, worlds, spec, models)
         key = method if not seed_index else f"{method}#{seed_index}"
-        extra = {} if seed_index is None else {"model_seed": seed_index, "models": str(models)}
-        for (ei, bi), cell in eps.cells.items():
+        for ei, bi in eps.cells:
             bar.set_postfix(method=key, world=cfg.worlds[ei])
             records = run_tasks(env, policy, cell_tasks(eps, (ei, bi)), bar)
-            for e, r in zip(cell, records, strict=True):
-                r["world_name"] = eps.names[e.world]  # what draw_trajectories loads
-            raw[(key, ei, bi)] = records
-            episodes = [episode_record(eps, e, r) for e, r in zip(cell, records, strict=True)]
             results.append(
-                result_row(method, cfg.worlds[ei], cfg.bins[bi], episodes, spec, **extra)
+                cell_row(
+                    cfg, eps, method, (ei, bi), records, spec, seed_index=seed_index, models=models
+                )
             )
+            raw[(key, ei, bi)] = records
         perception = getattr(env, "perception", None)
         if perception is not None and hasattr(perception, "renderer"):
             perception.renderer.close()

@@ -26,14 +26,14 @@ from tqdm import tqdm
 
 from pew_runtime.spec import DEFAULT_SPEC, Spec
 from training.cluster import cluster_cpus, ray_session
-from training.episodes import EpisodeSet, build_episode_set, episode_record
+from training.episodes import EpisodeSet, build_episode_set
 from training.evaluate import (
     EvalConfig,
+    cell_row,
     cell_tasks,
     make_env,
     method_runs,
     report_config,
-    result_row,
     run_tasks,
     split_warnings,
 )
@@ -167,12 +167,10 @@ def evaluate_on_ray(
     results, raw = [], {}
     for k, (method, seed_index, models, (ei, bi)) in enumerate(jobs):
         key = method if not seed_index else f"{method}#{seed_index}"
-        extra = {} if seed_index is None else {"model_seed": seed_index, "models": str(models)}
-        cell = eps.cells[(ei, bi)]
-        for e, r in zip(cell, records[k], strict=True):
-            r["world_name"] = eps.names[e.world]
+        row = cell_row(
+            cfg, eps, method, (ei, bi), records[k], spec, seed_index=seed_index, models=models
+        )
+        results.append(row)
         raw[(key, ei, bi)] = records[k]
-        episodes = [episode_record(eps, e, r) for e, r in zip(cell, records[k], strict=True)]
-        results.append(result_row(method, cfg.worlds[ei], cfg.bins[bi], episodes, spec, **extra))
     report = {"results": results, "config": report_config(cfg, spec), "warnings": warnings}
     return report, raw
