@@ -1,7 +1,8 @@
 """What the runtime and the bridge exchange, as typed dataclasses, and their ROS 2 CDR codec.
 
-Every payload on the wire is a ROS 2 message in CDR (DESIGN.md section 5), so a ROS 2 robot behind
-zenoh-bridge-ros2dds or rmw_zenoh, ROS tools and rosbag2/MCAP recordings understand it. The
+Every payload on the wire is a ROS 2 message in CDR (docs/design.md section 6), so a ROS 2
+robot behind zenoh-bridge-ros2dds or rmw_zenoh, ROS tools and rosbag2/MCAP recordings understand
+it. The
 byte-level work is done by the maintained ``rosbags`` typestore; this module maps between the
 ROS field layout and small dataclasses the runtime reads. The exception is the control path's
 hot operations (decode LaserScan, Odometry and Image, encode the JointState command):
@@ -1053,7 +1054,7 @@ def validate_topic(name: str) -> str:
 
 
 def keys(ns: str = "robot0", remap: Mapping[str, str] | None = None) -> Keys:
-    """Key expressions under namespace ``ns`` (see DESIGN.md section 5).
+    """Key expressions under namespace ``ns`` (see docs/design.md section 6).
 
     ``remap`` replaces the topic of an attribute (``{"scan": "base_scan"}``), as a ROS remap
     does: a relative name stays under the namespace, an absolute one ("/scan") does not.

@@ -3,7 +3,7 @@
 One frozen :class:`Spec` is written into every exported ONNX model as JSON and checked by the
 runtime at load time, so a model trained for one robot cannot silently drive another. Defaults
 come from the paper and, where the paper is silent, from its iGibson TurtleBot setting
-(see DESIGN.md section 3).
+(see docs/design.md section 4).
 
 Conventions used everywhere:
 

@@ -1,8 +1,8 @@
 """Zenoh sessions, latest-value subscribers and typed publishers for the runtime and the bridge.
 
-Topology (DESIGN.md section 5): the bridge listens on ``tcp/127.0.0.1:7447``; every other process
-listens on an ephemeral loopback port and connects to 7447; gossip scouting then links the peers
-directly, so they keep talking when one goes away. Multicast scouting is always off in the
+Topology (docs/design.md section 6): the bridge listens on ``tcp/127.0.0.1:7447``; every other
+process listens on an ephemeral loopback port and connects to 7447; gossip scouting then links
+the peers directly, so they keep talking when one goes away. Multicast scouting is always off in the
 configs built here, so nothing leaves the loopback interface unless a user config says so.
 
 A process started before the bridge does not fail: peers retry their connect endpoints in the

@@ -1,6 +1,6 @@
 """The sim bridge's episode protocol: key names and the JSON payloads of its queryables.
 
-Sensor and command traffic is ROS 2 CDR (DESIGN.md section 5, :mod:`pew_runtime.messages`).
+Sensor and command traffic is ROS 2 CDR (docs/design.md section 6, :mod:`pew_runtime.messages`).
 Episodes are not a ROS concept, so their control plane is plain JSON on zenoh queryables
 (see ``docs/bridge.md``):
 

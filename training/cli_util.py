@@ -1,5 +1,5 @@
 """Turn a config dataclass into argparse options and back, so every entry point has one config
-dataclass (DESIGN.md section 6) and the CLI never drifts from it."""
+dataclass (docs/design.md section 8) and the CLI never drifts from it."""
 
 from __future__ import annotations
 
