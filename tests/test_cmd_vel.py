@@ -15,15 +15,7 @@ import time
 import numpy as np
 import pytest
 import zenoh
-from test_runtime import (
-    OPEN_ROOM,
-    SPEC,
-    MemoryOutputs,
-    fake_runtime,
-    nonzero,
-    stub_models,
-    wait_until,
-)
+from helpers import OPEN_ROOM, SPEC, MemoryOutputs, fake_runtime, nonzero, stub_models, wait_until
 
 from pew_runtime import run_cli
 from pew_runtime.config import ConfigError, RuntimeConfig

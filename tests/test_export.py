@@ -12,6 +12,7 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
+from train_helpers import TINY_PEW, make_checkpoint
 
 from export.cli import main as export_main
 from export.metadata import get_metadata
@@ -31,11 +32,10 @@ from pew_runtime.models import (
     role_io,
 )
 from pew_runtime.spec import DEFAULT_SPEC, LidarSpec, Spec
-from training.checkpoint import ROLES, build_network, load_checkpoint, save_checkpoint
+from training.checkpoint import ROLES, load_checkpoint
 from training.pew_dataset import pack_views, write_manifest, write_shard
-from training.pew_net import PewNetConfig, decode
+from training.pew_net import decode
 
-TINY_PEW = PewNetConfig.preset("tiny").to_dict()
 NETS = {
     "pew": TINY_PEW,
     "ll": {"hidden": 64},
@@ -46,20 +46,6 @@ NETS = {
     "ddqn-discrete": {"hidden": [64, 32]},
 }
 EXPORT_ROLES = [*NETS, "rgb-features"]
-
-
-def make_checkpoint(directory: Path, role: str, net: dict, seed: int = 0, step: int = 7) -> Path:
-    torch.manual_seed(seed)
-    return save_checkpoint(
-        directory / f"{role}.pt",
-        role=role,
-        model=build_network(role, DEFAULT_SPEC, net),
-        net=net,
-        spec=DEFAULT_SPEC,
-        config={"seed": seed, "note": "fresh init"},
-        step=step,
-        wall_s=1.5,
-    )
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
-from test_ros_map import BLOCK_YAML, _write_map
+from helpers import BLOCK_YAML, write_map
 
 import training  # noqa: F401  (registers the ids)
 from training.gym_envs import PewNavVectorEnv
@@ -65,7 +65,7 @@ def test_worlds_by_name_seed_map_and_split(tmp_path: Path) -> None:
     assert [w.world.seed for w in seeded._vec.worlds] == [4321]
     test = gym.make("PewNav/FlatContinuous-v0", split="test").unwrapped
     assert sorted(w.world.name for w in test._vec.worlds) == ["test-a", "test-b", "test-c"]
-    ros_map = gym.make("PewNav/LowLevel-v0", world=str(_write_map(tmp_path, BLOCK_YAML)))
+    ros_map = gym.make("PewNav/LowLevel-v0", world=str(write_map(tmp_path, BLOCK_YAML)))
     obs, _ = ros_map.reset(seed=0)
     assert ros_map.observation_space.contains(obs)
     with pytest.raises(ValueError, match="split must be one of"):

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from helpers import IDS, SAMPLES
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap_ros2._dynamic import generate_dynamic
@@ -17,9 +18,7 @@ from pew_runtime.messages import (
     WHEEL_JOINT_NAMES,
     Clock,
     DecodeError,
-    DiagnosticLevel,
     Diagnostics,
-    DiagnosticStatus,
     EncodeError,
     GoalPose,
     Image,
@@ -28,7 +27,6 @@ from pew_runtime.messages import (
     Scan,
     Subgoal,
     TFMessage,
-    Transform,
     Twist,
     TwistStamped,
     WheelCommand,
@@ -46,48 +44,6 @@ from pew_runtime.messages import (
 from pew_runtime.spec import Spec
 
 SPEC = Spec()
-
-
-def sample_messages() -> list[Any]:
-    """One of each kind, with values float32/float64 can carry exactly."""
-    rng = np.random.default_rng(7)
-    ranges = rng.uniform(0.05, 5.6, SPEC.lidar.beams).astype(np.float32)
-    ranges[::37] = np.inf  # REP 117 "no return" must survive the wire
-    return [
-        Scan.for_spec(12.25, ranges, SPEC),
-        Image(stamp=3.5, data=rng.integers(0, 256, (128, 128, 3), dtype=np.uint8)),
-        Odometry(stamp=4.0, x=1.25, y=-2.5, yaw=0.75, vx=0.3, vy=0.0, wz=-0.4),
-        GoalPose(stamp=5.0, x=3.0, y=4.0, yaw=-2.0),
-        WheelCommand(stamp=12.25, left=7.5, right=-3.25),
-        Twist(vx=0.25, wz=1.5),
-        TwistStamped(stamp=9.5, vx=-0.125, wz=0.5),
-        TFMessage(
-            [
-                Transform(10.0, "map", "odom", x=1.5, y=-0.25, yaw=0.5),
-                Transform(10.5, "base_link", "base_scan", x=-0.032, z=0.172),
-            ]
-        ),
-        Subgoal(stamp=6.0, x=1.0, y=0.5),
-        PewValues(values=rng.random((9, 5), dtype=np.float32)),
-        Diagnostics(
-            stamp=7.0,
-            status=[
-                DiagnosticStatus(name="pew_nav/ll", message="ok", values={"rate_hz": "10.0"}),
-                DiagnosticStatus(
-                    name="pew_nav/watchdog",
-                    level=DiagnosticLevel.WARN,
-                    message="scan stale",
-                    hardware_id="robot0",
-                    values={"stale_scans": "3", "state": "stopped"},
-                ),
-            ],
-        ),
-        Clock(stamp=8.125),
-    ]
-
-
-SAMPLES = sample_messages()
-IDS = [type(m).__name__ for m in SAMPLES]
 
 
 def test_every_kind_has_a_sample() -> None:

@@ -5,6 +5,7 @@ import json
 import shutil
 
 import pytest
+from train_helpers import TINY_PEW, make_checkpoint
 
 from training.cli import main as train_main
 from training.eval_cli import main as eval_main
@@ -185,7 +186,6 @@ def test_runs_merge_into_the_report_of_one_run(models, tmp_path):
 def test_hl_from_exported_perception_keeps_its_role(models, tmp_path, method, role):
     """HL training may read PEW (or RGB features) from the exported ONNX model; the policy
     checkpoint must still carry the HL role (a regression: it once took the perception's)."""
-    from test_export import TINY_PEW, make_checkpoint
 
     from export.cli import main as export_main
     from training.checkpoint import load_checkpoint

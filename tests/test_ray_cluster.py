@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import test_algorithms  # the toy tasks
 import torch
+import toy_tasks  # the toy tasks
 
 from pew_runtime.spec import DEFAULT_SPEC
 from training import cluster as ray_cluster
@@ -35,7 +35,7 @@ pytestmark = pytest.mark.skipif(
 def ray_local():
     ray = ray_cluster.start_local(num_cpus=2)
     # The toy envs live in a test module the workers cannot import: ship them by value.
-    ray.cloudpickle.register_pickle_by_value(sys.modules["test_algorithms"])
+    ray.cloudpickle.register_pickle_by_value(sys.modules["toy_tasks"])
     yield ray
     ray.shutdown()
 
@@ -95,7 +95,7 @@ def _reach_target(out: str) -> tuple[torch.nn.Module, CollectStats]:
     stats = CollectStats()
     ckpt = train_on_ray(
         "ddpg",
-        functools.partial(test_algorithms.ReachTarget, 8),
+        functools.partial(toy_tasks.ReachTarget, 8),
         lambda info: DDPGLearner(cfg, DEFAULT_SPEC, torch.ones(2), info["obs_dim"]),
         CollectConfig(workers=2, sync_every=20),
         progress=False,
@@ -165,7 +165,7 @@ def test_a_ray_run_resumes_from_its_checkpoint(ray_local, tmp_path):
         )
         train_on_ray(
             "ddpg",
-            functools.partial(test_algorithms.ReachTarget, 8),
+            functools.partial(toy_tasks.ReachTarget, 8),
             lambda info: DDPGLearner(cfg, DEFAULT_SPEC, torch.ones(2), info["obs_dim"]),
             CollectConfig(workers=1, sync_every=10),
             progress=False,

@@ -14,12 +14,9 @@ docs/reliability.md quotes them. Every zenoh session obeys the network rule (mul
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -28,15 +25,20 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
-from test_runtime import (
+from helpers import (
+    MODELS,
     OPEN_ROOM,
     SPEC,
+    WORLD,
     FakeRobot,
     MemoryOutputs,
     Recorder,
+    killing,
     nonzero,
     recorder,
     runtime_config,
+    spawn_bridge,
+    spawn_runtime,
     stub_models,
     wait_until,
 )
@@ -75,11 +77,6 @@ def report(name: str, **figures: Any) -> None:
 # ----------------------------------------------------------------------------------------------
 # In-process runtime over loopback zenoh
 # ----------------------------------------------------------------------------------------------
-
-
-@pytest.fixture()
-def port() -> int:
-    return free_loopback_port()
 
 
 @pytest.fixture()
@@ -290,40 +287,9 @@ def test_a_too_close_return_is_contact_not_free_space() -> None:
 # Bridge and runtime as processes (pew-nav sim, pew-nav run with the shipped models)
 # ----------------------------------------------------------------------------------------------
 
-MODELS = REPO / "models"
-WORLD = "1234"  # a generated home: quick to build (the named test worlds are bigger)
 needs_stack = pytest.mark.skipif(
     not (MODELS / "manifest.json").exists(), reason="no shipped models"
 )
-
-
-def _spawn(args: list[str]) -> subprocess.Popen:
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    cmd = [sys.executable, "-m", "pew_runtime.cli", *args]
-    return subprocess.Popen(cmd, cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
-
-
-def spawn_bridge(port: int, ns: str) -> subprocess.Popen:
-    return _spawn(["sim", "--seed", WORLD, "--port", str(port), "--ns", ns, "--time-limit", "600"])
-
-
-def spawn_runtime(port: int, ns: str) -> subprocess.Popen:
-    return _spawn(["run", "--models", str(MODELS), "--connect", f"tcp/127.0.0.1:{port}",
-                   "--ns", ns])  # fmt: skip
-
-
-@contextlib.contextmanager
-def killing(*procs: subprocess.Popen) -> Iterator[list[subprocess.Popen]]:
-    """Every process started under this is gone afterwards (SIGKILL if need be)."""
-    alive = list(procs)
-    try:
-        yield alive
-    finally:
-        for p in alive:
-            if p.poll() is None:
-                p.kill()
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                p.wait(timeout=10)
 
 
 class Listener:

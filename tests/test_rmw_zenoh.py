@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-from test_runtime import OPEN_ROOM, SPEC, stub_models, wait_until
+from helpers import OPEN_ROOM, SPEC, stub_models, wait_until
 
 from pew_runtime.config import ConfigError, RuntimeConfig, ZenohConfig
 from pew_runtime.messages import GoalPose, Odometry, Scan, WheelCommand, decode, encode

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_world import _write_pgm
+from helpers import BLOCK_YAML, bordered_map, write_map
 
 from sim_bridge import bridge_cli
 from sim_bridge.floorplan import rasterize
@@ -25,40 +25,10 @@ from sim_bridge.world import (
 from sim_bridge.world_cli import main as world_main
 
 
-def _bordered_map() -> np.ndarray:
-    """60 x 50 px at 0.1 m: a 10 px unknown (205) border round a walled, free 40 x 30 room."""
-    image = np.full((50, 60), 205, dtype=np.uint8)
-    image[10:40, 10:50] = 254
-    image[10, 10:50] = image[39, 10:50] = 0
-    image[10:40, 10] = image[10:40, 49] = 0
-    return image
-
-
-def _write_map(tmp: Path, yaml_text: str, image: np.ndarray | None = None) -> Path:
-    _write_pgm(tmp / "room.pgm", _bordered_map() if image is None else image)
-    path = tmp / "room.yaml"
-    path.write_text(yaml_text)
-    return path
-
-
-BLOCK_YAML = """\
-image: room.pgm
-mode: trinary
-resolution: 0.1
-origin:   # a block list, as some tools write it
-  - -3.0
-  - 2.5
-  - 0.0
-negate: false
-occupied_thresh: 0.65
-free_thresh: 0.196
-"""
-
-
 def test_pyyaml_reads_block_lists_flow_maps_and_booleans(tmp_path: Path) -> None:
-    block = load_ros_map(_write_map(tmp_path, BLOCK_YAML))
+    block = load_ros_map(write_map(tmp_path, BLOCK_YAML))
     flow = load_ros_map(
-        _write_map(
+        write_map(
             tmp_path,
             "{image: room.pgm, resolution: 0.1, origin: [-3.0, 2.5, 0.0], negate: 0,"
             " occupied_thresh: 0.65, free_thresh: 0.196}\n",
@@ -66,7 +36,7 @@ def test_pyyaml_reads_block_lists_flow_maps_and_booleans(tmp_path: Path) -> None
     )
     assert block.meta["ros_origin"] == flow.meta["ros_origin"] == [-3.0, 2.5, 0.0]
     assert block.meta["negate"] is False and block.boxes == flow.boxes
-    assert np.array_equal(rasterize(block, 0.1).occupied, (_bordered_map() != 254)[::-1])
+    assert np.array_equal(rasterize(block, 0.1).occupied, (bordered_map() != 254)[::-1])
 
 
 @pytest.mark.parametrize(
@@ -87,14 +57,14 @@ def test_pyyaml_reads_block_lists_flow_maps_and_booleans(tmp_path: Path) -> None
 )
 def test_bad_map_yaml_gets_one_clear_line(tmp_path: Path, text: str, message: str) -> None:
     with pytest.raises(ValueError, match=message):
-        load_ros_map(_write_map(tmp_path, text))
+        load_ros_map(write_map(tmp_path, text))
 
 
 def test_scale_mode_keeps_graded_cells_unknown(tmp_path: Path) -> None:
-    image = _bordered_map()
+    image = bordered_map()
     image[20:25, 20:25] = 128  # p_occupied 0.5: between the thresholds
-    trinary = load_ros_map(_write_map(tmp_path, BLOCK_YAML, image))
-    scale = load_ros_map(_write_map(tmp_path, BLOCK_YAML.replace("trinary", "scale"), image))
+    trinary = load_ros_map(write_map(tmp_path, BLOCK_YAML, image))
+    scale = load_ros_map(write_map(tmp_path, BLOCK_YAML.replace("trinary", "scale"), image))
     assert scale.meta["mode"] == "scale" and describe(scale)["map_frame"]["mode"] == "scale"
     assert scale.boxes == trinary.boxes  # graded occupancy has no box: unknown, not driven
     assert any(b.kind == "unknown" and b.cx == pytest.approx(2.25) for b in scale.boxes)
@@ -103,7 +73,7 @@ def test_scale_mode_keeps_graded_cells_unknown(tmp_path: Path) -> None:
 @pytest.mark.parametrize("yaw", [0.0, 0.7])
 def test_origin_and_yaw_give_map_frame_points_pictures_and_json(tmp_path: Path, yaw: float) -> None:
     text = BLOCK_YAML.replace("  - 0.0\n", f"  - {yaw}\n")
-    world = load_ros_map(_write_map(tmp_path, text))
+    world = load_ros_map(write_map(tmp_path, text))
     # World (0, 0) is the image's lower-left pixel corner: the map origin.
     np.testing.assert_allclose(map_from_world(world, [0.0, 0.0]), [-3.0, 2.5])
     c, s = math.cos(yaw), math.sin(yaw)
@@ -146,7 +116,7 @@ def test_generated_worlds_are_their_own_map_frame() -> None:
 
 
 def test_world_show_json_and_png_for_a_map(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    path = _write_map(tmp_path, BLOCK_YAML.replace("  - 0.0\n", "  - 0.5\n"))
+    path = write_map(tmp_path, BLOCK_YAML.replace("  - 0.0\n", "  - 0.5\n"))
     png = tmp_path / "room.png"
     assert world_main(["show", str(path), "--json", "--png", str(png)]) == 0
     info = json.loads(capsys.readouterr().out)
@@ -154,7 +124,7 @@ def test_world_show_json_and_png_for_a_map(tmp_path: Path, capsys: pytest.Captur
 
 
 def test_sim_start_and_goal_are_read_in_the_map_frame(tmp_path: Path) -> None:
-    path = _write_map(tmp_path, BLOCK_YAML.replace("  - 0.0\n", "  - 0.5\n"))
+    path = write_map(tmp_path, BLOCK_YAML.replace("  - 0.0\n", "  - 0.5\n"))
     world = load_ros_map(path)
     start_map = map_from_world(world, [2.0, 2.0, 0.1])
     goal_map = map_from_world(world, [4.0, 3.0])

@@ -16,7 +16,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -25,6 +24,21 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
+from helpers import (
+    OPEN_ROOM,
+    OUT_TOPICS,
+    SPEC,
+    FakeRobot,
+    MemoryOutputs,
+    Recorder,
+    StubModel,
+    fake_runtime,
+    nonzero,
+    recorder,
+    runtime_config,
+    stub_models,
+    wait_until,
+)
 
 from pew_runtime import run_cli
 from pew_runtime.config import ConfigError, RuntimeConfig, load_config
@@ -32,14 +46,10 @@ from pew_runtime.controllers import wheels_to_body
 from pew_runtime.loops import FakeClock
 from pew_runtime.messages import (
     Clock,
-    Diagnostics,
     GoalPose,
     Image,
-    Message,
     Odometry,
-    PewValues,
     Scan,
-    Subgoal,
     WheelCommand,
     decode,
     encode,
@@ -47,32 +57,17 @@ from pew_runtime.messages import (
 )
 from pew_runtime.models import load_model_set
 from pew_runtime.runtime import Inputs, NavState, Runtime, zenoh_runtime
-from pew_runtime.spec import DEFAULT_SPEC, Spec
 from pew_runtime.transport import (
     LatestValue,
     Publisher,
-    bridge_listen,
     check_network_rule,
-    free_loopback_port,
     open_session,
-    peer_connect,
     zenoh_config,
 )
 
 pytestmark = pytest.mark.timeout(90)
 
 REPO = Path(__file__).resolve().parent.parent
-SPEC = DEFAULT_SPEC
-OPEN_ROOM = np.full(SPEC.lidar.beams, 3.0, dtype=np.float32)  # walls 3 m away all round
-
-
-def wait_until(predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -114,180 +109,9 @@ def models(models_dir: Path) -> dict[str, Any]:
     return load_model_set(models_dir, SPEC)
 
 
-@pytest.fixture()
-def port() -> int:
-    return free_loopback_port()
-
-
-@pytest.fixture()
-def bridge(port: int) -> Iterator[zenoh.Session]:
-    """The test's session in the bridge role (everyone else connects to its port)."""
-    conf = zenoh_config(listen=bridge_listen(port), connect=[])
-    assert check_network_rule(conf) == []
-    with open_session(conf) as session:
-        yield session
-
-
-def runtime_config(port: int, ns: str, **sections: Any) -> RuntimeConfig:
-    cfg = RuntimeConfig(namespace=ns)
-    cfg = dataclasses.replace(
-        cfg, zenoh=dataclasses.replace(cfg.zenoh, connect=(f"tcp/127.0.0.1:{port}",))
-    )
-    return dataclasses.replace(cfg, **sections)
-
-
-@pytest.fixture()
-def peer(port: int) -> Iterator[zenoh.Session]:
-    conf = zenoh_config(connect=peer_connect(port))
-    assert check_network_rule(conf) == []
-    with open_session(conf) as session:
-        yield session
-
-
-class Recorder:
-    """Every message on some keys, decoded, with its arrival time."""
-
-    def __init__(self, session: zenoh.Session, topics: dict[str, tuple[str, type]]) -> None:
-        self.got: dict[str, list[tuple[float, Any]]] = {name: [] for name in topics}
-        self._lock = threading.Lock()
-        self._subs = []
-        for name, (key, kind) in topics.items():
-
-            def on_sample(sample: zenoh.Sample, name: str = name, kind: type = kind) -> None:
-                msg = decode(kind, sample.payload.to_bytes())
-                with self._lock:
-                    self.got[name].append((time.monotonic(), msg))
-
-            self._subs.append(session.declare_subscriber(key, on_sample))
-
-    def __getitem__(self, name: str) -> list[tuple[float, Any]]:
-        with self._lock:
-            return list(self.got[name])
-
-
-class FakeRobot:
-    """Publishes scans (10 Hz), odometry (50 Hz) and images (5 Hz) like a robot, and drives a
-    kinematic unicycle with the wheel commands it receives."""
-
-    def __init__(self, session: zenoh.Session, ns: str, spec: Spec = SPEC) -> None:
-        k = keys(ns)
-        self.spec = spec
-        self.pubs = {
-            n: Publisher(session, getattr(k, n)) for n in ("scan", "odom", "image", "goal")
-        }
-        self.cmd = LatestValue(session, k.cmd_wheels, WheelCommand)
-        self.pose = np.zeros(3)
-        self.scans = True  # publish scans at all
-        self.scan_fn: Callable[[float], Message | bytes] = lambda t: Scan.for_spec(
-            t, OPEN_ROOM, spec
-        )
-        self.image_fn: Callable[[float], Message | bytes] = lambda t: Image(
-            t, np.full((spec.camera.height, spec.camera.width, 3), 90, np.uint8)
-        )
-        self.scan_times: list[tuple[float, float]] = []  # (stamp, publish time)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def put(self, name: str, msg: Message | bytes) -> None:
-        pub = self.pubs[name]
-        pub.put_bytes(msg) if isinstance(msg, bytes) else pub.put(msg)
-
-    def goal(self, x: float, y: float) -> None:
-        # Sent three times with one stamp, as the sim bridge repeats goals: a copy that races a
-        # subscription still being declared is not lost, and repeats are not new goals.
-        goal = GoalPose(stamp=time.time(), x=x, y=y)
-        for _ in range(3):
-            self.put("goal", goal)
-            time.sleep(0.03)
-
-    def _run(self) -> None:
-        dt, k, t0 = 0.02, 0, time.monotonic()
-        while not self._stop.wait(max(0.0, t0 + k * dt - time.monotonic())):
-            latest = self.cmd.latest()
-            wheels = np.array(latest.value.velocity if latest else (0.0, 0.0))
-            v, w = wheels_to_body(wheels, self.spec)
-            x, y, yaw = self.pose
-            self.pose = np.array(
-                [x + v * math.cos(yaw) * dt, y + v * math.sin(yaw) * dt, yaw + w * dt]
-            )
-            stamp = round(k * dt, 6)
-            self.put("odom", Odometry(stamp, *self.pose, vx=float(v), wz=float(w)))
-            if k % 5 == 0 and self.scans:
-                self.scan_times.append((stamp, time.monotonic()))
-                self.put("scan", self.scan_fn(stamp))
-            if k % 10 == 0:
-                self.put("image", self.image_fn(stamp))
-            k += 1
-
-    def __enter__(self) -> FakeRobot:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join(2)
-
-
-OUT_TOPICS = {
-    "cmd_wheels": WheelCommand,
-    "subgoal": Subgoal,
-    "pew_values": PewValues,
-    "diagnostics": Diagnostics,
-}
-
-
-def recorder(session: zenoh.Session, ns: str) -> Recorder:
-    k = keys(ns)
-    return Recorder(session, {n: (getattr(k, n), kind) for n, kind in OUT_TOPICS.items()})
-
-
-def nonzero(cmd: WheelCommand) -> bool:
-    return cmd.left != 0.0 or cmd.right != 0.0
-
-
 # ----------------------------------------------------------------------------------------------
 # Fake clock: watchdog and phase alignment exactly
 # ----------------------------------------------------------------------------------------------
-
-
-class StubModel:
-    def __init__(self, fn: Callable[..., dict[str, np.ndarray]]) -> None:
-        self.fn, self.calls = fn, 0
-
-    def run(self, **inputs: np.ndarray) -> dict[str, np.ndarray]:
-        self.calls += 1
-        return self.fn(**inputs)
-
-
-def stub_models(action: int = 4) -> dict[str, StubModel]:
-    return {
-        "pew": StubModel(lambda rgb, occupancy: {"pew": np.full((1, 9, 5), 0.5, np.float32)}),
-        "hl": StubModel(lambda obs: {"action": np.array([action]), "q_values": np.zeros((1, 23))}),
-        "ll": StubModel(lambda obs: {"wheel_speeds": np.array([[3.0, 3.0]], np.float32)}),
-    }
-
-
-class MemoryOutputs:
-    def __init__(self, clock: FakeClock) -> None:
-        self.clock, self.sent = clock, []
-
-    def put(self, topic: str, msg: Message) -> None:
-        self.sent.append((topic, msg, self.clock.now()))
-
-    def close(self) -> None:
-        pass
-
-    def of(self, topic: str) -> list[tuple[Any, float]]:
-        return [(m, t) for name, m, t in self.sent if name == topic]
-
-
-def fake_runtime(
-    clock: FakeClock, cfg: RuntimeConfig | None = None
-) -> tuple[Runtime, MemoryOutputs]:
-    cfg = cfg or RuntimeConfig()
-    outputs = MemoryOutputs(clock)
-    inputs = Inputs.create(SPEC, cfg, clock)
-    return Runtime(stub_models(), inputs, outputs, SPEC, cfg, clock=clock), outputs
 
 
 def test_watchdog_stops_within_one_period_of_stale_scans_under_a_fake_clock() -> None:

@@ -14,9 +14,9 @@ import time
 
 import numpy as np
 import pytest
+from helpers import SPEC, StubModel, fake_runtime, stub_models, wait_until
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_runtime import SPEC, StubModel, fake_runtime, stub_models, wait_until
 
 from pew_runtime.config import ConfigError, RuntimeConfig, SensorsConfig, TopicsConfig
 from pew_runtime.loops import FakeClock

@@ -23,8 +23,7 @@ from typing import Any
 
 import pytest
 import zenoh
-from test_reliability_faults import MODELS, killing, spawn_bridge, spawn_runtime
-from test_runtime import wait_until
+from helpers import MODELS, killing, spawn_bridge, spawn_runtime, wait_until
 
 from pew_runtime.messages import DecodeError, Diagnostics, WheelCommand, decode, keys
 from pew_runtime.transport import check_network_rule, free_loopback_port, open_session, peer_connect

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from test_runtime import OPEN_ROOM, SPEC, fake_runtime, stub_models, wait_until
+from helpers import OPEN_ROOM, SPEC, fake_runtime, stub_models, wait_until
 
 from pew_runtime.config import RuntimeConfig, TfConfig
 from pew_runtime.loops import FakeClock

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_runtime import OPEN_ROOM, SPEC, fake_runtime
+from helpers import OPEN_ROOM, SPEC, fake_runtime
 
 from pew_runtime import tick_trace
 from pew_runtime.config import LoopsConfig, RuntimeConfig

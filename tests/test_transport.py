@@ -12,13 +12,13 @@ import sys
 import textwrap
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 import zenoh
-from test_messages import IDS, SAMPLES  # tests/ is on sys.path (rootdir-less test modules)
+from helpers import IDS, SAMPLES, wait_until
 
 from pew_runtime.messages import Clock, Scan, decode, encode
 from pew_runtime.transport import (
@@ -39,15 +39,6 @@ pytestmark = pytest.mark.timeout(60)
 
 def get(conf: zenoh.Config, key: str) -> Any:
     return json.loads(conf.get_json(key))
-
-
-def wait_until(predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
 
 
 def prime(pub: Publisher, sub: LatestValue, msg: Any) -> None:
@@ -252,7 +243,7 @@ from pew_runtime.messages import Scan
 from pew_runtime.transport import Publisher, open_session, peer_connect, zenoh_config
 
 sys.path.insert(0, sys.argv[3])
-from test_messages import SAMPLES
+from helpers import SAMPLES
 
 port, key = int(sys.argv[1]), sys.argv[2]
 conf = zenoh_config(connect=peer_connect(port))

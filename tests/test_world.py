@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import write_pgm
 
 from sim_bridge.floorplan import Box, World, rasterize
 from sim_bridge.splits import TEST_WORLDS, TRAIN_SEEDS
@@ -235,15 +236,6 @@ def test_sampler_is_reproducible() -> None:
 # ----------------------------------------------------------------------------------- ROS maps
 
 
-def _write_pgm(path: Path, image: np.ndarray, *, ascii_: bool = False) -> None:
-    rows, cols = image.shape
-    if ascii_:
-        body = "\n".join(" ".join(str(v) for v in row) for row in image)
-        path.write_text(f"P2\n# written by test_world\n{cols} {rows}\n255\n{body}\n")
-    else:
-        path.write_bytes(f"P5\n# comment\n{cols} {rows}\n255\n".encode() + image.tobytes())
-
-
 def _test_map() -> np.ndarray:
     """40 x 30 px: occupied (0) frame, a wall block, an unknown (205) block, rest free (254)."""
     image = np.full((30, 40), 254, dtype=np.uint8)
@@ -257,7 +249,7 @@ def _test_map() -> np.ndarray:
 def test_ros_map_loader_places_cells_where_expected(tmp_path: Path, ascii_: bool) -> None:
     image = _test_map()
     negate = int(ascii_)  # the ASCII variant also checks negate: stored inverted
-    _write_pgm(tmp_path / "flat.pgm", 255 - image if negate else image, ascii_=ascii_)
+    write_pgm(tmp_path / "flat.pgm", 255 - image if negate else image, ascii_=ascii_)
     (tmp_path / "flat.yaml").write_text(
         "image: flat.pgm  # relative to this file\nresolution: 0.1\n"
         f"origin: [-1.0, -2.0, 0.0]\nnegate: {negate}\noccupied_thresh: 0.65\n"
