@@ -5,7 +5,7 @@ schedule tick ``k`` at ``t0 + k * period`` instead, so the rate holds whatever t
 and a tick whose work runs past the next deadline is counted as an overrun and the deadlines it
 missed are skipped (never bunched up to "catch up", which would send a burst of commands).
 
-The time source is injectable (:class:`Clock`): :class:`MonotonicClock` on the robot,
+The time source is injectable (:class:`TimeSource`): :class:`MonotonicClock` on the robot,
 :class:`FakeClock` in tests, a discrete-event clock that runs scheduled callbacks (a sensor
 sample arriving, say) as time advances, so loop timing is tested exactly and instantly.
 
@@ -61,8 +61,9 @@ _yield_cpu: Callable[[], None] = getattr(os, "sched_yield", None) or (lambda: ti
 # ----------------------------------------------------------------------------------------------
 
 
-class Clock(Protocol):
-    """Seconds on a monotonic time line, and the two ways a loop waits on it."""
+class TimeSource(Protocol):
+    """Seconds on a monotonic time line, and the two ways a loop waits on it (``MonotonicClock``,
+    ``FakeClock``; not the ``rosgraph_msgs/Clock`` message, ``pew_runtime.messages.Clock``)."""
 
     def now(self) -> float: ...
 
@@ -251,7 +252,7 @@ class Alignment:
 
 
 @dataclass(frozen=True)
-class Between:
+class MidpointPhase:
     """Keep an unaligned loop's ticks midway between the events of a stream.
 
     The PEW, HL, watchdog and diagnostics loops run on their own grids; where one lands on the
@@ -305,10 +306,10 @@ class RateLoop:
         self,
         name: str,
         period_s: float,
-        clock: Clock,
+        clock: TimeSource,
         *,
         alignment: Alignment | None = None,
-        between: Between | None = None,
+        between: MidpointPhase | None = None,
         window: int = 1000,
     ) -> None:
         if not period_s > 0:
@@ -614,35 +615,3 @@ class RateLoop:
             work_p99_s=self.work.percentile(99),
             rate_recent_hz=self.recent_rate_hz(),
         )
-
-
-class SimSchedule:
-    """Fixed-period due times on a simulated time line (PEW/HL in lockstep mode).
-
-    ``due(now)`` is True at most once per period; missed periods are skipped, like
-    :class:`RateLoop` skips overrun deadlines. A tolerance absorbs float noise in sim stamps
-    accumulated as ``t += 0.1``.
-    """
-
-    TOLERANCE_S = 1e-6
-
-    def __init__(self, period_s: float) -> None:
-        if not period_s > 0:
-            raise ValueError(f"period must be > 0, got {period_s}")
-        self.period_s = period_s
-        self._next: float | None = None
-        self.ticks = 0
-
-    def restart(self) -> None:
-        """Make the next ``due`` call true and phase the following periods to it."""
-        self._next = None
-
-    def due(self, now: float) -> bool:
-        if self._next is None:
-            self._next = now
-        if now + self.TOLERANCE_S < self._next:
-            return False
-        skipped = math.floor((now + self.TOLERANCE_S - self._next) / self.period_s) + 1
-        self._next += skipped * self.period_s
-        self.ticks += 1
-        return True

@@ -46,9 +46,15 @@ def test_import_linter_contracts_are_kept(
         assert f"{contract['name']} KEPT" in out, out
 
 
-@pytest.mark.parametrize("name", sorted(cli.SUBCOMMANDS))
+# Every module pew_runtime.cli imports by name: the subcommands, and the nested ones routed to
+# another package (``pew-nav train pipeline`` lives in export).
+NAMED = {name: (module, extra) for name, (module, extra, _) in cli.SUBCOMMANDS.items()}
+NAMED |= {" ".join(key): value for key, value in cli.NESTED.items()}
+
+
+@pytest.mark.parametrize("name", sorted(NAMED))
 def test_string_named_subcommands_resolve_inside_their_layer(name: str) -> None:
-    module_name, extra, _ = cli.SUBCOMMANDS[name]
+    module_name, extra = NAMED[name]
     top = module_name.split(".")[0]
     assert top in cli.OWN_PACKAGES, f"{name}: {module_name} is outside the project"
     assert extra in PACKAGE_OF_EXTRA, f"{name}: unknown extra {extra!r}"

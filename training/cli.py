@@ -1,4 +1,7 @@
-"""``pew-nav train ...``: data generation, training and evaluation of the learned parts."""
+"""``pew-nav train ...``: data generation, training and evaluation of the learned parts.
+
+``pew-nav train pipeline`` runs every stage in order, then the export and a validation
+evaluation (``pew-nav train pipeline --help``; it lives in export.train_pipeline)."""
 
 from __future__ import annotations
 
@@ -23,7 +26,11 @@ def _parser() -> argparse.ArgumentParser:
     from training.pew_data import PewDataConfig
     from training.pew_train import PRESETS, PewTrainConfig
 
-    parser = Parser(prog=PROG, description=__doc__)
+    parser = Parser(
+        prog=PROG,
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = parser.add_subparsers(dest="what", required=True, metavar="WHAT", parser_class=Parser)
 
     data = sub.add_parser("pew-data", help="generate the PEW data set (resumable)")
@@ -47,30 +54,28 @@ def _parser() -> argparse.ArgumentParser:
     add_dataclass_options(pew, PewTrainConfig)
 
     ll = sub.add_parser("ll", help="train the low-level DDPG policy (resumable)")
-    from training.ll_train import PRESETS as LL_PRESETS
+    from training.presets import FLAT_PRESETS, HL_PRESETS, LL_PRESETS, typed_preset_help
 
     ll.add_argument(
         "--preset",
         choices=sorted(LL_PRESETS),
         default="default",
-        help=preset_help(LL_PRESETS, "DDPG budget (total_steps) and network (hidden)"),
+        help=typed_preset_help(LL_PRESETS),
     )
     ll.add_argument("--out", help="run directory (default runs/ll)")
     ll.add_argument("--seed", type=int, help="random seed (default 0)")
     add_collect_options(ll)
 
-    from training.methods import FLAT_PRESETS, HL_METHODS, HL_PRESETS, METHODS
+    from training.methods import HL_METHODS, METHODS
 
     for method in METHODS:
         m = sub.add_parser(method, help=f"train {method} (resumable)")
         presets = HL_PRESETS if method in HL_METHODS else FLAT_PRESETS
-        what = (
-            "HL decisions (dqn.total_steps), Q-net (dqn.hidden), worlds"
-            if method in HL_METHODS
-            else "env steps (algo.total_steps), worlds; hidden_small: 32-wide nets"
-        )
         m.add_argument(
-            "--preset", choices=sorted(presets), default="default", help=preset_help(presets, what)
+            "--preset",
+            choices=sorted(presets),
+            default="default",
+            help=typed_preset_help(presets),
         )
         m.add_argument("--out", help=f"run directory (default runs/{method})")
         m.add_argument("--seed", type=int, default=0, help="random seed of the run (default 0)")

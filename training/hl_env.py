@@ -14,25 +14,27 @@ bounded by T). Every method gets the same episode limit in simulated seconds.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from pew_runtime.controllers import RotationTask
+from pew_runtime.navigation import SubgoalEnd, decode_action, goal_end, subgoal_end, time_up
 from pew_runtime.observation import (
-    grid_subgoals,
     ll_observation,
     polar,
     policy_beams,
-    to_world_frame,
 )
 from pew_runtime.spec import DEFAULT_SPEC, Spec
-from sim_bridge.world import WorldMap, sample_start_goal
+from sim_bridge.multi_grid import MultiGrid
+from sim_bridge.world import sample_start_goal
 from training.episodes import behaviour_counts
 from training.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
 from training.perception import NoPerception, Perception
+from training.world_slots import WorldSlots
+from training.world_stream import WorldStream
 
 LLPolicy = Callable[[np.ndarray], np.ndarray]  # LL observations (n, 44) -> actions in [-1, 1]
 # Episode time is a float sum of 0.1 s ticks (1200 of them make 119.99999999999746), so the
@@ -50,6 +52,8 @@ class HLEnvConfig:
     r_collision: float = -3.0
     r_overtime: float = -3.0
     c_r: float = 0.05
+    # > 0: the fixed worlds in turn, this many episodes each (the paper's sequential training)
+    sequence_episodes: int = 0
 
 
 @dataclass
@@ -71,16 +75,26 @@ class HLVecEnv:
         spec: Spec = DEFAULT_SPEC,
         seed: int = 0,
         worlds: list[NavWorld] | None = None,
+        stream: WorldStream | None = None,
     ) -> None:
+        """``worlds``: the fixed worlds, or with ``stream`` one starting world per slot (see
+        :class:`training.world_slots.WorldSlots`)."""
         self.cfg, self.spec, self.ll_policy = cfg, spec, ll_policy
         self.perception = perception or NoPerception()
-        self.worlds = worlds if worlds is not None else load_nav_worlds(cfg.world_seeds, spec)
-        self.maps = [WorldMap(w.world, spec.robot.body_radius) for w in self.worlds]
-        self.rng = np.random.default_rng(seed)
+        worlds = worlds if worlds is not None else load_nav_worlds(cfg.world_seeds, spec)
         n = cfg.n_envs
+        self.slots = WorldSlots(worlds, n, spec, stream, cfg.sequence_episodes)
+        # Views of the slots' lists: they change in place when a slot moves to a new world.
+        self.worlds, self.maps = self.slots.worlds, self.slots.maps
+        self.world_of = self.slots.world_of
+        self.grids = MultiGrid([w.backend for w in self.worlds])
+        self.slots.on_swap.append(lambda i, nav: self.grids.set(i, nav.backend))
+        set_world = getattr(self.perception, "set_world", None)
+        if set_world is not None:
+            self.slots.on_swap.append(set_world)
+        self.rng = np.random.default_rng(seed)
         self.n_actions = spec.subgoals.n_actions
         self.obs_dim = spec.lidar.policy_beams + 2 + self.perception.dim
-        self.world_of = np.arange(n) % len(self.worlds)
         self.poses = np.zeros((n, 3))
         self.goals = np.zeros((n, 2))
         self.wheels = np.zeros((n, 2))
@@ -91,8 +105,6 @@ class HLVecEnv:
         self.tasks: list[Task] | None = None
         # False for slots left idle once an evaluation's task list runs dry.
         self.alive = np.ones(n, dtype=bool)
-        self._grid = grid_subgoals(spec)
-        self._angles = np.asarray(spec.subgoals.rotation_angles())
         self.trajectories: list[list[tuple[float, float]]] = [[] for _ in range(n)]
         self.subgoal_log: list[list[tuple[float, float]]] = [[] for _ in range(n)]
         # Per slot, this episode's HL actions and how each subgoal ended: the behaviour counts
@@ -122,7 +134,19 @@ class HLVecEnv:
     def _next_task(self, k: int) -> Task:
         if self.tasks is not None:
             return self.tasks.pop(0)
-        return self.draw_task(int(self.world_of[k]))
+        return self.draw_task(self.slots.next_episode(k))
+
+    @property
+    def worlds_seen(self) -> set[str]:
+        return self.slots.seen
+
+    def close(self) -> None:
+        """Stop the world stream and the renderer's pybullet scenes."""
+        if self.slots.stream is not None:
+            self.slots.stream.close()
+        renderer = getattr(self.perception, "renderer", None)
+        if renderer is not None:
+            renderer.close()
 
     def observe(self, idx: np.ndarray | None = None) -> np.ndarray:
         idx = np.arange(self.cfg.n_envs) if idx is None else idx
@@ -149,17 +173,14 @@ class HLVecEnv:
     def _move(self, idx: np.ndarray, wheels: np.ndarray) -> np.ndarray:
         """Advance ``idx`` robots one control period; returns their collision flags."""
         dt = self.spec.control.ll_period_s
-        collided = np.zeros(len(idx), dtype=bool)
-        for w, nav in enumerate(self.worlds):
-            sel = np.flatnonzero(self.world_of[idx] == w)
-            if not len(sel):
-                continue
-            rows = idx[sel]
-            before = self.poses[rows, :2].copy()
-            self.poses[rows] = nav.backend.step_diff_drive(self.poses[rows], wheels[sel], dt)
-            self.scans[rows] = nav.backend.cast(self.poses[rows])
-            collided[sel] = nav.backend.collides(self.poses[rows, :2])
-            self.path[rows] += np.hypot(*(self.poses[rows, :2] - before).T)
+        before = self.poses[idx, :2].copy()
+        # Kinematics do not depend on the world; lidar and contact run for every robot in its
+        # own world in one call each (sim_bridge.multi_grid).
+        self.poses[idx] = self.worlds[0].backend.step_diff_drive(self.poses[idx], wheels, dt)
+        where = self.world_of[idx]
+        self.scans[idx] = self.grids.cast(where, self.poses[idx])
+        collided = self.grids.collides(where, self.poses[idx, :2])
+        self.path[idx] += np.hypot(*(self.poses[idx, :2] - before).T)
         self.wheels[idx] = wheels
         self.time[idx] += dt
         return collided
@@ -171,20 +192,21 @@ class HLVecEnv:
         d_before = np.hypot(*(self.goals - self.poses[:, :2]).T)
         is_grid = actions < spec.subgoals.n_grid
         subgoal_xy = np.zeros((n, 2))
-        for k in np.flatnonzero(is_grid):
-            subgoal_xy[k] = to_world_frame(self.poses[k], self._grid[actions[k]][None])[0]
-            self.subgoal_log[k].append(tuple(subgoal_xy[k]))
-        rotations = {
-            k: RotationTask(self.poses[k, 2], self._angles[actions[k] - spec.subgoals.n_grid], spec)
-            for k in np.flatnonzero(~is_grid)
-        }
+        rotations = {}
+        for k in range(n):  # (navigation.decode_action: the runtime's decoding too)
+            target = decode_action(int(actions[k]), self.poses[k], spec)
+            if target.rotation is None:
+                subgoal_xy[k] = target.xy
+                self.subgoal_log[k].append(tuple(subgoal_xy[k]))
+            else:
+                rotations[k] = target.rotation
         outcome = np.array([""] * n, dtype=object)
         active = self.alive.copy()
-        max_ticks = round(spec.control.subgoal_timeout_s / spec.control.ll_period_s)
-        for _ in range(max_ticks):
-            idx = np.flatnonzero(active)
-            if not len(idx):
-                break
+        dt = spec.control.ll_period_s
+        ticks = 0  # control periods this decision has run (every robot started together)
+        # Each robot runs until navigation's rules end its subgoal (as on the runtime); the
+        # subgoal timeout T ends every one at the latest.
+        while len(idx := np.flatnonzero(active)):
             wheels = np.zeros((len(idx), 2))
             grid_rows = np.flatnonzero(is_grid[idx])
             if len(grid_rows):
@@ -196,31 +218,38 @@ class HLVecEnv:
             for r in np.flatnonzero(~is_grid[idx]):
                 k = idx[r]
                 cmd, done = rotations[k].command(self.poses[k, 2])
-                if done:
-                    outcome[k], active[k] = "rotated", False
+                if done:  # turned: ends before moving, at the pose the next decision sees
+                    end = subgoal_end(
+                        rotation=True,
+                        distance=math.nan,
+                        turned=True,
+                        elapsed_s=ticks * dt,
+                        spec=spec,
+                    )
+                    outcome[k], active[k] = end, False
                 wheels[r] = cmd
             idx_move = idx[active[idx]]
             wheels = wheels[active[idx]]
             if not len(idx_move):
                 break
             collided = self._move(idx_move, wheels)
+            ticks += 1
             for k in idx_move:
                 self.trajectories[k].append((self.poses[k, 0], self.poses[k, 1]))
             d_goal = np.hypot(*(self.goals[idx_move] - self.poses[idx_move, :2]).T)
             d_sub = np.hypot(*(subgoal_xy[idx_move] - self.poses[idx_move, :2]).T)
             for j, k in enumerate(idx_move):
-                if collided[j]:
-                    outcome[k] = "collision"
-                elif d_goal[j] <= spec.control.goal_radius:
-                    outcome[k] = "arrived"
-                elif is_grid[k] and d_sub[j] <= spec.control.subgoal_radius:
-                    outcome[k] = "reached"
-                elif self.time[k] >= cfg.episode_time_s - TIME_EPS_S:
-                    outcome[k] = "episode-timeout"
-                if outcome[k]:
-                    active[k] = False
-        outcome[active] = np.where(is_grid[active], "overtime", "rotated")
-        outcome[~self.alive] = "idle"
+                end = goal_end(float(d_goal[j]), bool(collided[j]), spec) or subgoal_end(
+                    rotation=not is_grid[k],
+                    distance=float(d_sub[j]),
+                    turned=False,
+                    elapsed_s=ticks * dt,
+                    spec=spec,
+                    episode_over=time_up(float(self.time[k]), cfg.episode_time_s),
+                )
+                if end is not None:
+                    outcome[k], active[k] = end, False
+        outcome[~self.alive] = SubgoalEnd.IDLE
         for k in np.flatnonzero(self.alive):
             self.action_log[k].append(int(actions[k]))
             self.end_log[k].append(str(outcome[k]))
@@ -229,7 +258,7 @@ class HLVecEnv:
         reward = np.where(is_grid, d_before - d_after, 0.0)
         rot_k = np.where(is_grid, 0, actions - spec.subgoals.n_grid) // 2 + 1  # k of +-k pi/7
         reward = np.where(~is_grid, -cfg.c_r * rot_k, reward)
-        reward = np.where(outcome == "overtime", cfg.r_overtime, reward)
+        reward = np.where(outcome == SubgoalEnd.TIMED_OUT, cfg.r_overtime, reward)
         reward = np.where(outcome == "collision", cfg.r_collision, reward)
         reward = np.where(outcome == "arrived", cfg.r_arrive, reward)
         # An episode that hits its time limit mid-subgoal ends too (truncated, not terminal).

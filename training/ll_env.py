@@ -20,7 +20,10 @@ import numpy as np
 
 from pew_runtime.observation import ll_observation, polar
 from pew_runtime.spec import DEFAULT_SPEC, Spec
+from sim_bridge.multi_grid import MultiGrid
 from training.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
+from training.world_slots import WorldSlots
+from training.world_stream import WorldStream
 
 
 @dataclass
@@ -34,6 +37,7 @@ class LLEnvConfig:
     subgoal_min_m: float = 0.5
     subgoal_half_square_m: float = 2.0  # the 4 m square of IV-A
     clearance_m: float = 0.05
+    sequence_episodes: int = 0  # > 0: the fixed worlds in turn (training.world_slots)
 
 
 class LLVecEnv:
@@ -46,12 +50,18 @@ class LLVecEnv:
         spec: Spec = DEFAULT_SPEC,
         seed: int = 0,
         worlds: list[NavWorld] | None = None,
+        stream: WorldStream | None = None,
     ) -> None:
         self.cfg, self.spec = cfg, spec
-        self.worlds = worlds if worlds is not None else load_nav_worlds(cfg.world_seeds, spec)
-        self.rng = np.random.default_rng(seed)
+        worlds = worlds if worlds is not None else load_nav_worlds(cfg.world_seeds, spec)
         n = cfg.n_envs
-        self.world_of = np.arange(n) % len(self.worlds)
+        # The LL samples poses from the grid, not start-goal pairs: no WorldMap needed.
+        self.slots = WorldSlots(worlds, n, spec, stream, cfg.sequence_episodes, with_maps=False)
+        self.worlds = self.slots.worlds  # changes in place on swaps
+        self.grids = MultiGrid([w.backend for w in self.worlds])
+        self.slots.on_swap.append(lambda i, nav: self.grids.set(i, nav.backend))
+        self.rng = np.random.default_rng(seed)
+        self.world_of = self.slots.world_of
         self.poses = np.zeros((n, 3))
         self.goals = np.zeros((n, 2))
         self.wheels = np.zeros((n, 2))
@@ -61,12 +71,12 @@ class LLVecEnv:
         self.obs_dim = spec.ll_obs_dim
 
     def _cast(self, idx: np.ndarray) -> None:
-        for w, nav in enumerate(self.worlds):
-            sel = idx[self.world_of[idx] == w]
-            if len(sel):
-                self.scans[sel] = nav.backend.cast(self.poses[sel])
+        if len(idx):
+            self.scans[idx] = self.grids.cast(self.world_of[idx], self.poses[idx])
 
     def _reset_slots(self, idx: np.ndarray) -> None:
+        for k in idx:  # one LL episode is one subgoal: worlds move on per episode
+            self.slots.next_episode(int(k))
         for w, nav in enumerate(self.worlds):
             sel = idx[self.world_of[idx] == w]
             if not len(sel):
@@ -83,6 +93,14 @@ class LLVecEnv:
         self.steps[idx] = 0
         self._cast(idx)
         self.dist[idx] = np.hypot(*(self.goals[idx] - self.poses[idx, :2]).T)
+
+    @property
+    def worlds_seen(self) -> set[str]:
+        return self.slots.seen
+
+    def close(self) -> None:
+        if self.slots.stream is not None:
+            self.slots.stream.close()
 
     def observe(self, idx: np.ndarray | None = None) -> np.ndarray:
         idx = np.arange(self.cfg.n_envs) if idx is None else idx
@@ -102,13 +120,12 @@ class LLVecEnv:
         cfg, spec = self.cfg, self.spec
         self.wheels = np.clip(actions, -1.0, 1.0) * spec.robot.max_wheel_speed
         collided = np.zeros(cfg.n_envs, dtype=bool)
-        for w, nav in enumerate(self.worlds):
-            sel = np.flatnonzero(self.world_of == w)
-            self.poses[sel] = nav.backend.step_diff_drive(
-                self.poses[sel], self.wheels[sel], spec.control.ll_period_s
-            )
-            self.scans[sel] = nav.backend.cast(self.poses[sel])
-            collided[sel] = nav.backend.collides(self.poses[sel, :2])
+        # Every robot in its own world, one kernel call each (sim_bridge.multi_grid).
+        self.poses = self.worlds[0].backend.step_diff_drive(
+            self.poses, self.wheels, spec.control.ll_period_s
+        )
+        self.scans[:] = self.grids.cast(self.world_of, self.poses)
+        collided[:] = self.grids.collides(self.world_of, self.poses[:, :2])
         self.steps += 1
         new_dist = np.hypot(*(self.goals - self.poses[:, :2]).T)
         arrived = (new_dist <= spec.control.subgoal_radius) & ~collided
