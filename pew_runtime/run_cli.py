@@ -32,12 +32,14 @@ from typing import Any
 import zenoh
 
 from pew_runtime.bag import INPUT_ROLES, BagRecorder, stack_topics
+from pew_runtime.cli_base import Parser, UsageError, guard
 from pew_runtime.config import ConfigError, RuntimeConfig, load_config
 from pew_runtime.config_limits import check_limits
 from pew_runtime.dwa import DWAModel
 from pew_runtime.messages import Twist, TwistStamped
 from pew_runtime.models import ModelError, load_model_set, read_manifest
-from pew_runtime.runtime import LIDAR_ROLES, ROLES, zenoh_runtime
+from pew_runtime.roles import LIDAR_ROLES, PEW_HRL_ROLES
+from pew_runtime.runtime import zenoh_runtime
 from pew_runtime.spec import Spec
 from pew_runtime.transport import check_network_rule, open_session
 from pew_runtime.zenoh_checks import checked_zenoh_config
@@ -45,17 +47,8 @@ from pew_runtime.zenoh_checks import checked_zenoh_config
 PROG = "pew-nav run"
 
 
-class UsageError(Exception):
-    """Bad command line or config: one line for the user, exit status 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise UsageError(message)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description="Run the onboard runtime (PEW -> HL -> LL over zenoh).")
+    p = Parser(prog=PROG, description="Run the onboard runtime (PEW -> HL -> LL over zenoh).")
     p.add_argument("--models", type=Path, help="model directory written by 'pew-nav export'")
     p.add_argument("--config", type=Path, help="runtime config (TOML); see docs/runtime.md")
     p.add_argument("--ns", help="namespace of the robot's keys (default: config, robot0)")
@@ -221,7 +214,7 @@ def model_roles(directory: Path) -> tuple[str, ...]:
     """The roles to load: pew + hl + ll when the manifest lists an ``hl`` model (the paper's
     method; it wins when both are listed), else hl-lidar + ll (the ablation without PEW)."""
     listed = {entry["role"] for entry in read_manifest(directory)["models"]}
-    return LIDAR_ROLES if "hl" not in listed and "hl-lidar" in listed else ROLES
+    return LIDAR_ROLES if "hl" not in listed and "hl-lidar" in listed else PEW_HRL_ROLES
 
 
 def _serve(
@@ -269,13 +262,7 @@ def _recorder(session: zenoh.Session, path: Path, cfg: RuntimeConfig, spec: Spec
 
 
 def main(argv: list[str] | None = None) -> int:
-    try:
-        return run(build_parser().parse_args(argv))
-    except UsageError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
+    return guard(PROG, lambda: run(build_parser().parse_args(argv)))
 
 
 if __name__ == "__main__":

@@ -25,15 +25,19 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
-from test_runtime import (
+from helpers import (
+    MODELS,
     OPEN_ROOM,
     SPEC,
+    WORLD,
     FakeRobot,
     MemoryOutputs,
     Recorder,
     nonzero,
     recorder,
     runtime_config,
+    spawn_bridge,
+    spawn_runtime,
     stub_models,
     wait_until,
 )
@@ -51,7 +55,7 @@ from pew_runtime.transport import (
     peer_connect,
     zenoh_config,
 )
-from sim_bridge.launch import Child, Launcher, pew_nav
+from sim_bridge.launch import Launcher
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -73,11 +77,6 @@ def report(name: str, **figures: Any) -> None:
 # ----------------------------------------------------------------------------------------------
 # In-process runtime over loopback zenoh
 # ----------------------------------------------------------------------------------------------
-
-
-@pytest.fixture()
-def port() -> int:
-    return free_loopback_port()
 
 
 @pytest.fixture()
@@ -288,21 +287,9 @@ def test_a_too_close_return_is_contact_not_free_space() -> None:
 # Bridge and runtime as processes (pew-nav sim, pew-nav run with the shipped models)
 # ----------------------------------------------------------------------------------------------
 
-MODELS = REPO / "models"
-WORLD = "1234"  # a generated home: quick to build (the named test worlds are bigger)
 needs_stack = pytest.mark.skipif(
     not (MODELS / "manifest.json").exists(), reason="no shipped models"
 )
-
-
-def spawn_bridge(launcher: Launcher, port: int, ns: str) -> Child:
-    args = ["sim", "--seed", WORLD, "--port", str(port), "--ns", ns, "--time-limit", "600"]
-    return launcher.start("pew-nav sim", pew_nav(*args), cwd=REPO)
-
-
-def spawn_runtime(launcher: Launcher, port: int, ns: str) -> Child:
-    args = ["run", "--models", str(MODELS), "--connect", f"tcp/127.0.0.1:{port}", "--ns", ns]
-    return launcher.start("pew-nav run", pew_nav(*args), cwd=REPO)
 
 
 class Listener:

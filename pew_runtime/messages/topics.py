@@ -97,7 +97,7 @@ def validate_topic(name: str) -> str:
 
 
 def keys(ns: str = "robot0", remap: Mapping[str, str] | None = None) -> Keys:
-    """Key expressions under namespace ``ns`` (see DESIGN.md section 5).
+    """Key expressions under namespace ``ns`` (see docs/design.md section 6).
 
     ``remap`` replaces the topic of an attribute (``{"scan": "base_scan"}``), as a ROS remap
     does: a relative name stays under the namespace, an absolute one ("/scan") does not.

@@ -73,6 +73,7 @@ from pew_runtime.observation import (
     occupancy_view,
     polar,
 )
+from pew_runtime.roles import DWA_ROLES, LIDAR_ROLES, PEW_HRL_ROLES
 from pew_runtime.runtime import diagnostics
 from pew_runtime.runtime.commands import ZERO, CommandOutput, Outputs
 from pew_runtime.runtime.goals import GoalIntake
@@ -88,13 +89,9 @@ from pew_runtime.runtime.navigator import (
 from pew_runtime.spec import Spec
 from pew_runtime.tick_trace import CHECKED, CLAIMED, INFERRED, OBSERVED, PUBLISHED, TickTrace
 
-ROLES = ("pew", "hl", "ll")
-# The model sets the runtime drives: the paper's method, and the Lidar + Target ablation, whose
-# HL sees [beams || goal polar] only (no PEW model, no camera needed).
-LIDAR_ROLES = ("hl-lidar", "ll")
-# navigation.controller = "dwa": the classical controller in the LL role (pew_runtime.dwa), the
-# goal itself as the one subgoal; no PEW, no HL.
-DWA_ROLES = ("ll",)
+# The model sets the runtime drives (the paper's method, the Lidar + Target ablation, DWA) are
+# in pew_runtime.roles.
+ROLES = PEW_HRL_ROLES
 BACKGROUND_NICE = 10  # PEW and diagnostics threads: below the LL path (see _lower_thread_priority)
 
 
