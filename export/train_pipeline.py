@@ -14,7 +14,6 @@ it ends with the export, and ``export`` is the layer allowed to import training.
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import sys
@@ -22,6 +21,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+
+from pew_runtime.cli_base import Parser, UsageError, error, guard
 
 PROG = "pew-nav train pipeline"
 
@@ -154,8 +155,8 @@ def run_pipeline(
     return walls
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+def _parser() -> Parser:
+    parser = Parser(prog=PROG, description=__doc__.split("\n\n")[0])
     parser.add_argument(
         "--preset",
         choices=sorted(PRESETS),
@@ -168,21 +169,25 @@ def main(argv: list[str] | None = None) -> int:
         "--only",
         help=f"comma-separated stages to run (others are skipped), from: {', '.join(STAGES)}",
     )
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0)
+    return parser
+
+
+def _run(argv: list[str] | None) -> int:
+    args = _parser().parse_args(argv)
     only = tuple(s for s in (args.only or "").split(",") if s)
     unknown = [s for s in only if s not in STAGES]
     if unknown:
-        print(f"{PROG}: unknown stage(s) {', '.join(unknown)}", file=sys.stderr)
-        return 2
+        raise UsageError(f"unknown stage(s) {', '.join(unknown)}")
     try:
         run_pipeline(args.preset, args.out, args.seed, only)
     except (RuntimeError, FileNotFoundError, ValueError) as exc:
-        print(f"{PROG}: {exc}", file=sys.stderr)
+        error(PROG, exc)
         return 1
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return guard(PROG, lambda: _run(argv))
 
 
 if __name__ == "__main__":

@@ -1,5 +1,5 @@
-"""The import layers hold: export -> training -> sim_bridge -> pew_runtime, and the onboard
-runtime imports no torch, pybullet, numba or matplotlib.
+"""The import layers hold: benchmarks -> export -> training -> sim_bridge -> pew_runtime, and
+the onboard runtime imports no torch, pybullet, numba or matplotlib.
 
 The static part is import-linter's, with the contracts in pyproject.toml. What it cannot see
 are the subcommands ``pew_runtime.cli`` imports by name at run time; those are checked here.
@@ -19,13 +19,14 @@ from pew_runtime import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# The extra a subcommand needs -> the one package its module may live in. ``pew-nav run`` on a
-# robot has only the base install, so a "runtime" subcommand must live in pew_runtime itself.
+# The extra a subcommand needs -> the packages its module may live in. ``pew-nav run`` on a
+# robot has only the base install, so a "runtime" subcommand must live in pew_runtime itself;
+# the benchmarks (``pew-nav bench``) need the export extra's torch and onnx.
 PACKAGE_OF_EXTRA = {
-    "runtime": "pew_runtime",
-    "sim": "sim_bridge",
-    "train": "training",
-    "export": "export",
+    "runtime": ("pew_runtime",),
+    "sim": ("sim_bridge",),
+    "train": ("training",),
+    "export": ("export", "benchmarks"),
 }
 
 
@@ -38,7 +39,8 @@ def test_import_linter_contracts_are_kept(
     assert status == EXIT_STATUS_SUCCESS, out
     contracts = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]
     by_id = {c["id"]: c for c in contracts["contracts"]}
-    assert by_id["layers"]["layers"] == ["export", "training", "sim_bridge", "pew_runtime"]
+    layers = ["benchmarks", "export", "training", "sim_bridge", "pew_runtime"]
+    assert by_id["layers"]["layers"] == layers
     assert {"torch", "pybullet", "numba", "matplotlib"} <= set(
         by_id["runtime-light"]["forbidden_modules"]
     )
@@ -59,7 +61,7 @@ def test_string_named_subcommands_resolve_inside_their_layer(name: str) -> None:
     assert top in cli.OWN_PACKAGES, f"{name}: {module_name} is outside the project"
     assert extra in PACKAGE_OF_EXTRA, f"{name}: unknown extra {extra!r}"
     want = PACKAGE_OF_EXTRA[extra]
-    assert top == want, f"{name}: {module_name} is in {top}; its extra {extra!r} installs {want}"
+    assert top in want, f"{name}: {module_name} is in {top}; its extra {extra!r} installs {want}"
     assert importlib.util.find_spec(module_name) is not None, f"{name}: no module {module_name}"
     module = importlib.import_module(module_name)
     assert callable(getattr(module, "main", None)), f"{name}: {module_name} has no main()"
