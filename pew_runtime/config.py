@@ -137,6 +137,10 @@ class NavigationConfig:
     # "learned": the PEW/HL/LL models of --models. "dwa": the classical Dynamic Window Approach
     # of pew_runtime.dwa (parameters in [dwa]) drives straight at the goal; no model is loaded.
     controller: str = "learned"
+    # No rotation subgoal right after one the other way (pew_runtime.navigation.turn_back_mask):
+    # not in the paper; +10-12 points of val success for the shipped HLs (docs/results.md).
+    # A policy trained with the rule (its checkpoint says so) needs it on.
+    no_turn_back: bool = False
 
     def __post_init__(self) -> None:
         _positive("navigation", self, "pew_max_age_s")

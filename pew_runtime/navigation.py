@@ -132,6 +132,12 @@ def turn_back_mask(previous: np.ndarray, spec: Spec) -> np.ndarray:
     return ~((prev_sign[:, None] != 0) & (sign[None, :] == -prev_sign[:, None]))
 
 
+def greedy_allowed(q_values: np.ndarray, previous: np.ndarray, spec: Spec) -> np.ndarray:
+    """(n,) int64: each row's best action among those :func:`turn_back_mask` allows."""
+    q = np.asarray(q_values, dtype=np.float64).reshape(len(np.atleast_1d(previous)), -1)
+    return np.where(turn_back_mask(previous, spec), q, -np.inf).argmax(axis=1)
+
+
 # ------------------------------------------------------------------------------------------
 # Ends
 

@@ -240,3 +240,16 @@ def test_hl_env_and_runtime_give_the_same_subgoals_and_ends(
     assert rt_ends == env_ends
     assert len(rt_subgoals) == len(env_subgoals)
     np.testing.assert_allclose(rt_subgoals, env_subgoals, atol=1e-6)
+
+
+def test_greedy_allowed_skips_the_turn_back_and_the_runtime_config_has_the_switch():
+    from pew_runtime.config import load_config
+    from pew_runtime.navigation import greedy_allowed
+
+    n_grid = SPEC.subgoals.n_grid
+    q = np.zeros((2, SPEC.subgoals.n_actions))
+    q[:, n_grid + 1] = 5.0  # the best: a turn the other way from action n_grid's
+    q[:, 2] = 1.0  # next best: a grid subgoal
+    got = greedy_allowed(q, np.array([n_grid, -1]), SPEC)
+    assert got.tolist() == [2, n_grid + 1]  # masked after a turn, free at the first decision
+    assert load_config(None).navigation.no_turn_back is False

@@ -21,7 +21,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from pew_runtime.navigation import turn_back_mask
+from pew_runtime.navigation import greedy_allowed, turn_back_mask
 from pew_runtime.spec import Spec
 from training.checkpoint import read_checkpoint, save_checkpoint, trained_on
 from training.curves import EpisodeLog, plot_learning_curve
@@ -203,7 +203,7 @@ def train(
         explore = rng.random(n_envs) < epsilon(cfg, learner.step)
         if cfg.no_turn_back:
             allowed = turn_back_mask(env.last_action, spec)
-            greedy = np.where(allowed, q_values, -np.inf).argmax(axis=1)
+            greedy = greedy_allowed(q_values, env.last_action, spec)
             # uniform over the allowed actions: the largest of random keys where allowed
             randoms = np.where(allowed, rng.random(allowed.shape), -1.0).argmax(axis=1)
         else:

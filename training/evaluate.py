@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from pew_runtime.navigation import turn_back_mask
+from pew_runtime.navigation import greedy_allowed
 from pew_runtime.spec import DEFAULT_SPEC, Spec
 from sim_bridge.splits import expand_entries
 from training.checkpoint import load_checkpoint, read_checkpoint
@@ -111,8 +111,7 @@ def _masked_q_policy(path: Path, env: HLVecEnv, spec: Spec) -> Any:
     @torch.no_grad()
     def act(obs: np.ndarray) -> np.ndarray:
         q = net(torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))).numpy()
-        q = np.where(turn_back_mask(env.last_action, spec), q, -np.inf)
-        return q.argmax(1)
+        return greedy_allowed(q, env.last_action, spec)
 
     return act
 

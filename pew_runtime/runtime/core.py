@@ -64,7 +64,7 @@ from pew_runtime.messages import (
     decode,
     encode,
 )
-from pew_runtime.navigation import decode_action
+from pew_runtime.navigation import decode_action, greedy_allowed
 from pew_runtime.observation import (
     LLObservationBuffer,
     clean_ranges,
@@ -173,6 +173,8 @@ class Runtime:
         self.stale_reason = "no valid scan yet"
         self._lock = threading.Lock()  # navigation state and PEW values
         self._pew: tuple[np.ndarray, float] | None = None  # values (9, 5) and when computed
+        # (goal version, action) of the HL's last decision: the turn-back rule's "previous".
+        self._hl_last: tuple[int, int] = (-1, -1)
         self.goals = GoalIntake(
             inputs.goal, inputs.tf, config.navigation.odom_frame, self.nav, self.counts, self.sim
         )
@@ -428,7 +430,14 @@ class Runtime:
             obs = hl_lidar_observation(scan.value.ranges, goal_polar, self.spec)[None]
         else:
             obs = hl_observation(scan.value.ranges, goal_polar, pew, self.spec)[None]
-        action = int(np.asarray(self._infer("hl", obs=obs)["action"]).reshape(-1)[0])
+        out = self._infer("hl", obs=obs)
+        if self.config.navigation.no_turn_back:
+            last_version, last_action = self._hl_last
+            previous = last_action if last_version == version else -1
+            action = int(greedy_allowed(out["q_values"], np.array([previous]), self.spec)[0])
+        else:
+            action = int(np.asarray(out["action"]).reshape(-1)[0])
+        self._hl_last = (version, action)
         try:
             target = decode_action(action, pose, self.spec)
         except ValueError as exc:
