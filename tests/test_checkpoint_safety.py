@@ -47,7 +47,11 @@ def crafted(path: Path, marker: Path) -> Path:
     return path
 
 
-@pytest.mark.parametrize("pt", sorted((REPO / "models").glob("*.pt")), ids=lambda p: p.name)
+@pytest.mark.parametrize(
+    "pt",
+    sorted((REPO / "models").rglob("*.pt")),  # the experiment checkpoints under models/ too
+    ids=lambda p: str(p.relative_to(REPO / "models")),
+)
 def test_every_shipped_checkpoint_loads_weights_only(pt: Path) -> None:
     state = torch.load(pt, weights_only=True, map_location="cpu")
     assert {"role", "model", "net", "spec"} <= set(state)
