@@ -112,7 +112,10 @@ def test_quick_bench_e2e_and_loops(quick: dict[str, Any]) -> None:
     assert 0 <= floor["p50_us"] <= floor["p99_us"] <= floor["max_us"]
     # --trace: the runtime's stage timestamps came back and were joined with the bench's.
     trace = detail["tick_trace"]
-    assert "error" not in trace and trace["of"] >= 0.5 * e2e["n"] and trace["n"] <= trace["of"]
+    # Only ticks that ran the LL network are traced: how many depends on how often the tiny HL
+    # picks rotations, which load changes (6 of ~60 once, on a loaded box), so no fraction of
+    # e2e["n"] is implied. Every joined tick is one of the traced ones.
+    assert "error" not in trace and 0 <= trace["n"] <= trace["of"]
     if trace["n"]:  # ticks that ran the LL network (the tiny HL may choose rotations only)
         assert len(trace["stages"]) == 9
         assert all(row["p50_us"] >= 0 for row in trace["stages"].values())
