@@ -9,7 +9,9 @@ the LL misses T, else the approach ``d_{t-1} - d_t`` to the final target for gri
 
 One ``step`` is one decision for every robot. Robots execute their subgoals in lockstep on the
 grid backend; a robot that finishes early waits for the others (simple, and the waste is
-bounded by T). Every method gets the same episode limit in simulated seconds.
+bounded by T). Every method gets the same episode limit in simulated seconds. Which world a
+slot's next episode runs in (fixed, in turn, or a stream of fresh homes) is
+:class:`training.world_slots.WorldSlots`'s business.
 """
 
 from __future__ import annotations
