@@ -135,8 +135,12 @@ def test_stop_and_kill_one_child_are_not_failures(tmp_path: Path) -> None:
         assert launcher.dead() is None
 
 
+# The parent restores Python's Ctrl-C handler first: a process started from a background job
+# (nohup, a CI runner's `cmd &`) inherits SIGINT ignored, and Python then installs no
+# KeyboardInterrupt handler, so the signal would never reach the launcher at all.
 PARENT = """
-import sys, time
+import signal, sys, time
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from sim_bridge.launch import Launcher
 with Launcher() as launcher:
     child = launcher.start("sleeper", [sys.executable, "-c", "import time; time.sleep(60)"])
