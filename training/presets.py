@@ -41,6 +41,10 @@ def changes(config: Any, prefix: str = "") -> list[str]:
     return out
 
 
+def _describe(about: str, algo: list[str], env: Any, worlds: Worlds) -> str:
+    return ", ".join([about, *algo, *changes(env), worlds.describe()])
+
+
 @dataclass(frozen=True)
 class HLPreset:
     about: str
@@ -49,9 +53,7 @@ class HLPreset:
     worlds: Worlds = field(default_factory=Worlds)
 
     def describe(self) -> str:
-        return ", ".join(
-            [self.about, *changes(self.dqn), *changes(self.env), self.worlds.describe()]
-        )
+        return _describe(self.about, changes(self.dqn), self.env, self.worlds)
 
 
 @dataclass(frozen=True)
@@ -65,7 +67,7 @@ class FlatPreset:
     def describe(self) -> str:
         parts = [f"ddpg-flat: {', '.join(changes(self.ddpg)) or 'defaults'}"]
         parts.append(f"ddqn-discrete: {', '.join(changes(self.dqn)) or 'defaults'}")
-        return ", ".join([self.about, *parts, *changes(self.env), self.worlds.describe()])
+        return _describe(self.about, parts, self.env, self.worlds)
 
 
 @dataclass(frozen=True)
@@ -76,9 +78,7 @@ class LLPreset:
     worlds: Worlds = field(default_factory=Worlds)
 
     def describe(self) -> str:
-        return ", ".join(
-            [self.about, *changes(self.ddpg), *changes(self.env), self.worlds.describe()]
-        )
+        return _describe(self.about, changes(self.ddpg), self.env, self.worlds)
 
 
 def typed_preset_help(presets: dict[str, Any]) -> str:

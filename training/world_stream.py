@@ -27,8 +27,9 @@ import queue
 import subprocess
 import sys
 import threading
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
-from typing import IO, Any
+from typing import IO
 
 import numpy as np
 
@@ -87,7 +88,7 @@ def stream_world(seed: int, cfg: StreamConfig) -> World:
     return replace(world, boxes=boxes, meta=meta)
 
 
-def stream_seeds(seed: int) -> Any:
+def stream_seeds(seed: int) -> Iterator[int]:
     """Endless distinct seeds from STREAM_SEEDS in an order fixed by ``seed``."""
     rng = np.random.default_rng([seed, 1414])
     seen: set[int] = set()
@@ -98,13 +99,18 @@ def stream_seeds(seed: int) -> Any:
             yield s
 
 
-def _produce(cfg: StreamConfig, seed: int, out: IO[str]) -> None:
-    """Generate homes forever, one JSON line each; the reader's bounded queue paces it."""
+def stream_homes(seed: int, cfg: StreamConfig) -> Iterator[World]:
+    """The stream's homes in order, skipping seeds the generator cannot build at their size."""
     for s in stream_seeds(seed):
         try:
-            world = stream_world(s, cfg)
-        except ValueError:  # the generator could not meet this seed's size: next seed
+            yield stream_world(s, cfg)
+        except ValueError:
             continue
+
+
+def _produce(cfg: StreamConfig, seed: int, out: IO[str]) -> None:
+    """Generate homes forever, one JSON line each; the reader's bounded queue paces it."""
+    for world in stream_homes(seed, cfg):
         out.write(world.to_json() + "\n")
         out.flush()
 
@@ -122,7 +128,7 @@ class WorldStream:
         self.cfg, self.seed = cfg, seed
         self.taken = 0
         self._proc: subprocess.Popen[str] | None = None
-        self._seeds = stream_seeds(seed)
+        self._homes = stream_homes(seed, cfg)  # inline mode (background=False)
         self._queue: queue.Queue[World | None] = queue.Queue(maxsize=cfg.prefetch)
         if cfg.background:
             config = json.dumps(dataclasses.asdict(cfg))
@@ -144,14 +150,9 @@ class WorldStream:
     def take(self, block: bool = False, timeout: float = 120.0) -> World | None:
         """The next home, or None when none is ready yet and ``block`` is False."""
         if self._proc is None:
-            for s in self._seeds:
-                try:
-                    world = stream_world(s, self.cfg)
-                except ValueError:
-                    continue
-                self.taken += 1
-                return world
-            return None
+            home = next(self._homes, None)
+            self.taken += home is not None
+            return home
         try:
             world = self._queue.get(block=block, timeout=timeout if block else None)
         except queue.Empty:
