@@ -138,9 +138,9 @@ class NavigationConfig:
     # of pew_runtime.dwa (parameters in [dwa]) drives straight at the goal; no model is loaded.
     controller: str = "learned"
     # No rotation subgoal right after one the other way (pew_runtime.navigation.turn_back_mask):
-    # not in the paper; +10-12 points of val success for the shipped HLs (docs/results.md).
-    # A policy trained with the rule (its checkpoint says so) needs it on.
-    no_turn_back: bool = False
+    # not in the paper (docs/results.md, "Why PEW adds little"). Unset: as the HL model was
+    # trained (its metadata's training_config.no_turn_back); true/false: always on/off.
+    no_turn_back: bool | None = None
 
     def __post_init__(self) -> None:
         _positive("navigation", self, "pew_max_age_s")

@@ -132,6 +132,24 @@ def turn_back_mask(previous: np.ndarray, spec: Spec) -> np.ndarray:
     return ~((prev_sign[:, None] != 0) & (sign[None, :] == -prev_sign[:, None]))
 
 
+def turn_back_setting(configured: bool | None, trained_with_rule: bool) -> tuple[bool, str]:
+    """Whether the runtime applies the turn-back rule, and why (one line for the log).
+
+    ``configured`` is ``navigation.no_turn_back`` (None: not set), ``trained_with_rule`` what
+    the HL model's metadata says (``training_config.no_turn_back``). Unset follows the model: a
+    policy trained under the rule never learned values for the masked actions (its TD target
+    skipped them), so running it without the rule lets untrained values pick its actions.
+    """
+    if configured is None:
+        return trained_with_rule, "on (the HL was trained with it)" if trained_with_rule else "off"
+    if trained_with_rule and not configured:
+        return False, (
+            "off by navigation.no_turn_back = false, but the HL was trained with it: its values "
+            "for turn-backs were never trained"
+        )
+    return configured, f"{'on' if configured else 'off'} (navigation.no_turn_back)"
+
+
 def greedy_allowed(q_values: np.ndarray, previous: np.ndarray, spec: Spec) -> np.ndarray:
     """(n,) int64: each row's best action among those :func:`turn_back_mask` allows."""
     q = np.asarray(q_values, dtype=np.float64).reshape(len(np.atleast_1d(previous)), -1)

@@ -235,6 +235,8 @@ def _serve(
         recorder = _recorder(session, record, cfg, spec) if record is not None else None
         tap = recorder.write if recorder is not None else None
         runtime = zenoh_runtime(session, models, spec, cfg, tap=tap)
+        if runtime.hl_role is not None:
+            print(f"{PROG}: turn-back rule {runtime.turn_back_reason}", file=sys.stderr, flush=True)
         try:
             runtime.start()
             end = math.inf if duration is None else time.monotonic() + duration

@@ -243,3 +243,45 @@ def test_turn_back_mask_forbids_only_the_opposite_turn_after_a_turn():
     for row, sign in ((2, signs[0]), (3, signs[1])):
         assert mask[row, :n_grid].all()
         assert (mask[row, n_grid:] == (signs != -sign)).all()
+
+
+def test_an_hl_trained_with_no_turn_back_turns_the_rule_on_in_the_runtime(models, tmp_path):
+    """The rule travels checkpoint -> ONNX metadata -> runtime: an HL trained with
+    --no-turn-back runs with it unless the config says otherwise; one trained without does not."""
+    import dataclasses
+    import types
+
+    from export.cli import main as export_main
+    from pew_runtime.config import RuntimeConfig
+    from pew_runtime.loops import FakeClock
+    from pew_runtime.models import load_model
+    from pew_runtime.runtime import Inputs, Runtime
+    from pew_runtime.spec import DEFAULT_SPEC
+
+    run, ckpts = tmp_path / "run", tmp_path / "ckpts"
+    args = ["hl-lidar", "--preset", "ci", "--ll", str(models / "ll.pt"), "--pew-source", "labels"]
+    assert train_main([*args, "--no-turn-back", "--out", str(run)]) == 0
+    ckpts.mkdir()
+    shutil.copy(run / "checkpoint.pt", ckpts / "hl_lidar.pt")
+    shutil.copy(models / "hl_lidar.pt", ckpts / "hl_lidar_plain.pt")
+    out = tmp_path / "onnx"
+    assert export_main(["--checkpoints", str(ckpts), "--out", str(out)]) == 0
+
+    def runtime_rule(onnx_name: str, configured: bool | None) -> tuple[bool, str]:
+        hl = load_model(out / onnx_name, "hl-lidar", DEFAULT_SPEC)
+        cfg = RuntimeConfig()
+        cfg = dataclasses.replace(
+            cfg, navigation=dataclasses.replace(cfg.navigation, no_turn_back=configured)
+        )
+        clock = FakeClock()
+        sink = types.SimpleNamespace(put=lambda *_: None, close=list)
+        ll = types.SimpleNamespace(run=lambda **_: {})
+        inputs = Inputs.create(DEFAULT_SPEC, cfg, clock)
+        rt = Runtime({"hl-lidar": hl, "ll": ll}, inputs, sink, DEFAULT_SPEC, cfg, clock=clock)
+        return rt.no_turn_back, rt.turn_back_reason
+
+    assert runtime_rule("hl_lidar.onnx", None) == (True, "on (the HL was trained with it)")
+    on, why = runtime_rule("hl_lidar.onnx", False)
+    assert not on and "never trained" in why
+    assert runtime_rule("hl_lidar_plain.onnx", None) == (False, "off")
+    assert runtime_rule("hl_lidar_plain.onnx", True)[0] is True

@@ -252,4 +252,4 @@ def test_greedy_allowed_skips_the_turn_back_and_the_runtime_config_has_the_switc
     q[:, 2] = 1.0  # next best: a grid subgoal
     got = greedy_allowed(q, np.array([n_grid, -1]), SPEC)
     assert got.tolist() == [2, n_grid + 1]  # masked after a turn, free at the first decision
-    assert load_config(None).navigation.no_turn_back is False
+    assert load_config(None).navigation.no_turn_back is None  # unset: as the HL was trained

@@ -58,8 +58,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--no-turn-back",
         action="store_true",
-        help="HL methods: no rotation right after one the other way (in-process only; "
-        "navigation.turn_back_mask)",
+        help="HL methods: no rotation right after one the other way "
+        "(navigation.turn_back_mask; a policy trained with it gets it unasked; not with --ray)",
     )
     p.add_argument("--json", type=Path, help="write the results JSON here")
     p.add_argument("--md", type=Path, help="write the markdown tables here")
@@ -225,8 +225,8 @@ def _main(argv: list[str] | None) -> int:
             dwa=_dwa_params(args.dwa_config),
             no_turn_back=args.no_turn_back,
         )
-        if args.no_turn_back and (args.through_runtime or args.ray is not None):
-            raise ValueError("--no-turn-back runs in-process only")
+        if args.no_turn_back and args.ray is not None:
+            raise ValueError("--no-turn-back does not run with --ray")
         if args.through_runtime:
             report, raw = _through_runtime(cfg, args)
         elif args.ray is not None:

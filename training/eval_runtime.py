@@ -245,6 +245,8 @@ def _stack(
     if method == "dwa":
         text += '[navigation]\ncontroller = "dwa"\n[dwa]\n'
         text += "".join(f"{k} = {v!r}\n" for k, v in cfg.dwa.items())
+    elif cfg.no_turn_back:  # --no-turn-back; a policy trained with the rule gets it unasked
+        text += "[navigation]\nno_turn_back = true\n"
     config.write_text(text)
     bridge = pew_nav(
         "sim", "--world", entry_worlds(cfg.worlds[0])[0], "--port", str(port), "--lockstep",

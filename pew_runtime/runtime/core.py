@@ -64,7 +64,7 @@ from pew_runtime.messages import (
     decode,
     encode,
 )
-from pew_runtime.navigation import decode_action, greedy_allowed
+from pew_runtime.navigation import decode_action, greedy_allowed, turn_back_setting
 from pew_runtime.observation import (
     LLObservationBuffer,
     clean_ranges,
@@ -136,6 +136,12 @@ class Runtime:
         self.uses_pew = "pew" in roles
         self.models, self.inputs, self.outputs = models, inputs, outputs
         self.spec, self.config, self.lidar = spec, config, spec.lidar
+        # The turn-back rule follows the HL model's training unless the config says otherwise.
+        hl_info = getattr(models.get(self.hl_role), "info", None) if self.hl_role else None
+        trained = bool(hl_info and hl_info.training_config.get("no_turn_back", False))
+        self.no_turn_back, self.turn_back_reason = turn_back_setting(
+            config.navigation.no_turn_back, trained
+        )
         # The LL observation, built in place; the pre-warm (which can overlap a claimed tick)
         # has its own. Ticks never overlap each other (loops: one claim at a time).
         self._ll_obs_buf = LLObservationBuffer(spec)
@@ -431,7 +437,7 @@ class Runtime:
         else:
             obs = hl_observation(scan.value.ranges, goal_polar, pew, self.spec)[None]
         out = self._infer("hl", obs=obs)
-        if self.config.navigation.no_turn_back:
+        if self.no_turn_back:
             last_version, last_action = self._hl_last
             previous = last_action if last_version == version else -1
             action = int(greedy_allowed(out["q_values"], np.array([previous]), self.spec)[0])

@@ -59,6 +59,7 @@ def snapshot(rt: Runtime) -> dict[str, Any]:
             "pew_age_s": math.nan if rt._pew is None else rt._now() - rt._pew[1],
             "goal_frame": rt.goals.frame,
             "goal_problem": rt.goals.problem,
+            "no_turn_back": rt.no_turn_back,
         }
         if sg is not None and sg.rotation is not None:
             navigation["subgoal_rotation_rad"] = sg.rotation.relative
