@@ -71,6 +71,36 @@ def test_opposite_wheel_speeds_turn_in_place(sim: PybulletSim) -> None:
     assert math.hypot(x - 3.0, y - 2.0) < 0.02
 
 
+def test_the_wheels_carry_the_weight_so_a_step_command_is_followed_within_a_period(
+    sim: PybulletSim,
+) -> None:
+    """Regression: with casters touching the floor they carried 84 % of the weight, the wheels
+    slipped and the body took 0.21 s (straight) to 0.53 s (turning) to reach 63 % of a full
+    speed step: not the robot the policies are trained for (docs/training.md)."""
+    bc = sim.client
+    sim.reset((3.0, 2.0, 0.0))
+    sim.step(0.5)
+    mass = sum(bc.getDynamicsInfo(sim.robot, j)[0] for j in range(-1, bc.getNumJoints(sim.robot)))
+    on = {sim._left: 0.0, sim._right: 0.0}
+    for contact in bc.getContactPoints(bodyA=sim.robot):
+        if contact[3] in on:
+            on[contact[3]] += contact[9]
+    assert sum(on.values()) > 0.9 * mass * 9.81, on
+    for left, right in (
+        (ROBOT.max_wheel_speed,) * 2,
+        (-ROBOT.max_wheel_speed, ROBOT.max_wheel_speed),
+    ):
+        sim.reset((3.0, 2.0, 0.0))
+        sim.step(0.5)
+        sim.set_wheel_speeds(left, right)
+        sim.step(DEFAULT_SPEC.control.ll_period_s)
+        odo = sim.odometry()
+        v = ROBOT.wheel_radius * (left + right) / 2
+        w = ROBOT.wheel_radius * (right - left) / ROBOT.wheel_separation
+        reached = odo.vx / v if v else odo.wz / w
+        assert reached > 0.63, (left, right, reached)
+
+
 def test_wheel_speeds_are_clipped(sim: PybulletSim) -> None:
     sim.reset((1.0, 2.0, 0.0))
     drive(sim, 100.0, 100.0, 0.5)

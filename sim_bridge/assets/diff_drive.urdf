@@ -7,8 +7,9 @@
   The body top is at 0.20 m, below the lidar plane (0.25 m), so lidar rays cast at the mount
   height never hit the robot itself. Lidar and camera links carry no collision geometry and no
   visuals for the same reason (and so the camera does not film its own housing).
-  Casters are fixed, frictionless spheres: the base rides on the two driven wheels, so equal
-  wheel speeds drive straight and opposite speeds turn in place about the axle centre.
+  Casters are fixed, frictionless spheres 3 mm above the floor: the base rides on the two driven
+  wheels, so equal wheel speeds drive straight and opposite speeds turn in place about the axle
+  centre (tests/test_sim.py checks that the wheels carry the weight).
 -->
 <robot name="pew_diff_drive">
   <material name="body_grey"><color rgba="0.25 0.25 0.28 1"/></material>
@@ -136,17 +137,22 @@
     </collision>
   </link>
 
-  <!-- Caster spheres touch the floor (centre 0.02 m above it, i.e. -0.015 m below the axle). -->
+  <!-- Caster spheres clear the floor by 3 mm (centre 0.023 m above it, -0.012 m below the
+       axle): the wheels carry the weight and the casters only catch the body when it pitches.
+       Touching the floor, they carried 84 % of it (the solver shares a 4-point contact as it
+       likes), so the frictionless casters left the wheels 8 N of traction: they slipped, the
+       body ramped up at 1.6 m/s^2 and drifted sideways (benchmarks/sim_gap.py; docs/training.md,
+       "The robot's dynamics"). -->
   <joint name="front_caster_joint" type="fixed">
     <parent link="base_link"/>
     <child link="front_caster"/>
-    <origin xyz="0.13 0 -0.015" rpy="0 0 0"/>
+    <origin xyz="0.13 0 -0.012" rpy="0 0 0"/>
   </joint>
 
   <joint name="rear_caster_joint" type="fixed">
     <parent link="base_link"/>
     <child link="rear_caster"/>
-    <origin xyz="-0.13 0 -0.015" rpy="0 0 0"/>
+    <origin xyz="-0.13 0 -0.012" rpy="0 0 0"/>
   </joint>
 
   <!-- Sensor frames (no geometry): lidar 0.25 m and camera 0.40 m above the floor. -->
