@@ -4,7 +4,9 @@ Before this module a reset with ``{"world": "<path>.yaml"}`` made the bridge rea
 file on the machine, and the image file that YAML names, and its error reply said whether the
 file existed and quoted its first line (issue 12, defect 6). A network request may now name:
 
-* a test world (``test-a``) or a seed (``123``, ``"seed-123"``), as before;
+* a named world (``test-a``, ``val-03``, ``procgen-test-12``; the val and procgen-test suites
+  were refused until ``pew-nav eval --through-runtime --worlds val`` needed them) or a seed
+  (``123``, ``"seed-123"``);
 * a ROS map file inside one of the directories the bridge was started with
   (``pew-nav sim --maps DIR``, repeatable), by its name relative to such a directory or by a
   path that resolves inside one; the image the YAML names must resolve inside one too.
@@ -24,7 +26,7 @@ from pathlib import Path
 
 from sim_bridge.floorplan import World
 from sim_bridge.ros_map import _parse_map_yaml, load_ros_map
-from sim_bridge.world import TEST_WORLDS, load_world
+from sim_bridge.world import NAMED_WORLDS, TEST_WORLDS, load_world
 
 MAP_SUFFIXES = (".yaml", ".yml")
 
@@ -53,12 +55,14 @@ def network_world(value: str | int, maps: Sequence[str | Path]) -> World:
     if isinstance(value, int):
         return load_world(value)
     text = value.strip()
-    if text in TEST_WORLDS or re.fullmatch(r"(?:seed-)?\d+", text):
+    # Named worlds (test-a, val-03, procgen-test-12) and seeds are generated, never read.
+    if text in NAMED_WORLDS or re.fullmatch(r"(?:seed-)?\d+", text):
         return load_world(text)
     served = "the bridge serves no map files (start it with --maps DIR)"
     if not text.lower().endswith(MAP_SUFFIXES):
         raise WorldAccessError(
-            f"unknown world {text!r}: expected one of {', '.join(TEST_WORLDS)}, a seed, or "
+            f"unknown world {text!r}: expected a named world ({', '.join(TEST_WORLDS)}, "
+            "val-NN, procgen-test-NN), a seed, or "
             + ("a map file in the bridge's --maps directories" if maps else served)
         )
     if not maps:

@@ -69,6 +69,9 @@ def test_only_test_worlds_seeds_and_maps_inside_maps_dirs_load(dirs: tuple[Path,
     assert network_world(str(maps / "flat.yaml"), [maps]).name == "flat"  # by a path inside
     assert network_world(7, [maps]).seed == 7 and network_world("seed-7", []).seed == 7
     assert network_world("test-a", []).name == "test-a"
+    # the suites' members too: through-runtime evaluation selects on val
+    assert network_world("val-01", []).name == "val-01"
+    assert network_world("procgen-test-03", []).name == "procgen-test-03"
     # Outside --maps: the same words for an existing secret and for nothing at all.
     exists = refusal(str(outside / "secret.yaml"), [maps])
     missing = refusal(str(outside / "nothing.yaml"), [maps])
