@@ -13,7 +13,7 @@ too late on that one. :class:`Actuation` models the difference for many robots a
 * a new command takes effect ``delay_s`` into the period (the previous one runs until then).
 
 Parameters are drawn per robot and episode from :class:`ActuationConfig`'s ranges, so a policy
-trained with ranges around the measured values is robust to what cannot be matched exactly.
+trained over ranges around the measured values is robust to what cannot be matched exactly.
 The observation's wheel speeds are then the robot's actual ones at the end of the period, as
 the runtime reads them from odometry. ``ActuationConfig()`` is the ideal robot, and its path
 is the old one, bit for bit (tested).
@@ -38,7 +38,8 @@ class ActuationConfig:
     accel_lin: Range = (math.inf, math.inf)  # m/s^2, the body's forward acceleration limit
     accel_ang: Range = (math.inf, math.inf)  # rad/s^2, its turning acceleration limit
     wheel_gain: Range = (1.0, 1.0)  # actual / commanded wheel speed, each wheel on its own
-    delay_s: Range = (0.0, 0.0)  # a new command starts this far into the period
+    # A new command starts this far into the period, at the first substep boundary at or after it.
+    delay_s: Range = (0.0, 0.0)
     substeps: int = 5  # integration steps per control period when not ideal
 
     def __post_init__(self) -> None:
@@ -71,11 +72,13 @@ class ActuationConfig:
         return "actuation: " + ", ".join(parts) + f", wheel gain {lo:g}-{hi:g}"
 
 
-# Measured on the bridge's pybullet robot (benchmarks/sim_gap.py, val-00; docs/training.md,
-# "The robot's dynamics"), widened so the policy does not depend on the exact values.
-PYBULLET_LIKE = ActuationConfig(
-    accel_lin=(1.0, 2.2),
-    accel_ang=(4.0, 10.0),
+# Ranges a policy is trained over to be robust (the `robust` presets). The bridge's pybullet
+# robot measures 5.3 m/s^2 and 28 rad/s^2 (benchmarks/sim_gap.py, val-00, after the caster fix;
+# docs/training.md, "The robot's dynamics"); a real base with firmware acceleration limits is
+# slower, so the ranges reach down to 1.5 m/s^2 (0.33 s to full speed) and 6 rad/s^2.
+ROBOT_RANGES = ActuationConfig(
+    accel_lin=(1.5, 6.0),
+    accel_ang=(6.0, 30.0),
     wheel_gain=(0.95, 1.05),
     delay_s=(0.0, 0.03),
 )
@@ -132,7 +135,7 @@ class Actuation:
         previous = self.previous[idx] * gain
         current = commands * gain
         for s in range(self.cfg.substeps):
-            target_wheels = np.where((s * h >= delay)[:, None], current, previous)
+            target_wheels = np.where((s * h >= delay - 1e-9)[:, None], current, previous)
             target = np.stack(
                 [
                     r * (target_wheels[:, 0] + target_wheels[:, 1]) / 2,

@@ -123,6 +123,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     lle.add_argument("--episodes", type=int, default=400)
     lle.add_argument("--seed", type=int, default=0)
+    lle.add_argument(
+        "--actuation",
+        choices=("ideal", "robot"),
+        default="ideal",
+        help="ideal: the command is the motion (training's default); robot: dynamics drawn "
+        "per episode from sim_bridge.actuation.ROBOT_RANGES",
+    )
     lle.add_argument("--json", type=Path, help="write the report here")
     return parser
 
@@ -210,7 +217,9 @@ def _run(args: argparse.Namespace) -> int:
         if not args.checkpoint.exists():
             raise FileNotFoundError(f"no LL checkpoint at {args.checkpoint}")
         worlds = tuple(w for w in args.worlds.split(",") if w)
-        report = evaluate_ll(args.checkpoint, worlds, args.episodes, args.seed)
+        report = evaluate_ll(
+            args.checkpoint, worlds, args.episodes, args.seed, actuation=args.actuation
+        )
         print(json.dumps(report, indent=1))
         if args.json:
             args.json.write_text(json.dumps(report, indent=1) + "\n")

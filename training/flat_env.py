@@ -19,6 +19,7 @@ import numpy as np
 from pew_runtime.controllers import body_to_wheels
 from pew_runtime.observation import ll_observation, polar, policy_beams
 from pew_runtime.spec import DEFAULT_SPEC, Spec
+from sim_bridge.actuation import Actuation, ActuationConfig
 from sim_bridge.multi_grid import MultiGrid
 from sim_bridge.world import sample_start_goal
 from training.hl_env import TIME_EPS_S, Task
@@ -53,6 +54,8 @@ class FlatEnvConfig:
     r_collision: float = -3.0
     c_d: float = 10.0
     sequence_episodes: int = 0  # > 0: the fixed worlds in turn (training.world_slots)
+    # How wheel commands become motion (sim_bridge.actuation); the default is the ideal robot.
+    actuation: ActuationConfig = field(default_factory=ActuationConfig)
 
 
 class FlatNavVecEnv:
@@ -79,7 +82,9 @@ class FlatNavVecEnv:
         self.obs_dim = spec.lidar.policy_beams + 2 + (0 if self.discrete else 2)
         self.world_of = self.slots.world_of
         self.poses, self.goals = np.zeros((n, 3)), np.zeros((n, 2))
-        self.wheels = np.zeros((n, 2))
+        self.wheels = np.zeros((n, 2))  # actual wheel speeds, as odometry reports them
+        # Its own generator: the ideal robot draws nothing, so old runs replay exactly.
+        self.actuation = Actuation(cfg.actuation, n, spec, np.random.default_rng([seed, 1]))
         self.scans = np.zeros((n, spec.lidar.beams), dtype=np.float32)
         self.time, self.path, self.geodesic = np.zeros(n), np.zeros(n), np.zeros(n)
         self.dist = np.zeros(n)
@@ -97,6 +102,7 @@ class FlatNavVecEnv:
         self.world_of[k] = task.world
         self.poses[k], self.goals[k], self.geodesic[k] = task.start, task.goal, task.geodesic
         self.wheels[k] = 0.0
+        self.actuation.reset(np.array([k]))
         self.time[k] = self.path[k] = 0.0
         self.scans[k] = self.worlds[task.world].backend.cast(self.poses[k])
         self.dist[k] = np.hypot(*(self.goals[k] - self.poses[k, :2]))
@@ -141,8 +147,8 @@ class FlatNavVecEnv:
         sel = np.flatnonzero(self.alive)
         if len(sel):  # every robot in its own world, one kernel call each (multi_grid)
             before = self.poses[sel, :2].copy()
-            self.poses[sel] = self.worlds[0].backend.step_diff_drive(
-                self.poses[sel], wheels[sel], spec.control.ll_period_s
+            self.poses[sel] = self.actuation.move(
+                self.worlds[0].backend, self.poses[sel], wheels[sel], sel, spec.control.ll_period_s
             )
             where = self.world_of[sel]
             self.scans[sel] = self.grids.cast(where, self.poses[sel])
@@ -150,7 +156,7 @@ class FlatNavVecEnv:
             self.path[sel] += np.hypot(*(self.poses[sel, :2] - before).T)
             for k in sel:
                 self.trajectories[k].append((self.poses[k, 0], self.poses[k, 1]))
-        self.wheels = wheels
+        self.wheels = np.where(self.alive[:, None], self.actuation.actual, 0.0)
         self.time[self.alive] += spec.control.ll_period_s
         new_dist = np.hypot(*(self.goals - self.poses[:, :2]).T)
         arrived = (new_dist <= spec.control.goal_radius) & ~collided & self.alive

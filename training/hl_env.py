@@ -30,6 +30,7 @@ from pew_runtime.observation import (
     policy_beams,
 )
 from pew_runtime.spec import DEFAULT_SPEC, Spec
+from sim_bridge.actuation import Actuation, ActuationConfig
 from sim_bridge.multi_grid import MultiGrid
 from sim_bridge.world import sample_start_goal
 from training.episodes import behaviour_counts
@@ -56,6 +57,8 @@ class HLEnvConfig:
     c_r: float = 0.05
     # > 0: the fixed worlds in turn, this many episodes each (the paper's sequential training)
     sequence_episodes: int = 0
+    # How wheel commands become motion (sim_bridge.actuation); the default is the ideal robot.
+    actuation: ActuationConfig = field(default_factory=ActuationConfig)
 
 
 @dataclass
@@ -99,7 +102,9 @@ class HLVecEnv:
         self.obs_dim = spec.lidar.policy_beams + 2 + self.perception.dim
         self.poses = np.zeros((n, 3))
         self.goals = np.zeros((n, 2))
-        self.wheels = np.zeros((n, 2))
+        self.wheels = np.zeros((n, 2))  # actual wheel speeds, as odometry reports them
+        # Its own generator: the ideal robot draws nothing, so old runs replay exactly.
+        self.actuation = Actuation(cfg.actuation, n, spec, np.random.default_rng([seed, 1]))
         self.scans = np.zeros((n, spec.lidar.beams), dtype=np.float32)
         self.time = np.zeros(n)
         self.path = np.zeros(n)
@@ -129,6 +134,7 @@ class HLVecEnv:
         self.goals[k] = task.goal
         self.geodesic[k] = task.geodesic
         self.wheels[k] = 0.0
+        self.actuation.reset(np.array([k]))
         self.time[k] = 0.0
         self.path[k] = 0.0
         self.scans[k] = self.worlds[task.world].backend.cast(self.poses[k])
@@ -182,12 +188,13 @@ class HLVecEnv:
         before = self.poses[idx, :2].copy()
         # Kinematics do not depend on the world; lidar and contact run for every robot in its
         # own world in one call each (sim_bridge.multi_grid).
-        self.poses[idx] = self.worlds[0].backend.step_diff_drive(self.poses[idx], wheels, dt)
+        backend = self.worlds[0].backend
+        self.poses[idx] = self.actuation.move(backend, self.poses[idx], wheels, idx, dt)
         where = self.world_of[idx]
         self.scans[idx] = self.grids.cast(where, self.poses[idx])
         collided = self.grids.collides(where, self.poses[idx, :2])
         self.path[idx] += np.hypot(*(self.poses[idx, :2] - before).T)
-        self.wheels[idx] = wheels
+        self.wheels[idx] = self.actuation.wheels(idx)
         self.time[idx] += dt
         return collided
 

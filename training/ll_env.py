@@ -20,6 +20,7 @@ import numpy as np
 
 from pew_runtime.observation import ll_observation, polar
 from pew_runtime.spec import DEFAULT_SPEC, Spec
+from sim_bridge.actuation import Actuation, ActuationConfig
 from sim_bridge.multi_grid import MultiGrid
 from training.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
 from training.world_slots import WorldSlots
@@ -38,6 +39,8 @@ class LLEnvConfig:
     subgoal_half_square_m: float = 2.0  # the 4 m square of IV-A
     clearance_m: float = 0.05
     sequence_episodes: int = 0  # > 0: the fixed worlds in turn (training.world_slots)
+    # How wheel commands become motion (sim_bridge.actuation); the default is the ideal robot.
+    actuation: ActuationConfig = field(default_factory=ActuationConfig)
 
 
 class LLVecEnv:
@@ -64,7 +67,9 @@ class LLVecEnv:
         self.world_of = self.slots.world_of
         self.poses = np.zeros((n, 3))
         self.goals = np.zeros((n, 2))
-        self.wheels = np.zeros((n, 2))
+        self.wheels = np.zeros((n, 2))  # actual wheel speeds, as odometry reports them
+        # Its own generator: the ideal robot draws nothing, so old runs replay exactly.
+        self.actuation = Actuation(cfg.actuation, n, spec, np.random.default_rng([seed, 1]))
         self.steps = np.zeros(n, dtype=np.int64)
         self.scans = np.zeros((n, spec.lidar.beams), dtype=np.float32)
         self.dist = np.zeros(n)
@@ -90,6 +95,7 @@ class LLVecEnv:
                 self.cfg.clearance_m,
             )
         self.wheels[idx] = 0.0
+        self.actuation.reset(idx)
         self.steps[idx] = 0
         self._cast(idx)
         self.dist[idx] = np.hypot(*(self.goals[idx] - self.poses[idx, :2]).T)
@@ -118,12 +124,14 @@ class LLVecEnv:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Actions (N, 2) in [-1, 1] -> obs, reward, terminated, truncated, info."""
         cfg, spec = self.cfg, self.spec
-        self.wheels = np.clip(actions, -1.0, 1.0) * spec.robot.max_wheel_speed
+        commands = np.clip(actions, -1.0, 1.0) * spec.robot.max_wheel_speed
         collided = np.zeros(cfg.n_envs, dtype=bool)
-        # Every robot in its own world, one kernel call each (sim_bridge.multi_grid).
-        self.poses = self.worlds[0].backend.step_diff_drive(
-            self.poses, self.wheels, spec.control.ll_period_s
+        every = np.arange(cfg.n_envs)
+        self.poses = self.actuation.move(
+            self.worlds[0].backend, self.poses, commands, every, spec.control.ll_period_s
         )
+        self.wheels = self.actuation.wheels(every).copy()
+        # Every robot in its own world, one kernel call each (sim_bridge.multi_grid).
         self.scans[:] = self.grids.cast(self.world_of, self.poses)
         collided[:] = self.grids.collides(self.world_of, self.poses[:, :2])
         self.steps += 1

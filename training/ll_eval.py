@@ -16,12 +16,15 @@ from typing import Any
 from tqdm import tqdm
 
 from pew_runtime.spec import DEFAULT_SPEC, Spec
+from sim_bridge.actuation import ROBOT_RANGES, ActuationConfig
 from sim_bridge.splits import entry_worlds, expand_entries
 from sim_bridge.world import load_world
 from training.evaluate import wilson_interval
 from training.ll_env import LLEnvConfig, LLVecEnv
 from training.methods import actor_policy
 from training.nav_worlds import NavWorld
+
+ACTUATIONS = {"ideal": ActuationConfig(), "robot": ROBOT_RANGES}
 
 
 def evaluate_ll(
@@ -31,12 +34,22 @@ def evaluate_ll(
     seed: int = 0,
     spec: Spec = DEFAULT_SPEC,
     progress: bool = True,
+    actuation: str = "ideal",
 ) -> dict[str, Any]:
+    """``actuation``: "ideal" (the command is the motion) or "robot" (dynamics drawn per
+    episode from ``ROBOT_RANGES``, sim_bridge.actuation)."""
     if episodes <= 0:
         raise ValueError("episodes must be positive")
+    if actuation not in ACTUATIONS:
+        raise ValueError(f"actuation must be one of {', '.join(ACTUATIONS)}, got {actuation!r}")
     names = [w for entry in expand_entries(worlds) for w in entry_worlds(entry)]
     navs = [NavWorld(load_world(w), spec) for w in names]
-    cfg = replace(LLEnvConfig(), n_envs=min(16, episodes), world_seeds=())
+    cfg = replace(
+        LLEnvConfig(),
+        n_envs=min(16, episodes),
+        world_seeds=(),
+        actuation=ACTUATIONS[actuation],
+    )
     env = LLVecEnv(cfg, spec, seed=seed, worlds=navs)
     policy = actor_policy(checkpoint)
     counts = {"arrived": 0, "collision": 0, "timeout": 0}
@@ -64,6 +77,7 @@ def evaluate_ll(
         "worlds": list(worlds),
         "episodes": episodes,
         "seed": seed,
+        "actuation": actuation,
         "success_rate": counts["arrived"] / episodes,
         "success_ci95": [lo, hi],
         "collision_rate": counts["collision"] / episodes,

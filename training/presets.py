@@ -18,6 +18,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from sim_bridge.actuation import ROBOT_RANGES
 from training.ddpg import DDPGConfig
 from training.dqn import DQNConfig
 from training.flat_env import FlatEnvConfig
@@ -37,7 +38,8 @@ def changes(config: Any, prefix: str = "") -> list[str]:
         value = getattr(config, f.name)
         if f.name in ("out", "role", "seed", "world_seeds") or value == getattr(default, f.name):
             continue
-        out.append(f"{prefix}{f.name}={value}")
+        described = getattr(value, "describe", None)  # a nested config says itself in words
+        out.append(described() if callable(described) else f"{prefix}{f.name}={value}")
     return out
 
 
@@ -102,6 +104,12 @@ HL_PRESETS: dict[str, HLPreset] = {
     "ci": HLPreset("smoke run", _CI_DQN, HLEnvConfig(n_envs=4), Worlds(fixed=1)),
     "fixed10": HLPreset("the shipped HLs' budget", _HL_DEFAULT, HLEnvConfig(n_envs=16)),
     "default": HLPreset("the shipped budget on the stream", _HL_DEFAULT, worlds=STREAM),
+    "robust": HLPreset(
+        "default, on a robot with randomised dynamics",
+        _HL_DEFAULT,
+        HLEnvConfig(actuation=ROBOT_RANGES),
+        STREAM,
+    ),
     "long": HLPreset(
         "10x the shipped budget",
         DQNConfig(total_steps=400_000, buffer_size=300_000),
@@ -145,6 +153,13 @@ FLAT_PRESETS: dict[str, FlatPreset] = {
     ),
     "fixed10": FlatPreset("the shipped baselines' budget", _FLAT_DDPG, _FLAT_DQN),
     "default": FlatPreset("the shipped budget on the stream", _FLAT_DDPG, _FLAT_DQN, worlds=STREAM),
+    "robust": FlatPreset(
+        "default, on a robot with randomised dynamics",
+        _FLAT_DDPG,
+        _FLAT_DQN,
+        FlatEnvConfig(actuation=ROBOT_RANGES),
+        STREAM,
+    ),
     "paper": FlatPreset(
         "plain DDPG / Double DQN, 2M steps",
         DDPGConfig(total_steps=2_000_000, buffer_size=1_000_000, hidden=512, policy_delay=1),
@@ -174,6 +189,13 @@ LL_PRESETS: dict[str, LLPreset] = {
     ),
     "fixed10": LLPreset("the shipped LL (0.83 held-out subgoal success)", _LL_DEFAULT),
     "default": LLPreset("the shipped budget on the stream", _LL_DEFAULT, worlds=STREAM),
+    # The LL is what meets the robot's dynamics: trained over ROBOT_RANGES (issue 14, item 7)
+    "robust": LLPreset(
+        "default, on a robot with randomised dynamics",
+        _LL_DEFAULT,
+        LLEnvConfig(actuation=ROBOT_RANGES),
+        STREAM,
+    ),
     "paper": LLPreset(
         "plain DDPG, 1M steps",
         DDPGConfig(total_steps=1_000_000, hidden=512, buffer_size=1_000_000, policy_delay=1),
