@@ -242,9 +242,7 @@ def measure(world_name: str, n_poses: int, seed: int) -> dict[str, Any]:
             table["pybullet_contact_lidar_sees_it"] += int(contact and lidar_contact)
         out["contact"] = {
             **table,
-            "pybullet_contact_rate_by_grid_clearance": {
-                k: v[0] / v[1] for k, v in sorted(by_margin.items())
-            },
+            "pybullet_contacts_by_grid_clearance": dict(sorted(by_margin.items())),
         }
     return out
 
@@ -297,8 +295,8 @@ def report_lines(r: dict[str, Any]) -> list[str]:
         f"{c['grid_free_pybullet_contact']}/{c['n']}; the lidar check sees "
         f"{c['pybullet_contact_lidar_sees_it']} of those"
     )
-    for k, v in c["pybullet_contact_rate_by_grid_clearance"].items():
-        lines.append(f"  grid clearance {k}: pybullet contact {v:.2f}")
+    for k, (hits, n) in c["pybullet_contacts_by_grid_clearance"].items():
+        lines.append(f"  grid clearance {k}: pybullet contact in {hits}/{n}")
     return lines
 
 
