@@ -285,3 +285,13 @@ def test_an_hl_trained_with_no_turn_back_turns_the_rule_on_in_the_runtime(models
     assert not on and "never trained" in why
     assert runtime_rule("hl_lidar_plain.onnx", None) == (False, "off")
     assert runtime_rule("hl_lidar_plain.onnx", True)[0] is True
+
+
+def test_double_dqn_for_the_hl_is_recorded_in_the_checkpoint(models, tmp_path):
+    from training.checkpoint import load_checkpoint
+
+    run = tmp_path / "run"
+    args = ["hl-lidar", "--preset", "ci", "--ll", str(models / "ll.pt"), "--pew-source", "labels"]
+    assert train_main([*args, "--double-dqn", "--out", str(run)]) == 0
+    _, _, state = load_checkpoint(run / "checkpoint.pt")
+    assert state["config"]["double"] is True and state["config"]["no_turn_back"] is False

@@ -100,6 +100,11 @@ def _parser() -> argparse.ArgumentParser:
                 help="no rotation right after one the other way, while acting and in the TD "
                 "target (not in the paper; recorded in the checkpoint, applied at evaluation)",
             )
+            m.add_argument(
+                "--double-dqn",
+                action="store_true",
+                help="Double DQN targets (van Hasselt et al.; not in the paper's HL)",
+            )
 
     pub = sub.add_parser("publish", help="ship a checkpoint into models/ and update the card")
     pub.add_argument("source", type=Path, help="run checkpoint, e.g. runs/ll/checkpoint.pt")
@@ -180,6 +185,7 @@ def _run(args: argparse.Namespace) -> int:
             pew_source=args.pew_source,
             collect=collect_config(args),
             no_turn_back=args.no_turn_back,
+            double=args.double_dqn,
         )
         print(f"checkpoint: {path}")
         return 0

@@ -103,9 +103,11 @@ def train_hl(
     progress: bool = True,
     collect: Any = None,
     no_turn_back: bool = False,
+    double: bool = False,
 ) -> Path:
     """``collect`` (a ``ray_collect.CollectConfig``): collect with Ray rollout actors.
-    ``no_turn_back``: train under ``navigation.turn_back_mask`` (recorded in the checkpoint)."""
+    ``no_turn_back``: train under ``navigation.turn_back_mask`` (recorded in the checkpoint).
+    ``double``: Double DQN targets."""
     role, state = HL_METHODS[method]
     p = HL_PRESETS[preset]
 
@@ -119,6 +121,7 @@ def train_hl(
             seed=seed,
             net_extra=net_extra,
             no_turn_back=no_turn_back or p.dqn.no_turn_back,
+            double=double or p.dqn.double,
         )
         return cfg, hl_obs_scale(spec, extra_dim)
 
