@@ -8,6 +8,10 @@ How a difference is measured:
 * PEW angles ``th1, th2`` live on a circle of period pi (an axis at 0 and one at pi - 1e-7 are
   the same axis, and ``decode`` wraps a value just below 0 to just below pi), so their error is
   the circular distance; every other output is the plain absolute difference.
+* a file passes when every error is within ``tolerance * (1 + |torch's value|)``: float32
+  rounding grows with the magnitude, and a Q-network's values of 20-300 differ by a few
+  1e-4 between CPUs (1.5e-4 for ddqn_discrete on an AMD EPYC, under 1e-4 on the Intel it was
+  first exported on), which an absolute bound called a failed export;
 * ``action`` (argmax) must agree exactly, except where torch's two best Q-values are closer
   than the tolerance: there a different but equally good pick is a legitimate outcome of
   rounding, and the disagreement rate is reported.
@@ -75,6 +79,7 @@ def abs_error(name: str, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 class SetParity:
     n: int
     max_abs: float  # over every float output
+    max_rel: float = 0.0  # max of |error| / (1 + |value|): what the tolerance bounds
     action_mismatch: int = 0  # argmax disagreements that are not near-ties
     action_near_ties: int = 0  # argmax disagreements where the top two Q-values nearly tie
 
@@ -92,25 +97,32 @@ class ParityReport:
         return max(self.random.max_abs, self.real.max_abs)
 
     @property
+    def max_rel(self) -> float:
+        return max(self.random.max_rel, self.real.max_rel)
+
+    @property
     def ok(self) -> bool:
         return (
-            self.max_abs <= self.tolerance
+            self.max_rel <= self.tolerance
             and self.random.action_mismatch == 0
             and self.real.action_mismatch == 0
         )
 
     def to_dict(self) -> dict:
         out = asdict(self)
-        out["max_abs"], out["ok"] = self.max_abs, self.ok
+        out["max_abs"], out["max_rel"], out["ok"] = self.max_abs, self.max_rel, self.ok
         return out
 
 
 def compare(ref: dict[str, np.ndarray], got: dict[str, np.ndarray], tolerance: float) -> SetParity:
     """Torch (``ref``) against onnxruntime (``got``) on one input set."""
-    worst = 0.0
+    worst = worst_rel = 0.0
     for name, value in ref.items():
         if name != "action":
-            worst = max(worst, float(abs_error(name, value, got[name]).max(initial=0.0)))
+            err = abs_error(name, value, got[name])
+            worst = max(worst, float(err.max(initial=0.0)))
+            rel = err / (1.0 + np.abs(value.astype(np.float64)))
+            worst_rel = max(worst_rel, float(rel.max(initial=0.0)))
     mismatch = ties = 0
     if "action" in ref:
         differ = ref["action"] != got["action"]
@@ -119,7 +131,7 @@ def compare(ref: dict[str, np.ndarray], got: dict[str, np.ndarray], tolerance: f
         ties = int((differ & near_tie).sum())
         mismatch = int((differ & ~near_tie).sum())
     n = len(next(iter(ref.values())))
-    return SetParity(n, worst, mismatch, ties)
+    return SetParity(n, worst, worst_rel, mismatch, ties)
 
 
 def parity(

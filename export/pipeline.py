@@ -168,8 +168,9 @@ def export_network(
         assert report is not None
         if not report.ok:
             raise ExportError(
-                f"{source.name} -> {out_path.name}: parity failed: max abs diff "
-                f"{report.max_abs:.3e} > {options.tolerance:g} or argmax disagrees "
+                f"{source.name} -> {out_path.name}: parity failed: max |diff| / (1 + |value|) "
+                f"{report.max_rel:.3e} > {options.tolerance:g} (max abs {report.max_abs:.3e}) "
+                "or argmax disagrees "
                 f"(random {report.random}, real {report.real})"
             )
         staging.replace(out_path)

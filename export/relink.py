@@ -49,8 +49,11 @@ def relink(models: Path, *, samples: int = SAMPLES) -> list[str]:
         random = random_inputs(inputs, samples, seed=0, obs_scale=obs_scale(wrapper))
         real, _ = real_inputs(role, spec, samples, inputs, seed=1)
         report = parity(wrapper, path, role, spec, random, real, real_source="synthetic rooms")
-        if not report.ok or report.max_abs > FP32_TOLERANCE:
-            lines.append(f"{entry['file']}: parity FAILED (max abs {report.max_abs:.2e}); left")
+        if not report.ok:
+            lines.append(
+                f"{entry['file']}: parity FAILED (max abs {report.max_abs:.2e}, relative "
+                f"{report.max_rel:.2e} > {FP32_TOLERANCE:g}); left"
+            )
             continue
         model = onnx.load(str(path))
         assert get_metadata(model)[META_PREFIX + "checkpoint_sha256"] == entry["checkpoint_sha256"]

@@ -326,3 +326,17 @@ def test_onnx_pew_perception_matches_torch(exported: dict) -> None:
     np.testing.assert_allclose(via_onnx, via_torch, atol=1e-4)
     assert feats.dim == feats_torch.shape[1]
     np.testing.assert_allclose(feats_onnx, feats_torch, atol=1e-4)
+
+
+def test_parity_bounds_the_error_relative_to_the_value():
+    """float32 rounding grows with magnitude: 1.5e-4 on Q-values near 30 is rounding (it is
+    what a Double DQN's export showed on an AMD CPU), 1.5e-4 on a value near 0 is not."""
+    from export.parity import compare
+
+    ref = {"q_values": np.array([[30.0, 20.0]], np.float32), "action": np.array([0])}
+    close = {"q_values": ref["q_values"] + np.float32(1.5e-4), "action": np.array([0])}
+    got = compare(ref, close, FP32_TOLERANCE)
+    assert got.max_abs > FP32_TOLERANCE and got.max_rel < FP32_TOLERANCE
+    small = {"q_values": np.array([[0.01, 0.0]], np.float32), "action": np.array([0])}
+    off = {"q_values": small["q_values"] + np.float32(1.5e-4), "action": np.array([0])}
+    assert compare(small, off, FP32_TOLERANCE).max_rel > FP32_TOLERANCE
