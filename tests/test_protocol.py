@@ -234,6 +234,10 @@ def test_eval_writes_per_episode_records_comparisons_and_seed_spread(
         for e in r["episodes"]:
             assert set(e) >= {"start", "goal", "geodesic_m", "outcome", "path_length_m", "time_s"}
             assert e["outcome"] in ("arrived", "collision", "timeout") and len(e["start"]) == 3
+            # in-process runs record where the robot ended; an arrival ends at the goal
+            assert e["end_distance_m"] >= 0
+            if e["outcome"] == "arrived":
+                assert e["end_distance_m"] <= SPEC.control.goal_radius + 1e-9
     # both seeds and dwa ran the same episodes
     starts = {
         tuple(tuple(e["start"]) for e in r["episodes"]) for r in rows if r["world"] == "test-b"

@@ -156,4 +156,8 @@ def episode_record(eps: EpisodeSet, episode: Episode, raw: dict[str, Any]) -> di
     for key in ("decisions", "rotation_decisions", "turn_reversals", "abandoned_subgoals"):
         if key in raw:
             rec[key] = raw[key]
+    trajectory = raw.get("trajectory")
+    if trajectory:  # where the episode ended: tells a timeout next to the goal from a lost one
+        end = np.asarray(trajectory[-1][:2], dtype=np.float64)
+        rec["end_distance_m"] = float(np.hypot(*(end - np.asarray(episode.goal[:2]))))
     return rec
