@@ -61,7 +61,10 @@ def test_the_bag_is_a_rosbag2_mcap_with_definitions_embedded(demo_bag: Path) -> 
             topics[channel.topic] = topics.get(channel.topic, 0) + 1
             if channel.topic == f"/{ns.cmd_wheels}":
                 assert list(decoded.name) == ["wheel_left_joint", "wheel_right_joint"]
-    assert expected <= set(topics) and topics[f"/{ns.scan}"] >= 100
+    # every scan of the episode is in the bag (how long it runs depends on the shipped policy)
+    ticks = json.loads((demo_bag.parent / "d.json").read_text())["ll_ticks"]
+    assert ticks >= 30, "a demo episode this short records too little to test"
+    assert expected <= set(topics) and topics[f"/{ns.scan}"] >= ticks
     with Reader(demo_bag) as bag:  # and rosbags reads the directory as ros2 bag does
         assert bag.message_count == sum(topics.values())
 
@@ -71,7 +74,8 @@ def test_a_recorded_demo_replays_bit_exact(demo_bag: Path, tmp_path: Path, capsy
     rc = replay_cli.main([str(demo_bag), "--models", str(MODELS), "--json", str(out)])
     result = json.loads(out.read_text())
     assert rc == 0, result
-    assert result["commands"] >= 100 and result["matched"] == result["commands"]
+    ticks = json.loads((demo_bag.parent / "d.json").read_text())["ll_ticks"]
+    assert result["commands"] >= ticks and result["matched"] == result["commands"]
     assert result["max_abs_diff"] == 0.0 and result["missing"] == 0
     assert json.loads(capsys.readouterr().out) == result
 
