@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from pew_runtime.controllers import wheels_to_body
 from pew_runtime.spec import DEFAULT_SPEC
 from sim_bridge.actuation import Actuation, ActuationConfig
 from sim_bridge.kinematic_sim import KinematicSim
@@ -48,8 +49,8 @@ STEPS = {  # wheel speeds (left, right) in rad/s from rest
 
 
 def body_twist(wheels: tuple[float, float]) -> tuple[float, float]:
-    r, b = SPEC.robot.wheel_radius, SPEC.robot.wheel_separation
-    return r * (wheels[0] + wheels[1]) / 2.0, r * (wheels[1] - wheels[0]) / b
+    v, w = wheels_to_body(np.array(wheels), SPEC)
+    return float(v), float(w)
 
 
 def _rise_time(series: np.ndarray, target: float, fraction: float, dt: float) -> float:

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pew_runtime.controllers import body_to_wheels, wheels_to_body
 from pew_runtime.spec import Spec
 
 Range = tuple[float, float]
@@ -126,9 +127,7 @@ class Actuation:
             self.actual[idx] = commands
             self.previous[idx] = commands
             return backend.step_diff_drive(poses, commands, dt)
-        robot = self.spec.robot
-        r, sep = robot.wheel_radius, robot.wheel_separation
-        h = dt / self.cfg.substeps
+        spec, h = self.spec, dt / self.cfg.substeps
         out = np.array(poses, dtype=np.float64, copy=True)
         vel = self.velocity[idx].copy()
         accel, gain, delay = self.accel[idx], self.gain[idx], self.delay[idx]
@@ -136,24 +135,10 @@ class Actuation:
         current = commands * gain
         for s in range(self.cfg.substeps):
             target_wheels = np.where((s * h >= delay - 1e-9)[:, None], current, previous)
-            target = np.stack(
-                [
-                    r * (target_wheels[:, 0] + target_wheels[:, 1]) / 2,
-                    r * (target_wheels[:, 1] - target_wheels[:, 0]) / sep,
-                ],
-                axis=1,
-            )
-            step = np.clip(target - vel, -accel * h, accel * h)
-            vel = vel + step
-            wheels = np.stack(
-                [(vel[:, 0] - vel[:, 1] * sep / 2) / r, (vel[:, 0] + vel[:, 1] * sep / 2) / r],
-                axis=1,
-            )
-            wheels = np.clip(wheels, -limit, limit)
-            vel = np.stack(
-                [r * (wheels[:, 0] + wheels[:, 1]) / 2, r * (wheels[:, 1] - wheels[:, 0]) / sep],
-                axis=1,
-            )
+            vel = vel + np.clip(wheels_to_body(target_wheels, spec) - vel, -accel * h, accel * h)
+            # a ramped (v, w) pair can ask a wheel for more than it has: clip, then say so in vel
+            wheels = np.clip(body_to_wheels(vel[:, 0], vel[:, 1], spec), -limit, limit)
+            vel = wheels_to_body(wheels, spec)
             out = backend.step_diff_drive(out, wheels, h)
         self.actual[idx] = wheels
         self.velocity[idx] = vel
