@@ -1,13 +1,17 @@
 """HL training-env throughput (decisions/s), the old path and the new one side by side.
 
 * old: ten fixed worlds, the LL run by torch eager (one torch thread, as the trainer pinned it),
-  numpy's BLAS left at its default threads -- the env as the shipped HLs trained in it;
+  numpy's BLAS left at its default threads, the camera rendered by pybullet's TinyRenderer --
+  the env as the first shipped HLs trained in it;
 * new: a stream of fresh homes (one per slot, ``training.world_stream``), the LL in numpy
-  (``training.fast_policy``), torch and BLAS pinned to one thread (``training.threads``).
+  (``training.fast_policy``), torch and BLAS pinned to one thread (``training.threads``), the
+  camera ray-cast (``sim_bridge.raycast_camera``, the same pixels);
+* for methods with a camera, also the new path with pybullet's camera, which isolates what
+  the ray-cast camera alone gives.
 
-Both envs take the same random actions; rounds alternate old/new so load drifts hit both.
+All envs take the same random actions; rounds alternate between them so load drifts hit all.
 Prints the median time of one 16-row LL forward three ways, then per method the median
-decisions/s of each path, their ratio and the new path's world count. Random actions are not
+decisions/s of each path, the ratios and the new path's world count. Random actions are not
 a trained policy's (more collisions end episodes early), so absolute figures are for
 comparison only.
 
@@ -91,26 +95,37 @@ def main(argv: list[str] | None = None) -> int:
     calls = ll_call_ms(ll, args.rounds)
     print("LL forward, 16 rows: " + ", ".join(f"{k} {v:.2f} ms" for k, v in calls.items()))
     for method in args.methods.split(","):
-        old = build_hl_env(method, "fixed10", ll, pew, seed=0)
-        old.ll_policy = torch_actor(ll)
-        new = build_hl_env(method, "default", ll, pew, seed=0)
-        rng_old, rng_new = np.random.default_rng(1), np.random.default_rng(1)
-        old.reset(seed=0)
-        new.reset(seed=0)
-        figures: dict[str, list[float]] = {"old": [], "new": []}
+        envs = {
+            "old": build_hl_env(method, "fixed10", ll, pew, seed=0, camera="pybullet"),
+            "new": build_hl_env(method, "default", ll, pew, seed=0, camera="raycast"),
+        }
+        envs["old"].ll_policy = torch_actor(ll)
+        if hasattr(envs["new"].perception, "renderer"):
+            envs["new, pybullet camera"] = build_hl_env(
+                method, "default", ll, pew, seed=0, camera="pybullet"
+            )
+        rngs = {name: np.random.default_rng(1) for name in envs}
+        for env in envs.values():
+            env.reset(seed=0)
+        figures: dict[str, list[float]] = {name: [] for name in envs}
         torch.set_num_threads(1)
         for _ in range(args.rounds):
-            with threadpool_limits(limits=os.cpu_count()):
-                figures["old"].append(rate(old, rng_old, args.steps))
-            with threads(1):
-                figures["new"].append(rate(new, rng_new, args.steps))
-        mo, mn = statistics.median(figures["old"]), statistics.median(figures["new"])
-        print(
-            f"{method:10s} old {mo:6.1f} decisions/s  new {mn:6.1f} decisions/s  "
-            f"ratio {mn / mo:4.2f}x  (new path ran in {len(new.worlds_seen)} homes)"
-        )
-        old.close()
-        new.close()
+            for name, env in envs.items():
+                if name == "old":
+                    with threadpool_limits(limits=os.cpu_count()):
+                        figures[name].append(rate(env, rngs[name], args.steps))
+                else:
+                    with threads(1):
+                        figures[name].append(rate(env, rngs[name], args.steps))
+        med = {name: statistics.median(v) for name, v in figures.items()}
+        line = f"{method:10s} old {med['old']:6.1f} decisions/s  new {med['new']:6.1f}  "
+        line += f"ratio {med['new'] / med['old']:4.2f}x"
+        if "new, pybullet camera" in med:
+            cam = med["new, pybullet camera"]
+            line += f"  (new, pybullet's camera {cam:6.1f}: the camera {med['new'] / cam:4.2f}x)"
+        print(line + f"  (new path ran in {len(envs['new'].worlds_seen)} homes)")
+        for env in envs.values():
+            env.close()
     return 0
 
 

@@ -31,23 +31,27 @@ def main() -> None:
     sampler = WorldSampler(1000, spec)
     rng = np.random.default_rng(0)
     poses = sampler.nav.sample_free_poses(rng, 100, 0.05)
-    t = {"render": [], "scan": [], "labels": []}
+    t = {"render (pybullet)": [], "render (raycast, used)": [], "scan": [], "labels": []}
+    sampler.camera(poses[:1])  # numba compiles (or loads its cache) once
     for pose in poses:
         t0 = time.perf_counter()
         sampler.sim.reset(tuple(pose))
         sampler.sim.camera()
         t1 = time.perf_counter()
+        sampler.camera(pose[None])
+        t2 = time.perf_counter()
         scan = sampler.sim.scan()
         occupancy_view(scan, spec.lidar, spec.occupancy)
-        t2 = time.perf_counter()
-        pew_labels(pose[None], sampler.nav.backend.cast, sampler.nav.is_blocked, spec)
         t3 = time.perf_counter()
-        t["render"].append(t1 - t0)
-        t["scan"].append(t2 - t1)
-        t["labels"].append(t3 - t2)
+        pew_labels(pose[None], sampler.nav.backend.cast, sampler.nav.is_blocked, spec)
+        t4 = time.perf_counter()
+        t["render (pybullet)"].append(t1 - t0)
+        t["render (raycast, used)"].append(t2 - t1)
+        t["scan"].append(t3 - t2)
+        t["labels"].append(t4 - t3)
     sampler.close()
     for k, v in t.items():
-        print(f"{k:>7}: median {1e3 * np.median(v):6.2f} ms per sample")
+        print(f"{k:>22}: median {1e3 * np.median(v):6.2f} ms per sample")
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = PewDataConfig(

@@ -10,9 +10,9 @@ exactly as in the in-process evaluation (``training.hl_env.HLVecEnv`` on
 * lidar: the grid DDA cast (``GridWorldBackend.cast``) at the new pose;
 * collision: the robot disc against the occupied cells (``GridWorldBackend.collides``),
   checked once per control period, as the env checks it;
-* camera: still pybullet's TinyRenderer, with the pybullet robot placed at the kinematic pose
-  (the same ``reset(pose)`` + ``camera()`` that ``training.perception.Renderer`` does), so the
-  PEW model sees the same pixels as in-process;
+* camera: :class:`~sim_bridge.raycast_camera.RaycastCamera` at the kinematic pose, the
+  training env's camera, which gives pybullet's TinyRenderer images pixel for pixel (with
+  ``gui=True`` a pybullet scene is built and rendered instead, so there is a window to watch);
 * odometry: the pose, and the twist of the wheel speeds applied during the last period (what
   the env's LL observation calls the wheel speeds).
 
@@ -30,6 +30,7 @@ import numpy as np
 from pew_runtime.spec import DEFAULT_SPEC, Spec
 from sim_bridge.fast_backend import GridWorldBackend
 from sim_bridge.floorplan import World
+from sim_bridge.raycast_camera import RaycastCamera
 from sim_bridge.sim import PybulletSim, SimOdometry
 
 # The resolution training.nav_worlds.NavWorld rasterises at (GridWorldBackend.from_world's).
@@ -37,7 +38,8 @@ GRID_RESOLUTION_M = 0.05
 
 
 class KinematicSim:
-    """Grid kinematics, lidar and collision, pybullet camera; the ``PybulletSim`` interface."""
+    """Grid kinematics, lidar and collision, the training env's camera; the ``PybulletSim``
+    interface."""
 
     def __init__(
         self,
@@ -54,7 +56,8 @@ class KinematicSim:
         self.time_step = spec.control.ll_period_s
         # One numba thread, as NavWorld: the bridge shares the cores with the runtime.
         self.backend = GridWorldBackend.from_world(world, spec, GRID_RESOLUTION_M, threads=1)
-        self._render = PybulletSim(world, spec, gui=gui, seed=seed)
+        self._render = PybulletSim(world, spec, gui=gui, seed=seed) if gui else None
+        self._camera = RaycastCamera(world, spec)
         self._rng = np.random.default_rng(seed)
         self._steps = 0
         self._pose = np.zeros(3)
@@ -65,7 +68,8 @@ class KinematicSim:
 
     # ----------------------------------------------------------------------------- lifecycle
     def close(self) -> None:
-        self._render.close()
+        if self._render is not None:
+            self._render.close()
 
     def __enter__(self) -> KinematicSim:
         return self
@@ -126,6 +130,8 @@ class KinematicSim:
         return self.backend.cast(self._pose)
 
     def camera(self) -> np.ndarray:
+        if self._render is None:
+            return self._camera.image(self.pose())
         if not self._placed:
             self._render.reset(self.pose())
             self._placed = True

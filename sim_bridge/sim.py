@@ -45,8 +45,18 @@ COLLISION_TOLERANCE_M = 0.005
 _WHEEL_MAX_TORQUE_NM = 5.0
 _WHEEL_FRICTION = 1.0
 _FLOOR_FRICTION = 1.0
-_FLOOR_COLOR = (0.82, 0.8, 0.76)
-_LIGHT_DIRECTION = (0.4, 0.3, 1.0)
+FLOOR_COLOR = (0.82, 0.8, 0.76)
+# The camera's lighting, given explicitly on every render (sim_bridge.raycast_camera shades with
+# the same values): a directional light in the world frame and TinyRenderer's ambient, diffuse
+# and specular coefficients (pybullet's defaults).
+LIGHT_DIRECTION = (0.4, 0.3, 1.0)
+LIGHT_COEFFS = (0.6, 0.35, 0.05)
+CAMERA_NEAR_M = 0.05
+
+
+def camera_far(world: World) -> float:
+    """The camera's far plane: beyond the plan's diagonal, so nothing in the world is cut."""
+    return max(10.0, math.hypot(*world.size_m))
 
 
 @dataclass(frozen=True)
@@ -204,7 +214,7 @@ class PybulletSim:
             pb.GEOM_BOX,
             halfExtents=[w / 2, h / 2, 0.001],
             visualFramePosition=[w / 2, h / 2, -0.001],
-            rgbaColor=[*_FLOOR_COLOR, 1.0],
+            rgbaColor=[*FLOOR_COLOR, 1.0],
         )
         floor = bc.createMultiBody(0, shape, visual, [0, 0, 0])
         bc.changeDynamics(floor, -1, lateralFriction=_FLOOR_FRICTION)
@@ -416,8 +426,7 @@ class PybulletSim:
         view = bc.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), up.tolist())
         aspect = cam.width / cam.height
         vfov = 2.0 * math.degrees(math.atan(math.tan(math.radians(cam.hfov_deg) / 2.0) / aspect))
-        far = max(10.0, math.hypot(*self.world.size_m))
-        proj = bc.computeProjectionMatrixFOV(vfov, aspect, 0.05, far)
+        proj = bc.computeProjectionMatrixFOV(vfov, aspect, CAMERA_NEAR_M, camera_far(self.world))
         renderer = pb.ER_BULLET_HARDWARE_OPENGL if self.gui else pb.ER_TINY_RENDERER
         _, _, rgba, _, _ = bc.getCameraImage(
             cam.width,
@@ -429,7 +438,10 @@ class PybulletSim:
             # Explicit lighting: pybullet keeps the last call's shadow setting when it is left
             # out, and shadows double the TinyRenderer's cost (3.5 -> 8 ms at 128x128).
             shadow=0,
-            lightDirection=_LIGHT_DIRECTION,
+            lightDirection=LIGHT_DIRECTION,
+            lightAmbientCoeff=LIGHT_COEFFS[0],
+            lightDiffuseCoeff=LIGHT_COEFFS[1],
+            lightSpecularCoeff=LIGHT_COEFFS[2],
         )
         image = np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)
         return np.ascontiguousarray(image[:, :, :3])

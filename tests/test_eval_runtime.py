@@ -19,7 +19,7 @@ from sim_bridge.kinematic_sim import KinematicSim
 from sim_bridge.world import load_world
 from training.eval_cli import main
 from training.nav_worlds import NavWorld
-from training.perception import Renderer
+from training.perception import RaycastRenderer
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 # File name -> (role, net kwargs): what training.evaluate.CHECKPOINTS names, tiny networks.
@@ -68,7 +68,7 @@ def test_kinematic_sim_moves_senses_and_renders_as_the_env() -> None:
         assert sim.in_collision() == bool(nav.backend.collides(pose[None, :2])[0])
         odom = sim.odometry()
         assert odom.wheel_left == 3.0 and odom.wheel_right == 4.0 and odom.stamp == 0.1
-        renderer = Renderer([nav], SPEC)
+        renderer = RaycastRenderer([nav], SPEC)
         try:
             assert np.array_equal(sim.camera(), renderer(np.array([0]), pose[None])[0])
         finally:

@@ -301,13 +301,13 @@ def test_onnx_pew_perception_matches_torch(exported: dict) -> None:
     from training.perception import (
         OnnxPerception,
         PewModelPerception,
-        Renderer,
+        RaycastRenderer,
         RgbFeaturePerception,
     )
 
     result, ckpt = exported["pew"]
     nav = NavWorld(load_world("test-b"), DEFAULT_SPEC)
-    renderer = Renderer([nav], DEFAULT_SPEC)
+    renderer = RaycastRenderer([nav], DEFAULT_SPEC)
     try:
         poses = nav.sample_free_poses(np.random.default_rng(3), 4, 0.05)
         scans = nav.backend.cast(poses)

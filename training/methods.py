@@ -67,9 +67,12 @@ def build_hl_env(
     seed: int = 0,
     spec: Spec = DEFAULT_SPEC,
     pew_source: str = "model",
+    camera: str = "raycast",
 ) -> HLVecEnv:
     """The HL training env of a method: its worlds, perception and frozen LL policy (a Ray
-    rollout actor calls this too, to build its own)."""
+    rollout actor calls this too, to build its own). ``camera``: ``training.perception``'s
+    renderer for the image input (``raycast``, pixel for pixel pybullet's at a few percent of
+    the cost, or ``pybullet``)."""
     _, state = HL_METHODS[method]
     p = HL_PRESETS[preset]
     if state in ("pew", "lidar-rgb") and pew_checkpoint is None and pew_source != "labels":
@@ -82,7 +85,7 @@ def build_hl_env(
     elif state in ("pew", "lidar-rgb"):
         assert pew_checkpoint is not None
         # An .onnx path is the exported model: 2.5-3.9x faster per image than torch.
-        perception = model_perception(state, pew_checkpoint, worlds, spec)
+        perception = model_perception(state, pew_checkpoint, worlds, spec, camera)
     env_cfg = dataclasses.replace(
         p.env,
         world_seeds=tuple(w.world.seed for w in worlds),

@@ -7,8 +7,10 @@
 * ``lidar-rgb``: ResNet18 features of the RGB image, from the trained PEW model's encoder,
   global-average-pooled and frozen (no ImageNet weights can be fetched here).
 
-The image is rendered from the same floor plan at the robot's pose with pybullet's TinyRenderer,
-exactly as the sim bridge renders it for the robot.
+The image is rendered from the same floor plan at the robot's pose, by default with
+:mod:`sim_bridge.raycast_camera` (``camera="raycast"``), which gives pybullet's TinyRenderer
+images pixel for pixel at a few percent of its cost; ``camera="pybullet"`` renders with
+TinyRenderer itself, exactly as the sim bridge does for the robot.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import torch
 from pew_runtime.models import load_model
 from pew_runtime.observation import occupancy_view
 from pew_runtime.spec import Spec
+from sim_bridge.raycast_camera import RaycastCamera
 from sim_bridge.sim import PybulletSim
 from training.checkpoint import load_checkpoint
 from training.nav_worlds import NavWorld
@@ -29,6 +32,7 @@ from training.pew_labels import pew_labels
 from training.pew_net import PewNet, PewOnly, decode
 
 STATES = ("pew", "pew-labels", "lidar", "lidar-rgb")
+CAMERAS = ("raycast", "pybullet")
 
 
 class Perception(Protocol):
@@ -46,7 +50,21 @@ class NoPerception:
         return np.zeros((len(poses), 0), dtype=np.float32)
 
 
-class Renderer:
+class Renderer(Protocol):
+    renders: int
+
+    def __call__(self, world_idx: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """(n, height, width, 3) uint8 camera images of robots in ``worlds[world_idx]``."""
+        ...
+
+    def set_world(self, i: int, world: NavWorld) -> None:
+        """World ``i`` is now ``world`` (a streamed env moved a slot to a fresh home)."""
+        ...
+
+    def close(self) -> None: ...
+
+
+class PybulletRenderer:
     """One pybullet scene per world, used only to render the camera at arbitrary poses."""
 
     def __init__(self, worlds: list[NavWorld], spec: Spec) -> None:
@@ -65,13 +83,48 @@ class Renderer:
         return out
 
     def set_world(self, i: int, world: NavWorld) -> None:
-        """World ``i`` is now ``world`` (a streamed env moved a slot to a fresh home)."""
         self.sims[i].close()
         self.sims[i] = PybulletSim(world.world, self.spec)
 
     def close(self) -> None:
         for sim in self.sims:
             sim.close()
+
+
+class RaycastRenderer:
+    """The same images ray-cast from each world's boxes (:mod:`sim_bridge.raycast_camera`):
+    no pybullet scene to build when a streamed slot moves to a fresh home, and one numba call
+    per world for all of its robots."""
+
+    def __init__(self, worlds: list[NavWorld], spec: Spec) -> None:
+        self.cameras = [RaycastCamera(w.world, spec) for w in worlds]
+        self.spec = spec
+        self.renders = 0
+
+    def __call__(self, world_idx: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        cam = self.spec.camera
+        world_idx = np.asarray(world_idx)
+        out = np.empty((len(poses), cam.height, cam.width, 3), dtype=np.uint8)
+        for w in np.unique(world_idx):
+            sel = np.flatnonzero(world_idx == w)
+            out[sel] = self.cameras[int(w)](np.asarray(poses)[sel])
+        self.renders += len(poses)
+        return out
+
+    def set_world(self, i: int, world: NavWorld) -> None:
+        self.cameras[i] = RaycastCamera(world.world, self.spec)
+
+    def close(self) -> None:
+        pass  # nothing held but arrays
+
+
+def make_renderer(camera: str, worlds: list[NavWorld], spec: Spec) -> Renderer:
+    """The renderer named ``camera`` (one of :data:`CAMERAS`) for ``worlds``."""
+    if camera == "raycast":
+        return RaycastRenderer(worlds, spec)
+    if camera == "pybullet":
+        return PybulletRenderer(worlds, spec)
+    raise ValueError(f"unknown camera {camera!r}: expected one of {', '.join(CAMERAS)}")
 
 
 class _RenderedPerception:
@@ -169,13 +222,13 @@ class RgbFeaturePerception(_RenderedPerception):
 
 
 def model_perception(
-    state: str, path: str | Path, worlds: list[NavWorld], spec: Spec
+    state: str, path: str | Path, worlds: list[NavWorld], spec: Spec, camera: str = "raycast"
 ) -> PewModelPerception | RgbFeaturePerception | OnnxPerception:
     """The rendered-image input of the ``pew`` or ``lidar-rgb`` HL state from a model file.
 
     An ``.onnx`` path is an exported model (``pew``, or the PEW model's ``rgb-features`` export
     for ``lidar-rgb``), run by onnxruntime with its spec checked by the runtime's loader; any
-    other path is a PEW checkpoint, run by torch.
+    other path is a PEW checkpoint, run by torch. ``camera``: see :func:`make_renderer`.
     """
     if state not in ("pew", "lidar-rgb"):
         raise ValueError(f"state {state!r} has no model input (pew or lidar-rgb)")
@@ -186,7 +239,7 @@ def model_perception(
             raise ValueError(
                 "PEW checkpoint spec differs: " + "; ".join(spec.differences(model_spec))
             )
-    renderer = Renderer(worlds, spec)
+    renderer = make_renderer(camera, worlds, spec)
     if path.suffix == ".onnx":
         return OnnxPerception(path, renderer, spec, "pew" if state == "pew" else "rgb-features")
     if state == "pew":

@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from pew_runtime.observation import occupancy_view
 from pew_runtime.spec import DEFAULT_SPEC, Spec
+from sim_bridge.raycast_camera import RaycastCamera
 from sim_bridge.sim import PybulletSim
 from sim_bridge.splits import TRAIN_SEEDS, VAL_SEEDS
 from training.nav_worlds import NavWorld
@@ -111,6 +112,8 @@ class WorldSampler:
         self.world = self.nav.world
         self.spec = spec
         self.sim = PybulletSim(self.world, spec)
+        # The training env's camera: pybullet's TinyRenderer pixels at a few percent of the cost.
+        self.camera = RaycastCamera(self.world, spec)
 
     def close(self) -> None:
         self.sim.close()
@@ -118,11 +121,10 @@ class WorldSampler:
     def make(self, rng: np.random.Generator, n: int, clearance: float) -> dict[str, np.ndarray]:
         spec = self.spec
         poses = self.nav.sample_free_poses(rng, n, clearance)
-        rgb = np.empty((n, spec.camera.height, spec.camera.width, 3), dtype=np.uint8)
+        rgb = self.camera(poses)
         scans = np.empty((n, spec.lidar.beams), dtype=np.float32)
         for k, pose in enumerate(poses):
             self.sim.reset(tuple(pose))
-            rgb[k] = self.sim.camera()
             scans[k] = self.sim.scan()
         views = occupancy_view(scans, spec.lidar, spec.occupancy)
         labels = pew_labels(poses, self.nav.backend.cast, self.nav.is_blocked, spec)
