@@ -2,7 +2,7 @@
 
 Two classes implement it: :class:`sim_bridge.sim.PybulletSim` (dynamics, ray-cast lidar,
 contact points) and :class:`sim_bridge.kinematic_sim.KinematicSim` (the training env's arc
-kinematics, grid lidar and disc-vs-cells collision, pybullet's camera). :class:`SimBackend` is
+kinematics, grid lidar and disc-vs-cells collision, the ray-cast camera). :class:`SimBackend` is
 written from what :class:`sim_bridge.bridge.Bridge` calls, so either can stand behind it, and
 ``tests/test_sim_backend.py`` checks that both do.
 """

@@ -1,7 +1,8 @@
 """PEW data set generation: ``pew-nav train pew-data``.
 
 Each sample is a random collision-free robot pose in a training world with
-* the robot's RGB image (pybullet TinyRenderer, as the bridge renders it),
+* the robot's RGB image (pybullet TinyRenderer's pixels, as the bridge renders them, from
+  :mod:`sim_bridge.raycast_camera`),
 * its own occupancy view, from the pybullet lidar scan (what the robot will see), and
 * the 9x5 PEW labels, from the fast grid lidar cast at each subgoal (paper section III-A).
 
