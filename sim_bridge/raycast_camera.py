@@ -110,6 +110,23 @@ class RaycastCamera:
         return self(np.asarray([pose]))[0]
 
 
+@nb.njit(cache=True, inline="always")
+def _slab(o, d, half, t0, t1, face, face_low, face_high):
+    """``[t0, t1]`` clipped to the ray's stretch inside ``|o + t d| <= half``, and the face it
+    enters through (``face_low`` at ``-half``, ``face_high`` at ``+half``) if that entry is the
+    latest so far; an empty interval (t0 > t1) if the ray misses the slab."""
+    if abs(d) < 1e-12:
+        if abs(o) > half:
+            return 1.0, 0.0, face
+        return t0, t1, face
+    ta, tb, fa = (-half - o) / d, (half - o) / d, face_low
+    if ta > tb:
+        ta, tb, fa = tb, ta, face_high
+    if ta > t0:
+        t0, face = ta, fa
+    return t0, min(t1, tb), face
+
+
 @nb.njit(cache=True)
 def _render(geometry, shades, floor, size, poses, eye_z, tan_x, tan_y, near, far, out):
     n_boxes = geometry.shape[0]
@@ -137,26 +154,9 @@ def _render(geometry, shades, floor, size, poses, eye_z, tan_x, tan_y, near, far
                 oy = -s * (ex - cx) + c * (ey - cy)
                 lx = c * dx + s * dy
                 ly = -s * dx + c * dy
-                t0, t1, f = -1e30, 1e30, -1
-                if abs(lx) < 1e-12:
-                    if abs(ox) > hx:
-                        continue
-                else:
-                    ta, tb, fa = (-hx - ox) / lx, (hx - ox) / lx, 1  # enters through -x
-                    if ta > tb:
-                        ta, tb, fa = tb, ta, 0
-                    t0, f = ta, fa
-                    t1 = tb
-                if abs(ly) < 1e-12:
-                    if abs(oy) > hy:
-                        continue
-                else:
-                    ta, tb, fa = (-hy - oy) / ly, (hy - oy) / ly, 3  # enters through -y
-                    if ta > tb:
-                        ta, tb, fa = tb, ta, 2
-                    if ta > t0:
-                        t0, f = ta, fa
-                    t1 = min(t1, tb)
+                # Faces: 0 / 1 are the box's +x / -x sides, 2 / 3 its +y / -y sides.
+                t0, t1, f = _slab(ox, lx, hx, -1e30, 1e30, -1, 1, 0)
+                t0, t1, f = _slab(oy, ly, hy, t0, t1, f, 3, 2)
                 # A box the camera stands inside (t0 < 0) is skipped: no valid pose does that.
                 if t0 > t1 or t0 < 0.0:
                     continue
