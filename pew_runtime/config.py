@@ -141,9 +141,22 @@ class NavigationConfig:
     # not in the paper (docs/results.md, "Why PEW adds little"). Unset: as the HL model was
     # trained (its metadata's training_config.no_turn_back); true/false: always on/off.
     no_turn_back: bool | None = None
+    # When the HL decides. "subgoal-end": in the LL tick that finds the subgoal over (reached,
+    # turned, timed out), PEW on the newest image and scan, then the HL, then the LL on the new
+    # subgoal, all in that tick, as the training env decides; the PEW and HL loops do not run.
+    # "schedule": PEW and HL on their own fixed-rate loops (loops.pew_rate_hz / hl_rate_hz);
+    # a decision then comes up to one HL period late, on PEW values up to one PEW period old,
+    # which doubled collisions through the deployed stack (docs/runtime.md section 9).
+    # Lockstep (sim.enabled) follows the same setting on sim time.
+    decisions: str = "subgoal-end"
 
     def __post_init__(self) -> None:
         _positive("navigation", self, "pew_max_age_s")
+        if self.decisions not in DECISIONS:
+            raise ConfigError(
+                f"navigation.decisions must be one of {', '.join(DECISIONS)}, "
+                f"got {self.decisions!r}"
+            )
         if self.controller not in CONTROLLERS:
             raise ConfigError(
                 f"navigation.controller must be one of {', '.join(CONTROLLERS)}, "
@@ -168,7 +181,7 @@ class NavigationConfig:
 
 
 CONTROLLERS = ("learned", "dwa")
-SIM_DECISIONS = ("schedule", "subgoal-end")
+DECISIONS = ("subgoal-end", "schedule")
 
 
 @dataclass(frozen=True)
@@ -177,17 +190,9 @@ class SimConfig:
 
     enabled: bool = False  # time from the clock topic; one LL tick per scan; deterministic
     sync_timeout_s: float = 0.5  # wall seconds a step waits for the odometry of its scan
-    # "schedule": PEW and HL on their 5 Hz sim-time grid, as the robot runs them.
-    # "subgoal-end": PEW + HL in the very step a subgoal ends (reached, turned, timed out), as
-    # the training env decides; what `pew-nav eval --through-runtime` uses.
-    decisions: str = "schedule"
 
     def __post_init__(self) -> None:
         _positive("sim", self, "sync_timeout_s")
-        if self.decisions not in SIM_DECISIONS:
-            raise ConfigError(
-                f"sim.decisions must be one of {', '.join(SIM_DECISIONS)}, got {self.decisions!r}"
-            )
 
 
 @dataclass(frozen=True)
@@ -313,6 +318,19 @@ class RuntimeConfig:
             validate_namespace(self.namespace)
         except ValueError as exc:
             raise ConfigError(f"namespace: {exc}") from exc
+        if self.navigation.decisions == "subgoal-end":
+            # Settings of loops that this mode does not run: refused rather than ignored.
+            unused = [
+                f"loops.{name}"
+                for name in ("pew_rate_hz", "hl_rate_hz", "pew_cpus")
+                if getattr(self.loops, name)
+            ]
+            if unused:
+                raise ConfigError(
+                    f"{', '.join(unused)} set, but with navigation.decisions = 'subgoal-end' "
+                    "(the default) PEW and HL run inside the LL tick, with no loops of their "
+                    "own; set navigation.decisions = 'schedule' to run them on their own loops"
+                )
 
     def keys(self) -> Keys:
         """Every key expression: the namespace with the ``[topics]`` remaps applied."""
@@ -388,11 +406,18 @@ def _check_type(where: str, value: Any, hint: Any) -> Any:
     raise ConfigError(f"{where} must be {name}, got {value!r}")
 
 
+# Keys that moved, so an old config gets told where rather than only "unknown".
+MOVED_KEYS = {"sim.": {"decisions": "navigation.decisions"}}
+
+
 def _build(cls: type, data: Any, prefix: str) -> Any:
     if not isinstance(data, dict):
         raise ConfigError(f"{prefix.rstrip('.') or 'config'} must be a table, got {data!r}")
     hints = get_type_hints(cls)
     known = {f.name for f in dataclasses.fields(cls)}
+    for old, new in MOVED_KEYS.get(prefix, {}).items():
+        if old in data:
+            raise ConfigError(f"{prefix}{old} is now {new} (it applies in real time too)")
     unknown = sorted(set(data) - known)
     if unknown:
         names = ", ".join(prefix + k for k in unknown)

@@ -92,7 +92,11 @@ def test_quick_bench_e2e_and_loops(quick: dict[str, Any]) -> None:
     # Every scan gets a command with its stamp; at most a few are superseded on a busy machine.
     assert e2e["n"] >= 0.7 * e2e["scans"]
     assert e2e["p50_us"] < 100_000  # well within one control period
-    for name in ("ll", "pew", "hl"):
+    # The default decisions (navigation.decisions = "subgoal-end") run PEW and HL inside the
+    # LL's ticks: the LL is the only loop, and the decisions' inference shows in its ticks.
+    assert set(quick["loops"]) == {"ll"}
+    assert quick["e2e_detail"]["inference_ms"]["pew_p50_ms"] > 0  # PEW ran, for decisions
+    for name in quick["loops"]:
         loop = quick["loops"][name]
         assert {"rate_hz", "jitter_p99_us", "overruns"} <= set(loop)
         # The loop runs at its rate: within half of it, because the PEW/HL loops have no rate

@@ -192,7 +192,9 @@ def _decision_steps(decisions: str, lidar_only: bool = False) -> tuple[list[int]
         models |= {"hl": hl, "pew": _Stub(pew=np.zeros((1, 9, 5), np.float32))}
     cfg = RuntimeConfig()
     cfg = dataclasses.replace(
-        cfg, sim=dataclasses.replace(cfg.sim, enabled=True, decisions=decisions)
+        cfg,
+        sim=dataclasses.replace(cfg.sim, enabled=True),
+        navigation=dataclasses.replace(cfg.navigation, decisions=decisions),
     )
     clock = FakeClock()
     rt = Runtime(models, Inputs.create(SPEC, cfg, clock), _Outputs(), SPEC, cfg, clock=clock)

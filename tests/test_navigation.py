@@ -1,7 +1,8 @@
 """The navigation rules (pew_runtime.navigation), and the HL env and the runtime agreeing on them.
 
 The cross-check runs one action sequence through ``training.hl_env.HLVecEnv`` and through the
-runtime in lockstep (``sim.decisions = "subgoal-end"``, as ``eval --through-runtime`` runs it),
+runtime in lockstep (``navigation.decisions = "subgoal-end"``, as ``eval --through-runtime``
+runs it),
 on the same world backend with the same scripted LL, and compares every subgoal and how each
 ended.
 """
@@ -166,7 +167,9 @@ def _through_runtime(room: NavWorld, policy, actions: list[int]) -> tuple[list, 
     """The runtime in lockstep on the env's world backend: this harness plays the bridge."""
     cfg = RuntimeConfig()
     cfg = dataclasses.replace(
-        cfg, sim=dataclasses.replace(cfg.sim, enabled=True, decisions="subgoal-end")
+        cfg,
+        sim=dataclasses.replace(cfg.sim, enabled=True),
+        navigation=dataclasses.replace(cfg.navigation, decisions="subgoal-end"),
     )
     queue = list(actions)
     asked: list[int] = []

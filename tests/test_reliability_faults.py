@@ -194,11 +194,11 @@ def test_camera_stops_ll_finishes_its_subgoal_then_waits_for_pew(
     time.sleep(2.0)
     pew_times = [t for t, _ in rec["pew_values"]]
     last_pew = max(pew_times)
-    # PEW stops within image_timeout_s (1 s) plus one PEW period after the last image.
+    # PEW runs only when the HL decides (navigation.decisions = "subgoal-end"), and never on an
+    # image older than image_timeout_s (1 s): none after that, decision or not.
     cfg = rt.config
-    assert last_pew - off <= cfg.watchdog.image_timeout_s + 0.2 + SLACK_S
+    assert last_pew - off <= cfg.watchdog.image_timeout_s + SLACK_S
     snap = rt.snapshot()
-    assert snap["counts"]["pew_skipped"] >= 3
     # The LL keeps driving towards the subgoal the HL chose with the last PEW values.
     assert all(nonzero(c) for _, c in commands_since(rec, off + 0.1))
     assert rt.state() == NavState.NAVIGATING
@@ -216,6 +216,7 @@ def test_camera_stops_ll_finishes_its_subgoal_then_waits_for_pew(
     time.sleep(0.5)
     assert not any(nonzero(c) for _, c in commands_since(rec, first_zero))
     assert rt.snapshot()["navigation"]["decisions"] == decisions  # no decision without PEW
+    assert rt.snapshot()["counts"]["pew_skipped"] >= 3  # each tick tried, on a stale image
 
     camera["on"] = True
     back = time.monotonic()

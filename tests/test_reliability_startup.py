@@ -281,15 +281,27 @@ CASES = [
     ),
     Case(
         "pew_rate_tiny",
-        _config("[loops]\npew_rate_hz = 1e-300\n"),
+        _config('[loops]\npew_rate_hz = 1e-300\n[navigation]\ndecisions = "schedule"\n'),
         2,
         "loops.pew_rate_hz must be in [1, 10] Hz",
     ),
     Case(
         "hl_rate_tiny",
-        _config("[loops]\nhl_rate_hz = 1e-300\n"),
+        _config('[loops]\nhl_rate_hz = 1e-300\n[navigation]\ndecisions = "schedule"\n'),
         2,
         "loops.hl_rate_hz must be in [0.5, 10] Hz",
+    ),
+    Case(
+        "pew_rate_without_its_loop",
+        _config("[loops]\npew_rate_hz = 2.0\npew_cpus = [0]\n"),
+        2,
+        "loops.pew_rate_hz, loops.pew_cpus set, but with navigation.decisions = 'subgoal-end'",
+    ),
+    Case(
+        "moved_sim_decisions",
+        _config('[sim]\ndecisions = "schedule"\n'),
+        2,
+        "sim.decisions is now navigation.decisions",
     ),
     Case(
         "diagnostics_rate_tiny",
@@ -312,7 +324,7 @@ CASES = [
     # Defect 5: no upper bounds.
     Case(
         "pew_rate_huge",
-        _config("[loops]\npew_rate_hz = 1e9\n"),
+        _config('[loops]\npew_rate_hz = 1e9\n[navigation]\ndecisions = "schedule"\n'),
         2,
         "loops.pew_rate_hz must be in [1, 10] Hz",
     ),

@@ -117,7 +117,8 @@ def models(models_dir: Path) -> dict[str, Any]:
 
 def test_watchdog_stops_within_one_period_of_stale_scans_under_a_fake_clock() -> None:
     clock = FakeClock()
-    rt, out = fake_runtime(clock)
+    # PEW and HL ticked by hand at 5 Hz below: their own loops' mode.
+    rt, out = fake_runtime(clock, scheduled_config())
     inputs = rt.inputs
     scan_times = [0.043 + 0.1 * i for i in range(20)]  # 10 Hz, last at 1.943 s, then silence
     for t in scan_times:
@@ -196,6 +197,41 @@ def test_arrival_contact_and_new_goal_under_a_fake_clock() -> None:
     assert snap["navigation"]["goals"] == 2 and snap["navigation"]["arrivals"] == 1
 
 
+def test_real_time_decision_comes_in_the_tick_the_subgoal_ends() -> None:
+    """navigation.decisions = "subgoal-end" (the default) in real time: the LL tick that finds
+    the subgoal reached runs PEW and the HL first and steers to the new subgoal at once, as the
+    training env does; "schedule" leaves the robot on the old subgoal until the HL's tick."""
+    outcomes = {}
+    for decisions in ("subgoal-end", "schedule"):
+        clock = FakeClock()
+        cfg = RuntimeConfig()
+        cfg = dataclasses.replace(
+            cfg, navigation=dataclasses.replace(cfg.navigation, decisions=decisions)
+        )
+        rt, out = fake_runtime(clock, cfg)
+        inputs = rt.inputs
+
+        def feed(t: float, x: float, inputs: Inputs = inputs) -> None:
+            inputs.odom.offer(Odometry(t, x, 0.0, 0.0))
+            inputs.scan.offer(Scan.for_spec(t, OPEN_ROOM, SPEC))
+            inputs.image.offer(Image(t, np.zeros((128, 128, 3), np.uint8)))
+
+        inputs.goal.offer(GoalPose(0.0, 5.0, 0.0))
+        feed(0.0, 0.0)
+        rt.control_tick(0.0)  # no subgoal yet: decided here in subgoal-end mode
+        first = len(out.of("subgoal"))
+        feed(0.1, 0.95)  # within subgoal_radius of the first subgoal (1 m ahead)
+        rt.control_tick(0.1)
+        subs = [m for m, _ in out.of("subgoal")]
+        outcomes[decisions] = (first, subs, rt.models["pew"].calls)
+    first, subs, pew_calls = outcomes["subgoal-end"]
+    assert first == 1 and len(subs) == 2  # one decision per ended subgoal, in its own tick
+    assert (subs[1].x, subs[1].y) == pytest.approx((1.95, 0.0))  # the next, 1 m on
+    assert pew_calls == 2  # PEW only for the two decisions
+    first, subs, pew_calls = outcomes["schedule"]
+    assert first == 0 and not subs and pew_calls == 0  # only the loops' own ticks decide
+
+
 def test_rotation_subgoal_runs_the_rotation_controller() -> None:
     clock = FakeClock()
     cfg = RuntimeConfig()
@@ -229,10 +265,18 @@ def test_rotation_subgoal_runs_the_rotation_controller() -> None:
 # ----------------------------------------------------------------------------------------------
 
 
+def scheduled_config(base: RuntimeConfig | None = None) -> RuntimeConfig:
+    """``navigation.decisions = "schedule"``: PEW and HL on their own fixed-rate loops."""
+    base = base or RuntimeConfig()
+    return dataclasses.replace(
+        base, navigation=dataclasses.replace(base.navigation, decisions="schedule")
+    )
+
+
 def lockstep_episode(models: dict[str, Any], steps: int = 40) -> tuple[list, dict]:
     clock = FakeClock()
     cfg = dataclasses.replace(
-        RuntimeConfig(), sim=dataclasses.replace(RuntimeConfig().sim, enabled=True)
+        scheduled_config(), sim=dataclasses.replace(RuntimeConfig().sim, enabled=True)
     )
     outputs = MemoryOutputs(clock)
     rt = Runtime(models, Inputs.create(SPEC, cfg, clock), outputs, SPEC, cfg, clock=clock)
@@ -615,7 +659,10 @@ def test_loops_cpus_pins_every_thread_and_refuses_cpus_it_cannot_have(
     usable = sorted(os.sched_getaffinity(0))
     cpu, other = usable[0], usable[-1]
     config = tmp_path / "pin.toml"
-    config.write_text(f"[loops]\ncpus = [{cpu}]\npew_cpus = [{other}]\n")
+    # pew_cpus: PEW on its own loop, so decisions on the schedule.
+    config.write_text(
+        f'[loops]\ncpus = [{cpu}]\npew_cpus = [{other}]\n[navigation]\ndecisions = "schedule"\n'
+    )
     cmd = [sys.executable, "-m", "pew_runtime.cli", "run", "--models", str(models_dir),
            "--connect", f"tcp/127.0.0.1:{port}", "--ns", ns, "--config", str(config)]  # fmt: skip
     with Launcher() as launcher:

@@ -86,7 +86,8 @@ def _parser() -> argparse.ArgumentParser:
         "--decisions",
         choices=DECISIONS,
         default="subgoal-end",
-        help="with --through-runtime: the runtime's sim.decisions (subgoal-end = as the env)",
+        help="with --through-runtime: the runtime's navigation.decisions (subgoal-end: as "
+        "the env decides, and the runtime's default)",
     )
     add_ray_option(p)
     p.add_argument(

@@ -90,7 +90,7 @@ BRIDGE_COUNTERS = ("command_timeouts", "stale_commands", "bad_commands")
 @dataclass
 class RuntimeEvalOptions:
     physics: str = "kinematic"  # the bridge's --physics
-    decisions: str = "subgoal-end"  # the runtime's sim.decisions
+    decisions: str = "subgoal-end"  # the runtime's navigation.decisions
     keep_logs: Path | None = None  # write the processes' stderr here
 
 
@@ -241,12 +241,12 @@ def _stack(
     if port == BRIDGE_PORT:  # never the robot's default port (tests run beside a bridge)
         port = free_loopback_port()
     config = workdir / f"runtime-{method}.toml"
-    text = f'[sim]\ndecisions = "{opts.decisions}"\n'
+    text = f'[navigation]\ndecisions = "{opts.decisions}"\n'
     if method == "dwa":
-        text += '[navigation]\ncontroller = "dwa"\n[dwa]\n'
+        text += 'controller = "dwa"\n[dwa]\n'
         text += "".join(f"{k} = {v!r}\n" for k, v in cfg.dwa.items())
     elif cfg.no_turn_back:  # --no-turn-back; a policy trained with the rule gets it unasked
-        text += "[navigation]\nno_turn_back = true\n"
+        text += "no_turn_back = true\n"
     config.write_text(text)
     bridge = pew_nav(
         "sim", "--world", entry_worlds(cfg.worlds[0])[0], "--port", str(port), "--lockstep",

@@ -151,6 +151,7 @@ class Runtime:
         self._traced: TickTrace | None = None  # set while a claimed tick runs
         self.clock: TimeSource = clock or MonotonicClock()
         self.sim = config.sim.enabled
+        self.decide_at_subgoal_end = config.navigation.decisions == "subgoal-end"
         loops, window = config.loops, config.loops.stats_window
         contact = config.navigation.contact_distance_m
         self.nav = Navigator(spec, spec.robot.body_radius if contact is None else contact)
@@ -354,7 +355,7 @@ class Runtime:
             trace.mark(CLAIMED)
             self._traced = trace
         try:
-            self._guarded("ll", self.ll_tick, self.clock.now(), True)
+            self._guarded("ll", self.control_tick, self.clock.now(), True)
         finally:
             self._traced = None
             self.ll_loop.finish(tick)
@@ -367,10 +368,49 @@ class Runtime:
         if tick is None:
             return False
         try:
-            self._guarded("ll", self.ll_tick, self.clock.now(), True)
+            self._guarded("ll", self.control_tick, self.clock.now(), True)
         finally:
             self.ll_loop.finish(tick)
         return True
+
+    def control_tick(self, now: float) -> None:
+        """A real-time LL period: with ``navigation.decisions = "subgoal-end"`` first the
+        decision the ending subgoal calls for (PEW, then HL), then the LL on the new subgoal,
+        so the command of the tick a subgoal ends already steers to the next, as in training."""
+        if self.decide_at_subgoal_end:
+            with self._lock:
+                self.goals.poll(now)  # a goal that came since the last tick is decided on now
+            if self.decision_due(now):
+                self.decide(now)
+        self.ll_tick(now)
+
+    # ------------------------------------------------------------------------------ decisions
+    def decision_due(self, now: float) -> bool:
+        """Navigating with no subgoal, or the current one has just ended. A turn ends at the
+        tick whose yaw is within tolerance (the env checks it before moving);
+        ``RotationTask.command`` changes nothing when called again at the same yaw, so the LL's
+        own call in this tick agrees with this one."""
+        _, odom, problem = self._inputs_now(now)
+        with self._lock:
+            nav = self.nav
+            if problem or nav.state != NavState.NAVIGATING or nav.goal is None:
+                return False
+            sg = nav.subgoal
+            if sg is None:
+                return True
+            assert odom is not None
+            pose = odom_pose(odom.value)
+            if sg.rotation is not None and not sg.rotated:
+                _, sg.rotated = sg.rotation.command(float(pose[2]))
+            return nav.subgoal_outcome(pose, now) is not None
+
+    def decide(self, now: float) -> None:
+        """PEW on the newest image and scan, then the HL: one decision, now. A failing PEW
+        leaves the HL waiting for values (the robot stops, as with stale inputs); a failing HL
+        fails the goal."""
+        if self.uses_pew:
+            self._guarded("pew", self.pew_tick, now, False)
+        self._guarded("hl", self.hl_tick, now, True)
 
     # ----------------------------------------------------------------------------- PEW tick
     def pew_tick(self, now: float) -> None:
@@ -548,12 +588,13 @@ class Runtime:
             self.inputs.scan.on_arrival = self._on_scan_arrival
             self.inputs.scan.trace = self._tick_trace
             self._thread("ll", ll_body)
-            pew_cpus = self.config.loops.pew_cpus
-            pew = self._loop_body(
-                self.pew_loop, self.pew_tick, False, nice=BACKGROUND_NICE, cpus=pew_cpus
-            )
-            self._thread("pew", pew)
-            self._thread("hl", self._loop_body(self.hl_loop, self.hl_tick, True))
+            if not self.decide_at_subgoal_end:  # else PEW and HL run inside control_tick
+                pew_cpus = self.config.loops.pew_cpus
+                pew = self._loop_body(
+                    self.pew_loop, self.pew_tick, False, nice=BACKGROUND_NICE, cpus=pew_cpus
+                )
+                self._thread("pew", pew)
+                self._thread("hl", self._loop_body(self.hl_loop, self.hl_tick, True))
             watchdog = self._loop_body(self.watchdog_loop, self.watchdog_tick, False)
             self._thread("watchdog", watchdog)
         diagnostics = self._loop_body(

@@ -63,7 +63,9 @@ def snapshot(rt: Runtime) -> dict[str, Any]:
         }
         if sg is not None and sg.rotation is not None:
             navigation["subgoal_rotation_rad"] = sg.rotation.relative
-    loops = [rt.ll_loop, rt.pew_loop, rt.hl_loop] if not rt.sim else []
+    # With decisions at subgoal end PEW and HL run inside the LL's ticks: no loops of their own.
+    loops = [rt.ll_loop] + ([] if rt.decide_at_subgoal_end else [rt.pew_loop, rt.hl_loop])
+    loops = [] if rt.sim else loops
     return {
         "navigation": navigation,
         "loops": {loop.name: loop.stats() for loop in loops},

@@ -2,10 +2,10 @@
 
 One thread handles one scan at a time, in a fixed order (PEW if due, HL if due, then LL), so
 the same message sequence gives the same commands; each scan is answered by exactly one
-``cmd_wheels`` carrying its stamp. With ``sim.decisions = "subgoal-end"`` PEW and HL run in the
-step a subgoal ends instead of on their :class:`SimSchedule`, as the training env decides
-(``pew-nav eval --through-runtime``). The ticks themselves are the runtime's
-(:class:`~pew_runtime.runtime.core.Runtime`); this module only orders them.
+``cmd_wheels`` carrying its stamp. With ``navigation.decisions = "subgoal-end"`` (the default)
+PEW and HL run in the step a subgoal ends, as the training env decides and as the real-time
+runtime does; with ``"schedule"`` on their :class:`SimSchedule`. The ticks themselves are the
+runtime's (:class:`~pew_runtime.runtime.core.Runtime`); this module only orders them.
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ from typing import TYPE_CHECKING
 from pew_runtime.messages import validate_stamp
 from pew_runtime.navigation import TIME_EPS_S
 from pew_runtime.runtime.commands import ZERO
-from pew_runtime.runtime.navigator import NavState, odom_pose
 
 if TYPE_CHECKING:
     from pew_runtime.runtime.core import Runtime
@@ -106,14 +105,13 @@ class Lockstep:
             # start gets its decisions at the same steps (and PEW values of this episode).
             self.pew_schedule.restart()
             self.hl_schedule.restart()
-        if rt.config.sim.decisions == "subgoal-end":
+        if rt.decide_at_subgoal_end:
             # As the training env decides: the moment a subgoal ends, PEW on this step's image
             # and scan, then the HL, then the LL on the new subgoal, all in this one step.
-            if self._decision_due(now):
+            if rt.decision_due(now):
                 if rt.uses_pew:
                     self._wait_image(now, sync_until)
-                    rt._guarded("pew", rt.pew_tick, now, False)
-                rt._guarded("hl", rt.hl_tick, now, True)
+                rt.decide(now)
         else:
             if self.pew_schedule.due(now) and rt.uses_pew:
                 self._wait_image(now, sync_until)
@@ -151,26 +149,6 @@ class Lockstep:
             not self._image_stamps or image.value.stamp != self._image_stamps[-1]
         ):
             self._image_stamps = [*self._image_stamps[-1:], image.value.stamp]
-
-    def _decision_due(self, now: float) -> bool:
-        """``sim.decisions = "subgoal-end"``: navigating with no subgoal, or the current one
-        has just ended. A turn ends at the step whose yaw is within tolerance (the env checks
-        it before moving); ``RotationTask.command`` changes nothing when called again at the
-        same yaw, so the LL's own call in this step agrees with this one."""
-        rt = self.rt
-        _, odom, problem = rt._inputs_now(now)
-        with rt._lock:
-            nav = rt.nav
-            if problem or nav.state != NavState.NAVIGATING or nav.goal is None:
-                return False
-            sg = nav.subgoal
-            if sg is None:
-                return True
-            assert odom is not None
-            pose = odom_pose(odom.value)
-            if sg.rotation is not None and not sg.rotated:
-                _, sg.rotated = sg.rotation.command(float(pose[2]))
-            return nav.subgoal_outcome(pose, now) is not None
 
     def _watchdog(self, _: float) -> None:
         """No scan for a while: stop if sim time (the clock topic) ran past the timeouts, which
