@@ -14,7 +14,7 @@ from pathlib import Path
 
 from pew_runtime.cli_base import Parser, guard
 from training.cli_util import add_ray_option
-from training.eval_runtime import DECISIONS, PHYSICS, RUNTIME_METHODS
+from training.eval_runtime import CAMERA, DECISIONS, PHYSICS, RUNTIME_METHODS
 from training.evaluate import CHECKPOINTS, EvalConfig, evaluate, parse_bins
 
 PROG = "pew-nav eval"
@@ -88,6 +88,14 @@ def _parser() -> argparse.ArgumentParser:
         default="subgoal-end",
         help="with --through-runtime: the runtime's navigation.decisions (subgoal-end: as "
         "the env decides, and the runtime's default)",
+    )
+    p.add_argument(
+        "--camera",
+        choices=CAMERA,
+        default="every-step",
+        help="with --through-runtime: the bridge renders every step (every-step: PEW sees the "
+        "decision pose, as the env) or at the spec's camera rate (spec: images up to one "
+        "camera period old, as on a robot)",
     )
     add_ray_option(p)
     p.add_argument(
@@ -198,6 +206,7 @@ def _main(argv: list[str] | None) -> int:
                 ("--compare", args.compare),
                 ("--physics", args.physics != "kinematic"),
                 ("--decisions", args.decisions != "subgoal-end"),
+                ("--camera", args.camera != "every-step"),
             )
             if given
         ]
@@ -265,7 +274,7 @@ def _main(argv: list[str] | None) -> int:
 def _through_runtime(cfg: EvalConfig, args: argparse.Namespace) -> tuple[dict, dict]:
     from training.eval_runtime import RuntimeEvalOptions, agreement, evaluate_through_runtime
 
-    opts = RuntimeEvalOptions(physics=args.physics, decisions=args.decisions)
+    opts = RuntimeEvalOptions(physics=args.physics, decisions=args.decisions, camera=args.camera)
     report, raw = evaluate_through_runtime(cfg, opts)
     if args.compare:
         in_report, in_raw = evaluate(cfg)

@@ -72,6 +72,7 @@ RUNTIME_METHODS = {
 }
 PHYSICS = ("kinematic", "pybullet")
 DECISIONS = ("subgoal-end", "schedule")
+CAMERA = ("every-step", "spec")
 # Wall seconds the bridge waits for an answer before it applies zero wheels. A live runtime
 # answers in milliseconds; a timeout would change the episode, so be generous on a busy box.
 LOCKSTEP_TIMEOUT_S = 10.0
@@ -91,6 +92,10 @@ BRIDGE_COUNTERS = ("command_timeouts", "stale_commands", "bad_commands")
 class RuntimeEvalOptions:
     physics: str = "kinematic"  # the bridge's --physics
     decisions: str = "subgoal-end"  # the runtime's navigation.decisions
+    # "every-step": the bridge renders each step, so PEW sees the decision pose exactly, as
+    # the env; "spec": at the spec's camera rate (5 Hz), so a decision's image is up to one
+    # camera period old, as a robot's camera gives it.
+    camera: str = "every-step"
     keep_logs: Path | None = None  # write the processes' stderr here
 
 
@@ -248,9 +253,10 @@ def _stack(
     elif cfg.no_turn_back:  # --no-turn-back; a policy trained with the rule gets it unasked
         text += "no_turn_back = true\n"
     config.write_text(text)
+    every_step = ["--camera-every-step"] if opts.camera == "every-step" else []
     bridge = pew_nav(
         "sim", "--world", entry_worlds(cfg.worlds[0])[0], "--port", str(port), "--lockstep",
-        "--physics", opts.physics, "--camera-every-step",
+        "--physics", opts.physics, *every_step,
         "--time-limit", str(cfg.episode_time_s), "--lockstep-timeout", str(LOCKSTEP_TIMEOUT_S),
     )  # fmt: skip
     runtime = pew_nav(
@@ -376,8 +382,8 @@ def evaluate_through_runtime(
 
     opts = opts or RuntimeEvalOptions()
     check_methods(cfg.methods)
-    if opts.physics not in PHYSICS or opts.decisions not in DECISIONS:
-        raise ValueError(f"physics in {PHYSICS}, decisions in {DECISIONS}")
+    if opts.physics not in PHYSICS or opts.decisions not in DECISIONS or opts.camera not in CAMERA:
+        raise ValueError(f"physics in {PHYSICS}, decisions in {DECISIONS}, camera in {CAMERA}")
     eps = build_episode_set(cfg.worlds, cfg.bins, cfg.episodes, cfg.seed, spec)
     total = len(cfg.methods) * sum(len(t) for t in eps.cells.values())
     bar = tqdm(total=total, desc="eval (runtime)", unit="episode", disable=not progress)
@@ -413,7 +419,11 @@ def evaluate_through_runtime(
     bar.close()
     config = {
         **report_config(cfg, spec),
-        "through_runtime": {"physics": opts.physics, "decisions": opts.decisions},
+        "through_runtime": {
+            "physics": opts.physics,
+            "decisions": opts.decisions,
+            "camera": opts.camera,
+        },
     }
     timing = {
         m: {
