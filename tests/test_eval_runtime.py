@@ -91,6 +91,7 @@ def test_through_runtime_records_and_agreement(fresh_models: Path, tmp_path: Pat
     assert report["config"]["through_runtime"] == {
         "physics": "kinematic",
         "decisions": "subgoal-end",
+        "camera": "every-step",
     }
     assert {r["method"] for r in report["results"]} == {"pew-hrl", "hl-lidar", "dwa"}
     for row in report["results"]:
@@ -118,6 +119,8 @@ def test_through_runtime_bad_arguments(fresh_models: Path, capsys) -> None:
     assert len(err.splitlines()) == 1 and "cannot run through the runtime" in err
     assert main(["--methods", "pew-hrl", "--compare", *base]) == 2
     assert "only apply with --through-runtime" in capsys.readouterr().err
+    assert main(["--methods", "pew-hrl", "--camera", "spec", *base]) == 2
+    assert "--camera only apply with --through-runtime" in capsys.readouterr().err
     # A model directory without the method's ONNX export.
     assert main(["--methods", "pew-hrl", "--through-runtime", *base[:-1], "/nonexistent"]) == 2
     assert "manifest.json" in capsys.readouterr().err
