@@ -43,14 +43,19 @@ def _smooth(values: np.ndarray, window: int) -> np.ndarray:
 
 
 def plot_learning_curve(
-    logs: EpisodeLog | dict[str, EpisodeLog], path: Path, title: str, window: int = 100
+    logs: EpisodeLog | dict[str, EpisodeLog],
+    path: Path,
+    title: str,
+    window: int = 100,
+    x_label: str = "environment steps",
 ) -> None:
-    """Smoothed episode return and success rate against environment steps; several logs (one
-    per method) share the axes, as in Fig. 8."""
+    """Smoothed episode return and success rate against environment steps (an HL's steps are
+    its decisions); several logs (one per method) share the axes, as in Fig. 8."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import EngFormatter
 
     named = logs if isinstance(logs, dict) else {"": logs}
     fig, (ax_r, ax_s) = plt.subplots(1, 2, figsize=(11, 4))
@@ -62,9 +67,11 @@ def plot_learning_curve(
         ax_r.plot(steps, _smooth(np.asarray(log.returns), w), label=name or None)
         success = np.asarray([o == "arrived" for o in log.outcomes], dtype=float)
         ax_s.plot(steps, _smooth(success, w), label=name or None)
-    ax_r.set_xlabel("environment steps")
+    for ax in (ax_r, ax_s):
+        ax.set_xlabel(x_label)
+        # 100k, not 100000: six-digit tick labels ran into each other at 400k steps.
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))
     ax_r.set_ylabel(f"episode return (mean of {window})")
-    ax_s.set_xlabel("environment steps")
     ax_s.set_ylabel("success rate")
     ax_s.set_ylim(-0.02, 1.02)
     if len(named) > 1:

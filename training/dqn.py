@@ -152,7 +152,10 @@ class DQNLearner:
                 "log": self.log.state(),
             },
         )
-        plot_learning_curve(self.log, self.out / "learning_curve.png", f"DQN {cfg.role}")
+        x_label = "HL decisions" if cfg.role != "ddqn-discrete" else "environment steps"
+        plot_learning_curve(
+            self.log, self.out / "learning_curve.png", f"DQN {cfg.role}", x_label=x_label
+        )
 
     def learn(self) -> None:
         """The updates owed for the decisions so far (``updates_per_env_step`` per decision)."""
