@@ -145,8 +145,9 @@ class NavigationConfig:
     # turned, timed out), PEW on the newest image and scan, then the HL, then the LL on the new
     # subgoal, all in that tick, as the training env decides; the PEW and HL loops do not run.
     # "schedule": PEW and HL on their own fixed-rate loops (loops.pew_rate_hz / hl_rate_hz);
-    # a decision then comes up to one HL period late, on PEW values up to one PEW period old,
-    # which doubled collisions through the deployed stack (docs/runtime.md section 9).
+    # a decision then comes up to one HL period late, on PEW values up to one PEW period old.
+    # Through the deployed stack that cost 4.4 points of success and 1.27x the collisions on
+    # 160 val episodes (docs/runtime.md section 9, "Decision timing").
     # Lockstep (sim.enabled) follows the same setting on sim time.
     decisions: str = "subgoal-end"
 
