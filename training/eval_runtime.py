@@ -31,6 +31,7 @@ from typing import Any
 import zenoh
 from tqdm import tqdm
 
+from pew_runtime.config import DECISIONS  # the runtime's navigation.decisions values
 from pew_runtime.messages import (
     DecodeError,
     Diagnostics,
@@ -71,7 +72,6 @@ RUNTIME_METHODS = {
     "dwa": (),  # navigation.controller = "dwa": no model files
 }
 PHYSICS = ("kinematic", "pybullet")
-DECISIONS = ("subgoal-end", "schedule")
 CAMERA = ("every-step", "spec")
 # Wall seconds the bridge waits for an answer before it applies zero wheels. A live runtime
 # answers in milliseconds; a timeout would change the episode, so be generous on a busy box.
