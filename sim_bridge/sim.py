@@ -32,11 +32,19 @@ from pybullet_utils.bullet_client import BulletClient
 
 from pew_runtime.spec import DEFAULT_SPEC, Spec
 from sim_bridge.floorplan import Box, World
+from sim_bridge.static_mesh import box_meshes
 
 URDF_NAME = "diff_drive.urdf"
 # pybullet silently drops links beyond 127 per multibody (checked with 3.2.7), so the world is
 # built from chunks of one base box plus up to this many link boxes.
 _MAX_LINKS_PER_BODY = 127
+# How the world's boxes become static bodies. "boxes": multibodies of box links, exact box-box
+# contacts, cheapest for a generated home (~30 boxes: a camera image 6.4 ms against 8.4 ms as
+# meshes). "mesh": one culled triangle mesh per colour (sim_bridge.static_mesh); on a scanned map
+# of ~1,200 cell boxes a physics step is 5x, a scan 11x and a camera image 3.5x faster than as
+# boxes, with the same images pixel for pixel. "auto" takes meshes past one multibody's worth.
+GEOMETRIES = ("auto", "boxes", "mesh")
+_MESH_ABOVE_BOXES = _MAX_LINKS_PER_BODY + 1
 # getClosestPoints distance below which the robot counts as touching the world. A few mm so a
 # robot resting against a wall (the solver keeps it ~0 to 1 mm off) reliably reports contact.
 COLLISION_TOLERANCE_M = 0.005
@@ -121,6 +129,8 @@ class PybulletSim:
         time_step: physics step in seconds; ``step(dt)`` runs ``round(dt / time_step)`` of them.
             1/120 s drives as straight and turns as accurately as 1/240 s here (measured) at
             half the cost, which is what keeps the bridge well above 20x real time.
+        geometry: ``"boxes"``, ``"mesh"`` or ``"auto"`` (see :data:`GEOMETRIES`): how the
+            world's boxes are built. Both give the same scans, images and contacts.
     """
 
     def __init__(
@@ -132,7 +142,10 @@ class PybulletSim:
         seed: int = 0,
         odom_noise: float = 0.0,
         time_step: float = 1.0 / 120.0,
+        geometry: str = "auto",
     ) -> None:
+        if geometry not in GEOMETRIES:
+            raise ValueError(f"geometry must be one of {', '.join(GEOMETRIES)}, got {geometry!r}")
         if time_step <= 0:
             raise ValueError(f"time_step must be > 0, got {time_step}")
         if odom_noise < 0:
@@ -141,6 +154,9 @@ class PybulletSim:
         self.spec = spec
         self.gui = gui
         self.time_step = time_step
+        if geometry == "auto":
+            geometry = "mesh" if len(world.boxes) > _MESH_ABOVE_BOXES else "boxes"
+        self.geometry = geometry
         self.odom_noise = odom_noise
         self._rng = np.random.default_rng(seed)
         self._time = 0.0
@@ -163,7 +179,8 @@ class PybulletSim:
         bc.setGravity(0.0, 0.0, -9.81)
         bc.setTimeStep(self.time_step)
         self._floor = self._build_floor()
-        self.world_bodies: tuple[int, ...] = tuple(self._build_boxes(self.world.boxes))
+        build = self._build_meshes if self.geometry == "mesh" else self._build_boxes
+        self.world_bodies: tuple[int, ...] = tuple(build(self.world.boxes))
         self.robot = self._load_robot()
         self._left, self._right = self._find_wheel_joints()
         self._com_offset = np.asarray(bc.getDynamicsInfo(self.robot, -1)[3], dtype=float)
@@ -256,6 +273,27 @@ class PybulletSim:
                 linkJointTypes=[pb.JOINT_FIXED] * n,
                 linkJointAxis=[[0.0, 0.0, 1.0]] * n,
             )
+            bodies.append(body)
+        return bodies
+
+    def _build_meshes(self, boxes: Sequence[Box]) -> list[int]:
+        """Static concave meshes of the boxes' visible faces, one body per mesh."""
+        bc = self.client
+        bodies = []
+        for mesh in box_meshes(boxes):
+            vertices, indices = mesh.vertices.tolist(), mesh.indices.tolist()
+            col = bc.createCollisionShape(pb.GEOM_MESH, vertices=vertices, indices=indices)
+            vis = bc.createVisualShape(
+                pb.GEOM_MESH,
+                vertices=vertices,
+                indices=indices,
+                normals=mesh.normals.tolist(),  # without them the faces shade unlike boxes'
+                rgbaColor=[*mesh.color, 1.0],
+            )
+            body = bc.createMultiBody(0, col, vis, [0.0, 0.0, 0.0])
+            # A triangle mesh keeps a default margin that puts the robot ~1 mm closer than it
+            # is; at 0 getClosestPoints reads the true clearance (measured to 0.1 mm).
+            bc.changeDynamics(body, -1, collisionMargin=0.0)
             bodies.append(body)
         return bodies
 

@@ -13,7 +13,9 @@ import pytest
 pytest.importorskip("pybullet")
 
 from pew_runtime.spec import DEFAULT_SPEC, LidarSpec, RobotSpec, Spec
+from sim_bridge.fast_backend import GridWorldBackend
 from sim_bridge.floorplan import Box, World
+from sim_bridge.ros_map import world_from_masks
 from sim_bridge.sim import PybulletSim, SimOdometry
 
 ROBOT = DEFAULT_SPEC.robot
@@ -199,7 +201,7 @@ def test_a_200_box_world_builds_quickly_and_is_all_there() -> None:
     )
     world = World("pillars", None, (11.0, 6.0), pillars)
     start = time.perf_counter()
-    with PybulletSim(world) as sim:
+    with PybulletSim(world, geometry="boxes") as sim:
         elapsed = time.perf_counter() - start
         bc = sim.client
         frames = []  # every box's world pose, base first, whichever body it landed in
@@ -213,6 +215,57 @@ def test_a_200_box_world_builds_quickly_and_is_all_there() -> None:
         reach = 0.05 / max(abs(math.cos(yaw)), abs(math.sin(yaw)))
         assert sim.scan()[90] == pytest.approx(0.5 - reach, abs=0.002)  # beam straight down
     assert elapsed < 2.0
+
+
+def _cluttered_room() -> World:
+    """A 5 x 4 m walled room of 5 cm cells, two staircase walls (as a turned wall is scanned)
+    and 60 random 1-3 cell blobs: about 200 boxes."""
+    rng = np.random.default_rng(3)
+    occupied = np.zeros((80, 100), dtype=bool)
+    occupied[:2], occupied[-2:], occupied[:, :2], occupied[:, -2:] = True, True, True, True
+    for k in range(60):  # staircases at about 34 degrees, two cells thick
+        occupied[10 + k, 15 + int(k * 1.5) : 17 + int(k * 1.5)] = True
+        occupied[10 + k, 45 + int(k * 0.7) : 47 + int(k * 0.7)] = True
+    for r, c in rng.integers(6, 74, size=(60, 2)):
+        occupied[r : r + rng.integers(1, 4), c : c + rng.integers(1, 4)] = True
+    return world_from_masks(occupied, np.zeros_like(occupied), 0.05, "cluttered")
+
+
+def test_a_many_box_world_is_built_as_meshes_that_sense_and_touch_like_boxes() -> None:
+    world = _cluttered_room()
+    assert len(world.boxes) > 128
+    backend = GridWorldBackend.from_world(world)
+    rng = np.random.default_rng(0)
+    with PybulletSim(world) as mesh, PybulletSim(world, geometry="boxes") as boxes:
+        assert (mesh.geometry, boxes.geometry) == ("mesh", "boxes")
+        assert len(mesh.world_bodies) < len(boxes.world_bodies)
+        near = far = 0
+        while near < 20 or far < 10:
+            pose = (rng.uniform(0.3, 4.7), rng.uniform(0.3, 3.7), rng.uniform(-3.0, 3.0))
+            xy = np.array([pose[:2]])
+            if backend.collides(xy, margin=0.0)[0]:
+                continue
+            mesh.reset(pose)
+            boxes.reset(pose)
+            if backend.collides(xy, margin=0.02)[0]:  # 0-2 cm from an obstacle
+                near += 1
+                clear = not backend.collides(xy, margin=0.006)[0]
+                # Beyond the contact tolerance (5 mm) neither touches; within 4 mm both do.
+                if clear or backend.collides(xy, margin=0.004)[0]:
+                    assert mesh.in_collision() == boxes.in_collision() == (not clear)
+                continue
+            far += 1
+            truth = backend.cast(np.array(pose), source="boxes")
+            # Same faces, same shading: at most a few edge pixels of a split face differ.
+            assert np.mean(np.any(mesh.camera() != boxes.camera(), axis=2)) < 1e-3
+            for scan in (mesh.scan(), boxes.scan()):
+                close = np.isclose(scan, truth, atol=1e-3) | (np.isinf(scan) & np.isinf(truth))
+                assert close.mean() >= 0.98  # a ray may slip through a crack between two cells
+
+
+def test_an_unknown_geometry_is_refused() -> None:
+    with pytest.raises(ValueError, match="geometry must be one of"):
+        PybulletSim(room(), geometry="voxels")
 
 
 def test_spec_that_does_not_match_the_urdf_is_refused() -> None:
