@@ -53,13 +53,17 @@ def measure(world, geometry: str, calls: int, poses) -> dict[str, float]:
         def place() -> None:  # a fresh free pose per call: no cache of the last frame helps
             sim.reset(next(pose))
 
-        sim.set_wheel_speeds(3.0, 2.0)
-        out["step"] = _ms_per_call(lambda: sim.step(0.1), calls)
+        def drive() -> None:  # from a free pose, so the step is driving, not pushing a wall
+            place()
+            sim.set_wheel_speeds(3.0, 2.0)
+            sim.step(0.1)
+
+        out["step"] = _ms_per_call(drive, calls)
         out["scan"] = _ms_per_call(lambda: (place(), sim.scan()), calls)
         out["camera"] = _ms_per_call(lambda: (place(), sim.camera()), calls)
         out["contact"] = _ms_per_call(lambda: (place(), sim.in_collision()), calls)
         out["place"] = _ms_per_call(place, calls)
-    for op in ("scan", "camera", "contact"):
+    for op in ("step", "scan", "camera", "contact"):
         out[op] -= out["place"]
     return out
 
