@@ -145,6 +145,8 @@ def test_eval_rejects_bad_arguments(models, capsys):
     assert "bad distance bin" in capsys.readouterr().err
     assert eval_main(["--methods", "hl-lidar-rgb", "--models", str(models)]) == 2
     assert "needs" in capsys.readouterr().err
+    assert eval_main(["--draw-count", "0", "--models", str(models)]) == 2
+    assert "--draw-count must be positive" in capsys.readouterr().err
 
 
 def test_runs_merge_into_the_report_of_one_run(models, tmp_path):

@@ -326,3 +326,20 @@ def test_one_row_builder_for_every_way_of_running_a_cell() -> None:
     seeded = cell_row(cfg, eps, "ddpg-flat", (0, 0), raw, SPEC, seed_index=1, models=Path("m1"))
     assert list(seeded)[:5] == ["method", "world", "bin", "model_seed", "models"]
     assert (seeded["model_seed"], seeded["models"]) == (1, "m1")
+
+
+def test_drawn_episodes_picks_the_first_or_the_failed_ones_of_a_cell() -> None:
+    from training.eval_report import drawn_episodes
+
+    outcomes = {
+        "a": ["arrived", "timeout", "arrived", "arrived", "collision"],
+        "b": ["arrived", "arrived", "arrived", "collision", "arrived"],
+    }
+    raw = {(m, 0, 0): [{"outcome": o} for o in seq] for m, seq in outcomes.items()}
+    assert drawn_episodes(raw, ["a", "b"], (0, 0), "first", 2) == [0, 1]
+    # an episode is drawn when any method failed it, so both paths show on one picture
+    assert drawn_episodes(raw, ["a", "b"], (0, 0), "failures", 5) == [1, 3, 4]
+    assert drawn_episodes(raw, ["b"], (0, 0), "failures", 1) == [3]
+    assert drawn_episodes(raw, ["a"], (1, 0), "failures", 2) == []  # no such cell
+    with pytest.raises(ValueError, match="pick must be one of"):
+        drawn_episodes(raw, ["a"], (0, 0), "worst", 2)

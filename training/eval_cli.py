@@ -15,6 +15,7 @@ from pathlib import Path
 from pew_runtime.cli_base import Parser, guard
 from sim_bridge.actuation import ACTUATIONS
 from training.cli_util import add_ray_option
+from training.eval_report import DRAW_PICKS
 from training.eval_runtime import CAMERA, DECISIONS, PHYSICS, RUNTIME_METHODS
 from training.evaluate import CHECKPOINTS, EvalConfig, evaluate, parse_bins
 
@@ -89,6 +90,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--md", type=Path, help="write the markdown tables here")
     p.add_argument("--png", type=Path, help="write the grouped bar chart here")
     p.add_argument("--trajectories", type=Path, help="draw episodes on the world maps here")
+    p.add_argument(
+        "--draw",
+        choices=DRAW_PICKS,
+        default="first",
+        help="with --trajectories: each cell's first episodes, or the first ones some method "
+        "failed (collision or timeout)",
+    )
+    p.add_argument(
+        "--draw-count", type=int, default=2, help="with --trajectories: episodes drawn per cell"
+    )
     p.add_argument(
         "--through-runtime",
         action="store_true",
@@ -224,6 +235,8 @@ def _main(argv: list[str] | None) -> int:
             )
         if args.episodes <= 0:
             raise ValueError("--episodes must be positive")
+        if args.draw_count <= 0:
+            raise ValueError("--draw-count must be positive")
         runtime_only = [
             flag
             for flag, given in (
@@ -296,7 +309,7 @@ def _main(argv: list[str] | None) -> int:
     if args.trajectories:
         from training.eval_report import draw_trajectories
 
-        draw_trajectories(report, raw, args.trajectories)
+        draw_trajectories(report, raw, args.trajectories, args.draw_count, args.draw)
     return 0
 
 

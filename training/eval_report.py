@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +13,8 @@ import numpy as np
 
 from sim_bridge.world import draw_world, load_world
 
+# Which episodes of a cell --trajectories draws (drawn_episodes).
+DRAW_PICKS = ("first", "failures")
 METHOD_TITLES = {
     "pew-hrl": "Ours (PEW-HRL)",
     "ddpg-flat": "Continuous space [2]",
@@ -245,11 +248,27 @@ def _file_stem(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "_", stem)
 
 
+def drawn_episodes(raw: dict, methods: Sequence[str], cell: tuple[int, int], pick: str, n: int):
+    """Indices of the episodes of one (world entry, bin) cell to draw: the first ``n``, or with
+    ``pick="failures"`` the first ``n`` that some method did not arrive in (every method drives
+    the same episodes, so index ``e`` is one start and goal for all of them)."""
+    if pick not in DRAW_PICKS:
+        raise ValueError(f"pick must be one of {', '.join(DRAW_PICKS)}, got {pick!r}")
+    records = [raw.get((m, *cell), []) for m in methods]
+    count = max((len(r) for r in records), default=0)
+    if pick == "first":
+        return list(range(min(n, count)))
+    failed = [
+        e for e in range(count) if any(e < len(r) and r[e]["outcome"] != "arrived" for r in records)
+    ]
+    return failed[:n]
+
+
 def draw_trajectories(
-    report: dict[str, Any], raw: dict, directory: Path, per_cell: int = 2
+    report: dict[str, Any], raw: dict, directory: Path, per_cell: int = 2, pick: str = "first"
 ) -> list[Path]:
-    """One picture per world entry and bin with each method's first episodes, start/goal marked
-    and (for HL methods) the chosen subgoals as circles."""
+    """One picture per world entry, bin and drawn episode (:func:`drawn_episodes`) with each
+    method's path, start/goal marked and (for HL methods) the chosen subgoals as circles."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     entries, bins = report["config"]["worlds"], report["config"]["bins"]
@@ -258,7 +277,8 @@ def draw_trajectories(
     paths = []
     for wi, entry in enumerate(entries):
         for bi, (lo, hi) in enumerate(bins):
-            for e in range(per_cell):
+            cell = (wi, bi)
+            for e in drawn_episodes(raw, report["config"]["methods"], cell, pick, per_cell):
                 trajectories, points, world_name = [], [], None
                 for mk, m in enumerate(report["config"]["methods"]):
                     records = raw.get((m, wi, bi), [])
@@ -277,7 +297,8 @@ def draw_trajectories(
                 if trajectories and world_name is not None:
                     if world_name not in loaded:
                         loaded[world_name] = load_world(world_name)
-                    path = directory / f"{_file_stem(entry)}_{lo:g}-{hi:g}m_{e}.png"
+                    stem = f"{_file_stem(entry)}_{lo:g}-{hi:g}m_{e}"
+                    path = directory / f"{stem}{'_failed' if pick == 'failures' else ''}.png"
                     draw_world(
                         loaded[world_name],
                         path,
