@@ -140,9 +140,10 @@ class NavigationConfig:
     # Pass the LL's wheel commands through DWA's admissibility check (parameters in [dwa]): a
     # command whose arc would come within dwa.margin of a lidar point, or could not brake
     # before it, is swapped for the nearest admissible one (pew_runtime.dwa.ShieldedModel).
-    # Not in the paper. In-process it ended every collision on val and val-scan
-    # (docs/results.md, "The safety layer").
-    shield: bool = False
+    # Not in the paper, but on by default: through this runtime on pybullet physics it took
+    # PEW-HRL on scanned homes from 0.556 success and 0.400 collisions to 0.867 and none
+    # (docs/results.md, "The safety layer"). false runs the paper's LL alone.
+    shield: bool = True
     # No rotation subgoal right after one the other way (pew_runtime.navigation.turn_back_mask):
     # not in the paper (docs/results.md, "Why PEW adds little"). Unset: as the HL model was
     # trained (its metadata's training_config.no_turn_back); true/false: always on/off.

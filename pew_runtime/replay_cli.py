@@ -84,7 +84,8 @@ def _stamp(message: BagMessage) -> float | None:
 
 def replay_bag(path: str | Path, models_dir: str | Path) -> dict[str, Any]:
     """Replay ``path`` with the models in ``models_dir``; the comparison as a dict."""
-    from pew_runtime.run_cli import model_roles  # the same role choice as pew-nav run
+    # the same role choice and safety layer as pew-nav run
+    from pew_runtime.run_cli import model_roles, with_safety_layer
 
     sidecar, messages = read_bag(path)
     try:
@@ -99,6 +100,7 @@ def replay_bag(path: str | Path, models_dir: str | Path) -> dict[str, Any]:
         raise BagError(f"{path}: its recorded config or spec is refused: {exc}") from exc
     cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, enabled=True))
     models = load_model_set(Path(models_dir), spec, model_roles(Path(models_dir)), threads=1)
+    models = with_safety_layer(models, spec, cfg)
     clock = MonotonicClock()
     inputs = Inputs.create(spec, cfg, clock)
     outputs = _Outputs()

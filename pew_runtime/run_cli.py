@@ -147,8 +147,7 @@ def run(args: argparse.Namespace) -> int:
                 dtype=cfg.models.dtype,
                 spin=cfg.models.spin,
             )
-            if cfg.navigation.shield and "ll" in models:
-                models["ll"] = ShieldedModel(models["ll"], spec, cfg.dwa)
+            models = with_safety_layer(models, spec, cfg)
     except ModelError as exc:
         print(f"{PROG}: error: models refused, nothing started: {exc}", file=sys.stderr)
         return 1
@@ -219,6 +218,14 @@ def model_roles(directory: Path) -> tuple[str, ...]:
     return LIDAR_ROLES if "hl" not in listed and "hl-lidar" in listed else PEW_HRL_ROLES
 
 
+def with_safety_layer(models: dict[str, Any], spec: Spec, cfg: RuntimeConfig) -> dict[str, Any]:
+    """``models`` with the LL wrapped in DWA's check when ``navigation.shield`` is on: what
+    ``pew-nav run`` drives, and what ``pew-nav replay`` must rebuild to reproduce it."""
+    if not cfg.navigation.shield or "ll" not in models:
+        return models
+    return {**models, "ll": ShieldedModel(models["ll"], spec, cfg.dwa)}
+
+
 def _serve(
     conf: zenoh.Config,
     models: dict[str, Any],
@@ -239,6 +246,13 @@ def _serve(
         runtime = zenoh_runtime(session, models, spec, cfg, tap=tap)
         if runtime.hl_role is not None:
             print(f"{PROG}: turn-back rule {runtime.turn_back_reason}", file=sys.stderr, flush=True)
+        if isinstance(models.get("ll"), ShieldedModel):
+            print(
+                f"{PROG}: safety layer on (navigation.shield): the LL's commands pass DWA's "
+                "check against the scan",
+                file=sys.stderr,
+                flush=True,
+            )
         try:
             runtime.start()
             end = math.inf if duration is None else time.monotonic() + duration

@@ -77,10 +77,30 @@ def test_the_runtime_wrapper_filters_the_models_output_and_keeps_its_attributes(
 def test_navigation_shield_is_a_config_setting() -> None:
     from pew_runtime.config import RuntimeConfig
 
-    assert RuntimeConfig().navigation.shield is False
-    cfg = RuntimeConfig.from_dict({"navigation": {"shield": True}})
-    assert cfg.navigation.shield is True
-    assert "shield = true" in cfg.to_toml()
+    assert RuntimeConfig().navigation.shield is True  # on the robot it is on unless refused
+    cfg = RuntimeConfig.from_dict({"navigation": {"shield": False}})
+    assert cfg.navigation.shield is False
+    assert "shield = false" in cfg.to_toml()
+
+
+def test_evaluation_through_the_runtime_writes_the_shield_out_either_way() -> None:
+    """The runtime's default is on, so the harness must say off for the paper's tables."""
+    import tomllib
+
+    from pew_runtime.config import RuntimeConfig
+    from training.eval_runtime import RuntimeEvalOptions, runtime_config_text
+    from training.evaluate import EvalConfig
+
+    opts = RuntimeEvalOptions()
+    for shield in (False, True):
+        cfg = EvalConfig(
+            methods=("pew-hrl",), worlds=("val-00",), shield=shield, dwa={"margin": 0.03}
+        )
+        runtime = RuntimeConfig.from_dict(tomllib.loads(runtime_config_text("pew-hrl", cfg, opts)))
+        assert runtime.navigation.shield is shield
+        assert runtime.dwa.margin == (0.03 if shield else RuntimeConfig().dwa.margin)
+    dwa = runtime_config_text("dwa", EvalConfig(methods=("dwa",), worlds=("val-00",)), opts)
+    assert RuntimeConfig.from_dict(tomllib.loads(dwa)).navigation.controller == "dwa"
 
 
 @pytest.mark.skipif(not (MODELS / "hl_lidar.pt").exists(), reason="needs the shipped models")

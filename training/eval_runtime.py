@@ -238,6 +238,21 @@ class _Stack:
         return "" if child is None else child.exit_text()
 
 
+def runtime_config_text(method: str, cfg: EvalConfig, opts: RuntimeEvalOptions) -> str:
+    """The TOML the harness gives ``pew-nav run``: the in-process evaluation's rules, written
+    out, so that a runtime default (the shield is on by default) never changes a table."""
+    text = f'[navigation]\ndecisions = "{opts.decisions}"\n'
+    if method == "dwa":
+        text += 'controller = "dwa"\n'
+    elif cfg.no_turn_back:  # --no-turn-back; a policy trained with the rule gets it unasked
+        text += "no_turn_back = true\n"
+    if method != "dwa":  # the runtime's default is on; the paper's tables run without it
+        text += f"shield = {'true' if cfg.shield else 'false'}\n"
+    if method == "dwa" or cfg.shield:
+        text += "[dwa]\n" + "".join(f"{k} = {v!r}\n" for k, v in cfg.dwa.items())
+    return text
+
+
 @contextlib.contextmanager
 def _stack(
     method: str, models: Path, cfg: EvalConfig, opts: RuntimeEvalOptions, workdir: Path
@@ -246,16 +261,7 @@ def _stack(
     if port == BRIDGE_PORT:  # never the robot's default port (tests run beside a bridge)
         port = free_loopback_port()
     config = workdir / f"runtime-{method}.toml"
-    text = f'[navigation]\ndecisions = "{opts.decisions}"\n'
-    if method == "dwa":
-        text += 'controller = "dwa"\n'
-    elif cfg.no_turn_back:  # --no-turn-back; a policy trained with the rule gets it unasked
-        text += "no_turn_back = true\n"
-    if cfg.shield and method != "dwa":  # --shield: the LL's commands pass DWA's check
-        text += "shield = true\n"
-    if method == "dwa" or cfg.shield:
-        text += "[dwa]\n" + "".join(f"{k} = {v!r}\n" for k, v in cfg.dwa.items())
-    config.write_text(text)
+    config.write_text(runtime_config_text(method, cfg, opts))
     every_step = ["--camera-every-step"] if opts.camera == "every-step" else []
     bridge = pew_nav(
         "sim", "--world", entry_worlds(cfg.worlds[0])[0], "--port", str(port), "--lockstep",
