@@ -139,6 +139,7 @@ class DWAController:
         offsets = np.linspace(0.0, group - 1, self.cfg.sector_points)
         first = lidar.angle_min + np.arange(lidar.policy_beams) * group * lidar.angle_increment
         self._angles = (first[:, None] + offsets[None, :] * lidar.angle_increment).ravel()
+        self._cos, self._sin = np.cos(self._angles)[None, :], np.sin(self._angles)[None, :]
         self._n_beams = lidar.policy_beams
         self._steps = max(1, round(self.cfg.horizon_s / self.cfg.step_s))
         self._r, self._sep = robot.wheel_radius, robot.wheel_separation
@@ -150,8 +151,7 @@ class DWAController:
         rmax = self.spec.lidar.range_max
         ranges = np.repeat(np.asarray(beams, np.float64), self.cfg.sector_points, axis=-1) * rmax
         ranges = np.where(np.isfinite(ranges) & (ranges < 0.999 * rmax), ranges, _FAR_M)
-        a = self._angles[None, :]
-        return np.stack([ranges * np.cos(a), ranges * np.sin(a)], axis=-1).astype(np.float32)
+        return np.stack([ranges * self._cos, ranges * self._sin], axis=-1).astype(np.float32)
 
     def wheels(self, obs: np.ndarray) -> np.ndarray:
         """(..., ll_obs_dim) observations -> (..., 2) wheel speeds in rad/s; every row in one
@@ -221,20 +221,46 @@ class DWAController:
         rows = obs.reshape(-1, obs.shape[-1])
         prop = np.asarray(wheels, dtype=np.float64).reshape(-1, 2)
         nb = self._n_beams
-        current = self._current(rows)
-        wl, wr = self._window(current)
-        # The proposal is candidate 0, so its own arc is judged by the same rule.
-        wl = np.concatenate([prop[:, :1], wl], axis=1)
-        wr = np.concatenate([prop[:, 1:], wr], axis=1)
-        ok = self._arcs(rows[:, :nb], wl, wr).ok
-        gap = (wl - prop[:, :1]) ** 2 + (wr - prop[:, 1:]) ** 2
-        best = np.where(ok, gap, np.inf).argmin(axis=1)
-        idx = np.arange(len(rows))
-        out = np.stack([wl[idx, best], wr[idx, best]], axis=1)
-        stuck = ~ok.any(axis=1)
-        if stuck.any():
-            out[stuck] = self._turn_away(rows[:, :nb], current)[stuck]
+        out = prop.copy()
+        # Most commands pass: judge each proposal's own arc first, and roll the whole window out
+        # only for the rows it fails (a point beyond an arc's reach never changes whether the
+        # arc is admissible, so this gives what judging everything at once gives).
+        bad = ~self._admissible(rows[:, :nb], prop[:, 0], prop[:, 1])
+        if bad.any():
+            rows, prop = rows[bad], prop[bad]
+            current = self._current(rows)
+            wl, wr = self._window(current)
+            ok = self._arcs(rows[:, :nb], wl, wr).ok
+            gap = (wl - prop[:, :1]) ** 2 + (wr - prop[:, 1:]) ** 2
+            best = np.where(ok, gap, np.inf).argmin(axis=1)
+            idx = np.arange(len(rows))
+            fixed = np.stack([wl[idx, best], wr[idx, best]], axis=1)
+            stuck = ~ok.any(axis=1)
+            if stuck.any():
+                fixed[stuck] = self._turn_away(rows[:, :nb], current)[stuck]
+            out[bad] = fixed
         return out.reshape(np.shape(wheels))
+
+    def _admissible(self, beams: np.ndarray, wl: np.ndarray, wr: np.ndarray) -> np.ndarray:
+        """(R,) whether each row's one command (wl, wr) passes :meth:`_arcs`' rule, by the
+        same arithmetic without its bookkeeping for many candidates: the shield's common case,
+        run every LL tick, where a dozen numpy calls fewer is half the cost."""
+        cfg = self.cfg
+        v = self._r * (wl + wr) / 2.0
+        w = self._r * (wr - wl) / self._sep
+        t = cfg.step_s * np.arange(1, self._steps + 1)
+        theta = w[:, None] * t
+        small = np.abs(w) < 1e-6
+        w_safe = np.where(small, 1.0, w)[:, None]
+        x = np.where(small[:, None], v[:, None] * t, v[:, None] * np.sin(theta) / w_safe)
+        y = np.where(small[:, None], 0.0, v[:, None] * (1.0 - np.cos(theta)) / w_safe)
+        pts = self._obstacles(beams)  # every point: those out of reach cannot be the nearest
+        dx = x.astype(np.float32)[:, :, None] - pts[:, None, :, 0]
+        dy = y.astype(np.float32)[:, :, None] - pts[:, None, :, 1]
+        approach = np.sqrt((dx * dx + dy * dy).min(axis=(1, 2)).astype(np.float64))
+        approach -= self.spec.robot.body_radius
+        braking = np.maximum(v, 0.0) ** 2 / (2.0 * self._r * cfg.wheel_accel)
+        return (approach > cfg.margin) & (approach - braking > 0.0)
 
     def _turn_away(self, beams: np.ndarray, current: np.ndarray) -> np.ndarray:
         """Boxed in: turn in place toward the side with more room, at the window's edge."""

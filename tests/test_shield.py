@@ -47,6 +47,25 @@ def test_a_command_into_a_wall_is_slowed_and_the_rows_are_independent() -> None:
     np.testing.assert_array_equal(out[1], full)  # the open row keeps its command
 
 
+def test_the_one_command_check_agrees_with_the_window_rule_it_shortcuts() -> None:
+    """shield() judges the proposal alone first (DWAController._admissible); it must admit
+    exactly what the full rule (_arcs) admits, close calls at the margin included."""
+    ctrl = DWAController(SPEC)
+    rng = np.random.default_rng(7)
+    n = 3000
+    beams = np.ones((n, NB))
+    close = rng.integers(0, NB, (n, 5))
+    for j in range(5):  # a few returns, some right at the margin of the robot's path
+        beams[np.arange(n), close[:, j]] = rng.uniform(0.02, 0.5, n)
+    beams[rng.random((n, NB)) < 0.02] = np.inf  # no return at all in a sector
+    wl, wr = rng.uniform(-TOP, TOP, (2, n))
+    wr[:200] = wl[:200]  # straight lines: the small-turn branch
+    fast = ctrl._admissible(beams, wl, wr)
+    full = ctrl._arcs(beams, wl[:, None], wr[:, None]).ok[:, 0]
+    np.testing.assert_array_equal(fast, full)
+    assert 0.2 < fast.mean() < 0.9  # both outcomes well represented
+
+
 def test_boxed_in_turns_toward_the_open_side() -> None:
     ctrl = DWAController(SPEC)
     beams = np.full(NB, 0.12 / SPEC.lidar.range_max, np.float32)  # walls 12 cm all round
