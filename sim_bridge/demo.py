@@ -113,6 +113,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--time-limit", type=float, default=120.0, help="episode limit, sim seconds")
     p.add_argument("--port", type=int, help="bridge port on 127.0.0.1 (default: a free one)")
     p.add_argument(
+        "--runtime-config",
+        type=Path,
+        metavar="TOML",
+        help="the runtime's config (pew-nav run --config), e.g. [navigation] shield = false "
+        "for the paper's LL without the safety layer",
+    )
+    p.add_argument(
         "--record",
         type=Path,
         metavar="BAG",
@@ -136,6 +143,10 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
         str(args.time_limit),
     )
     runtime = pew_nav("run", "--models", str(args.models), "--connect", f"tcp/127.0.0.1:{port}")
+    if args.runtime_config is not None:
+        if not args.runtime_config.is_file():
+            raise FileNotFoundError(f"no runtime config {args.runtime_config}")
+        runtime += ["--config", str(args.runtime_config)]
     if not args.realtime:
         bridge.append("--lockstep")
         runtime.append("--sim-time")

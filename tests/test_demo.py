@@ -44,3 +44,14 @@ def test_demo_bad_arguments(tmp_path, capsys):
     assert "unknown world" in capsys.readouterr().err
     assert main(["--models", str(tmp_path)]) == 1
     assert "no exported models" in capsys.readouterr().err
+
+
+def test_demo_hands_its_runtime_config_to_the_runtime(tmp_path, capsys):
+    assert main(["--models", str(MODELS), "--runtime-config", str(tmp_path / "none.toml")]) == 1
+    assert "no runtime config" in capsys.readouterr().err
+    # A config the runtime refuses stops the demo with the runtime's own reason: it got there.
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[navigation]\nshield = "maybe"\n')
+    argv = ["--world", "test-b", "--distance", "2-3", "--models", str(MODELS)]
+    assert main([*argv, "--runtime-config", str(bad), "--png", str(tmp_path / "d.png")]) == 1
+    assert "navigation.shield" in capsys.readouterr().err
