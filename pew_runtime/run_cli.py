@@ -226,6 +226,11 @@ def with_safety_layer(models: dict[str, Any], spec: Spec, cfg: RuntimeConfig) ->
     return {**models, "ll": ShieldedModel(models["ll"], spec, cfg.dwa)}
 
 
+def _trained_with_shield(models: dict[str, Any], hl_role: str | None) -> bool:
+    info = getattr(models.get(hl_role), "info", None) if hl_role else None
+    return bool(info and info.training_config.get("shield", False))
+
+
 def _serve(
     conf: zenoh.Config,
     models: dict[str, Any],
@@ -250,6 +255,13 @@ def _serve(
             print(
                 f"{PROG}: safety layer on (navigation.shield): the LL's commands pass DWA's "
                 "check against the scan",
+                file=sys.stderr,
+                flush=True,
+            )
+        elif _trained_with_shield(models, runtime.hl_role):
+            print(
+                f"{PROG}: note: the HL was trained over the LL with the safety layer, and "
+                "navigation.shield = false runs it without",
                 file=sys.stderr,
                 flush=True,
             )

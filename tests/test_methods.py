@@ -342,3 +342,31 @@ def test_double_dqn_for_the_hl_is_recorded_in_the_checkpoint(models, tmp_path):
     assert train_main([*args, "--double-dqn", "--out", str(run)]) == 0
     _, _, state = load_checkpoint(run / "checkpoint.pt")
     assert state["config"]["double"] is True and state["config"]["no_turn_back"] is False
+
+
+def test_an_hl_trained_with_the_shield_drives_the_shielded_ll_and_records_it(models, tmp_path):
+    from pew_runtime.spec import DEFAULT_SPEC
+    from training.checkpoint import load_checkpoint
+    from training.methods import actor_policy, build_hl_env, shielded_policy
+
+    run = tmp_path / "run"
+    args = ["hl-lidar", "--preset", "ci", "--ll", str(models / "ll.pt"), "--pew-source", "labels"]
+    assert train_main([*args, "--shield", "--out", str(run)]) == 0
+    _, _, state = load_checkpoint(run / "checkpoint.pt")
+    assert state["config"]["shield"] is True
+    # The env's LL is the raw actor behind DWA's check, as navigation.shield runs it.
+    rng = np.random.default_rng(0)
+    nb, top = DEFAULT_SPEC.lidar.policy_beams, DEFAULT_SPEC.robot.max_wheel_speed
+    beams, dist, bearing = (
+        rng.uniform(0.02, 1, (64, nb)),
+        rng.uniform(0.3, 2.5, 64),
+        rng.uniform(-3, 3, 64),
+    )
+    wheels = rng.uniform(-top, top, (64, 2))
+    obs = np.column_stack([beams, dist, bearing, wheels]).astype(np.float32)
+    raw = actor_policy(models / "ll.pt")
+    shielded = build_hl_env("hl-lidar", "ci", models / "ll.pt", None, shield=True).ll_policy
+    plain = build_hl_env("hl-lidar", "ci", models / "ll.pt", None).ll_policy
+    np.testing.assert_array_equal(plain(obs), raw(obs))
+    np.testing.assert_array_equal(shielded(obs), shielded_policy(raw, DEFAULT_SPEC, {})(obs))
+    assert (np.abs(shielded(obs) - np.clip(raw(obs), -1, 1)) > 1e-6).any()

@@ -107,6 +107,12 @@ def _parser() -> argparse.ArgumentParser:
                 help="Double DQN targets (van Hasselt et al.; not in the paper's HL)",
             )
             m.add_argument(
+                "--shield",
+                action="store_true",
+                help="train over the LL with the safety layer, as pew-nav run drives it by "
+                "default (navigation.shield; not in the paper; recorded in the checkpoint)",
+            )
+            m.add_argument(
                 "--init",
                 type=Path,
                 metavar="CHECKPOINT",
@@ -210,6 +216,7 @@ def _run(args: argparse.Namespace) -> int:
             no_turn_back=args.no_turn_back,
             double=args.double_dqn,
             init=args.init,
+            shield=args.shield,
         )
         print(f"checkpoint: {path}")
         return 0

@@ -59,6 +59,9 @@ class DQNConfig:
     # Fine-tuning: a checkpoint (a run's or a published one) whose Q-network starts this run
     # in place of random weights; read once, when the run has no checkpoint of its own yet.
     init_from: str = ""
+    # HL only: the env's LL commands pass DWA's admissibility check (navigation.shield), so the
+    # HL learns over the LL the robot runs by default; recorded, applied by the env factory.
+    shield: bool = False
 
 
 def epsilon(cfg: DQNConfig, step: int) -> float:

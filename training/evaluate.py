@@ -27,7 +27,7 @@ from training.checkpoint import load_checkpoint, read_checkpoint
 from training.episodes import EpisodeSet, build_episode_set, episode_record
 from training.flat_env import FlatEnvConfig, FlatNavVecEnv
 from training.hl_env import HLEnvConfig, HLVecEnv, Task, check_collision_margin
-from training.methods import FLAT_METHODS, HL_METHODS, actor_policy
+from training.methods import FLAT_METHODS, HL_METHODS, actor_policy, shielded_policy
 from training.nav_worlds import NavWorld
 from training.perception import NoPerception, PewLabelPerception, model_perception
 from training.threads import threads
@@ -149,22 +149,6 @@ def dwa_policy(spec: Spec, params: dict[str, Any]) -> Any:
 
     ctrl = DWAController(spec, DWAConfig.from_dict(params))
     return lambda obs: ctrl.wheels(obs) / spec.robot.max_wheel_speed
-
-
-def shielded_policy(policy: Any, spec: Spec, params: dict[str, Any]) -> Any:
-    """A continuous policy (LL observations -> actions in [-1, 1]) whose wheel commands pass
-    DWA's admissibility check first: a command whose arc would come within the margin of a
-    lidar point is swapped for the nearest admissible one."""
-    from pew_runtime.dwa import DWAConfig, DWAController
-
-    ctrl = DWAController(spec, DWAConfig.from_dict(params))
-    top = spec.robot.max_wheel_speed
-
-    def act(obs: np.ndarray) -> np.ndarray:
-        wheels = np.clip(policy(obs), -1.0, 1.0) * top
-        return ctrl.shield(obs, wheels) / top
-
-    return act
 
 
 def make_env(

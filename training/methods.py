@@ -20,6 +20,7 @@ import functools
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from pew_runtime.spec import DEFAULT_SPEC, Spec
@@ -59,6 +60,22 @@ def actor_policy(path: Path) -> Any:
     return NumpyMLP(actor)
 
 
+def shielded_policy(policy: Any, spec: Spec, params: dict[str, Any]) -> Any:
+    """A continuous policy (LL observations -> actions in [-1, 1]) whose wheel commands pass
+    DWA's admissibility check first: a command whose arc would come within the margin of a
+    lidar point is swapped for the nearest admissible one."""
+    from pew_runtime.dwa import DWAConfig, DWAController
+
+    ctrl = DWAController(spec, DWAConfig.from_dict(params))
+    top = spec.robot.max_wheel_speed
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        wheels = np.clip(policy(obs), -1.0, 1.0) * top
+        return ctrl.shield(obs, wheels) / top
+
+    return act
+
+
 def build_hl_env(
     method: str,
     preset: str,
@@ -68,16 +85,20 @@ def build_hl_env(
     spec: Spec = DEFAULT_SPEC,
     pew_source: str = "model",
     camera: str = "raycast",
+    shield: bool = False,
 ) -> HLVecEnv:
     """The HL training env of a method: its worlds, perception and frozen LL policy (a Ray
     rollout actor calls this too, to build its own). ``camera``: ``training.perception``'s
     renderer for the image input (``raycast``, pixel for pixel pybullet's at a few percent of
-    the cost, or ``pybullet``)."""
+    the cost, or ``pybullet``). ``shield``: the LL's commands pass DWA's admissibility check
+    (DWA's default parameters), as ``navigation.shield`` runs them on the robot."""
     _, state = HL_METHODS[method]
     p = HL_PRESETS[preset]
     if state in ("pew", "lidar-rgb") and pew_checkpoint is None and pew_source != "labels":
         raise ValueError(f"{method} needs a PEW checkpoint (--pew)")
     ll = actor_policy(ll_checkpoint)  # before the worlds: a bad file fails fast
+    if shield:
+        ll = shielded_policy(ll, spec, {})
     worlds, stream = p.worlds.build(p.env.n_envs, spec, seed)
     perception: Any = NoPerception()
     if state == "pew-labels" or (state == "pew" and pew_source == "labels"):
@@ -108,8 +129,10 @@ def train_hl(
     no_turn_back: bool = False,
     double: bool = False,
     init: Path | None = None,
+    shield: bool = False,
 ) -> Path:
     """``collect`` (a ``ray_collect.CollectConfig``): collect with Ray rollout actors.
+    ``shield``: train over the LL as ``navigation.shield`` runs it (recorded in the checkpoint).
     ``no_turn_back``: train under ``navigation.turn_back_mask`` (recorded in the checkpoint).
     ``double``: Double DQN targets. ``init``: a checkpoint of this method whose Q-network
     starts the run (``DQNConfig.init_from``; the fine-tuning presets need one)."""
@@ -132,6 +155,7 @@ def train_hl(
             no_turn_back=no_turn_back or p.dqn.no_turn_back,
             double=double or p.dqn.double,
             init_from=str(init) if init is not None else p.dqn.init_from,
+            shield=shield or p.dqn.shield,
         )
         return cfg, hl_obs_scale(spec, extra_dim)
 
@@ -143,6 +167,7 @@ def train_hl(
         pew_checkpoint,
         spec=spec,
         pew_source=pew_source,
+        shield=shield or p.dqn.shield,
     )
     n_actions = spec.subgoals.n_actions
     if collect is not None and no_turn_back:
