@@ -169,3 +169,25 @@ def test_the_shield_runs_through_the_deployed_stack(tmp_path: Path) -> None:
     eps = [e for r in report["results"] for e in r["episodes"]]
     assert len(eps) == 12 and not any(e["outcome"] == "collision" for e in eps)
     assert report["agreement"]["hl-lidar"]["agreement"] >= 10 / 12
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (MODELS / "pew_hrl.onnx").exists(), reason="needs the shipped models")
+def test_the_default_stack_on_pybullet_physics_does_not_collide_on_scanned_maps(
+    tmp_path: Path,
+) -> None:
+    """The runtime's default (shield on) on the robot stand-in, on scanned homes (built as
+    meshes by the bridge): without the shield 40 % of such episodes collided when this was
+    written (docs/results.md, "The safety layer"); with it none of 90 did."""
+    from training.eval_cli import main as eval_main
+
+    out = tmp_path / "r.json"
+    argv = [
+        "--methods", "pew-hrl", "--worlds", "val-scan", "--bins", "5-8", "--episodes", "6",
+        "--seed", "0", "--shield", "--through-runtime", "--physics", "pybullet",
+        "--decisions", "schedule", "--json", str(out),
+    ]  # fmt: skip
+    assert eval_main(argv) == 0
+    eps = [e for r in json.loads(out.read_text())["results"] for e in r["episodes"]]
+    assert len(eps) == 6 and not any(e["outcome"] == "collision" for e in eps)
+    assert sum(e["outcome"] == "arrived" for e in eps) >= 4
