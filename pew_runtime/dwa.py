@@ -181,15 +181,7 @@ class DWAController:
         """Roll every (R, C) wheel speed candidate out as a constant-velocity arc and measure
         its closest approach to the row's lidar points."""
         cfg, spec = self.cfg, self.spec
-        v = self._r * (wl + wr) / 2.0
-        w = self._r * (wr - wl) / self._sep
-        # Constant-velocity arcs, sampled every step_s (exact integration of the unicycle).
-        t = cfg.step_s * np.arange(1, self._steps + 1)
-        theta = w[..., None] * t  # (R, C, T)
-        small = np.abs(w) < 1e-6
-        w_safe = np.where(small, 1.0, w)[..., None]
-        x = np.where(small[..., None], v[..., None] * t, v[..., None] * np.sin(theta) / w_safe)
-        y = np.where(small[..., None], 0.0, v[..., None] * (1.0 - np.cos(theta)) / w_safe)
+        v, x, y, theta = self._rollout(wl, wr)  # arcs (R, C, T)
         pts = self._obstacles(beams)  # (R, K, 2)
         # Only points an arc can come near matter: keep each row's nearest ones up to the
         # largest count any row has within reach (rectangular arrays, a third of the work).
@@ -203,10 +195,26 @@ class DWAController:
         dy = py - pts[:, None, None, :, 1]
         nearest = (dx * dx + dy * dy).min(axis=(2, 3)).astype(np.float64)  # (R, C)
         approach = np.sqrt(nearest) - spec.robot.body_radius
-        # Admissible: clear of every point, and able to stop before the closest one.
-        braking = np.maximum(v, 0.0) ** 2 / (2.0 * self._r * cfg.wheel_accel)
-        ok = (approach > cfg.margin) & (approach - braking > 0.0)
-        return _Arcs(v, x, y, theta, approach, ok)
+        return _Arcs(v, x, y, theta, approach, self._admits(v, approach))
+
+    def _rollout(self, wl: np.ndarray, wr: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Forward speed (...) and the constant-velocity arcs x, y, theta (..., T) of wheel
+        speeds (...), sampled every step_s (exact integration of the unicycle)."""
+        v = self._r * (wl + wr) / 2.0
+        w = self._r * (wr - wl) / self._sep
+        t = self.cfg.step_s * np.arange(1, self._steps + 1)
+        theta = w[..., None] * t
+        small = np.abs(w) < 1e-6
+        w_safe = np.where(small, 1.0, w)[..., None]
+        x = np.where(small[..., None], v[..., None] * t, v[..., None] * np.sin(theta) / w_safe)
+        y = np.where(small[..., None], 0.0, v[..., None] * (1.0 - np.cos(theta)) / w_safe)
+        return v, x, y, theta
+
+    def _admits(self, v: np.ndarray, approach: np.ndarray) -> np.ndarray:
+        """Admissible: clear of every point by the margin, and able to stop before the
+        closest one."""
+        braking = np.maximum(v, 0.0) ** 2 / (2.0 * self._r * self.cfg.wheel_accel)
+        return (approach > self.cfg.margin) & (approach - braking > 0.0)
 
     def shield(self, obs: np.ndarray, wheels: np.ndarray) -> np.ndarray:
         """Another controller's wheel commands (rad/s), kept where DWA would admit them.
@@ -243,24 +251,14 @@ class DWAController:
 
     def _admissible(self, beams: np.ndarray, wl: np.ndarray, wr: np.ndarray) -> np.ndarray:
         """(R,) whether each row's one command (wl, wr) passes :meth:`_arcs`' rule, by the
-        same arithmetic without its bookkeeping for many candidates: the shield's common case,
-        run every LL tick, where a dozen numpy calls fewer is half the cost."""
-        cfg = self.cfg
-        v = self._r * (wl + wr) / 2.0
-        w = self._r * (wr - wl) / self._sep
-        t = cfg.step_s * np.arange(1, self._steps + 1)
-        theta = w[:, None] * t
-        small = np.abs(w) < 1e-6
-        w_safe = np.where(small, 1.0, w)[:, None]
-        x = np.where(small[:, None], v[:, None] * t, v[:, None] * np.sin(theta) / w_safe)
-        y = np.where(small[:, None], 0.0, v[:, None] * (1.0 - np.cos(theta)) / w_safe)
+        same rollout and rule without its bookkeeping for many candidates: the shield's common
+        case, run every LL tick, where a dozen numpy calls fewer is half the cost."""
+        v, x, y, _ = self._rollout(wl, wr)  # arcs (R, T)
         pts = self._obstacles(beams)  # every point: those out of reach cannot be the nearest
         dx = x.astype(np.float32)[:, :, None] - pts[:, None, :, 0]
         dy = y.astype(np.float32)[:, :, None] - pts[:, None, :, 1]
-        approach = np.sqrt((dx * dx + dy * dy).min(axis=(1, 2)).astype(np.float64))
-        approach -= self.spec.robot.body_radius
-        braking = np.maximum(v, 0.0) ** 2 / (2.0 * self._r * cfg.wheel_accel)
-        return (approach > cfg.margin) & (approach - braking > 0.0)
+        nearest = (dx * dx + dy * dy).min(axis=(1, 2)).astype(np.float64)
+        return self._admits(v, np.sqrt(nearest) - self.spec.robot.body_radius)
 
     def _turn_away(self, beams: np.ndarray, current: np.ndarray) -> np.ndarray:
         """Boxed in: turn in place toward the side with more room, at the window's edge."""
