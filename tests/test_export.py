@@ -340,3 +340,57 @@ def test_parity_bounds_the_error_relative_to_the_value():
     small = {"q_values": np.array([[0.01, 0.0]], np.float32), "action": np.array([0])}
     off = {"q_values": small["q_values"] + np.float32(1.5e-4), "action": np.array([0])}
     assert compare(small, off, FP32_TOLERANCE).max_rel > FP32_TOLERANCE
+
+
+def test_a_pew_net_on_a_pooled_occupancy_view_exports_and_reads_fractions(tmp_path: Path) -> None:
+    """``occ_downsample`` (the micro variant) pools the 128-cell view inside the graph: the
+    file keeps the robot's inputs, passes parity, and one free cell in a 2 x 2 block moves the
+    output, which a binarised pooled view would not."""
+    net = TINY_PEW | {"occ_downsample": 2}
+    ckpt = make_checkpoint(tmp_path, "pew", net)
+    module, spec, state = load_checkpoint(ckpt)
+    result = export_network(
+        module, state, role="pew", spec=spec, source=ckpt, out_path=tmp_path / "pew.onnx"
+    )
+    assert result.parity["ok"], result.parity
+    session = ort.InferenceSession(str(result.path), providers=["CPUExecutionProvider"])
+    names = [i.name for i in session.get_inputs()]
+    shapes = [i.shape[1:] for i in session.get_inputs()]
+    assert shapes == [[128, 128, 3], [128, 128]]
+    rgb = np.full((1, 128, 128, 3), 90, dtype=np.uint8)
+    occ = np.zeros((1, 128, 128), dtype=np.uint8)
+    occ[0, 60:68, 60:68] = 1
+    one_more = occ.copy()
+    one_more[0, 58, 60] = 1  # a quarter of one pooled cell
+    a, b = (session.run(None, {names[0]: rgb, names[1]: o})[0] for o in (occ, one_more))
+    assert np.abs(a - b).max() > 1e-6
+
+
+@pytest.mark.parametrize("factor", [0, 3, 8])
+def test_an_occupancy_pooling_that_does_not_fit_the_view_is_refused(factor: int) -> None:
+    from training.pew_net import PewNet, PewNetConfig
+
+    with pytest.raises(ValueError, match=r"occ_downsample|occupancy\.cells"):
+        PewNet(DEFAULT_SPEC, PewNetConfig(**(TINY_PEW | {"occ_downsample": factor})))
+
+
+def test_the_micro_variant_costs_under_a_third_of_lite() -> None:
+    """What micro is for: the multiply-adds of one image (counted on the convolutions)."""
+    from training.pew_net import PewNet, PewNetConfig
+
+    def macs(variant: str) -> int:
+        net = PewNet(DEFAULT_SPEC, PewNetConfig.preset(variant)).eval()
+        total = []
+
+        def count(m: torch.nn.Conv2d, _inp, out: torch.Tensor) -> None:
+            k = m.kernel_size[0] * m.kernel_size[1]
+            total.append(out.numel() * m.in_channels // m.groups * k)
+
+        for m in net.modules():
+            if isinstance(m, torch.nn.Conv2d):
+                m.register_forward_hook(count)
+        with torch.no_grad():
+            net(torch.zeros(1, 128, 128, 3, dtype=torch.uint8), torch.zeros(1, 128, 128).byte())
+        return sum(total)
+
+    assert macs("micro") * 3 < macs("lite")

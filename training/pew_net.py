@@ -40,6 +40,9 @@ class PewNetConfig:
     rgb_downsample: int = 1  # average-pool the image by this factor before the ResNet
     occ_width: int = 16  # channels of the occupancy encoder's first block
     rgb_width: int = 64  # channels of the RGB feature blocks
+    # Average-pool the occupancy view by this factor before the encoder. At 128 cells the
+    # encoder's first four blocks are 61 % of lite's multiply-adds; pooling by 2 quarters them.
+    occ_downsample: int = 1
 
     @classmethod
     def preset(cls, variant: str) -> PewNetConfig:
@@ -54,6 +57,16 @@ class PewNetConfig:
                 occ_width=8,
                 rgb_width=24,
             )
+        if variant == "micro":  # lite on a 64 x 64 occupancy view: 3.3x fewer multiply-adds
+            return cls(
+                "micro",
+                resnet_width=16,
+                resnet_blocks=(1, 1, 1, 1),
+                rgb_downsample=2,
+                occ_width=8,
+                rgb_width=24,
+                occ_downsample=2,
+            )
         if variant == "tiny":  # for tests only
             return cls(
                 "tiny",
@@ -63,7 +76,7 @@ class PewNetConfig:
                 occ_width=4,
                 rgb_width=8,
             )
-        raise ValueError(f"unknown PEW variant {variant!r} (choose full, lite)")
+        raise ValueError(f"unknown PEW variant {variant!r} (choose full, lite, micro)")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -145,9 +158,14 @@ class PewNet(nn.Module):
         super().__init__()
         self.cfg = cfg or PewNetConfig()
         cfg = self.cfg
-        n = spec.occupancy.cells
+        if cfg.occ_downsample < 1 or spec.occupancy.cells % cfg.occ_downsample:
+            raise ValueError(
+                f"occ_downsample must be a positive divisor of occupancy.cells "
+                f"({spec.occupancy.cells}), got {cfg.occ_downsample}"
+            )
+        n = spec.occupancy.cells // cfg.occ_downsample  # the view the encoder sees
         if n % 32:
-            raise ValueError(f"occupancy.cells must be a multiple of 32, got {n}")
+            raise ValueError(f"occupancy.cells / occ_downsample must be a multiple of 32, got {n}")
         self.rgb_size = (spec.camera.height, spec.camera.width)
         self.register_buffer("rgb_mean", torch.tensor(RGB_MEAN).view(1, 3, 1, 1) * 255.0)
         self.register_buffer("rgb_std", torch.tensor(RGB_STD).view(1, 3, 1, 1) * 255.0)
@@ -201,7 +219,10 @@ class PewNet(nn.Module):
 
     def forward(self, rgb: torch.Tensor, occupancy: torch.Tensor) -> torch.Tensor:
         # Occupancy encoder; keep each level's features for the merges and skips.
-        x = occupancy.to(torch.float32).unsqueeze(1) * 2.0 - 1.0
+        x = occupancy.to(torch.float32).unsqueeze(1)
+        if self.cfg.occ_downsample > 1:  # free fraction of each coarse cell
+            x = F.avg_pool2d(x, self.cfg.occ_downsample)
+        x = x * 2.0 - 1.0
         levels = []
         for block in self.occ_blocks:
             x = F.max_pool2d(block(x), 2)
