@@ -7,7 +7,9 @@
   (``training.fast_policy``), torch and BLAS pinned to one thread (``training.threads``), the
   camera ray-cast (``sim_bridge.raycast_camera``, the same pixels);
 * for methods with a camera, also the new path with pybullet's camera, which isolates what
-  the ray-cast camera alone gives.
+  the ray-cast camera alone gives;
+* with ``--new-pew FILE``, also the new path with that PEW model (e.g. the ``micro`` variant's
+  export), which isolates what a cheaper network gives.
 
 All envs take the same random actions; rounds alternate between them so load drifts hit all.
 Prints the median time of one 16-row LL forward three ways, then per method the median
@@ -15,7 +17,8 @@ decisions/s of each path, the ratios and the new path's world count. Random acti
 a trained policy's (more collisions end episodes early), so absolute figures are for
 comparison only.
 
-Run: ``python benchmarks/bench_hl_env.py [--methods hl-lidar,hl-oracle,pew-hrl] [--rounds 5]``
+Run: ``python benchmarks/bench_hl_env.py [--methods hl-lidar,hl-oracle,pew-hrl] [--rounds 5]
+[--new-pew runs/pew_micro/pew.onnx]``
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ from threadpoolctl import threadpool_limits
 
 from training.checkpoint import load_checkpoint
 from training.fast_policy import NumpyMLP
-from training.methods import build_hl_env
+from training.methods import HL_METHODS, build_hl_env
 from training.threads import threads
 
 
@@ -89,8 +92,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--steps", type=int, default=8, help="env steps (16 decisions each) per round")
     p.add_argument("--models", type=Path, default=Path("models"))
+    p.add_argument(
+        "--new-pew",
+        type=Path,
+        help="also run the new path with this PEW model (.onnx or .pt) for methods with PEW",
+    )
     args = p.parse_args(argv)
     ll, pew = args.models / "ll.pt", args.models / "pew_lite.onnx"
+    if args.new_pew is not None and not args.new_pew.is_file():
+        p.error(f"--new-pew: no such file {args.new_pew}")
     print(f"cpu: {os.cpu_count()} logical cores; rounds {args.rounds} x {args.steps} steps")
     calls = ll_call_ms(ll, args.rounds)
     print("LL forward, 16 rows: " + ", ".join(f"{k} {v:.2f} ms" for k, v in calls.items()))
@@ -103,6 +113,11 @@ def main(argv: list[str] | None = None) -> int:
         if hasattr(envs["new"].perception, "renderer"):
             envs["new, pybullet camera"] = build_hl_env(
                 method, "default", ll, pew, seed=0, camera="pybullet"
+            )
+        uses_pew = HL_METHODS[method][1] == "pew"
+        if args.new_pew is not None and uses_pew:
+            envs["new, --new-pew"] = build_hl_env(
+                method, "default", ll, args.new_pew, seed=0, camera="raycast"
             )
         rngs = {name: np.random.default_rng(1) for name in envs}
         for env in envs.values():
@@ -123,6 +138,9 @@ def main(argv: list[str] | None = None) -> int:
         if "new, pybullet camera" in med:
             cam = med["new, pybullet camera"]
             line += f"  (new, pybullet's camera {cam:6.1f}: the camera {med['new'] / cam:4.2f}x)"
+        if "new, --new-pew" in med:
+            alt = med["new, --new-pew"]
+            line += f"  (new with {args.new_pew.name}: {alt:6.1f}, {alt / med['old']:4.2f}x old)"
         print(line + f"  (new path ran in {len(envs['new'].worlds_seen)} homes)")
         for env in envs.values():
             env.close()

@@ -17,6 +17,10 @@ from pew_runtime.spec import Spec
 def body_to_wheels(v: float | np.ndarray, w: float | np.ndarray, spec: Spec) -> np.ndarray:
     """Linear (m/s) and angular (rad/s) body velocity -> (..., 2) wheel speeds (left, right)."""
     r, half = spec.robot.wheel_radius, spec.robot.wheel_separation / 2
+    if isinstance(v, float) and isinstance(w, float):
+        # One robot (the rotation controller, every tick of every turning robot in the HL
+        # env): the same operations in scalar maths, without numpy's per-call cost.
+        return np.array(((v - w * half) / r, (v + w * half) / r))
     v, w = np.asarray(v, dtype=np.float64), np.asarray(w, dtype=np.float64)
     return np.stack([(v - w * half) / r, (v + w * half) / r], axis=-1)
 
@@ -35,7 +39,7 @@ def rotation_wheel_speeds(yaw_error: float, spec: Spec, gain: float = 2.5) -> np
     robot's top turn rate, with a floor so the last few degrees do not crawl."""
     w_max = 0.5 * spec.robot.max_angular_speed
     w_min = 0.15 * spec.robot.max_angular_speed
-    w = float(np.clip(gain * yaw_error, -w_max, w_max))
+    w = min(max(gain * float(yaw_error), -w_max), w_max)
     if 0 < abs(w) < w_min:
         w = math.copysign(w_min, w)
     return body_to_wheels(0.0, w, spec)
@@ -54,8 +58,9 @@ class RotationTask:
 
     def command(self, yaw: float) -> tuple[np.ndarray, bool]:
         """Wheel speeds for this tick and whether the turn is done."""
-        self._remaining -= float(wrap_angle(yaw - self._last_yaw))
-        self._last_yaw = float(yaw)
+        yaw = float(yaw)
+        self._remaining -= wrap_angle(yaw - self._last_yaw)
+        self._last_yaw = yaw
         if abs(self._remaining) <= self.spec.control.rotation_tolerance_rad:
             return np.zeros(2), True
         return rotation_wheel_speeds(self._remaining, self.spec), False

@@ -14,11 +14,12 @@ physics engine. It follows the same conventions as :class:`sim_bridge.sim.Pybull
 
 Geometry. ``rasterize`` marks a cell when its centre lies inside a box, so an occupied region's
 edge is within half a cell of the true box face. The grid lidar walks the cells exactly
-(Amanatides-Woo DDA) and returns the distance to the first occupied cell's *boundary*, not its
-centre, so away from grazing incidence it agrees with exact geometry to within half a cell
-(0.025 m at 0.05 m cells). ``cast(..., source="boxes")`` intersects the analytic boxes instead
-(exact, slower, needs the boxes). Collision tests the robot disc against the occupied cells'
-squares exactly, so it is exact with respect to the grid and within half a cell of the boxes.
+(Amanatides-Woo DDA, jumping through open space by a clearance map) and returns the distance
+to the first occupied cell's *boundary*, not its centre, so away from grazing incidence it
+agrees with exact geometry to within half a cell (0.025 m at 0.05 m cells).
+``cast(..., source="boxes")`` intersects the analytic boxes instead (exact, slower, needs the
+boxes). Collision tests the robot disc against the occupied cells' squares exactly, so it is
+exact with respect to the grid and within half a cell of the boxes.
 """
 
 from __future__ import annotations
@@ -60,6 +61,7 @@ def _march(occ: np.ndarray, gx: float, gy: float, dx: float, dy: float, t_max: f
     """Distance (in cells) along a unit direction to the first occupied cell, -1 for none.
 
     Starting outside the grid or in an occupied cell returns 0: outside the plan is solid.
+    The plain cell walk: the casters run :func:`_march_clear`, and tests hold it to this.
     """
     rows, cols = occ.shape
     c = math.floor(gx)
@@ -83,13 +85,126 @@ def _march(occ: np.ndarray, gx: float, gy: float, dx: float, dy: float, t_max: f
             return t
 
 
+# Clearance at or above which the march leaves the DDA and jumps (cells). Below it a jump would
+# be shorter than the DDA steps it saves; measured on val-00, test-c and val-scan-00, the
+# thresholds 2-4 cells were within noise of each other.
+_JUMP_CLEARANCE = 3.5
+# A point in a cell is within sqrt(2)/2 of its centre, and an occupied cell's square within
+# sqrt(2)/2 of its own: a ray from anywhere in a cell of clearance D stays out of every
+# occupied square for D - sqrt(2) cells. 1.5 leaves a margin for rounding.
+_JUMP_MARGIN = 1.5
+
+
+@nb.njit(cache=True)
+def _edt_1d(f: np.ndarray, n: int, out: np.ndarray, v: np.ndarray, z: np.ndarray) -> None:
+    """Squared distance transform of one line (Felzenszwalb and Huttenlocher): ``out[q]`` =
+    min over p of ``(q - p)^2 + f[p]``, by the lower envelope of the parabolas."""
+    k = 0
+    v[0] = 0
+    z[0], z[1] = -np.inf, np.inf
+    for q in range(1, n):
+        s = ((f[q] + q * q) - (f[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
+        while s <= z[k]:
+            k -= 1
+            s = ((f[q] + q * q) - (f[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
+        k += 1
+        v[k] = q
+        z[k], z[k + 1] = s, np.inf
+    k = 0
+    for q in range(n):
+        while z[k + 1] < q:
+            k += 1
+        out[q] = (q - v[k]) ** 2 + f[v[k]]
+
+
+@nb.njit(cache=True)
+def clearance_cells(occ: np.ndarray) -> np.ndarray:
+    """(rows, cols) float32: each cell centre's Euclidean distance to the nearest occupied cell
+    centre, in cells (exact; 0 in occupied cells, 1e6 in a grid with none)."""
+    rows, cols = occ.shape
+    n = max(rows, cols)
+    f, line = np.empty(n), np.empty(n)
+    v, z = np.empty(n, np.int64), np.empty(n + 1)
+    sq = np.empty((rows, cols))
+    for r in range(rows):
+        for c in range(cols):
+            f[c] = 0.0 if occ[r, c] else 1e12
+        _edt_1d(f, cols, line, v, z)
+        sq[r, :] = line[:cols]
+    out = np.empty((rows, cols), np.float32)
+    for c in range(cols):
+        for r in range(rows):
+            f[r] = sq[r, c]
+        _edt_1d(f, rows, line, v, z)
+        for r in range(rows):
+            out[r, c] = math.sqrt(line[r])
+    return out
+
+
+@nb.njit(cache=True, fastmath=_FASTMATH)
+def _march_clear(
+    occ: np.ndarray,
+    clear: np.ndarray,
+    gx: float,
+    gy: float,
+    dx: float,
+    dy: float,
+    t_max: float,
+) -> float:
+    """:func:`_march` that jumps through open space: wherever the cell's clearance (from
+    :func:`clearance_cells`) allows, it moves ``clearance - _JUMP_MARGIN`` cells along the ray at
+    once, then walks cells again. The jump never crosses an occupied square, so the first one
+    the ray enters is the same; a test holds its ranges to the plain walk."""
+    rows, cols = occ.shape
+    c = math.floor(gx)
+    r = math.floor(gy)
+    if c < 0 or c >= cols or r < 0 or r >= rows or occ[r, c]:
+        return 0.0
+    t0 = 0.0
+    while True:
+        jump = clear[r, c] - _JUMP_MARGIN
+        if jump > _JUMP_CLEARANCE - _JUMP_MARGIN:
+            t0 += jump
+            if t0 > t_max:
+                return -1.0
+            c = math.floor(gx + t0 * dx)
+            r = math.floor(gy + t0 * dy)
+            if c < 0 or c >= cols or r < 0 or r >= rows:
+                return -1.0  # left the plan through open space: nothing hit
+            continue
+        # Walk cells from the point at t0 (Amanatides-Woo, as _march) until a hit, the edge,
+        # the range, or a cell open enough to jump from.
+        step_c, next_x, delta_x = _axis_setup(gx + t0 * dx, dx)
+        step_r, next_y, delta_y = _axis_setup(gy + t0 * dy, dy)
+        next_x += t0
+        next_y += t0
+        while True:
+            if next_x < next_y:
+                t = next_x
+                next_x += delta_x
+                c += step_c
+            else:
+                t = next_y
+                next_y += delta_y
+                r += step_r
+            if t > t_max or c < 0 or c >= cols or r < 0 or r >= rows:
+                return -1.0
+            if occ[r, c]:
+                return t
+            if clear[r, c] >= _JUMP_CLEARANCE:
+                t0 = t
+                break
+
+
 def _cast_grid_body(
     occ: np.ndarray,
+    clear: np.ndarray,
     origin_x: float,
     origin_y: float,
     resolution: float,
     poses: np.ndarray,
-    angles: np.ndarray,
+    beam_cos: np.ndarray,
+    beam_sin: np.ndarray,
     range_min: float,
     range_max: float,
     out: np.ndarray,
@@ -100,10 +215,14 @@ def _cast_grid_body(
     for k in nb.prange(n * beams):
         i = k // beams
         j = k - i * beams
-        a = poses[i, 2] + angles[j]
+        # The beam's direction from the yaw's and the beam angle's cosines and sines: two
+        # products instead of a cosine and a sine per beam.
+        cy, sy = math.cos(poses[i, 2]), math.sin(poses[i, 2])
+        dx = cy * beam_cos[j] - sy * beam_sin[j]
+        dy = sy * beam_cos[j] + cy * beam_sin[j]
         gx = (poses[i, 0] - origin_x) / resolution
         gy = (poses[i, 1] - origin_y) / resolution
-        t = _march(occ, gx, gy, math.cos(a), math.sin(a), t_max)
+        t = _march_clear(occ, clear, gx, gy, dx, dy, t_max)
         out[i, j] = _finish_range(t * resolution, t >= 0.0, range_min, range_max)
 
 
@@ -294,6 +413,9 @@ class GridWorldBackend:
         self._res = float(grid.resolution)
         lidar = spec.lidar
         self.beam_angles = lidar.angle_min + np.arange(lidar.beams) * lidar.angle_increment
+        self._beam_cos, self._beam_sin = np.cos(self.beam_angles), np.sin(self.beam_angles)
+        # The grid lidar's jump table (_march_clear): 1-3 ms for a home, once per world.
+        self._clear = clearance_cells(self._occ)
         self._boxes = None if boxes is None else _box_table(boxes, lidar.mount_height)
 
     @classmethod
@@ -340,8 +462,8 @@ class GridWorldBackend:
             if source == "grid":
                 ox, oy = self._origin
                 (_cast_grid_serial if serial else _cast_grid)(
-                    self._occ, ox, oy, self._res, batch, self.beam_angles,
-                    lidar.range_min, lidar.range_max, out,
+                    self._occ, self._clear, ox, oy, self._res, batch, self._beam_cos,
+                    self._beam_sin, lidar.range_min, lidar.range_max, out,
                 )  # fmt: skip
             else:
                 (_cast_boxes_serial if serial else _cast_boxes)(

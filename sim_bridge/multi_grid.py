@@ -4,7 +4,8 @@ A training env on a stream of homes has one world per slot, so a per-world loop 
 numba calls per tick for each of cast and collision, each for a single robot: the call overhead
 was half the HL env's time (``benchmarks/bench_hl_env.py``). :class:`MultiGrid` keeps every
 world's occupancy grid in one padded stack and runs each robot against its own grid, with the
-same kernels as :class:`sim_bridge.fast_backend.GridWorldBackend` (``_march``, ``_collides``),
+same kernels as :class:`sim_bridge.fast_backend.GridWorldBackend` (``_march_clear``,
+``_collides``),
 so its ranges and collision flags are bit-identical to the per-world calls (tested).
 """
 
@@ -20,19 +21,21 @@ from sim_bridge.fast_backend import (
     GridWorldBackend,
     _collides,
     _finish_range,
-    _march,
+    _march_clear,
 )
 
 
 @nb.njit(cache=True, fastmath=_FASTMATH)
 def _cast_multi(
     stack: np.ndarray,
+    clear_stack: np.ndarray,
     shapes: np.ndarray,
     origins: np.ndarray,
     resolution: float,
     world_idx: np.ndarray,
     poses: np.ndarray,
-    angles: np.ndarray,
+    beam_cos: np.ndarray,
+    beam_sin: np.ndarray,
     range_min: float,
     range_max: float,
     out: np.ndarray,
@@ -42,11 +45,15 @@ def _cast_multi(
     for i in range(n):
         w = world_idx[i]
         occ = stack[w, : shapes[w, 0], : shapes[w, 1]]
+        clear = clear_stack[w, : shapes[w, 0], : shapes[w, 1]]
         gx = (poses[i, 0] - origins[w, 0]) / resolution
         gy = (poses[i, 1] - origins[w, 1]) / resolution
+        cy, sy = math.cos(poses[i, 2]), math.sin(poses[i, 2])
         for j in range(beams):
-            a = poses[i, 2] + angles[j]
-            t = _march(occ, gx, gy, math.cos(a), math.sin(a), t_max)
+            # The same direction arithmetic as _cast_grid_body, so ranges are bit-identical.
+            dx = cy * beam_cos[j] - sy * beam_sin[j]
+            dy = sy * beam_cos[j] + cy * beam_sin[j]
+            t = _march_clear(occ, clear, gx, gy, dx, dy, t_max)
             out[i, j] = _finish_range(t * resolution, t >= 0.0, range_min, range_max)
 
 
@@ -78,6 +85,7 @@ class MultiGrid:
         self.spec = backends[0].spec
         self.resolution = backends[0]._res
         self.beam_angles = backends[0].beam_angles
+        self._beam_cos, self._beam_sin = backends[0]._beam_cos, backends[0]._beam_sin
         self._backends = list(backends)
         self._restack()
 
@@ -85,9 +93,11 @@ class MultiGrid:
         shapes = np.array([b._occ.shape for b in self._backends], dtype=np.int64)
         rows, cols = shapes.max(axis=0)
         stack = np.zeros((len(self._backends), rows, cols), dtype=np.uint8)
+        clear = np.zeros((len(self._backends), rows, cols), dtype=np.float32)
         for k, b in enumerate(self._backends):
             stack[k, : b._occ.shape[0], : b._occ.shape[1]] = b._occ
-        self._stack, self._shapes = stack, shapes
+            clear[k, : b._occ.shape[0], : b._occ.shape[1]] = b._clear
+        self._stack, self._clear, self._shapes = stack, clear, shapes
         self._origins = np.array([b._origin for b in self._backends], dtype=np.float64)
 
     def set(self, i: int, backend: GridWorldBackend) -> None:
@@ -101,6 +111,8 @@ class MultiGrid:
             return
         self._stack[i] = 0
         self._stack[i, :r, :c] = backend._occ
+        self._clear[i] = 0
+        self._clear[i, :r, :c] = backend._clear
         self._shapes[i] = (r, c)
         self._origins[i] = backend._origin
 
@@ -111,8 +123,8 @@ class MultiGrid:
         out = np.empty((len(poses), self.beam_angles.size), dtype=np.float32)
         lidar = self.spec.lidar
         _cast_multi(
-            self._stack, self._shapes, self._origins, self.resolution, idx, poses,
-            self.beam_angles, lidar.range_min, lidar.range_max, out,
+            self._stack, self._clear, self._shapes, self._origins, self.resolution, idx, poses,
+            self._beam_cos, self._beam_sin, lidar.range_min, lidar.range_max, out,
         )  # fmt: skip
         return out
 

@@ -30,3 +30,21 @@ def test_rotation_task_reaches_target_with_ideal_kinematics(relative):
     assert done, "rotation did not finish"
     assert turned == pytest.approx(relative, abs=DEFAULT_SPEC.control.rotation_tolerance_rad + 0.01)
     assert ticks < 60  # a half turn takes a few seconds, not a crawl
+
+
+def test_the_scalar_fast_paths_equal_the_array_maths():
+    """``wrap_angle`` and ``body_to_wheels`` take a shortcut for one float (the per-tick rotation
+    controller); it must give the array path's numbers bit for bit, signed zeros included."""
+    from pew_runtime.observation import wrap_angle
+
+    rng = np.random.default_rng(0)
+    angles = np.concatenate(
+        [rng.uniform(-50, 50, 20000), [math.pi, -math.pi, 0.0, -0.0, 3 * math.pi, 1e-300]]
+    )
+    scalar = np.array([wrap_angle(float(a)) for a in angles])
+    assert np.array_equal(scalar, wrap_angle(angles))
+    assert np.array_equal(np.signbit(scalar), np.signbit(wrap_angle(angles)))
+    v, w = rng.normal(0, 1, 500), rng.normal(0, 3, 500)
+    pairs = zip(v, w, strict=True)
+    each = np.array([body_to_wheels(float(a), float(b), DEFAULT_SPEC) for a, b in pairs])
+    assert np.array_equal(each, body_to_wheels(v, w, DEFAULT_SPEC))

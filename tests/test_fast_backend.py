@@ -272,3 +272,57 @@ def test_thread_count_does_not_change_results(closed) -> None:
     np.testing.assert_array_equal(serial, GridWorldBackend.from_world(world).cast(poses))
     with pytest.raises(ValueError, match="threads"):
         GridWorldBackend.from_world(world, threads=0)
+
+
+def _random_grid(rng: np.random.Generator, rows: int, cols: int) -> np.ndarray:
+    """Rooms of random rectangles and specks, so rays cross open space, clutter and edges."""
+    occ = np.zeros((rows, cols), dtype=np.uint8)
+    for _ in range(rng.integers(3, 12)):
+        r, c = rng.integers(0, rows), rng.integers(0, cols)
+        occ[r : r + rng.integers(1, 25), c : c + rng.integers(1, 25)] = 1
+    occ[rng.random((rows, cols)) < 0.004] = 1
+    return occ
+
+
+def test_clearance_is_the_exact_distance_to_the_nearest_occupied_cell() -> None:
+    from sim_bridge.fast_backend import clearance_cells
+
+    rng = np.random.default_rng(4)
+    for shape in [(37, 53), (64, 20), (1, 9)]:
+        occ = _random_grid(rng, *shape)
+        occ[rng.integers(0, shape[0]), rng.integers(0, shape[1])] = 1
+        got = clearance_cells(occ)
+        cells = np.argwhere(occ)
+        rr, cc = np.mgrid[: shape[0], : shape[1]]
+        brute = np.sqrt(
+            ((rr[..., None] - cells[:, 0]) ** 2 + (cc[..., None] - cells[:, 1]) ** 2).min(-1)
+        )
+        np.testing.assert_allclose(got, brute, rtol=1e-6, atol=1e-6)
+    assert clearance_cells(np.zeros((4, 5), np.uint8)).min() >= 1e5  # nothing to hit
+
+
+def test_the_jumping_march_enters_the_same_cell_as_the_plain_walk() -> None:
+    """The casters jump through open space (``_march_clear``); on random grids, from random
+    points in every direction, it returns the plain DDA's distance (to rounding) and the same
+    misses, over distances from a cell to past the range."""
+    from sim_bridge.fast_backend import _march, _march_clear, clearance_cells
+
+    rng = np.random.default_rng(7)
+    checked = 0
+    for _ in range(12):
+        occ = _random_grid(rng, int(rng.integers(20, 120)), int(rng.integers(20, 120)))
+        clear = clearance_cells(occ)
+        rows, cols = occ.shape
+        for _ in range(300):
+            gx, gy = rng.uniform(-2, cols + 2), rng.uniform(-2, rows + 2)
+            a = rng.uniform(-math.pi, math.pi)
+            if rng.random() < 0.1:  # axis-aligned rays: one DDA axis never steps
+                a = rng.integers(0, 4) * math.pi / 2
+            dx, dy = math.cos(a), math.sin(a)
+            t_max = float(rng.uniform(1, 150))
+            plain = _march(occ, gx, gy, dx, dy, t_max)
+            jumped = _march_clear(occ, clear, gx, gy, dx, dy, t_max)
+            assert (plain < 0) == (jumped < 0), (gx, gy, a, t_max, plain, jumped)
+            assert abs(plain - jumped) <= 1e-9 * max(1.0, abs(plain)), (plain, jumped)
+            checked += plain > 3.5  # rays long enough to have jumped
+    assert checked > 500

@@ -17,11 +17,12 @@ from typing import Any
 import numpy as np
 
 from pew_runtime.controllers import body_to_wheels
-from pew_runtime.observation import ll_observation, polar, policy_beams
+from pew_runtime.observation import polar, policy_beams
 from pew_runtime.spec import DEFAULT_SPEC, Spec
 from sim_bridge.actuation import Actuation, ActuationConfig
 from sim_bridge.multi_grid import MultiGrid
 from sim_bridge.world import sample_start_goal
+from training.fast_obs import ll_observation_rows
 from training.hl_env import TIME_EPS_S, Task
 from training.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
 from training.world_slots import WorldSlots
@@ -120,11 +121,11 @@ class FlatNavVecEnv:
 
     def observe(self, idx: np.ndarray | None = None) -> np.ndarray:
         idx = np.arange(self.cfg.n_envs) if idx is None else idx
-        goal = polar(self.poses[idx], self.goals[idx])
         if self.discrete:
             beams = policy_beams(self.scans[idx], self.spec.lidar)
+            goal = polar(self.poses[idx], self.goals[idx])
             return np.concatenate([beams, goal], axis=1).astype(np.float32)
-        return ll_observation(self.scans[idx], goal, self.wheels[idx], self.spec)
+        return ll_observation_rows(self.scans, self.poses, self.goals, self.wheels, idx, self.spec)
 
     def reset(self, seed: int | None = None, tasks: list[Task] | None = None) -> np.ndarray:
         if seed is not None:

@@ -24,16 +24,13 @@ from typing import Any
 import numpy as np
 
 from pew_runtime.navigation import SubgoalEnd, decode_action, goal_end, subgoal_end, time_up
-from pew_runtime.observation import (
-    ll_observation,
-    polar,
-    policy_beams,
-)
+from pew_runtime.observation import polar, policy_beams
 from pew_runtime.spec import DEFAULT_SPEC, Spec
 from sim_bridge.actuation import Actuation, ActuationConfig
 from sim_bridge.multi_grid import MultiGrid
 from sim_bridge.world import sample_start_goal
 from training.episodes import behaviour_counts
+from training.fast_obs import ll_observation_rows
 from training.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
 from training.perception import NoPerception, Perception
 from training.world_slots import WorldSlots
@@ -236,9 +233,7 @@ class HLVecEnv:
             grid_rows = np.flatnonzero(is_grid[idx])
             if len(grid_rows):
                 g = idx[grid_rows]
-                obs = ll_observation(
-                    self.scans[g], polar(self.poses[g], subgoal_xy[g]), self.wheels[g], spec
-                )
+                obs = ll_observation_rows(self.scans, self.poses, subgoal_xy, self.wheels, g, spec)
                 wheels[grid_rows] = np.clip(self.ll_policy(obs), -1, 1) * spec.robot.max_wheel_speed
             for r in np.flatnonzero(~is_grid[idx]):
                 k = idx[r]

@@ -23,10 +23,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from pew_runtime.observation import ll_observation, polar
 from pew_runtime.spec import DEFAULT_SPEC, Spec
 from sim_bridge.actuation import Actuation, ActuationConfig
 from sim_bridge.multi_grid import MultiGrid
+from training.fast_obs import ll_observation_rows
 from training.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
 from training.world_slots import WorldSlots
 from training.world_stream import WorldStream
@@ -134,8 +134,7 @@ class LLVecEnv:
 
     def observe(self, idx: np.ndarray | None = None) -> np.ndarray:
         idx = np.arange(self.cfg.n_envs) if idx is None else idx
-        sub = polar(self.poses[idx], self.goals[idx])
-        return ll_observation(self.scans[idx], sub, self.wheels[idx], self.spec)
+        return ll_observation_rows(self.scans, self.poses, self.goals, self.wheels, idx, self.spec)
 
     def reset(self, seed: int | None = None) -> np.ndarray:
         if seed is not None:
