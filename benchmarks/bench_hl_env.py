@@ -9,7 +9,10 @@
 * for methods with a camera, also the new path with pybullet's camera, which isolates what
   the ray-cast camera alone gives;
 * with ``--new-pew FILE``, also the new path with that PEW model (e.g. the ``micro`` variant's
-  export), which isolates what a cheaper network gives.
+  export), which isolates what a cheaper network gives;
+* with ``--profile``, where the new paths' time goes (cProfile): the lidar cast, the LL
+  forward, PEW inference, rendering and everything else, and how many robots move per LL tick
+  on average (the lockstep: a robot whose subgoal ended waits for the others).
 
 All envs take the same random actions; rounds alternate between them so load drifts hit all.
 Prints the median time of one 16-row LL forward three ways, then per method the median
@@ -18,13 +21,15 @@ a trained policy's (more collisions end episodes early), so absolute figures are
 comparison only.
 
 Run: ``python benchmarks/bench_hl_env.py [--methods hl-lidar,hl-oracle,pew-hrl] [--rounds 5]
-[--new-pew runs/pew_micro/pew.onnx]``
+[--new-pew runs/pew_micro/pew.onnx] [--profile]``
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
 import os
+import pstats
 import statistics
 import time
 from pathlib import Path
@@ -55,6 +60,43 @@ def rate(env, rng: np.random.Generator, steps: int) -> float:
     for _ in range(steps):
         env.step(rng.integers(0, env.n_actions, env.cfg.n_envs))
     return steps * env.cfg.n_envs / (time.perf_counter() - t0)
+
+
+# Where a new-path step's time goes: (file suffix, function name) as cProfile reports them;
+# onnxruntime's session run is a built-in, reported under file "~".
+PROFILE_PARTS = {
+    "lidar cast": ("multi_grid.py", "_cast_multi"),
+    "LL forward": ("fast_policy.py", "__call__"),
+    "PEW inference": ("~", "<built-in method onnxruntime.capi.onnxruntime_pybind11_state.run>"),
+    "rendering": ("raycast_camera.py", "_render"),
+}
+
+
+def profile_line(env, rng: np.random.Generator, steps: int) -> str:
+    """Shares of one run of ``steps`` env steps, and the mean robots moving per LL tick."""
+    moving: list[int] = []
+    cast = env.grids.cast
+
+    def counted(world_idx, poses):
+        moving.append(len(poses))
+        return cast(world_idx, poses)
+
+    env.grids.cast = counted
+    prof = cProfile.Profile()
+    with threads(1):
+        prof.enable()
+        rate(env, rng, steps)
+        prof.disable()
+    env.grids.cast = cast
+    stats = pstats.Stats(prof).stats  # {(file, line, name): (cc, nc, tottime, cumtime, callers)}
+    total = sum(v[2] for v in stats.values())
+    parts = {}
+    for part, (file, name) in PROFILE_PARTS.items():
+        parts[part] = sum(v[2] for (f, _, n), v in stats.items() if f.endswith(file) and n == name)
+    parts["everything else"] = total - sum(parts.values())
+    shares = ", ".join(f"{k} {v / total:4.0%}" for k, v in parts.items())
+    per_tick = statistics.fmean(moving) if moving else 0.0
+    return f"{shares}; {per_tick:.1f} of {env.cfg.n_envs} robots move per LL tick"
 
 
 def ll_call_ms(ll: Path, rounds: int) -> dict[str, float]:
@@ -96,6 +138,9 @@ def main(argv: list[str] | None = None) -> int:
         "--new-pew",
         type=Path,
         help="also run the new path with this PEW model (.onnx or .pt) for methods with PEW",
+    )
+    p.add_argument(
+        "--profile", action="store_true", help="also print where the new paths' time goes"
     )
     args = p.parse_args(argv)
     ll, pew = args.models / "ll.pt", args.models / "pew_lite.onnx"
@@ -142,6 +187,9 @@ def main(argv: list[str] | None = None) -> int:
             alt = med["new, --new-pew"]
             line += f"  (new with {args.new_pew.name}: {alt:6.1f}, {alt / med['old']:4.2f}x old)"
         print(line + f"  (new path ran in {len(envs['new'].worlds_seen)} homes)")
+        if args.profile:
+            for name in [n for n in envs if n in ("new", "new, --new-pew")]:
+                print(f"  profile, {name}: {profile_line(envs[name], rngs[name], args.steps)}")
         for env in envs.values():
             env.close()
     return 0
