@@ -56,35 +56,6 @@ def _axis_setup(g: float, d: float) -> tuple[int, float, float]:
     return 0, _NEVER, _NEVER
 
 
-@nb.njit(cache=True, fastmath=_FASTMATH)
-def _march(occ: np.ndarray, gx: float, gy: float, dx: float, dy: float, t_max: float) -> float:
-    """Distance (in cells) along a unit direction to the first occupied cell, -1 for none.
-
-    Starting outside the grid or in an occupied cell returns 0: outside the plan is solid.
-    The plain cell walk: the casters run :func:`_march_clear`, and tests hold it to this.
-    """
-    rows, cols = occ.shape
-    c = math.floor(gx)
-    r = math.floor(gy)
-    if c < 0 or c >= cols or r < 0 or r >= rows or occ[r, c]:
-        return 0.0
-    step_c, next_x, delta_x = _axis_setup(gx, dx)
-    step_r, next_y, delta_y = _axis_setup(gy, dy)
-    while True:
-        if next_x < next_y:
-            t = next_x
-            next_x += delta_x
-            c += step_c
-        else:
-            t = next_y
-            next_y += delta_y
-            r += step_r
-        if t > t_max or c < 0 or c >= cols or r < 0 or r >= rows:
-            return -1.0
-        if occ[r, c]:
-            return t
-
-
 # Clearance at or above which the march leaves the DDA and jumps (cells). Below it a jump would
 # be shorter than the DDA steps it saves; measured on val-00, test-c and val-scan-00, the
 # thresholds 2-4 cells were within noise of each other.
@@ -151,10 +122,14 @@ def _march_clear(
     dy: float,
     t_max: float,
 ) -> float:
-    """:func:`_march` that jumps through open space: wherever the cell's clearance (from
-    :func:`clearance_cells`) allows, it moves ``clearance - _JUMP_MARGIN`` cells along the ray at
-    once, then walks cells again. The jump never crosses an occupied square, so the first one
-    the ray enters is the same; a test holds its ranges to the plain walk."""
+    """Distance (in cells) along a unit direction to the first occupied cell, -1 for none.
+
+    Starting outside the grid or in an occupied cell returns 0: outside the plan is solid.
+    The cell walk (Amanatides-Woo) jumps through open space: wherever the cell's clearance
+    (from :func:`clearance_cells`) allows, it moves ``clearance - _JUMP_MARGIN`` cells along the
+    ray at once, then walks cells again. The jump never crosses an occupied square, so the
+    first one the ray enters is the same; with a clearance of zeros it is the plain walk,
+    which a test holds it to."""
     rows, cols = occ.shape
     c = math.floor(gx)
     r = math.floor(gy)
@@ -172,7 +147,7 @@ def _march_clear(
             if c < 0 or c >= cols or r < 0 or r >= rows:
                 return -1.0  # left the plan through open space: nothing hit
             continue
-        # Walk cells from the point at t0 (Amanatides-Woo, as _march) until a hit, the edge,
+        # Walk cells from the point at t0 until a hit, the edge,
         # the range, or a cell open enough to jump from.
         step_c, next_x, delta_x = _axis_setup(gx + t0 * dx, dx)
         step_r, next_y, delta_y = _axis_setup(gy + t0 * dy, dy)

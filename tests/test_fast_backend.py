@@ -303,15 +303,17 @@ def test_clearance_is_the_exact_distance_to_the_nearest_occupied_cell() -> None:
 
 def test_the_jumping_march_enters_the_same_cell_as_the_plain_walk() -> None:
     """The casters jump through open space (``_march_clear``); on random grids, from random
-    points in every direction, it returns the plain DDA's distance (to rounding) and the same
-    misses, over distances from a cell to past the range."""
-    from sim_bridge.fast_backend import _march, _march_clear, clearance_cells
+    points in every direction, it returns the plain walk's distance (a clearance of zeros
+    never jumps) to rounding, and the same misses, over distances from a cell to past the
+    range."""
+    from sim_bridge.fast_backend import _march_clear, clearance_cells
 
     rng = np.random.default_rng(7)
     checked = 0
     for _ in range(12):
         occ = _random_grid(rng, int(rng.integers(20, 120)), int(rng.integers(20, 120)))
         clear = clearance_cells(occ)
+        walk = np.zeros_like(clear)
         rows, cols = occ.shape
         for _ in range(300):
             gx, gy = rng.uniform(-2, cols + 2), rng.uniform(-2, rows + 2)
@@ -320,7 +322,7 @@ def test_the_jumping_march_enters_the_same_cell_as_the_plain_walk() -> None:
                 a = rng.integers(0, 4) * math.pi / 2
             dx, dy = math.cos(a), math.sin(a)
             t_max = float(rng.uniform(1, 150))
-            plain = _march(occ, gx, gy, dx, dy, t_max)
+            plain = _march_clear(occ, walk, gx, gy, dx, dy, t_max)
             jumped = _march_clear(occ, clear, gx, gy, dx, dy, t_max)
             assert (plain < 0) == (jumped < 0), (gx, gy, a, t_max, plain, jumped)
             assert abs(plain - jumped) <= 1e-9 * max(1.0, abs(plain)), (plain, jumped)

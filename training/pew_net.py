@@ -16,7 +16,7 @@ grid_sample).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 import torch
@@ -58,15 +58,7 @@ class PewNetConfig:
                 rgb_width=24,
             )
         if variant == "micro":  # lite on a 64 x 64 occupancy view: 3.3x fewer multiply-adds
-            return cls(
-                "micro",
-                resnet_width=16,
-                resnet_blocks=(1, 1, 1, 1),
-                rgb_downsample=2,
-                occ_width=8,
-                rgb_width=24,
-                occ_downsample=2,
-            )
+            return replace(cls.preset("lite"), variant="micro", occ_downsample=2)
         if variant == "tiny":  # for tests only
             return cls(
                 "tiny",
