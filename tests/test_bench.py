@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -197,3 +198,35 @@ def test_bench_is_a_pew_nav_subcommand() -> None:
         cwd=REPO, capture_output=True, text=True,
     )  # fmt: skip
     assert proc.returncode == 2 and "no such directory" in proc.stderr
+
+
+def test_the_hl_env_profile_finds_the_functions_it_names(tmp_path: Path) -> None:
+    """``bench_hl_env --profile`` attributes time by function name; a rename would silently
+    read 0 %. The cast and LL names must take time in a real env step, and onnxruntime's
+    session run must appear under the name the table uses."""
+    import cProfile
+    import pstats
+
+    import numpy as np
+    import onnxruntime as ort
+
+    from benchmarks.bench_hl_env import PROFILE_PARTS, profile_line
+    from sim_bridge.world import load_world
+    from training.hl_env import HLEnvConfig, HLVecEnv
+    from training.methods import actor_policy
+    from training.nav_worlds import NavWorld
+
+    worlds = [NavWorld(load_world("val-00"), DEFAULT_SPEC)]
+    env = HLVecEnv(HLEnvConfig(n_envs=3), actor_policy(Path("models/ll.pt")), worlds=worlds)
+    env.reset(seed=0)
+    line = profile_line(env, np.random.default_rng(0), steps=2)
+    shares = {k.strip(): float(v) for k, v in re.findall(r"([A-Za-z ]+?)\s+(\d+)%", line)}
+    assert shares["lidar cast"] > 0 and shares["LL forward"] > 0, line
+    assert "of 3 robots move per LL tick" in line
+
+    session = ort.InferenceSession(str(Path("models/ll.onnx")), providers=["CPUExecutionProvider"])
+    feed = {session.get_inputs()[0].name: np.zeros((1, DEFAULT_SPEC.ll_obs_dim), np.float32)}
+    prof = cProfile.Profile()
+    prof.runcall(session.run, None, feed)
+    names = {(file, name) for file, _, name in pstats.Stats(prof).stats}
+    assert PROFILE_PARTS["PEW inference"] in names, sorted(names)
