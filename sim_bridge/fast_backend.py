@@ -57,8 +57,8 @@ def _axis_setup(g: float, d: float) -> tuple[int, float, float]:
 
 
 # Clearance at or above which the march leaves the DDA and jumps (cells). Below it a jump would
-# be shorter than the DDA steps it saves; measured on val-00, test-c and val-scan-00, the
-# thresholds 2-4 cells were within noise of each other.
+# be shorter than the DDA steps it saves. Speed only: any threshold gives the same ranges (in
+# a one-off timing, 2-4 cells were within noise of each other).
 _JUMP_CLEARANCE = 3.5
 # A point in a cell is within sqrt(2)/2 of its centre, and an occupied cell's square within
 # sqrt(2)/2 of its own: a ray from anywhere in a cell of clearance D stays out of every
@@ -186,13 +186,16 @@ def _cast_grid_body(
 ) -> None:
     n, beams = out.shape
     t_max = range_max / resolution
+    # The beam's direction from the yaw's and the beam angle's cosines and sines: one cosine
+    # and sine per robot, two products per beam.
+    cos_yaw, sin_yaw = np.empty(n), np.empty(n)
+    for i in range(n):
+        cos_yaw[i], sin_yaw[i] = math.cos(poses[i, 2]), math.sin(poses[i, 2])
     # One flat parallel loop over robots x beams balances well for 1 robot and for 256.
     for k in nb.prange(n * beams):
         i = k // beams
         j = k - i * beams
-        # The beam's direction from the yaw's and the beam angle's cosines and sines: two
-        # products instead of a cosine and a sine per beam.
-        cy, sy = math.cos(poses[i, 2]), math.sin(poses[i, 2])
+        cy, sy = cos_yaw[i], sin_yaw[i]
         dx = cy * beam_cos[j] - sy * beam_sin[j]
         dy = sy * beam_cos[j] + cy * beam_sin[j]
         gx = (poses[i, 0] - origin_x) / resolution
@@ -389,7 +392,7 @@ class GridWorldBackend:
         lidar = spec.lidar
         self.beam_angles = lidar.angle_min + np.arange(lidar.beams) * lidar.angle_increment
         self._beam_cos, self._beam_sin = np.cos(self.beam_angles), np.sin(self.beam_angles)
-        # The grid lidar's jump table (_march_clear): 1-3 ms for a home, once per world.
+        # The grid lidar's jump table (_march_clear), once per world.
         self._clear = clearance_cells(self._occ)
         self._boxes = None if boxes is None else _box_table(boxes, lidar.mount_height)
 

@@ -200,7 +200,7 @@ def test_bench_is_a_pew_nav_subcommand() -> None:
     assert proc.returncode == 2 and "no such directory" in proc.stderr
 
 
-def test_the_hl_env_profile_finds_the_functions_it_names(tmp_path: Path) -> None:
+def test_the_hl_env_profile_finds_the_functions_it_names() -> None:
     """``bench_hl_env --profile`` attributes time by function name; a rename would silently
     read 0 %. The cast and LL names must take time in a real env step, and onnxruntime's
     session run must appear under the name the table uses."""

@@ -3,8 +3,8 @@
 Every control tick of the HL, LL and flat training envs builds ``ll_observation(scans[idx],
 polar(poses[idx], targets[idx]), wheels[idx])`` (``pew_runtime.observation``) for the robots still
 driving. Those are some twenty small numpy calls (gathers, cleaning, pooling, the frame change,
-concatenation, casts) on a (16, 360) scan: 110 us a tick, 15 % of an ``hl-lidar`` env step
-(``benchmarks/bench_hl_env.py``, profiled). This kernel does the same arithmetic in one pass.
+concatenation, casts) on a (16, 360) scan, a large part of an ``hl-lidar`` env step in a
+profile. This kernel does the same arithmetic in one pass.
 
 It is the runtime's definition, not a second one: the sector minimum comes first, as in
 ``pew_runtime.observation.LLObservationBuffer`` (clamping is monotone, so the clamped

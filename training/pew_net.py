@@ -41,7 +41,8 @@ class PewNetConfig:
     occ_width: int = 16  # channels of the occupancy encoder's first block
     rgb_width: int = 64  # channels of the RGB feature blocks
     # Average-pool the occupancy view by this factor before the encoder. At 128 cells the
-    # encoder's first four blocks are 61 % of lite's multiply-adds; pooling by 2 quarters them.
+    # encoder's full-resolution blocks are most of lite's multiply-adds; pooling by 2 quarters
+    # them.
     occ_downsample: int = 1
 
     @classmethod
