@@ -13,9 +13,9 @@ physics engine. It follows the same conventions as :class:`sim_bridge.sim.Pybull
 * wheel speeds are ``(N, 2)`` ``(left, right)`` in rad/s, positive rolling forward.
 
 Geometry. ``rasterize`` marks a cell when its centre lies inside a box, so an occupied region's
-edge is within half a cell of the true box face. The grid lidar walks the cells exactly
-(Amanatides-Woo DDA, jumping through open space by a clearance map) and returns the distance
-to the first occupied cell's *boundary*, not its centre, so away from grazing incidence it
+edge is within half a cell of the true box face. The grid lidar finds the first occupied cell
+each beam enters exactly (by the cells' faces, :mod:`sim_bridge.edge_cast`) and returns the
+distance to that cell's *boundary*, not its centre, so away from grazing incidence it
 agrees with exact geometry to within half a cell (0.025 m at 0.05 m cells).
 ``cast(..., source="boxes")`` intersects the analytic boxes instead (exact, slower, needs the
 boxes). Collision tests the robot disc against the occupied cells' squares exactly, so it is
@@ -33,175 +33,50 @@ import numba as nb
 import numpy as np
 
 from pew_runtime.spec import DEFAULT_SPEC, Spec
+from sim_bridge.edge_cast import TILE, cast_faces, front_faces
 from sim_bridge.floorplan import Box, OccupancyGrid, World, rasterize
 
 # fastmath without 'nnan'/'ninf': inf is a legitimate range here, and with 'ninf' LLVM may fold
 # comparisons against it away.
 _FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
-# Stands in for an infinite DDA step along an axis the ray does not move along.
-_NEVER = 1e30
 _ANGULAR_EPS = 1e-9
 
 CastSource = Literal["grid", "boxes"]
 
 
 # ----------------------------------------------------------------------------------- kernels
-@nb.njit(cache=True, fastmath=_FASTMATH, inline="always")
-def _axis_setup(g: float, d: float) -> tuple[int, float, float]:
-    """DDA step direction, distance to the first cell boundary and between boundaries."""
-    if d > 0.0:
-        return 1, (math.floor(g) + 1.0 - g) / d, 1.0 / d
-    if d < 0.0:
-        return -1, (g - math.floor(g)) / -d, -1.0 / d
-    return 0, _NEVER, _NEVER
-
-
-# Clearance at or above which the march leaves the DDA and jumps (cells). Below it a jump would
-# be shorter than the DDA steps it saves. Speed only: any threshold gives the same ranges (in
-# a one-off timing, 2-4 cells were within noise of each other).
-_JUMP_CLEARANCE = 3.5
-# A point in a cell is within sqrt(2)/2 of its centre, and an occupied cell's square within
-# sqrt(2)/2 of its own: a ray from anywhere in a cell of clearance D stays out of every
-# occupied square for D - sqrt(2) cells. 1.5 leaves a margin for rounding.
-_JUMP_MARGIN = 1.5
-
-
-@nb.njit(cache=True)
-def _edt_1d(f: np.ndarray, n: int, out: np.ndarray, v: np.ndarray, z: np.ndarray) -> None:
-    """Squared distance transform of one line (Felzenszwalb and Huttenlocher): ``out[q]`` =
-    min over p of ``(q - p)^2 + f[p]``, by the lower envelope of the parabolas."""
-    k = 0
-    v[0] = 0
-    z[0], z[1] = -np.inf, np.inf
-    for q in range(1, n):
-        s = ((f[q] + q * q) - (f[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
-        while s <= z[k]:
-            k -= 1
-            s = ((f[q] + q * q) - (f[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
-        k += 1
-        v[k] = q
-        z[k], z[k + 1] = s, np.inf
-    k = 0
-    for q in range(n):
-        while z[k + 1] < q:
-            k += 1
-        out[q] = (q - v[k]) ** 2 + f[v[k]]
-
-
-@nb.njit(cache=True)
-def clearance_cells(occ: np.ndarray) -> np.ndarray:
-    """(rows, cols) float32: each cell centre's Euclidean distance to the nearest occupied cell
-    centre, in cells (exact; 0 in occupied cells, 1e6 in a grid with none)."""
-    rows, cols = occ.shape
-    n = max(rows, cols)
-    f, line = np.empty(n), np.empty(n)
-    v, z = np.empty(n, np.int64), np.empty(n + 1)
-    sq = np.empty((rows, cols))
-    for r in range(rows):
-        for c in range(cols):
-            f[c] = 0.0 if occ[r, c] else 1e12
-        _edt_1d(f, cols, line, v, z)
-        sq[r, :] = line[:cols]
-    out = np.empty((rows, cols), np.float32)
-    for c in range(cols):
-        for r in range(rows):
-            f[r] = sq[r, c]
-        _edt_1d(f, rows, line, v, z)
-        for r in range(rows):
-            out[r, c] = math.sqrt(line[r])
-    return out
-
-
-@nb.njit(cache=True, fastmath=_FASTMATH)
-def _march_clear(
-    occ: np.ndarray,
-    clear: np.ndarray,
-    gx: float,
-    gy: float,
-    dx: float,
-    dy: float,
-    t_max: float,
-) -> float:
-    """Distance (in cells) along a unit direction to the first occupied cell, -1 for none.
-
-    Starting outside the grid or in an occupied cell returns 0: outside the plan is solid.
-    The cell walk (Amanatides-Woo) jumps through open space: wherever the cell's clearance
-    (from :func:`clearance_cells`) allows, it moves ``clearance - _JUMP_MARGIN`` cells along the
-    ray at once, then walks cells again. The jump never crosses an occupied square, so the
-    first one the ray enters is the same; with a clearance of zeros it is the plain walk,
-    which a test holds it to."""
-    rows, cols = occ.shape
-    c = math.floor(gx)
-    r = math.floor(gy)
-    if c < 0 or c >= cols or r < 0 or r >= rows or occ[r, c]:
-        return 0.0
-    t0 = 0.0
-    while True:
-        jump = clear[r, c] - _JUMP_MARGIN
-        if jump > _JUMP_CLEARANCE - _JUMP_MARGIN:
-            t0 += jump
-            if t0 > t_max:
-                return -1.0
-            c = math.floor(gx + t0 * dx)
-            r = math.floor(gy + t0 * dy)
-            if c < 0 or c >= cols or r < 0 or r >= rows:
-                return -1.0  # left the plan through open space: nothing hit
-            continue
-        # Walk cells from the point at t0 until a hit, the edge,
-        # the range, or a cell open enough to jump from.
-        step_c, next_x, delta_x = _axis_setup(gx + t0 * dx, dx)
-        step_r, next_y, delta_y = _axis_setup(gy + t0 * dy, dy)
-        next_x += t0
-        next_y += t0
-        while True:
-            if next_x < next_y:
-                t = next_x
-                next_x += delta_x
-                c += step_c
-            else:
-                t = next_y
-                next_y += delta_y
-                r += step_r
-            if t > t_max or c < 0 or c >= cols or r < 0 or r >= rows:
-                return -1.0
-            if occ[r, c]:
-                return t
-            if clear[r, c] >= _JUMP_CLEARANCE:
-                t0 = t
-                break
-
-
 def _cast_grid_body(
     occ: np.ndarray,
-    clear: np.ndarray,
+    segments: np.ndarray,
+    starts: np.ndarray,
+    tile_rows: int,
+    tile_cols: int,
     origin_x: float,
     origin_y: float,
     resolution: float,
     poses: np.ndarray,
     beam_cos: np.ndarray,
     beam_sin: np.ndarray,
+    angle_min: float,
+    increment: float,
     range_min: float,
     range_max: float,
     out: np.ndarray,
 ) -> None:
     n, beams = out.shape
     t_max = range_max / resolution
-    # The beam's direction from the yaw's and the beam angle's cosines and sines: one cosine
-    # and sine per robot, two products per beam.
-    cos_yaw, sin_yaw = np.empty(n), np.empty(n)
-    for i in range(n):
-        cos_yaw[i], sin_yaw[i] = math.cos(poses[i, 2]), math.sin(poses[i, 2])
-    # One flat parallel loop over robots x beams balances well for 1 robot and for 256.
-    for k in nb.prange(n * beams):
-        i = k // beams
-        j = k - i * beams
-        cy, sy = cos_yaw[i], sin_yaw[i]
-        dx = cy * beam_cos[j] - sy * beam_sin[j]
-        dy = sy * beam_cos[j] + cy * beam_sin[j]
-        gx = (poses[i, 0] - origin_x) / resolution
-        gy = (poses[i, 1] - origin_y) / resolution
-        t = _march_clear(occ, clear, gx, gy, dx, dy, t_max)
-        out[i, j] = _finish_range(t * resolution, t >= 0.0, range_min, range_max)
+    for i in nb.prange(n):
+        t = np.empty(beams)
+        bdx, bdy = np.empty(beams), np.empty(beams)
+        yaw = poses[i, 2]
+        cast_faces(
+            occ, segments, starts, tile_rows, tile_cols, TILE,
+            (poses[i, 0] - origin_x) / resolution, (poses[i, 1] - origin_y) / resolution,
+            math.cos(yaw), math.sin(yaw), yaw, beam_cos, beam_sin, angle_min, increment,
+            t_max, bdx, bdy, t,
+        )  # fmt: skip
+        for j in range(beams):
+            out[i, j] = _finish_range(t[j] * resolution, t[j] >= 0.0, range_min, range_max)
 
 
 @nb.njit(cache=True, fastmath=_FASTMATH, inline="always")
@@ -392,8 +267,8 @@ class GridWorldBackend:
         lidar = spec.lidar
         self.beam_angles = lidar.angle_min + np.arange(lidar.beams) * lidar.angle_increment
         self._beam_cos, self._beam_sin = np.cos(self.beam_angles), np.sin(self.beam_angles)
-        # The grid lidar's jump table (_march_clear), once per world.
-        self._clear = clearance_cells(self._occ)
+        # The grid lidar's faces (sim_bridge.edge_cast), once per world.
+        self._faces = front_faces(self._occ)
         self._boxes = None if boxes is None else _box_table(boxes, lidar.mount_height)
 
     @classmethod
@@ -439,9 +314,11 @@ class GridWorldBackend:
         with self._thread_count():
             if source == "grid":
                 ox, oy = self._origin
+                f = self._faces
                 (_cast_grid_serial if serial else _cast_grid)(
-                    self._occ, self._clear, ox, oy, self._res, batch, self._beam_cos,
-                    self._beam_sin, lidar.range_min, lidar.range_max, out,
+                    self._occ, f.segments, f.starts, f.tile_rows, f.tile_cols, ox, oy,
+                    self._res, batch, self._beam_cos, self._beam_sin, lidar.angle_min,
+                    lidar.angle_increment, lidar.range_min, lidar.range_max, out,
                 )  # fmt: skip
             else:
                 (_cast_boxes_serial if serial else _cast_boxes)(

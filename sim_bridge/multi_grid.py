@@ -4,9 +4,8 @@ A training env on a stream of homes has one world per slot, so a per-world loop 
 numba calls per tick for each of cast and collision, each for a single robot: the call overhead
 was half the HL env's time (``benchmarks/bench_hl_env.py``). :class:`MultiGrid` keeps every
 world's occupancy grid in one padded stack and runs each robot against its own grid, with the
-same kernels as :class:`sim_bridge.fast_backend.GridWorldBackend` (``_march_clear``,
-``_collides``),
-so its ranges and collision flags are bit-identical to the per-world calls (tested).
+same kernels as :class:`sim_bridge.fast_backend.GridWorldBackend` (``edge_cast.cast_faces``,
+``_collides``), so its ranges and collision flags are bit-identical to the per-world calls (tested).
 """
 
 from __future__ import annotations
@@ -16,45 +15,47 @@ import math
 import numba as nb
 import numpy as np
 
-from sim_bridge.fast_backend import (
-    _FASTMATH,
-    GridWorldBackend,
-    _collides,
-    _finish_range,
-    _march_clear,
-)
+from sim_bridge.edge_cast import TILE, cast_faces
+from sim_bridge.fast_backend import _FASTMATH, GridWorldBackend, _collides, _finish_range
 
 
 @nb.njit(cache=True, fastmath=_FASTMATH)
 def _cast_multi(
     stack: np.ndarray,
-    clear_stack: np.ndarray,
     shapes: np.ndarray,
     origins: np.ndarray,
     resolution: float,
+    segments: np.ndarray,
+    starts: np.ndarray,
+    tiles: np.ndarray,
     world_idx: np.ndarray,
     poses: np.ndarray,
     beam_cos: np.ndarray,
     beam_sin: np.ndarray,
+    angle_min: float,
+    increment: float,
     range_min: float,
     range_max: float,
     out: np.ndarray,
 ) -> None:
     n, beams = out.shape
     t_max = range_max / resolution
+    t, bdx, bdy = np.empty(beams), np.empty(beams), np.empty(beams)
     for i in range(n):
         w = world_idx[i]
         occ = stack[w, : shapes[w, 0], : shapes[w, 1]]
-        clear = clear_stack[w, : shapes[w, 0], : shapes[w, 1]]
-        gx = (poses[i, 0] - origins[w, 0]) / resolution
-        gy = (poses[i, 1] - origins[w, 1]) / resolution
-        cy, sy = math.cos(poses[i, 2]), math.sin(poses[i, 2])
+        # World w's segments and tile starts (offsets into the shared arrays).
+        seg = segments[tiles[w, 2] : tiles[w, 3]]
+        first = starts[tiles[w, 4] : tiles[w, 4] + tiles[w, 0] * tiles[w, 1] + 1]
+        yaw = poses[i, 2]
+        cast_faces(
+            occ, seg, first, tiles[w, 0], tiles[w, 1], TILE,
+            (poses[i, 0] - origins[w, 0]) / resolution, (poses[i, 1] - origins[w, 1]) / resolution,
+            math.cos(yaw), math.sin(yaw), yaw, beam_cos, beam_sin, angle_min, increment,
+            t_max, bdx, bdy, t,
+        )  # fmt: skip
         for j in range(beams):
-            # The same direction arithmetic as _cast_grid_body, so ranges are bit-identical.
-            dx = cy * beam_cos[j] - sy * beam_sin[j]
-            dy = sy * beam_cos[j] + cy * beam_sin[j]
-            t = _march_clear(occ, clear, gx, gy, dx, dy, t_max)
-            out[i, j] = _finish_range(t * resolution, t >= 0.0, range_min, range_max)
+            out[i, j] = _finish_range(t[j] * resolution, t[j] >= 0.0, range_min, range_max)
 
 
 @nb.njit(cache=True, fastmath=_FASTMATH)
@@ -93,12 +94,24 @@ class MultiGrid:
         shapes = np.array([b._occ.shape for b in self._backends], dtype=np.int64)
         rows, cols = shapes.max(axis=0)
         stack = np.zeros((len(self._backends), rows, cols), dtype=np.uint8)
-        clear = np.zeros((len(self._backends), rows, cols), dtype=np.float32)
         for k, b in enumerate(self._backends):
             stack[k, : b._occ.shape[0], : b._occ.shape[1]] = b._occ
-            clear[k, : b._occ.shape[0], : b._occ.shape[1]] = b._clear
-        self._stack, self._clear, self._shapes = stack, clear, shapes
+        self._stack, self._shapes = stack, shapes
         self._origins = np.array([b._origin for b in self._backends], dtype=np.float64)
+        self._stack_faces()
+
+    def _stack_faces(self) -> None:
+        """Every world's face table in one pair of arrays; per world ``_tiles`` holds (tile
+        rows, tile cols, first and end segment, first tile start)."""
+        faces = [b._faces for b in self._backends]
+        self._segments = np.concatenate([f.segments for f in faces]).reshape(-1, 5)
+        self._starts = np.concatenate([f.starts for f in faces])
+        self._tiles = np.zeros((len(faces), 5), dtype=np.int64)
+        seg_at = start_at = 0
+        for k, f in enumerate(faces):
+            m = len(f.segments)
+            self._tiles[k] = (f.tile_rows, f.tile_cols, seg_at, seg_at + m, start_at)
+            seg_at, start_at = seg_at + m, start_at + len(f.starts)
 
     def set(self, i: int, backend: GridWorldBackend) -> None:
         """World ``i`` is now ``backend``'s grid (a slot moved to a fresh home)."""
@@ -111,10 +124,9 @@ class MultiGrid:
             return
         self._stack[i] = 0
         self._stack[i, :r, :c] = backend._occ
-        self._clear[i] = 0
-        self._clear[i, :r, :c] = backend._clear
         self._shapes[i] = (r, c)
         self._origins[i] = backend._origin
+        self._stack_faces()
 
     def cast(self, world_idx: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """(N, beams) float32 ranges, robot i in world ``world_idx[i]``."""
@@ -123,8 +135,9 @@ class MultiGrid:
         out = np.empty((len(poses), self.beam_angles.size), dtype=np.float32)
         lidar = self.spec.lidar
         _cast_multi(
-            self._stack, self._clear, self._shapes, self._origins, self.resolution, idx, poses,
-            self._beam_cos, self._beam_sin, lidar.range_min, lidar.range_max, out,
+            self._stack, self._shapes, self._origins, self.resolution, self._segments,
+            self._starts, self._tiles, idx, poses, self._beam_cos, self._beam_sin,
+            lidar.angle_min, lidar.angle_increment, lidar.range_min, lidar.range_max, out,
         )  # fmt: skip
         return out
 
