@@ -128,6 +128,14 @@ class MultiGrid:
         self._origins[i] = backend._origin
         self._stack_faces()
 
+    def kernel_arrays(self) -> tuple:
+        """What :func:`_cast_multi` and :func:`_collides_multi` read of every world, for
+        kernels that call them per robot (training.hl_rollout)."""
+        return (
+            self._stack, self._shapes, self._origins, self.resolution, self._segments,
+            self._starts, self._tiles,
+        )  # fmt: skip
+
     def cast(self, world_idx: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """(N, beams) float32 ranges, robot i in world ``world_idx[i]``."""
         poses = np.ascontiguousarray(poses, dtype=np.float64).reshape(-1, 3)

@@ -333,13 +333,16 @@ def sample_start_goal(
     n: int = 1,
     clearance: float | None = None,
     max_tries: int | None = None,
+    geodesic: bool = True,
 ) -> list[StartGoal]:
     """``n`` start/goal pairs whose straight-line distance lies in ``band`` (the paper's bins).
 
     Both ends are cell centres with at least ``clearance`` metres to any obstacle (default: robot
     radius + 0.1 m) in the same component, so the goal is reachable; the start yaw is uniform.
     Raises ValueError naming the band and world when the band cannot be filled within
-    ``max_tries`` start draws (default 200 + 50 n).
+    ``max_tries`` start draws (default 200 + 50 n). ``geodesic=False`` leaves each pair's
+    geodesic NaN: it costs a Dijkstra over the whole home (~10 ms), which a training env that
+    does not report SPL does not need; the pairs are the same (it draws nothing).
     """
     lo, hi = (float(v) for v in band)
     if not 0.0 <= lo <= hi:
@@ -369,14 +372,14 @@ def sample_start_goal(
         if options.size == 0:
             continue
         j = int(options[rng.integers(options.size)])
-        geodesic = world_map.geodesic(xy[i], xy[j])
+        length = world_map.geodesic(xy[i], xy[j]) if geodesic else math.nan
         out.append(
             StartGoal(
                 start=(float(xy[i, 0]), float(xy[i, 1])),
                 yaw=float(rng.uniform(-math.pi, math.pi)),
                 goal=(float(xy[j, 0]), float(xy[j, 1])),
                 euclidean=float(d[j]),
-                geodesic=geodesic,
+                geodesic=length,
             )
         )
     if len(out) < n:

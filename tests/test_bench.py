@@ -223,6 +223,14 @@ def test_the_hl_env_profile_finds_the_functions_it_names() -> None:
     shares = {k.strip(): float(v) for k, v in re.findall(r"([A-Za-z ]+?)\s+(\d+)%", line)}
     assert shares["lidar cast"] > 0 and shares["LL forward"] > 0, line
     assert "of 3 robots move per LL tick" in line
+    # The compiled loop (a CompiledMLP LL) spends its time in the one kernel.
+    compiled = actor_policy(Path("models/ll.pt"), compiled=True)
+    env = HLVecEnv(HLEnvConfig(n_envs=3), compiled, worlds=worlds)
+    env.reset(seed=0)
+    env.step(np.zeros(3, dtype=np.int64))  # numba compiles (or loads its cache) outside
+    line = profile_line(env, np.random.default_rng(0), steps=2)
+    shares = {k.strip(): float(v) for k, v in re.findall(r"([A-Za-z() ]+?)\s+(\d+)%", line)}
+    assert shares["subgoal loop (compiled)"] > 50, line
 
     session = ort.InferenceSession(str(Path("models/ll.onnx")), providers=["CPUExecutionProvider"])
     feed = {session.get_inputs()[0].name: np.zeros((1, DEFAULT_SPEC.ll_obs_dim), np.float32)}

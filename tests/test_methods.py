@@ -367,7 +367,9 @@ def test_an_hl_trained_with_the_shield_drives_the_shielded_ll_and_records_it(mod
     raw = actor_policy(models / "ll.pt")
     shielded = build_hl_env("hl-lidar", "ci", models / "ll.pt", None, shield=True).ll_policy
     plain = build_hl_env("hl-lidar", "ci", models / "ll.pt", None).ll_policy
-    np.testing.assert_array_equal(plain(obs), raw(obs))
+    # unshielded, training runs the compiled LL (and the env its compiled loop)
+    np.testing.assert_array_equal(plain(obs), actor_policy(models / "ll.pt", compiled=True)(obs))
+    np.testing.assert_allclose(plain(obs), raw(obs), atol=1e-5)
     np.testing.assert_array_equal(shielded(obs), shielded_policy(raw, DEFAULT_SPEC, {})(obs))
     assert (np.abs(shielded(obs) - np.clip(raw(obs), -1, 1)) > 1e-6).any()
 

@@ -106,6 +106,7 @@ class FlatEnvConfig:
     actuation: ActuationConfig = field(default_factory=ActuationConfig)
     # > 0: also a collision this near an occupied cell (as HLEnvConfig.collision_margin_m)
     collision_margin_m: float = 0.0
+    geodesics: bool = True  # each task's geodesic for SPL (as HLEnvConfig.geodesics)
 
 
 class FlatNavVecEnv:
@@ -147,7 +148,8 @@ class FlatNavVecEnv:
             task = self.tasks.pop(0)
         else:
             w = self.slots.next_episode(k)
-            pair = sample_start_goal(self.maps[w], self.rng, self.cfg.distance_band, n=1)[0]
+            band, geodesic = self.cfg.distance_band, self.cfg.geodesics
+            pair = sample_start_goal(self.maps[w], self.rng, band, n=1, geodesic=geodesic)[0]
             task = Task(w, (*pair.start, pair.yaw), pair.goal, pair.geodesic)
         self.world_of[k] = task.world
         self.poses[k], self.goals[k], self.geodesic[k] = task.start, task.goal, task.geodesic

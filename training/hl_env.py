@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from pew_runtime.controllers import RotationTask
 from pew_runtime.navigation import SubgoalEnd, decode_action, goal_end, subgoal_end, time_up
 from pew_runtime.observation import polar, policy_beams
 from pew_runtime.spec import DEFAULT_SPEC, Spec
@@ -31,6 +32,8 @@ from sim_bridge.multi_grid import MultiGrid
 from sim_bridge.world import sample_start_goal
 from training.episodes import behaviour_counts
 from training.fast_obs import ll_observation_rows
+from training.fast_policy import CompiledMLP
+from training.hl_rollout import END_NAMES, run_subgoals
 from training.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
 from training.perception import NoPerception, Perception
 from training.world_slots import WorldSlots
@@ -60,6 +63,9 @@ class HLEnvConfig:
     # pybullet robot touches boxes in about half the poses 0-1 cm from the grid's cells
     # (benchmarks/sim_gap.py), which the grid's overlap test never counts.
     collision_margin_m: float = 0.0
+    # Each drawn task's geodesic, for the episode records' SPL: a Dijkstra over the home per
+    # episode. Training reads no SPL and turns it off (training.methods.build_hl_env).
+    geodesics: bool = True
 
 
 def check_collision_margin(margin_m: float) -> None:
@@ -104,6 +110,35 @@ class HLVecEnv:
         set_world = getattr(self.perception, "set_world", None)
         if set_world is not None:
             self.slots.on_swap.append(set_world)
+        # The constants training.hl_rollout.run_subgoals reads, once.
+        lidar, robot, control = spec.lidar, spec.robot, spec.control
+        self._lidar_table = np.concatenate(
+            [
+                [lidar.beams // lidar.policy_beams, lidar.range_min, lidar.range_max],
+                [lidar.angle_min, lidar.angle_increment],
+                self.grids._beam_cos,
+                self.grids._beam_sin,
+            ]
+        )
+        self._robot_table = np.array(
+            [
+                robot.wheel_radius,
+                robot.wheel_separation,
+                robot.max_wheel_speed,
+                robot.max_angular_speed,
+                robot.body_radius + cfg.collision_margin_m,  # as MultiGrid.collides adds it
+            ]
+        )
+        self._rules_table = np.array(
+            [
+                control.goal_radius,
+                control.subgoal_radius,
+                control.subgoal_timeout_s,
+                control.rotation_tolerance_rad,
+                control.ll_period_s,
+                cfg.episode_time_s,
+            ]
+        )
         self.rng = np.random.default_rng(seed)
         self.n_actions = spec.subgoals.n_actions
         self.obs_dim = spec.lidar.policy_beams + 2 + self.perception.dim
@@ -131,7 +166,9 @@ class HLVecEnv:
 
     # ------------------------------------------------------------------------------- episodes
     def draw_task(self, world: int) -> Task:
-        pair = sample_start_goal(self.maps[world], self.rng, self.cfg.distance_band, n=1)[0]
+        cfg = self.cfg
+        band, geodesic = cfg.distance_band, cfg.geodesics
+        pair = sample_start_goal(self.maps[world], self.rng, band, n=1, geodesic=geodesic)[0]
         return Task(world, (*pair.start, pair.yaw), pair.goal, pair.geodesic)
 
     def _begin(self, k: int, task: Task) -> None:
@@ -207,23 +244,17 @@ class HLVecEnv:
         self.time[idx] += dt
         return collided
 
-    def step(self, actions: np.ndarray):
+    def _subgoals(
+        self,
+        active: np.ndarray,
+        is_grid: np.ndarray,
+        subgoal_xy: np.ndarray,
+        rotations: dict[int, RotationTask],
+        outcome: np.ndarray,
+    ) -> None:
+        """Run every ``active`` robot's subgoal to its end, tick by tick; each one's end into
+        ``outcome``. The reference loop: :meth:`_subgoals_compiled` runs the same compiled."""
         cfg, spec = self.cfg, self.spec
-        n = cfg.n_envs
-        actions = np.asarray(actions, dtype=np.int64)
-        d_before = np.hypot(*(self.goals - self.poses[:, :2]).T)
-        is_grid = actions < spec.subgoals.n_grid
-        subgoal_xy = np.zeros((n, 2))
-        rotations = {}
-        for k in range(n):  # (navigation.decode_action: the runtime's decoding too)
-            target = decode_action(int(actions[k]), self.poses[k], spec)
-            if target.rotation is None:
-                subgoal_xy[k] = target.xy
-                self.subgoal_log[k].append(tuple(subgoal_xy[k]))
-            else:
-                rotations[k] = target.rotation
-        outcome = np.array([""] * n, dtype=object)
-        active = self.alive.copy()
         dt = spec.control.ll_period_s
         ticks = 0  # control periods this decision has run (every robot started together)
         # Each robot runs until navigation's rules end its subgoal (as on the runtime); the
@@ -269,6 +300,58 @@ class HLVecEnv:
                 )
                 if end is not None:
                     outcome[k], active[k] = end, False
+
+    def _subgoals_compiled(
+        self,
+        active: np.ndarray,
+        is_grid: np.ndarray,
+        subgoal_xy: np.ndarray,
+        rotations: dict[int, RotationTask],
+        outcome: np.ndarray,
+    ) -> None:
+        """:meth:`_subgoals` in one numba call (training.hl_rollout), for a CompiledMLP LL."""
+        n, spec = self.cfg.n_envs, self.spec
+        rot_remaining, rot_last_yaw = np.zeros(n), np.zeros(n)
+        for k, task in rotations.items():
+            rot_remaining[k], rot_last_yaw[k] = float(task.relative), float(self.poses[k, 2])
+        # Every subgoal ends by its timeout T at the latest (the kernel checks the bound).
+        ticks = math.ceil(spec.control.subgoal_timeout_s / spec.control.ll_period_s) + 2
+        trajectory = np.empty((ticks, n, 2))
+        steps = np.zeros(n, dtype=np.int64)
+        codes = np.full(n, -1, dtype=np.int64)
+        a, g, mlp = self.actuation, self.grids, self.ll_policy
+        run_subgoals(
+            active, is_grid, np.ascontiguousarray(subgoal_xy), rot_remaining, rot_last_yaw,
+            self.goals, self.poses, self.scans, self.wheels, self.time, self.path,
+            (a.velocity, a.actual, a.previous, a.accel, a.gain, a.delay), a.cfg.substeps,
+            a.cfg.ideal, mlp.weights, mlp.biases, mlp.tanh_out, self.world_of, g.kernel_arrays(),
+            self._lidar_table, self._robot_table, self._rules_table, trajectory, steps, codes,
+        )  # fmt: skip
+        for k in np.flatnonzero(codes >= 0):
+            outcome[k] = END_NAMES[codes[k]]
+            self.trajectories[k].extend(map(tuple, trajectory[: steps[k], k].tolist()))
+
+    def step(self, actions: np.ndarray):
+        cfg, spec = self.cfg, self.spec
+        n = cfg.n_envs
+        actions = np.asarray(actions, dtype=np.int64)
+        d_before = np.hypot(*(self.goals - self.poses[:, :2]).T)
+        is_grid = actions < spec.subgoals.n_grid
+        subgoal_xy = np.zeros((n, 2))
+        rotations = {}
+        for k in range(n):  # (navigation.decode_action: the runtime's decoding too)
+            target = decode_action(int(actions[k]), self.poses[k], spec)
+            if target.rotation is None:
+                subgoal_xy[k] = target.xy
+                self.subgoal_log[k].append(tuple(subgoal_xy[k]))
+            else:
+                rotations[k] = target.rotation
+        outcome = np.array([""] * n, dtype=object)
+        active = self.alive.copy()
+        if isinstance(self.ll_policy, CompiledMLP):
+            self._subgoals_compiled(active, is_grid, subgoal_xy, rotations, outcome)
+        else:
+            self._subgoals(active, is_grid, subgoal_xy, rotations, outcome)
         outcome[~self.alive] = SubgoalEnd.IDLE
         for k in np.flatnonzero(self.alive):
             self.action_log[k].append(int(actions[k]))

@@ -28,7 +28,7 @@ from training.checkpoint import load_checkpoint
 from training.ddpg import train as train_ddpg
 from training.dqn import DQNConfig
 from training.dqn import train as train_dqn
-from training.fast_policy import NumpyMLP
+from training.fast_policy import CompiledMLP, NumpyMLP
 from training.flat_env import FlatNavVecEnv
 from training.hl_env import HLVecEnv
 from training.perception import NoPerception, PewLabelPerception, model_perception
@@ -54,10 +54,11 @@ def flat_obs_scale(spec: Spec) -> torch.Tensor:
     return scale
 
 
-def actor_policy(path: Path) -> Any:
-    """A DDPG checkpoint's actor as a numpy function (obs -> actions), for env rollouts."""
+def actor_policy(path: Path, compiled: bool = False) -> Any:
+    """A DDPG checkpoint's actor as a numpy function (obs -> actions), for env rollouts;
+    ``compiled``: a :class:`CompiledMLP`, which also makes the HL env run its compiled loop."""
     actor, _, _ = load_checkpoint(path)
-    return NumpyMLP(actor)
+    return CompiledMLP(actor) if compiled else NumpyMLP(actor)
 
 
 def shielded_policy(policy: Any, spec: Spec, params: dict[str, Any]) -> Any:
@@ -86,17 +87,21 @@ def build_hl_env(
     pew_source: str = "model",
     camera: str = "raycast",
     shield: bool = False,
+    compiled: bool = True,
 ) -> HLVecEnv:
     """The HL training env of a method: its worlds, perception and frozen LL policy (a Ray
     rollout actor calls this too, to build its own). ``camera``: ``training.perception``'s
     renderer for the image input (``raycast``, pixel for pixel pybullet's at a few percent of
     the cost, or ``pybullet``). ``shield``: the LL's commands pass DWA's admissibility check
-    (DWA's default parameters), as ``navigation.shield`` runs them on the robot."""
+    (DWA's default parameters), as ``navigation.shield`` runs them on the robot. ``compiled``:
+    the LL as a CompiledMLP, so the env runs its subgoals in one numba call per decision
+    (training.hl_rollout; its LL actions differ from numpy's by float32 rounding); False
+    keeps the numpy LL and the env's Python loop, as evaluation runs them."""
     _, state = HL_METHODS[method]
     p = HL_PRESETS[preset]
     if state in ("pew", "lidar-rgb") and pew_checkpoint is None and pew_source != "labels":
         raise ValueError(f"{method} needs a PEW checkpoint (--pew)")
-    ll = actor_policy(ll_checkpoint)  # before the worlds: a bad file fails fast
+    ll = actor_policy(ll_checkpoint, compiled and not shield)  # before the worlds: fail fast
     if shield:
         ll = shielded_policy(ll, spec, {})
     worlds, stream = p.worlds.build(p.env.n_envs, spec, seed)
@@ -111,6 +116,7 @@ def build_hl_env(
         p.env,
         world_seeds=tuple(w.world.seed for w in worlds),
         sequence_episodes=p.worlds.sequence_episodes,
+        geodesics=False,  # a Dijkstra per episode for an SPL training never reads
     )
     return HLVecEnv(env_cfg, ll, perception, spec, seed, worlds, stream)
 
@@ -203,6 +209,7 @@ def _flat_env(
         world_seeds=tuple(w.world.seed for w in worlds),
         action_mode=mode,
         sequence_episodes=p.worlds.sequence_episodes,
+        geodesics=False,  # as in build_hl_env
         **(reward or {}),
     )
     return FlatNavVecEnv(env_cfg, spec, seed, worlds, stream)
