@@ -101,3 +101,22 @@ def test_compiled_mlp_matches_torch_and_refuses_other_shapes(mlp: CompiledMLP) -
     with pytest.raises(TypeError, match="CompiledMLP runs"):
         nn = torch.nn
         CompiledMLP(nn.Sequential(nn.Linear(3, 3), nn.Tanh(), nn.Linear(3, 2)))
+
+
+def test_eval_runs_the_compiled_loop_on_request(worlds) -> None:
+    """``pew-nav eval --ll-loop compiled`` gives the HL env the CompiledMLP (the training
+    loop); the default keeps the numpy LL and the Python loop every documented figure used;
+    the compiled loop with the shield, or a loop of another name, is refused."""
+    from training.evaluate import EvalConfig, make_env
+    from training.fast_policy import NumpyMLP
+
+    models = LL.parent
+    kw = {"methods": ("hl-lidar",), "worlds": ("val-00",)}
+    env, _ = make_env("hl-lidar", EvalConfig(**kw, ll_loop="compiled"), worlds[:1], SPEC, models)
+    assert isinstance(env.ll_policy, CompiledMLP)
+    env, _ = make_env("hl-lidar", EvalConfig(**kw), worlds[:1], SPEC, models)
+    assert type(env.ll_policy) is NumpyMLP
+    with pytest.raises(ValueError, match="no shield"):
+        EvalConfig(**kw, ll_loop="compiled", shield=True)
+    with pytest.raises(ValueError, match="ll_loop must be one of python, compiled"):
+        EvalConfig(**kw, ll_loop="numba")

@@ -17,7 +17,7 @@ from sim_bridge.actuation import ACTUATIONS
 from training.cli_util import add_ray_option
 from training.eval_report import DRAW_PICKS
 from training.eval_runtime import CAMERA, DECISIONS, PHYSICS, RUNTIME_METHODS
-from training.evaluate import CHECKPOINTS, EvalConfig, evaluate, parse_bins
+from training.evaluate import CHECKPOINTS, LL_LOOPS, EvalConfig, evaluate, parse_bins
 
 PROG = "pew-nav eval"
 
@@ -85,6 +85,14 @@ def _parser() -> argparse.ArgumentParser:
         help="pass the LL's (in-process also ddpg-flat's) wheel commands through DWA's "
         "admissibility check against the scan (pew_runtime.dwa, parameters from --dwa-config; "
         "through the runtime: navigation.shield = true)",
+    )
+    p.add_argument(
+        "--ll-loop",
+        choices=LL_LOOPS,
+        default="python",
+        help="in-process, HL methods: python (the numpy LL and the env's tick loop; default) or "
+        "compiled (the LL and every tick of a decision in one numba call, as training runs it; "
+        "LL actions differ by float32 rounding; not with --shield)",
     )
     p.add_argument("--json", type=Path, help="write the results JSON here")
     p.add_argument("--md", type=Path, help="write the markdown tables here")
@@ -274,7 +282,10 @@ def _main(argv: list[str] | None) -> int:
             collision_margin_m=args.collision_margin,
             actuation=args.actuation,
             shield=args.shield,
+            ll_loop=args.ll_loop,
         )
+        if args.through_runtime and args.ll_loop != "python":
+            raise ValueError("--ll-loop applies in-process, not with --through-runtime")
         if args.shield and args.ray is not None:
             raise ValueError("--shield does not run with --ray")
         if args.no_turn_back and args.ray is not None:

@@ -45,6 +45,10 @@ CHECKPOINTS = {
 METRICS = ("success_rate", "collision_rate", "timeout_rate", "spl", "sct")
 
 
+# How the HL methods' LL and subgoal loop run (EvalConfig.ll_loop, --ll-loop).
+LL_LOOPS = ("python", "compiled")
+
+
 @dataclass
 class EvalConfig:
     methods: tuple[str, ...] = ("pew-hrl", "ddpg-flat", "ddqn-discrete")
@@ -71,12 +75,21 @@ class EvalConfig:
     # LL-driven methods (the HLs' LL, ddpg-flat): DWA's admissibility check filters every
     # wheel command (pew_runtime.dwa.DWAController.shield; parameters from cfg.dwa)
     shield: bool = False
+    # HL methods' subgoal loop: "python" (the numpy LL, the env's tick loop: every figure in
+    # docs/results.md) or "compiled" (CompiledMLP and training.hl_rollout, as training runs it)
+    ll_loop: str = "python"
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.worlds = expand_entries(self.worlds)
         check_collision_margin(self.collision_margin_m)
         named_actuation(self.actuation)
+        if self.ll_loop not in LL_LOOPS:
+            raise ValueError(f"ll_loop must be one of {', '.join(LL_LOOPS)}, got {self.ll_loop!r}")
+        if self.ll_loop == "compiled" and self.shield:
+            raise ValueError(
+                "the compiled subgoal loop runs no shield (--shield needs --ll-loop python)"
+            )
 
 
 def parse_bins(text: str) -> tuple[tuple[float, float], ...]:
@@ -203,7 +216,7 @@ def make_env(
         collision_margin_m=cfg.collision_margin_m,
         actuation=named_actuation(cfg.actuation),
     )
-    ll = actor_policy(_checkpoint(models, method, "ll"))
+    ll = actor_policy(_checkpoint(models, method, "ll"), compiled=cfg.ll_loop == "compiled")
     if cfg.shield:
         ll = shielded_policy(ll, spec, cfg.dwa)
     env = HLVecEnv(env_cfg, ll, perception, spec, worlds=worlds)
