@@ -225,6 +225,7 @@ class WorldMap:
         self._free_c = np.ascontiguousarray(self.free)
         self._fields: OrderedDict[int, np.ndarray] = OrderedDict()
         self._cache_size = cache_size
+        self._ends: dict[float, tuple[np.ndarray, np.ndarray, float]] = {}
 
     @property
     def resolution(self) -> float:
@@ -257,6 +258,21 @@ class WorldMap:
         if cell is None or not self.free[cell]:
             raise ValueError(f"{tuple(xy)} is not in the robot's free space of {self.name!r}")
         return self._field(cell[0] * self.grid.shape[1] + cell[1])
+
+    def task_ends(self, clearance: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """The cells a start or goal may use: centres (k, 2) of the free cells with at least
+        ``clearance`` m to any obstacle, their components, and how far apart two of them can
+        be (the extent). Computed once per clearance (every episode start asks); read-only."""
+        ends = self._ends.get(clearance)
+        if ends is None:
+            rows, cols = np.nonzero(self.free & (self.clearance >= clearance - 1e-9))
+            res, (ox, oy) = self.resolution, self.grid.origin
+            xy = np.stack([ox + (cols + 0.5) * res, oy + (rows + 0.5) * res], axis=1)
+            labels = self.labels[rows, cols]
+            extent = float(np.hypot(*(xy.max(axis=0) - xy.min(axis=0)))) if len(xy) else 0.0
+            xy.flags.writeable = labels.flags.writeable = False
+            ends = self._ends[clearance] = (xy, labels, extent)
+        return ends
 
     def clear_cache(self) -> None:
         """Forget the cached distance fields (memory; timing a cold query)."""
@@ -352,14 +368,10 @@ def sample_start_goal(
         raise ValueError(
             f"clearance {clearance} m is less than the robot radius {world_map.robot_radius} m"
         )
-    rows, cols = np.nonzero(world_map.free & (world_map.clearance >= clearance - 1e-9))
+    xy, labels, extent = world_map.task_ends(clearance)
     where = f"band {lo:g}-{hi:g} m in world {world_map.name!r}"
-    if rows.size == 0:
+    if len(xy) == 0:
         raise ValueError(f"cannot fill {where}: no free cell has {clearance:.2f} m clearance")
-    res, (ox, oy) = world_map.resolution, world_map.grid.origin
-    xy = np.stack([ox + (cols + 0.5) * res, oy + (rows + 0.5) * res], axis=1)
-    labels = world_map.labels[rows, cols]
-    extent = float(np.hypot(*(xy.max(axis=0) - xy.min(axis=0))))
     tries = max_tries if max_tries is not None else 200 + 50 * n
     out: list[StartGoal] = []
     budget = tries if extent >= lo else 0  # a band beyond the free space's extent is hopeless

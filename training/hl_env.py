@@ -181,7 +181,9 @@ class HLVecEnv:
         self.actuation.reset(np.array([k]))
         self.time[k] = 0.0
         self.path[k] = 0.0
-        self.scans[k] = self.worlds[task.world].backend.cast(self.poses[k])
+        # MultiGrid's serial kernel: the world's own cast is a parallel region, whose
+        # thread wake-up costs more than one robot's scan (the same ranges, tested).
+        self.scans[k] = self.grids.cast(self.world_of[k : k + 1], self.poses[k : k + 1])[0]
         self.trajectories[k] = [tuple(task.start[:2])]
         self.subgoal_log[k] = []
         self.action_log[k] = []
