@@ -357,7 +357,7 @@ def sample_start_goal(
     radius + 0.1 m) in the same component, so the goal is reachable; the start yaw is uniform.
     Raises ValueError naming the band and world when the band cannot be filled within
     ``max_tries`` start draws (default 200 + 50 n). ``geodesic=False`` leaves each pair's
-    geodesic NaN: it costs a Dijkstra over the whole home (~10 ms), which a training env that
+    geodesic NaN: it costs a Dijkstra over the whole home, which a training env that
     does not report SPL does not need; the pairs are the same (it draws nothing).
     """
     lo, hi = (float(v) for v in band)

@@ -238,3 +238,33 @@ def test_the_hl_env_profile_finds_the_functions_it_names() -> None:
     prof.runcall(session.run, None, feed)
     names = {(file, name) for file, _, name in pstats.Stats(prof).stats}
     assert PROFILE_PARTS["PEW inference"] in names, sorted(names)
+
+
+def test_the_hl_env_bench_refuses_bad_arguments_and_revisions(tmp_path: Path, capsys) -> None:
+    """``bench_hl_env``: unknown methods, a models directory without the LL or PEW file, an
+    old tree that is no copy of the project, and a revision git cannot read each stop with one
+    line that says what to pass instead."""
+    from benchmarks import bench_hl_env
+
+    for argv, says in [
+        (["--methods", "hl-lidar,nope"], "unknown nope"),
+        (["--models", str(tmp_path)], "no ll.pt"),
+        (["--old-tree", str(tmp_path)], "holds no copy of the project"),
+    ]:
+        with pytest.raises(SystemExit) as stop:
+            bench_hl_env.main(argv)
+        assert stop.value.code == 2
+        assert says in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="pass --old-tree DIR"):
+        bench_hl_env.old_tree("0000000", tmp_path)
+
+
+@pytest.mark.slow
+def test_the_hl_env_bench_runs_the_old_revision_beside_the_new_path(capsys) -> None:
+    """One short round of ``bench_hl_env`` on hl-lidar: the old revision's own code starts in
+    its child process and both paths report decisions/s and a ratio."""
+    from benchmarks import bench_hl_env
+
+    assert bench_hl_env.main(["--methods", "hl-lidar", "--rounds", "1", "--steps", "1"]) == 0
+    line = next(s for s in capsys.readouterr().out.splitlines() if s.startswith("hl-lidar"))
+    assert re.search(r"old\s+\d+\.\d decisions/s\s+new\s+\d+\.\d \(\d+\.\d\dx old\)", line), line

@@ -90,10 +90,12 @@ def mlp_rows(
 class CompiledMLP(NumpyMLP):
     """A :class:`NumpyMLP` of the shape ``Linear (ReLU Linear)* [Tanh]`` run by :func:`mlp_rows`.
 
-    At 1-16 rows numpy's BLAS calls cost more than their arithmetic (four matmuls, bias adds
-    and activations of ~5 us each); this is one compiled call, and the HL env's compiled
-    rollout (training.hl_rollout) runs the same function inside its tick loop. Its sums run in
-    another order than BLAS's, so actions differ from NumpyMLP's by float32 rounding.
+    At the few rows an HL env's tick drives, numpy's per-call costs (four matmuls, bias adds,
+    activations) outweigh the arithmetic; this is one compiled call, and the HL env's compiled
+    rollout (training.hl_rollout) runs the same function inside its tick loop, where it costs
+    no call at all. At 16 rows numpy's BLAS is faster (``benchmarks/bench_hl_env.py``). Its
+    sums run in another order than BLAS's, so actions differ from NumpyMLP's by float32
+    rounding.
     """
 
     def __init__(self, module: nn.Module) -> None:

@@ -2,8 +2,9 @@
 
 :meth:`training.hl_env.HLVecEnv.step` runs each robot's subgoal tick by tick until the
 navigation rules end it. Its Python loop makes some twenty numpy and kernel calls per tick for
-the ~5 of 16 robots still moving, so at 70-80 ticks per decision the calls, not their
-arithmetic, were most of an ``hl-lidar`` step (``benchmarks/bench_hl_env.py --profile``).
+the ~5 of 16 robots still moving, for up to 80 ticks (the subgoal timeout) per decision, so
+the calls, not their arithmetic, were most of an ``hl-lidar`` step
+(``benchmarks/bench_hl_env.py --profile``).
 :func:`run_subgoals` runs the same loop compiled: the LL observation (``fast_obs._ll_rows``),
 the LL (``fast_policy.mlp_rows``), the rotation controller, the actuation model, the arc
 kinematics, the lidar and contact kernels (``sim_bridge.multi_grid``) and the end rules.
