@@ -51,57 +51,54 @@ class FaceTable:
 
 
 @nb.njit(cache=True)
+def _faces_along(
+    grid: np.ndarray,
+    axis: int,
+    tile: int,
+    tile_cols: int,
+    out: np.ndarray,
+    tiles: np.ndarray,
+    m: int,
+) -> int:
+    """The faces on the lines between columns ``c - 1`` and ``c`` of ``grid``, merged along its
+    rows and cut at tile edges, written from row ``m`` of ``out``; returns the new count (with
+    an empty ``out`` it only counts). ``grid`` is the occupancy grid for ``axis`` 0 (faces on
+    x = c) and its transpose for ``axis`` 1 (faces on y = c), so one loop serves both."""
+    rows, cols = grid.shape
+    fill = out.shape[0] > 0
+    for c in range(1, cols):
+        for side in (1, -1):
+            # side +1: occupied at c, free at c - 1 (seen from below c); -1 the other way.
+            occupied = c if side == 1 else c - 1
+            free = c - 1 if side == 1 else c
+            r = 0
+            while r < rows:
+                if not (grid[r, occupied] and not grid[r, free]):
+                    r += 1
+                    continue
+                end = r + 1
+                while end < rows and end % tile and grid[end, occupied] and not grid[end, free]:
+                    end += 1
+                if fill:
+                    out[m, 0], out[m, 1], out[m, 2], out[m, 3] = axis, c, r, end
+                    out[m, 4] = side
+                    # the tile of the occupied cells, numbered row * tile_cols + col
+                    if axis == 0:
+                        tiles[m] = (r // tile) * tile_cols + occupied // tile
+                    else:
+                        tiles[m] = (occupied // tile) * tile_cols + r // tile
+                m += 1
+                r = end
+    return m
+
+
+@nb.njit(cache=True)
 def _faces(occ: np.ndarray, tile: int, out: np.ndarray, tiles: np.ndarray) -> int:
     """Write the merged face segments of ``occ`` and their tiles; returns how many. With an
     empty ``out`` it only counts."""
-    rows, cols = occ.shape
-    tile_cols = cols // tile + 1
-    m = 0
-    fill = out.shape[0] > 0
-    # Faces on the line x = c, between columns c - 1 and c, runs along the rows.
-    for c in range(1, cols):
-        for side in (1, -1):
-            r = 0
-            while r < rows:
-                # side +1: occupied at c, free at c - 1 (seen from x < c); -1 the other way.
-                occupied = c if side == 1 else c - 1
-                free = c - 1 if side == 1 else c
-                if occ[r, occupied] and not occ[r, free]:
-                    end = r + 1
-                    while end < rows and occ[end, occupied] and not occ[end, free]:
-                        if end % tile == 0:
-                            break
-                        end += 1
-                    if fill:
-                        out[m, 0], out[m, 1], out[m, 2], out[m, 3] = 0.0, c, r, end
-                        out[m, 4] = side
-                        tiles[m] = (r // tile) * tile_cols + occupied // tile
-                    m += 1
-                    r = end
-                else:
-                    r += 1
-    # Faces on the line y = r, between rows r - 1 and r, runs along the columns.
-    for r in range(1, rows):
-        for side in (1, -1):
-            c = 0
-            occupied = r if side == 1 else r - 1
-            free = r - 1 if side == 1 else r
-            while c < cols:
-                if occ[occupied, c] and not occ[free, c]:
-                    end = c + 1
-                    while end < cols and occ[occupied, end] and not occ[free, end]:
-                        if end % tile == 0:
-                            break
-                        end += 1
-                    if fill:
-                        out[m, 0], out[m, 1], out[m, 2], out[m, 3] = 1.0, r, c, end
-                        out[m, 4] = side
-                        tiles[m] = (occupied // tile) * tile_cols + c // tile
-                    m += 1
-                    c = end
-                else:
-                    c += 1
-    return m
+    tile_cols = occ.shape[1] // tile + 1
+    m = _faces_along(occ, 0, tile, tile_cols, out, tiles, 0)
+    return _faces_along(occ.T, 1, tile, tile_cols, out, tiles, m)
 
 
 def front_faces(occ: np.ndarray, tile: int = TILE) -> FaceTable:
