@@ -1,9 +1,10 @@
 """One HL decision's control ticks for every robot in one numba call: the HL env's fast path.
 
 :meth:`training.hl_env.HLVecEnv.step` runs each robot's subgoal tick by tick until the
-navigation rules end it. Its Python loop makes some twenty numpy and kernel calls per tick for
-the ~5 of 16 robots still moving, for up to 80 ticks (the subgoal timeout) per decision, so
-the calls, not their arithmetic, were most of an ``hl-lidar`` step
+navigation rules end it. Its Python loop (``HLVecEnv._subgoals``) makes some twenty numpy
+and kernel calls per tick for the ~5 of 16 robots still moving, for up to 80 ticks (the
+subgoal timeout) per decision, so the calls, not their arithmetic, were most of an
+``hl-lidar`` step
 (``benchmarks/bench_hl_env.py --profile``).
 :func:`run_subgoals` runs the same loop compiled: the LL observation (``fast_obs._ll_rows``),
 the LL (``fast_policy.mlp_rows``), the rotation controller, the actuation model, the arc
@@ -164,7 +165,7 @@ def run_subgoals(
     steps: np.ndarray,
     outcome: np.ndarray,
 ) -> None:
-    """Run every ``active`` robot's subgoal to its end, as HLVecEnv.step's Python loop does.
+    """Run every ``active`` robot's subgoal to its end, as HLVecEnv._subgoals (Python) does.
 
     Updates ``poses``, ``scans``, ``wheels``, ``time``, ``path`` and the actuation state
     ``act`` in place; writes each robot's end code (END_NAMES) to ``outcome``, its positions
