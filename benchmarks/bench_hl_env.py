@@ -101,7 +101,9 @@ def old_tree(rev: str, into: Path) -> Path:
             "pass --old-tree DIR with a copy of the old code instead"
         ) from None
     with tarfile.open(tar) as archive:
-        archive.extractall(target, filter="data")
+        # The "data" filter (refuse links out of the tree) exists from Python 3.11.4 on.
+        safe = {"filter": "data"} if hasattr(tarfile, "data_filter") else {}
+        archive.extractall(target, **safe)
     tar.unlink()
     return target
 
