@@ -299,8 +299,9 @@ class GridWorldBackend:
     def cast(self, poses: np.ndarray, *, source: CastSource = "grid") -> np.ndarray:
         """Lidar ranges ``(N, beams)`` float32 for poses ``(N, 3)``; ``(beams,)`` for one pose.
 
-        ``source="grid"`` marches the occupancy grid (fast); ``"boxes"`` intersects the
-        analytic boxes at least as tall as the lidar plane (exact, cost grows with box count).
+        ``source="grid"`` casts on the occupancy grid by its cells' faces (fast, edge_cast);
+        ``"boxes"`` intersects the analytic boxes at least as tall as the lidar plane (exact,
+        cost grows with box count).
         """
         if source not in ("grid", "boxes"):
             raise ValueError(f"source must be 'grid' or 'boxes', got {source!r}")
