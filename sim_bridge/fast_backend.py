@@ -45,6 +45,49 @@ CastSource = Literal["grid", "boxes"]
 
 
 # ----------------------------------------------------------------------------------- kernels
+@nb.njit(cache=True, fastmath=_FASTMATH, inline="always")
+def _finish_range(distance: float, hit: bool, range_min: float, range_max: float) -> float:
+    if not hit or distance > range_max:
+        return np.inf
+    return max(distance, range_min)
+
+
+@nb.njit(cache=True, fastmath=_FASTMATH, inline="always")
+def _scan_row(
+    occ: np.ndarray,
+    segments: np.ndarray,
+    starts: np.ndarray,
+    tile_rows: int,
+    tile_cols: int,
+    origin_x: float,
+    origin_y: float,
+    resolution: float,
+    pose: np.ndarray,
+    beam_cos: np.ndarray,
+    beam_sin: np.ndarray,
+    angle_min: float,
+    increment: float,
+    range_min: float,
+    range_max: float,
+    scratch: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """One robot's ranges into ``out`` (beams,) from its world pose ``pose`` (x, y, yaw):
+    the grid point, the face cast and the range rules, for this module's casters and
+    :class:`sim_bridge.multi_grid.MultiGrid`'s alike (so their ranges are the same bits).
+    ``scratch``: (3, beams) float64."""
+    yaw = pose[2]
+    cast_faces(
+        occ, segments, starts, tile_rows, tile_cols, TILE,
+        (pose[0] - origin_x) / resolution, (pose[1] - origin_y) / resolution,
+        math.cos(yaw), math.sin(yaw), yaw, beam_cos, beam_sin, angle_min, increment,
+        range_max / resolution, scratch[0], scratch[1], scratch[2],
+    )  # fmt: skip
+    t = scratch[2]
+    for j in range(out.shape[0]):
+        out[j] = _finish_range(t[j] * resolution, t[j] >= 0.0, range_min, range_max)
+
+
 def _cast_grid_body(
     occ: np.ndarray,
     segments: np.ndarray,
@@ -64,26 +107,13 @@ def _cast_grid_body(
     out: np.ndarray,
 ) -> None:
     n, beams = out.shape
-    t_max = range_max / resolution
     for i in nb.prange(n):
-        t = np.empty(beams)
-        bdx, bdy = np.empty(beams), np.empty(beams)
-        yaw = poses[i, 2]
-        cast_faces(
-            occ, segments, starts, tile_rows, tile_cols, TILE,
-            (poses[i, 0] - origin_x) / resolution, (poses[i, 1] - origin_y) / resolution,
-            math.cos(yaw), math.sin(yaw), yaw, beam_cos, beam_sin, angle_min, increment,
-            t_max, bdx, bdy, t,
+        scratch = np.empty((3, beams))
+        _scan_row(
+            occ, segments, starts, tile_rows, tile_cols, origin_x, origin_y, resolution,
+            poses[i], beam_cos, beam_sin, angle_min, increment, range_min, range_max,
+            scratch, out[i],
         )  # fmt: skip
-        for j in range(beams):
-            out[i, j] = _finish_range(t[j] * resolution, t[j] >= 0.0, range_min, range_max)
-
-
-@nb.njit(cache=True, fastmath=_FASTMATH, inline="always")
-def _finish_range(distance: float, hit: bool, range_min: float, range_max: float) -> float:
-    if not hit or distance > range_max:
-        return np.inf
-    return max(distance, range_min)
 
 
 @nb.njit(cache=True, fastmath=_FASTMATH)

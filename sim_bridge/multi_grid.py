@@ -4,19 +4,16 @@ A training env on a stream of homes has one world per slot, so a per-world loop 
 numba calls per tick for each of cast and collision, each for a single robot: the call overhead
 was half the HL env's time (``benchmarks/bench_hl_env.py``). :class:`MultiGrid` keeps every
 world's occupancy grid in one padded stack and runs each robot against its own grid, with the
-same kernels as :class:`sim_bridge.fast_backend.GridWorldBackend` (``edge_cast.cast_faces``,
+same kernels as :class:`sim_bridge.fast_backend.GridWorldBackend` (``_scan_row``,
 ``_collides``), so its ranges and collision flags are bit-identical to the per-world calls (tested).
 """
 
 from __future__ import annotations
 
-import math
-
 import numba as nb
 import numpy as np
 
-from sim_bridge.edge_cast import TILE, cast_faces
-from sim_bridge.fast_backend import _FASTMATH, GridWorldBackend, _collides, _finish_range
+from sim_bridge.fast_backend import _FASTMATH, GridWorldBackend, _collides, _scan_row
 
 
 @nb.njit(cache=True, fastmath=_FASTMATH)
@@ -39,23 +36,16 @@ def _cast_multi(
     out: np.ndarray,
 ) -> None:
     n, beams = out.shape
-    t_max = range_max / resolution
-    t, bdx, bdy = np.empty(beams), np.empty(beams), np.empty(beams)
+    scratch = np.empty((3, beams))
     for i in range(n):
         w = world_idx[i]
-        occ = stack[w, : shapes[w, 0], : shapes[w, 1]]
         # World w's segments and tile starts (offsets into the shared arrays).
-        seg = segments[tiles[w, 2] : tiles[w, 3]]
-        first = starts[tiles[w, 4] : tiles[w, 4] + tiles[w, 0] * tiles[w, 1] + 1]
-        yaw = poses[i, 2]
-        cast_faces(
-            occ, seg, first, tiles[w, 0], tiles[w, 1], TILE,
-            (poses[i, 0] - origins[w, 0]) / resolution, (poses[i, 1] - origins[w, 1]) / resolution,
-            math.cos(yaw), math.sin(yaw), yaw, beam_cos, beam_sin, angle_min, increment,
-            t_max, bdx, bdy, t,
+        _scan_row(
+            stack[w, : shapes[w, 0], : shapes[w, 1]], segments[tiles[w, 2] : tiles[w, 3]],
+            starts[tiles[w, 4] : tiles[w, 4] + tiles[w, 0] * tiles[w, 1] + 1],
+            tiles[w, 0], tiles[w, 1], origins[w, 0], origins[w, 1], resolution, poses[i],
+            beam_cos, beam_sin, angle_min, increment, range_min, range_max, scratch, out[i],
         )  # fmt: skip
-        for j in range(beams):
-            out[i, j] = _finish_range(t[j] * resolution, t[j] >= 0.0, range_min, range_max)
 
 
 @nb.njit(cache=True, fastmath=_FASTMATH)

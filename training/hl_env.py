@@ -116,8 +116,8 @@ class HLVecEnv:
             [
                 [lidar.beams // lidar.policy_beams, lidar.range_min, lidar.range_max],
                 [lidar.angle_min, lidar.angle_increment],
-                self.grids._beam_cos,
-                self.grids._beam_sin,
+                np.cos(self.grids.beam_angles),  # as the backends compute their beams'
+                np.sin(self.grids.beam_angles),
             ]
         )
         self._robot_table = np.array(
