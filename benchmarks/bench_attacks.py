@@ -36,19 +36,11 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from pew_runtime.messages import (
-    TYPESTORE,
-    GoalPose,
-    Image,
-    Odometry,
-    Scan,
-    WheelCommand,
-    decode,
-    encode,
-    keys,
-)
-from pew_runtime.spec import DEFAULT_SPEC
-from pew_runtime.transport import (
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from pew_runtime.wire.codec import decode, encode
+from pew_runtime.wire.ros import TYPESTORE
+from pew_runtime.wire.topics import keys
+from pew_runtime.wire.transport import (
     Publisher,
     bridge_listen,
     check_network_rule,
@@ -56,7 +48,8 @@ from pew_runtime.transport import (
     open_session,
     zenoh_config,
 )
-from sim_bridge.launch import Launcher
+from pew_runtime.wire.types import GoalPose, Image, Odometry, Scan, WheelCommand
+from sim_bridge.stack.launch import Launcher
 
 REPO = Path(__file__).resolve().parent.parent
 SPEC = DEFAULT_SPEC
@@ -261,11 +254,11 @@ def main(argv: list[str] | None = None) -> int:
     with open_session(conf) as session, Launcher(stop_timeout_s=30) as launcher:
         robot = Robot(session, ns)
         robot.start()
-        cmd = [sys.executable, "-m", "pew_runtime.cli"]
+        cmd = [sys.executable, "-m", "pew_runtime.cli.dispatch"]
         if args.runtime_src is not None:  # past this tree's editable install, onto that tree
             boot = ("import sys; sys.meta_path = [m for m in sys.meta_path if 'editable' not in "
                     f"repr(m).lower()]; sys.path.insert(0, {str(args.runtime_src)!r}); "
-                    "from pew_runtime.cli import main; sys.exit(main())")  # fmt: skip
+                    "from pew_runtime.cli.dispatch import main; sys.exit(main())")  # fmt: skip
             cmd = [sys.executable, "-c", boot]
         cmd += ["run", "--models", str(args.models), "--ns", ns,
                 "--connect", f"tcp/127.0.0.1:{port}"]  # fmt: skip

@@ -35,25 +35,18 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from pew_runtime.messages import (
-    Clock,
-    Diagnostics,
-    Image,
-    Odometry,
-    Scan,
-    WheelCommand,
-    decode,
-    keys,
-)
-from pew_runtime.spec import DEFAULT_SPEC
-from pew_runtime.transport import (
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from pew_runtime.wire.codec import decode
+from pew_runtime.wire.topics import keys
+from pew_runtime.wire.transport import (
     Publisher,
     check_network_rule,
     free_loopback_port,
     peer_connect,
     zenoh_config,
 )
-from sim_bridge.launch import BRIDGE_READY, Launcher, LaunchError, pew_nav
+from pew_runtime.wire.types import Clock, Diagnostics, Image, Odometry, Scan, WheelCommand
+from sim_bridge.stack.launch import BRIDGE_READY, Launcher, LaunchError, pew_nav
 
 ROOT = Path(__file__).resolve().parents[1]
 K = keys("robot0")

@@ -17,7 +17,7 @@ measures and how to read it):
 
 It lives in the ``benchmarks`` package, above every other: it needs torch (optional here) and
 the exporter for the extra models, and may start the sim bridge; the e2e machinery it drives
-is torch-free. ``pew-nav bench`` runs it (``pew_runtime.cli``).
+is torch-free. ``pew-nav bench`` runs it (``pew_runtime.cli.dispatch``).
 Exit status: 0 on success, 1 when the models or a phase fail, 2 for a bad command line.
 """
 
@@ -33,11 +33,11 @@ from typing import Any
 
 from benchmarks.bench_e2e import E2EOptions, measure_e2e
 from benchmarks.machine import machine_info
-from pew_runtime.cli_base import Parser, UsageError, guard
-from pew_runtime.config import ConfigError, load_config
-from pew_runtime.models import ModelError, read_manifest
-from pew_runtime.spec import DEFAULT_SPEC
-from pew_runtime.transport import free_loopback_port
+from pew_runtime.cli.args import Parser, UsageError, guard
+from pew_runtime.contract.models import ModelError, read_manifest
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from pew_runtime.node.config import ConfigError, load_config
+from pew_runtime.wire.transport import free_loopback_port
 
 PROG = "pew-nav bench"
 TARGETS = {"runtime_overhead_p50_us": 300.0, "ll_jitter_p99_us": 2000.0}
@@ -138,10 +138,10 @@ def models_phase(args: argparse.Namespace, extras_dir: Path) -> tuple[list, dict
 
 def _sim_hooks(world: str) -> tuple[Any, Any]:
     """The sim bridge as the sensor side (imported here: only ``--against sim`` needs it)."""
-    from sim_bridge.episode_protocol import ResetRequest, reset_episode
+    from sim_bridge.bridge.protocol import ResetRequest, reset_episode
 
     def bridge(port: int) -> list[str]:
-        return [sys.executable, "-m", "pew_runtime.cli", "sim", "--world", world,
+        return [sys.executable, "-m", "pew_runtime.cli.dispatch", "sim", "--world", world,
                 "--port", str(port), "--time-limit", "3600"]  # fmt: skip
 
     def start(session: Any) -> None:
@@ -295,7 +295,7 @@ def markdown(result: dict[str, Any]) -> str:
 
 
 def _trace_lines(trace: dict[str, Any] | None) -> list[str]:
-    """The stage table of ``--trace`` (``pew_runtime.tick_trace.stage_table``)."""
+    """The stage table of ``--trace`` (``pew_runtime.node.tick_trace.stage_table``)."""
     if trace is None:
         return []
     if "error" in trace or not trace.get("stages"):

@@ -31,17 +31,17 @@ import onnxruntime as ort
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from pew_runtime import cdr_fast  # noqa: E402
 from pew_runtime import messages as m  # noqa: E402
-from pew_runtime.controllers import body_to_wheels  # noqa: E402
-from pew_runtime.models import session_options  # noqa: E402
-from pew_runtime.observation import (  # noqa: E402
+from pew_runtime.contract.controllers import body_to_wheels  # noqa: E402
+from pew_runtime.contract.models import session_options  # noqa: E402
+from pew_runtime.contract.observation import (  # noqa: E402
     LLObservationBuffer,
     clean_ranges,
     ll_observation,
     polar_point,
 )
-from pew_runtime.spec import DEFAULT_SPEC  # noqa: E402
+from pew_runtime.contract.spec import DEFAULT_SPEC  # noqa: E402
+from pew_runtime.wire import cdr_fast  # noqa: E402
 
 
 def pieces(model: Path) -> tuple[dict[str, Callable[[], object]], dict[str, Callable[[], object]]]:

@@ -10,7 +10,7 @@ Four processes, every zenoh session on 127.0.0.1 with multicast scouting off:
   With :class:`ObservedSensors` a sim bridge (``pew-nav sim``) publishes and this process only
   listens: a scan's "publication" is then its arrival here, which leaves out the bridge ->
   here leg (about the same as the bridge -> runtime leg the runtime sees).
-* **the runtime** under test, ``python -m pew_runtime.cli run``, as a robot would start it.
+* **the runtime** under test, ``python -m pew_runtime.cli.dispatch run``, as a robot would start it.
 * **an echo** (``python -m benchmarks.bench_e2e --echo PORT``): :class:`EchoProbe` sends it a
   copy of each scan 50 ms after the real one (so the two paths never queue behind each other)
   and it answers at once with a reply the size of a ``cmd_wheels``. That is the zenoh round
@@ -51,24 +51,14 @@ import zenoh
 
 from benchmarks.machine import cpu_percent, proc_sample
 from export.timing import percentiles
-from pew_runtime import tick_trace
-from pew_runtime.config import RuntimeConfig, load_config
-from pew_runtime.controllers import wheels_to_body
-from pew_runtime.messages import (
-    Diagnostics,
-    GoalPose,
-    Image,
-    Odometry,
-    Scan,
-    WheelCommand,
-    decode,
-    encode,
-    keys,
-    time_to_stamp,
-    wire_stamp,
-)
-from pew_runtime.spec import DEFAULT_SPEC, Spec
-from pew_runtime.transport import (
+from pew_runtime.contract.controllers import wheels_to_body
+from pew_runtime.contract.spec import DEFAULT_SPEC, Spec
+from pew_runtime.node import tick_trace
+from pew_runtime.node.config import RuntimeConfig, load_config
+from pew_runtime.wire.codec import decode, encode
+from pew_runtime.wire.stamps import time_to_stamp, wire_stamp
+from pew_runtime.wire.topics import keys
+from pew_runtime.wire.transport import (
     Publisher,
     bridge_listen,
     check_network_rule,
@@ -76,7 +66,8 @@ from pew_runtime.transport import (
     peer_connect,
     zenoh_config,
 )
-from sim_bridge.launch import BRIDGE_READY, Child, Launcher, pew_nav
+from pew_runtime.wire.types import Diagnostics, GoalPose, Image, Odometry, Scan, WheelCommand
+from sim_bridge.stack.launch import BRIDGE_READY, Child, Launcher, pew_nav
 
 REPO = Path(__file__).resolve().parent.parent
 ECHO_KEY, REPLY_KEY = "bench_echo/scan", "bench_echo/reply"
@@ -466,7 +457,7 @@ def measure_e2e(
     ``against="sim"`` needs ``sensor_process(port) -> argv`` (the bridge, listening on
     ``port``) and ``start_episode(session)``; both come from the caller (``bench_cli``: which
     world, which episode). The processes are started, waited for and stopped by
-    ``sim_bridge.launch.Launcher``; one that exits early is an error with its output's tail.
+    ``sim_bridge.stack.launch.Launcher``; one that exits early is an error with its output's tail.
     ``progress(done_s, total_s)`` is called about once a second while measuring.
     """
     if options.against not in ("synthetic", "sim"):

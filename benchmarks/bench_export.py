@@ -29,10 +29,10 @@ from export.quantize import QuantConfig, int8_accuracy, quantize_model
 from export.samples import real_inputs
 from export.timing import interleaved
 from export.wrappers import deployable
-from pew_runtime.models import load_model
-from pew_runtime.spec import DEFAULT_SPEC
-from training.checkpoint import load_checkpoint, save_fresh_checkpoint
-from training.pew_net import PewNetConfig
+from pew_runtime.contract.models import load_model
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from training.nets.checkpoint import load_checkpoint, save_fresh_checkpoint
+from training.nets.pew import PewNetConfig
 
 MODELS = {
     "pew-full": ("pew", PewNetConfig.preset("full").to_dict()),

@@ -5,9 +5,10 @@
   ten fixed worlds, the LL in torch eager, the camera rendered by pybullet's TinyRenderer, the
   grid lidar marching cells, a Python loop over the control ticks -- the env the first shipped
   HLs trained in, with numpy's BLAS at its default threads and torch at one, as they ran;
-* new: a stream of fresh homes (one per slot, ``training.world_stream``), the LL and every
-  control tick of a decision in one compiled call (``training.hl_rollout``), the lidar by cell
-  faces (``sim_bridge.edge_cast``), the camera ray-cast (``sim_bridge.raycast_camera``, the same
+* new: a stream of fresh homes (one per slot, ``training.worlds.stream``), the LL and every
+  control tick of a decision in one compiled call (``training.envs.hl_rollout``), the lidar by cell
+  faces (``sim_bridge.grid.edge_cast``), the camera ray-cast (``sim_bridge.grid.raycast_camera``,
+  the same
   pixels), torch and BLAS pinned to one thread (``training.threads``), as training builds it;
 * new, Python loop: the same with the numpy LL and the env's tick-by-tick Python loop (as
   evaluation runs it), which isolates what the compiled loop gives;
@@ -48,9 +49,9 @@ import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
-from training.checkpoint import load_checkpoint
-from training.fast_policy import CompiledMLP, NumpyMLP
 from training.methods import HL_METHODS, build_hl_env
+from training.nets.checkpoint import load_checkpoint
+from training.nets.fast_policy import CompiledMLP, NumpyMLP
 from training.threads import threads
 
 REPO = Path(__file__).resolve().parents[1]
@@ -188,7 +189,7 @@ def profile_line(env, rng: np.random.Generator, steps: int) -> str:
 
 def ll_call_ms(ll: Path, rounds: int) -> dict[str, float]:
     """Median ms of one 16-row LL forward: torch (1 thread), numpy with OpenBLAS's default
-    threads, numpy pinned to one thread, and the compiled MLP (training.fast_policy)."""
+    threads, numpy pinned to one thread, and the compiled MLP (training.nets.fast_policy)."""
     actor, _, _ = load_checkpoint(ll)
     fast, compiled = NumpyMLP(actor), CompiledMLP(actor)
     obs = np.random.default_rng(0).uniform(0, 2, (16, len(actor.norm.scale))).astype(np.float32)

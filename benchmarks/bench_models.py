@@ -8,7 +8,8 @@
 * **Timing**: batch-1 calls on one realistic input (``export.samples``), interleaved in rounds
   across all models so that load from other processes hits every model alike; p50/p99/max over
   all rounds (``export.timing.interleaved``, the project's one call timer). onnxruntime
-  sessions are opened exactly as the runtime opens them (``pew_runtime.models.session_options``:
+  sessions are opened exactly as the runtime opens them
+  (``pew_runtime.contract.models.session_options``:
   ``threads`` intra-op, 1 inter-op, sequential, no spinning); torch runs under
   ``inference_mode`` with ``torch.set_num_threads(threads)``.
 * **torch is optional**: without it (a runtime host) the torch columns are None and the report
@@ -37,7 +38,7 @@ import onnxruntime as ort
 
 from export.samples import random_inputs, real_inputs
 from export.timing import interleaved, ratio
-from pew_runtime.models import (
+from pew_runtime.contract.models import (
     LoadedModel,
     ModelError,
     TensorSpec,
@@ -46,7 +47,7 @@ from pew_runtime.models import (
     read_manifest,
     session_options,
 )
-from pew_runtime.spec import Spec
+from pew_runtime.contract.spec import Spec
 
 try:  # the runtime host may lack torch: every torch figure is then None
     import torch
@@ -237,8 +238,8 @@ def add_extras(
 
 def _fresh_pew_full(spec: Spec, out_dir: Path, say: Callable[[str], None]) -> BenchModel:
     from export.pipeline import ExportOptions, export_network
-    from training.checkpoint import load_checkpoint, save_fresh_checkpoint
-    from training.pew_net import PewNetConfig
+    from training.nets.checkpoint import load_checkpoint, save_fresh_checkpoint
+    from training.nets.pew import PewNetConfig
 
     path = out_dir / "pew_full_fresh.onnx"
     ckpt = out_dir / "pew_full_fresh.pt"
@@ -295,7 +296,7 @@ def _torch_fn(m: BenchModel, inputs: dict[str, np.ndarray], spec: Spec) -> Calla
             m.notes.append("no torch checkpoint beside the ONNX file")
             return None
         from export.wrappers import deployable
-        from training.checkpoint import load_checkpoint
+        from training.nets.checkpoint import load_checkpoint
 
         module, ckpt_spec, _ = load_checkpoint(m.checkpoint)
         m.torch_module = deployable(m.role, module, ckpt_spec)

@@ -26,7 +26,7 @@ import onnxruntime as ort
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from pew_runtime.models import session_options  # noqa: E402
+from pew_runtime.contract.models import session_options  # noqa: E402
 
 CPU = ["CPUExecutionProvider"]
 

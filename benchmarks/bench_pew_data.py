@@ -14,10 +14,10 @@ import time
 
 import numpy as np
 
-from pew_runtime.observation import occupancy_view
-from pew_runtime.spec import DEFAULT_SPEC
-from training.pew_data import PewDataConfig, WorldSampler, generate
-from training.pew_labels import pew_labels
+from pew_runtime.contract.observation import occupancy_view
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from training.pew.data import PewDataConfig, WorldSampler, generate
+from training.pew.labels import pew_labels
 
 
 def main() -> None:

@@ -12,7 +12,8 @@ PEW data, each in-process and with 1 and 2 Ray workers (docs/cluster.md quotes t
   ``--episodes`` each, at torch's default thread count and at one: episodes/s (all warmed up);
 * data: PEW data (2 train worlds + 1 held-out, ``--samples``): samples/s.
 
-Every Ray figure is from one cluster started here (``training.cluster.start_local``); its start
+Every Ray figure is from one cluster started here (``training.cluster.session.start_local``); its
+start
 time is printed separately. Prints the load average before each part: figures from a machine
 whose cores other jobs hold are not comparable to a quiet one's.
 """
@@ -36,12 +37,12 @@ def load() -> str:
 
 
 def collect(steps: int, workers_list: list[int]) -> None:
-    from pew_runtime.spec import DEFAULT_SPEC as spec
-    from training.ddpg import DDPGConfig, DDPGLearner
-    from training.ddpg import train as train_ddpg
-    from training.ll_env import LLEnvConfig, LLVecEnv
-    from training.policy_nets import ll_obs_scale
-    from training.ray_collect import CollectConfig, CollectStats, train_on_ray
+    from pew_runtime.contract.spec import DEFAULT_SPEC as spec
+    from training.cluster.collect import CollectConfig, CollectStats, train_on_ray
+    from training.envs.ll import LLEnvConfig, LLVecEnv
+    from training.nets.policy import ll_obs_scale
+    from training.rl.ddpg import DDPGConfig, DDPGLearner
+    from training.rl.ddpg import train as train_ddpg
 
     def cfg(out: str) -> DDPGConfig:
         return DDPGConfig(
@@ -92,12 +93,12 @@ def collect_hl(decisions: int, workers_list: list[int]) -> None:
     for ``decisions`` decisions, learning from decision 200."""
     from pathlib import Path
 
-    from pew_runtime.spec import DEFAULT_SPEC as spec
-    from training.dqn import DQNConfig, DQNLearner
-    from training.dqn import train as train_dqn
+    from pew_runtime.contract.spec import DEFAULT_SPEC as spec
+    from training.cluster.collect import CollectConfig, CollectStats, train_on_ray
     from training.methods import build_hl_env
-    from training.policy_nets import hl_obs_scale
-    from training.ray_collect import CollectConfig, CollectStats, train_on_ray
+    from training.nets.policy import hl_obs_scale
+    from training.rl.dqn import DQNConfig, DQNLearner
+    from training.rl.dqn import train as train_dqn
 
     ll = Path(__file__).resolve().parents[1] / "models" / "ll.pt"
     factory = functools.partial(build_hl_env, "hl-lidar", "default", ll, None, spec=spec)
@@ -139,9 +140,9 @@ def collect_hl(decisions: int, workers_list: list[int]) -> None:
 def evaluate(episodes: int, workers_list: list[int]) -> None:
     """In-process and on Ray, at torch's default thread count and at one thread: a local eval
     uses the default, and the Ray tasks match the driver's count (ray_eval)."""
-    from training.evaluate import EvalConfig
-    from training.evaluate import evaluate as evaluate_local
-    from training.ray_eval import evaluate_on_ray
+    from training.cluster.eval import evaluate_on_ray
+    from training.evaluation.evaluate import EvalConfig
+    from training.evaluation.evaluate import evaluate as evaluate_local
 
     cfg = EvalConfig(
         methods=("hl-lidar",),
@@ -175,7 +176,7 @@ def evaluate(episodes: int, workers_list: list[int]) -> None:
 
 
 def data(samples: int, workers_list: list[int]) -> None:
-    from training.pew_data import PewDataConfig, generate
+    from training.pew.data import PewDataConfig, generate
 
     print(f"data, {load()}")
     total = samples + 40
@@ -207,7 +208,7 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=400)
     args = ap.parse_args()
     workers = [int(w) for w in args.workers.split(",")]
-    from training import cluster
+    from training.cluster import session as cluster
 
     print(load())
     t0 = time.perf_counter()

@@ -1,4 +1,4 @@
-"""Cost of bringing other sensors to the spec's (pew_runtime.sensor_adapt), per message.
+"""Cost of bringing other sensors to the spec's (pew_runtime.node.sensor_adapt), per message.
 
 Prints, measured in this run, the median and p99 per call (and the first call, which builds
 the layout's plan) of:
@@ -23,9 +23,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from pew_runtime.messages import Image, Scan
-from pew_runtime.sensor_adapt import ImageAdapter, Mount, ScanAdapter
-from pew_runtime.spec import DEFAULT_SPEC
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from pew_runtime.node.sensor_adapt import ImageAdapter, Mount, ScanAdapter
+from pew_runtime.wire.types import Image, Scan
 
 
 def _time(fn: Callable[[], object], repeats: int) -> tuple[float, float, float]:

@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pew_runtime.dwa import DWAConfig, ShieldedModel
-from pew_runtime.models import load_model
-from pew_runtime.observation import ll_observation
-from pew_runtime.spec import Spec
+from pew_runtime.contract.dwa import DWAConfig, ShieldedModel
+from pew_runtime.contract.models import load_model
+from pew_runtime.contract.observation import ll_observation
+from pew_runtime.contract.spec import Spec
 
 
 def _observations(spec: Spec, n: int, rng: np.random.Generator) -> np.ndarray:

@@ -21,10 +21,10 @@ from collections.abc import Callable
 import numba
 import numpy as np
 
-from pew_runtime.spec import DEFAULT_SPEC
-from sim_bridge.fast_backend import GridWorldBackend
-from sim_bridge.floorplan import Box, World
-from sim_bridge.sim import PybulletSim
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from sim_bridge.bridge.pybullet_sim import PybulletSim
+from sim_bridge.grid.fast_backend import GridWorldBackend
+from sim_bridge.worlds.floorplan import Box, World
 
 WALL = 0.1
 

@@ -2,7 +2,8 @@
 
 For each world prints medians over ``--repeats`` of: building the sim, one 0.1 s physics step,
 one 360-beam scan, one camera image and one contact check, for ``geometry="boxes"`` (multibodies
-of box links) and ``geometry="mesh"`` (sim_bridge.static_mesh), the mesh's speed-up on each, and
+of box links) and ``geometry="mesh"`` (sim_bridge.bridge.static_mesh), the mesh's speed-up on each,
+and
 the simulated seconds per wall second of the bridge's lockstep loop (a 0.1 s step and a scan
 every control period, an image every second one: the 5 Hz camera).
 
@@ -19,9 +20,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from sim_bridge.fast_backend import GridWorldBackend
-from sim_bridge.sim import PybulletSim
-from sim_bridge.world import load_world
+from sim_bridge.bridge.pybullet_sim import PybulletSim
+from sim_bridge.grid.fast_backend import GridWorldBackend
+from sim_bridge.worlds.catalog import load_world
 
 OPS = ("build", "step", "scan", "camera", "contact")
 

@@ -20,14 +20,9 @@ import time
 
 import numpy as np
 
-from sim_bridge.splits import TEST_WORLDS, TRAIN_SEEDS
-from sim_bridge.world import (
-    WorldMap,
-    area_m2,
-    generate_world,
-    named_world,
-    sample_start_goal,
-)
+from sim_bridge.worlds.generate import generate_world, named_world
+from sim_bridge.worlds.reachability import WorldMap, area_m2, sample_start_goal
+from sim_bridge.worlds.splits import TEST_WORLDS, TRAIN_SEEDS
 
 BANDS = [(2.0, 5.0), (5.0, 8.0), (8.0, 10.0)]
 

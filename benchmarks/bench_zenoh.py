@@ -24,7 +24,7 @@ Findings (zenoh 1.10.2, 2-core shared VM, so p99 is mostly the host's scheduling
   ~450-500 us at 100 ms gaps whatever the options (threads park and wake). All of it is far
   below the 100 ms control period.
 * ``express=True`` publishers were the one consistent win, ~10-20 % lower p50 at 10 ms gaps;
-  they are the default of ``pew_runtime.transport.Publisher``.
+  they are the default of ``pew_runtime.wire.transport.Publisher``.
 * ``transport/unicast/lowlatency`` gave no consistent gain and LOSES messages of about 49 KB
   and up (every one without shared memory; the first one with it), so it stays off.
 * REAL_TIME priority, batching off and shared memory off: no difference beyond noise.
@@ -45,15 +45,16 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from pew_runtime.messages import Image, Scan, decode, encode
-from pew_runtime.spec import Spec
-from pew_runtime.transport import (
+from pew_runtime.contract.spec import Spec
+from pew_runtime.wire.codec import decode, encode
+from pew_runtime.wire.transport import (
     LOW_LATENCY,
     check_network_rule,
     free_loopback_port,
     zenoh_config,
 )
-from sim_bridge.launch import Launcher
+from pew_runtime.wire.types import Image, Scan
+from sim_bridge.stack.launch import Launcher
 
 PING, PONG, STOP = "bench/ping", "bench/pong", "bench/stop"
 _STAMP = struct.Struct("<qq")  # (seq, ns) at the start of a payload; CDR content does not matter

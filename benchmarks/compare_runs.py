@@ -19,7 +19,7 @@ import itertools
 import json
 from pathlib import Path
 
-from training.eval_stats import _pair, mcnemar_exact, primary_rows
+from training.evaluation.stats import mcnemar_exact, pair, primary_rows
 
 
 def _rows(spec: str) -> tuple[str, list[dict]]:
@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         for band in [*bins, "all"]:
             ra = [r for r in runs[a] if band in ("all", r["bin"])]
             rb = [r for r in runs[b] if band in ("all", r["bin"])]
-            n, a_only, b_only = _pair(ra, rb)
+            n, a_only, b_only = pair(ra, rb)
             p_value = mcnemar_exact(a_only, b_only)
             print(f"| {a} | {b} | {band} | {n} | {a_only} | {b_only} | {p_value:.2g} |")
     return 0

@@ -18,10 +18,10 @@ from collections.abc import Callable
 from pathlib import Path
 from unittest import mock
 
-from sim_bridge.floorplan import World
-from sim_bridge.scanned_map import ScanStyle, scanned_world
-from sim_bridge.splits import NAMED_WORLDS
-from sim_bridge.world_gen import generate_world
+from sim_bridge.worlds.floorplan import World
+from sim_bridge.worlds.generate import generate_world
+from sim_bridge.worlds.scanned_map import ScanStyle, scanned_world
+from sim_bridge.worlds.splits import NAMED_WORLDS
 
 VARIANTS: dict[str, ScanStyle | None] = {
     "plan": None,
@@ -54,9 +54,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=100, help="per bin")
     p.add_argument("--variants", default=",".join(VARIANTS))
     args = p.parse_args(argv)
-    import training.episodes as episodes
-    import training.ll_eval as ll_eval
-    from training.evaluate import EvalConfig, evaluate
+    import training.envs.episodes as episodes
+    import training.evaluation.ll_eval as ll_eval
+    from training.evaluation.evaluate import EvalConfig, evaluate
 
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     unknown = [v for v in variants if v not in VARIANTS]

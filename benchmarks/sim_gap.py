@@ -31,12 +31,12 @@ from typing import Any
 
 import numpy as np
 
-from pew_runtime.controllers import wheels_to_body
-from pew_runtime.spec import DEFAULT_SPEC
-from sim_bridge.actuation import Actuation, ActuationConfig
-from sim_bridge.kinematic_sim import KinematicSim
-from sim_bridge.sim import PybulletSim
-from sim_bridge.world import load_world
+from pew_runtime.contract.controllers import wheels_to_body
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from sim_bridge.bridge.kinematic_sim import KinematicSim
+from sim_bridge.bridge.pybullet_sim import PybulletSim
+from sim_bridge.grid.actuation import Actuation, ActuationConfig
+from sim_bridge.worlds.catalog import load_world
 
 SPEC = DEFAULT_SPEC
 DT = SPEC.control.ll_period_s

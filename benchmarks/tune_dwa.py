@@ -5,7 +5,7 @@
 Each candidate changes a few DWAConfig fields from the defaults; all run the same val episodes
 (the val suite pooled, every bin), so the comparison is paired. The winner is the highest mean
 success over the bins (ties: higher SPL); copy it into ``configs/dwa.toml`` and the defaults of
-``pew_runtime.dwa.DWAConfig``. The test worlds are never touched here.
+``pew_runtime.contract.dwa.DWAConfig``. The test worlds are never touched here.
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pew_runtime.spec import DEFAULT_SPEC
-from training.evaluate import EvalConfig, evaluate
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from training.evaluation.evaluate import EvalConfig, evaluate
 
 CANDIDATES: dict[str, dict] = {
     "defaults": {},

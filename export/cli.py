@@ -19,8 +19,8 @@ from typing import Any
 
 from export.onnx_export import DEFAULT_OPSET, MIN_OPSET
 from export.parity import MIN_SAMPLES
-from pew_runtime.cli_base import Parser, UsageError, guard
-from pew_runtime.roles import INT8_ROLES
+from pew_runtime.cli.args import Parser, UsageError, guard
+from pew_runtime.contract.roles import INT8_ROLES
 
 PROG = "pew-nav export"
 
@@ -115,7 +115,7 @@ def _table(lines: list[tuple[str, ...]]) -> str:
 
 def _plan(args: argparse.Namespace) -> tuple[list[Job], dict[Path, Any], list[str]]:
     """Load every checkpoint (so a corrupt one is reported before any long export)."""
-    from training.checkpoint import load_checkpoint
+    from training.nets.checkpoint import load_checkpoint
 
     ckpt_dir: Path = args.checkpoints
     if not ckpt_dir.is_dir():

@@ -1,5 +1,6 @@
 """``models/manifest.json``: every shipped file with its role, variant, dtype, sha256, size and
-parity figures. The runtime (``pew_runtime.models.load_model_set``) verifies size and sha256
+parity figures. The runtime (``pew_runtime.contract.models.load_model_set``) verifies size and
+sha256
 before it parses a file, so a half-copied or swapped model is caught before it drives a robot.
 
 Exporting into a directory that already has a manifest keeps the entries of files this run did
@@ -16,7 +17,13 @@ from typing import Any
 
 from export.metadata import git_commit, package_version
 from export.pipeline import Exported
-from pew_runtime.models import FORMAT_VERSION, MANIFEST_NAME, ModelError, read_manifest, verify_file
+from pew_runtime.contract.models import (
+    FORMAT_VERSION,
+    MANIFEST_NAME,
+    ModelError,
+    read_manifest,
+    verify_file,
+)
 
 
 def _kept_entries(directory: Path, written: set[str]) -> tuple[list[dict[str, Any]], list[str]]:

@@ -1,7 +1,7 @@
 """``metadata_props`` of an exported model: the contract and provenance the runtime checks.
 
 Keys (all prefixed ``pew_nav.``; the prefix and the required set live in
-``pew_runtime.models`` so writer and reader cannot drift apart):
+``pew_runtime.contract.models`` so writer and reader cannot drift apart):
 
 ``format_version``, ``role``, ``variant``, ``dtype`` (fp32/int8), ``spec`` (canonical spec JSON),
 ``inputs``/``outputs`` (JSON lists of name/shape/dtype), ``training_config`` (JSON),
@@ -20,8 +20,8 @@ from typing import Any
 
 import onnx
 
-from pew_runtime.models import FORMAT_VERSION, META_PREFIX, TensorSpec
-from pew_runtime.spec import Spec
+from pew_runtime.contract.models import FORMAT_VERSION, META_PREFIX, TensorSpec
+from pew_runtime.contract.spec import Spec
 
 _REPO_ROOT = Path(__file__).resolve().parent.parent
 

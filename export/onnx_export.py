@@ -23,9 +23,9 @@ import torch
 from torch import nn
 
 from export.samples import random_inputs
-from pew_runtime.models import MODEL_ROLES, TensorSpec, role_io
-from pew_runtime.spec import Spec
-from training.policy_nets import ObsScale
+from pew_runtime.contract.models import MODEL_ROLES, TensorSpec, role_io
+from pew_runtime.contract.spec import Spec
+from training.nets.policy import ObsScale
 
 DEFAULT_OPSET = 18  # the exporter's native opset; 17 also works (converted, checked in tests)
 MIN_OPSET = 17

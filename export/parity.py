@@ -1,6 +1,7 @@
 """Checks every exported file passes: ONNX validity and onnxruntime-vs-torch parity.
 
-Parity runs the saved file through ``pew_runtime.models.load_model``, i.e. with the runtime's
+Parity runs the saved file through ``pew_runtime.contract.models.load_model``, i.e. with the
+runtime's
 own checks and session settings (full graph optimisation), on random and on real inputs.
 
 How a difference is measured:
@@ -29,8 +30,8 @@ import torch
 from torch import nn
 
 from export.samples import batches
-from pew_runtime.models import LoadedModel, load_model
-from pew_runtime.spec import Spec
+from pew_runtime.contract.models import LoadedModel, load_model
+from pew_runtime.contract.spec import Spec
 
 FP32_TOLERANCE = 1e-4
 PEW_ANGLE_COLUMNS = (3, 4)

@@ -23,8 +23,8 @@ from export.quantize import QuantConfig, int8_accuracy, quantize_model
 from export.samples import random_inputs, real_inputs
 from export.timing import time_calls
 from export.wrappers import deployable
-from pew_runtime.models import TensorSpec, file_sha256, load_model
-from pew_runtime.spec import Spec
+from pew_runtime.contract.models import TensorSpec, file_sha256, load_model
+from pew_runtime.contract.spec import Spec
 
 
 class ExportError(RuntimeError):

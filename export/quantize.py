@@ -31,7 +31,7 @@ from onnxruntime.quantization.shape_inference import quant_pre_process
 from export.metadata import get_metadata, set_metadata
 from export.parity import abs_error, check_model, ort_outputs
 from export.samples import batches
-from pew_runtime.models import META_PREFIX, LoadedModel
+from pew_runtime.contract.models import META_PREFIX, LoadedModel
 
 QUANTIZABLE = ("Conv", "MatMul", "Gemm")
 

@@ -2,7 +2,7 @@
 
 ``python -m export.relink --models models/`` checks, for every ONNX file in ``manifest.json``
 whose recorded ``checkpoint_sha256`` no longer matches its ``source_checkpoint`` (say, after
-``python -m training.checkpoint --convert`` re-saved it weights-only), that the ONNX still
+``python -m training.nets.checkpoint --convert`` re-saved it weights-only), that the ONNX still
 reproduces the re-saved checkpoint's network (the export's own parity check, on random and
 synthetic inputs), and only then records the new sha256 in the file's ``pew_nav.*`` metadata and
 in the manifest (with the ONNX file's new size and sha256). Nothing is re-exported or retrained;
@@ -23,8 +23,8 @@ from export.onnx_export import obs_scale
 from export.parity import FP32_TOLERANCE, parity
 from export.samples import random_inputs, real_inputs
 from export.wrappers import deployable
-from pew_runtime.models import MANIFEST_NAME, file_sha256, load_model
-from training.checkpoint import load_checkpoint
+from pew_runtime.contract.models import MANIFEST_NAME, file_sha256, load_model
+from training.nets.checkpoint import load_checkpoint
 
 SAMPLES = 64
 

@@ -9,9 +9,10 @@ for the policies, whose rollouts do not exist yet), they come from plausible syn
 rectangular room with box and cylinder furniture, a lidar scan cast analytically from a free
 robot pose (with range noise, no-return beams past ``range_max`` and a few NaN dropouts), a
 column-rendered RGB image of the same room from the camera's viewpoint, and every observation
-vector built with ``pew_runtime.observation`` from that scan, exactly as the runtime builds it.
+vector built with ``pew_runtime.contract.observation`` from that scan, exactly as the runtime
+builds it.
 PEW values fed to the HL policies are the ground-truth labels of that room
-(``training.pew_labels``), a realistic distribution of what a trained PEW model outputs.
+(``training.pew.labels``), a realistic distribution of what a trained PEW model outputs.
 """
 
 from __future__ import annotations
@@ -23,15 +24,15 @@ from pathlib import Path
 
 import numpy as np
 
-from pew_runtime.models import TensorSpec
-from pew_runtime.observation import (
+from pew_runtime.contract.models import TensorSpec
+from pew_runtime.contract.observation import (
     hl_observation,
     ll_observation,
     occupancy_view,
     policy_beams,
 )
-from pew_runtime.spec import Spec
-from training.pew_labels import pew_labels
+from pew_runtime.contract.spec import Spec
+from training.pew.labels import pew_labels
 
 WALL_HEIGHT_M = 2.5
 
@@ -270,7 +271,7 @@ def pew_dataset_inputs(
 ) -> tuple[dict[str, np.ndarray], np.ndarray | None]:
     """Held-out samples ``offset .. offset + n`` of a PEW data set made for the same spec
     (fewer, possibly none, when the split is smaller)."""
-    from training.pew_dataset import load_split, read_manifest
+    from training.pew.dataset import load_split, read_manifest
 
     data_spec = Spec.from_dict(read_manifest(data)["spec"])
     diffs = spec.differences(data_spec)

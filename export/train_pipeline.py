@@ -27,7 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from pew_runtime.cli_base import Parser, UsageError, error, guard
+from pew_runtime.cli.args import Parser, UsageError, error, guard
 
 PROG = "pew-nav train pipeline"
 HEARTBEAT_S = 30.0  # how often a running stage records its elapsed time
@@ -62,7 +62,7 @@ PRESETS = {
 HL_STAGES = ("pew-hrl", "hl-lidar", "hl-lidar-rgb")
 FLAT_STAGES = ("ddpg-flat", "ddqn-discrete")
 STAGES = ("pew-data", "pew", "ll", *HL_STAGES, *FLAT_STAGES, "export", "eval")
-# Checkpoint file names the export and the evaluation harness expect (training.evaluate).
+# Checkpoint file names the export and the evaluation harness expect (training.evaluation.evaluate).
 CHECKPOINT_NAMES = {
     "pew": "pew_lite.pt",
     "ll": "ll.pt",

@@ -16,8 +16,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from pew_runtime.spec import Spec
-from training.pew_net import PewNet, PewOnly, decode
+from pew_runtime.contract.spec import Spec
+from training.nets.pew import PewNet, PewOnly, decode
 
 
 class WheelSpeedActor(nn.Module):

@@ -8,7 +8,7 @@ from collections.abc import Iterator
 import pytest
 import zenoh
 
-from pew_runtime.transport import (
+from pew_runtime.wire.transport import (
     bridge_listen,
     check_network_rule,
     free_loopback_port,

@@ -19,10 +19,16 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from pew_runtime.config import RuntimeConfig
-from pew_runtime.controllers import wheels_to_body
-from pew_runtime.loops import FakeClock
-from pew_runtime.messages import (
+from pew_runtime.contract.controllers import wheels_to_body
+from pew_runtime.contract.spec import DEFAULT_SPEC, Spec
+from pew_runtime.node.config import RuntimeConfig
+from pew_runtime.node.inputs import Inputs
+from pew_runtime.node.loops import FakeClock
+from pew_runtime.node.runtime import Runtime
+from pew_runtime.wire.codec import decode
+from pew_runtime.wire.topics import keys
+from pew_runtime.wire.transport import LatestValue, Publisher
+from pew_runtime.wire.types import (
     Clock,
     DiagnosticLevel,
     Diagnostics,
@@ -39,13 +45,8 @@ from pew_runtime.messages import (
     Twist,
     TwistStamped,
     WheelCommand,
-    decode,
-    keys,
 )
-from pew_runtime.runtime import Inputs, Runtime
-from pew_runtime.spec import DEFAULT_SPEC, Spec
-from pew_runtime.transport import LatestValue, Publisher
-from sim_bridge.launch import Child, Launcher, pew_nav
+from sim_bridge.stack.launch import Child, Launcher, pew_nav
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -305,7 +306,8 @@ WORLD = "1234"  # a generated home: quick to build (the named test worlds are bi
 
 
 def spawn_bridge(launcher: Launcher, port: int, ns: str) -> Child:
-    """``pew-nav sim`` on a quick generated home, started by ``launcher`` (sim_bridge.launch)."""
+    """``pew-nav sim`` on a quick generated home, started by ``launcher``
+    (sim_bridge.stack.launch)."""
     args = ["sim", "--seed", WORLD, "--port", str(port), "--ns", ns, "--time-limit", "600"]
     return launcher.start("pew-nav sim", pew_nav(*args), cwd=REPO)
 

@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from pew_runtime.spec import DEFAULT_SPEC
-from sim_bridge.actuation import ROBOT_RANGES, Actuation, ActuationConfig
-from sim_bridge.fast_backend import GridWorldBackend
-from sim_bridge.floorplan import Box, World
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from sim_bridge.grid.actuation import ROBOT_RANGES, Actuation, ActuationConfig
+from sim_bridge.grid.fast_backend import GridWorldBackend
+from sim_bridge.worlds.floorplan import Box, World
 
 SPEC = DEFAULT_SPEC
 R, SEP, W_MAX = SPEC.robot.wheel_radius, SPEC.robot.wheel_separation, SPEC.robot.max_wheel_speed
@@ -101,7 +101,7 @@ def test_bad_ranges_are_refused() -> None:
 
 
 def test_the_ll_env_observes_actual_wheel_speeds_under_dynamics() -> None:
-    from training.ll_env import LLEnvConfig, LLVecEnv
+    from training.envs.ll import LLEnvConfig, LLVecEnv
 
     ideal = LLVecEnv(LLEnvConfig(n_envs=2, world_seeds=(1000,)), SPEC, seed=0)
     slow = LLVecEnv(

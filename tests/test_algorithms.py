@@ -6,12 +6,12 @@ import pytest
 import torch
 from toy_tasks import Chain, ReachTarget
 
-from pew_runtime.spec import DEFAULT_SPEC
-from training.checkpoint import load_checkpoint
-from training.ddpg import DDPGConfig
-from training.ddpg import train as train_ddpg
-from training.dqn import DQNConfig
-from training.dqn import train as train_dqn
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from training.nets.checkpoint import load_checkpoint
+from training.rl.ddpg import DDPGConfig
+from training.rl.ddpg import train as train_ddpg
+from training.rl.dqn import DQNConfig
+from training.rl.dqn import train as train_dqn
 
 
 @pytest.mark.parametrize("td3", [False, True], ids=["ddpg", "td3-stabilised"])
@@ -72,7 +72,7 @@ def test_dqn_learns_chain(tmp_path):
 @pytest.mark.slow
 def test_ddpg_solves_pendulum(tmp_path):
     """Budget: 30k env steps, 128-unit nets; solved = mean return > -300 over 20 test episodes."""
-    from training.gym_adapter import GymVecAdapter
+    from training.envs.gym_adapter import GymVecAdapter
 
     cfg = DDPGConfig(
         out=str(tmp_path),
@@ -101,7 +101,7 @@ def test_dqn_solves_cartpole(tmp_path):
     DQN on CartPole is seed-sensitive at this budget (measured with this config: seeds 0 and 2
     reach 477 and 500, seed 1 stays near 51), so the test pins its seed.
     """
-    from training.gym_adapter import GymVecAdapter
+    from training.envs.gym_adapter import GymVecAdapter
 
     cfg = DQNConfig(
         out=str(tmp_path),

@@ -25,29 +25,22 @@ pytest.importorskip("pybullet")
 
 import zenoh
 
-from pew_runtime.messages import (
-    Clock,
-    Diagnostics,
-    GoalPose,
-    Image,
-    Odometry,
-    Scan,
-    WheelCommand,
-    decode,
-    keys,
-)
-from pew_runtime.spec import DEFAULT_SPEC
-from pew_runtime.transport import (
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from pew_runtime.wire.codec import decode
+from pew_runtime.wire.topics import keys
+from pew_runtime.wire.transport import (
     Publisher,
     check_network_rule,
     free_loopback_port,
     peer_connect,
     zenoh_config,
 )
-from sim_bridge import episode_protocol as ep
-from sim_bridge.bridge import Bridge, BridgeConfig
-from sim_bridge.floorplan import Box, World
-from sim_bridge.launch import Launcher
+from pew_runtime.wire.types import Clock, Diagnostics, GoalPose, Image, Odometry, Scan, WheelCommand
+from sim_bridge.bridge import protocol as ep
+from sim_bridge.bridge.config import BridgeConfig
+from sim_bridge.bridge.node import Bridge
+from sim_bridge.stack.launch import Launcher
+from sim_bridge.worlds.floorplan import Box, World
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -489,7 +482,7 @@ def test_arrival_and_timeout_end_episodes() -> None:
 
 
 def test_cli_usage_errors_return_2(capsys: pytest.CaptureFixture[str]) -> None:
-    from sim_bridge.bridge_cli import main
+    from sim_bridge.bridge.cli import main
 
     assert main([]) == 2
     assert main(["--world", "test-a", "--start", "1,2,0"]) == 2
@@ -502,7 +495,16 @@ def test_cli_runs_until_sigterm_and_stops_the_robot() -> None:
     port = free_loopback_port()
     root = Path(__file__).resolve().parents[1]
     env = {**os.environ, "PYTHONPATH": str(root)}
-    cmd = [sys.executable, "-m", "pew_runtime.cli", "sim", "--seed", "1234", "--port", str(port)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "pew_runtime.cli.dispatch",
+        "sim",
+        "--seed",
+        "1234",
+        "--port",
+        str(port),
+    ]
     with Launcher() as launcher:
         proc = launcher.start("pew-nav sim", cmd, cwd=root, env=env)
         with zenoh.open(zenoh_config(connect=peer_connect(port))) as session:

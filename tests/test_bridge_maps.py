@@ -17,12 +17,18 @@ import numpy as np
 import pytest
 import zenoh
 
-from pew_runtime.transport import check_network_rule, free_loopback_port, peer_connect, zenoh_config
-from sim_bridge import episode_protocol as ep
-from sim_bridge.bridge import Bridge, BridgeConfig
-from sim_bridge.bridge_cli import main as sim_main
-from sim_bridge.floorplan import Box, World
-from sim_bridge.world_access import WorldAccessError, network_world
+from pew_runtime.wire.transport import (
+    check_network_rule,
+    free_loopback_port,
+    peer_connect,
+    zenoh_config,
+)
+from sim_bridge.bridge import protocol as ep
+from sim_bridge.bridge.cli import main as sim_main
+from sim_bridge.bridge.config import BridgeConfig
+from sim_bridge.bridge.node import Bridge
+from sim_bridge.worlds.access import WorldAccessError, network_world
+from sim_bridge.worlds.floorplan import Box, World
 
 pytestmark = pytest.mark.timeout(120)
 

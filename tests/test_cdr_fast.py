@@ -1,4 +1,4 @@
-"""The hand-laid hot-path codecs (pew_runtime.cdr_fast) against the rosbags reference.
+"""The hand-laid hot-path codecs (pew_runtime.wire.cdr_fast) against the rosbags reference.
 
 The reference is ``encode``/``decode`` with the fast tables emptied: exactly the rosbags path
 they ran before cdr_fast existed. Encoding must give the same bytes; decoding the same message,
@@ -17,19 +17,18 @@ from typing import Any
 import numpy as np
 import pytest
 
-from pew_runtime import cdr_fast
-from pew_runtime.messages import (
+from pew_runtime.wire import cdr_fast
+from pew_runtime.wire.codec import decode, encode
+from pew_runtime.wire.ros import TYPESTORE
+from pew_runtime.wire.stamps import yaw_to_quaternion
+from pew_runtime.wire.types import (
     IMAGE_CHANNELS,
-    TYPESTORE,
     DecodeError,
     EncodeError,
     Image,
     Odometry,
     Scan,
     WheelCommand,
-    decode,
-    encode,
-    yaw_to_quaternion,
 )
 
 T = TYPESTORE.types

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import torch
 
-from pew_runtime.spec import DEFAULT_SPEC
-from training.checkpoint import (
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from training.nets.checkpoint import (
     build_network,
     convert_checkpoint,
     load_checkpoint,
@@ -23,7 +23,7 @@ from training.checkpoint import (
     save_checkpoint,
 )
 from training.publish import publish
-from training.replay import ReplayBuffer
+from training.rl.replay import ReplayBuffer
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -124,7 +124,7 @@ def test_no_loader_unpickles_objects() -> None:
         for n, line in enumerate(path.read_text().splitlines(), 1):
             if re.search(r"weights_only\s*=\s*False", line):
                 hits.append(f"{path.relative_to(REPO)}:{n}")
-    assert hits == [f"training/checkpoint.py:{_convert_line()}"], hits
+    assert hits == [f"training/nets/checkpoint.py:{_convert_line()}"], hits
 
 
 def _convert_line() -> int:

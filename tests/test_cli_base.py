@@ -1,14 +1,12 @@
 """Every subcommand answers bad input the same way: one line ``PROG: error: ...``, status 2,
-no usage dump and no traceback; ``--help`` is status 0 (pew_runtime.cli_base)."""
+no usage dump and no traceback; ``--help`` is status 0 (pew_runtime.cli.args)."""
 
 from __future__ import annotations
 
-import importlib
-
 import pytest
 
-from pew_runtime import cli
-from pew_runtime.cli_base import Parser, UsageError, error, guard
+from pew_runtime.cli import dispatch as cli
+from pew_runtime.cli.args import Parser, UsageError, error, guard
 
 
 def test_guard_turns_usage_errors_into_one_line_and_status_2(
@@ -31,19 +29,19 @@ def test_parser_raises_instead_of_exiting() -> None:
         p.parse_args(["--n", "many"])
 
 
-@pytest.mark.parametrize("name", sorted(cli.SUBCOMMANDS))
+@pytest.mark.parametrize("name", sorted(n for n in cli.commands() if " " not in n))
 def test_each_subcommand_refuses_an_unknown_option_in_one_line(
     name: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    module = importlib.import_module(cli.SUBCOMMANDS[name][0])
-    assert module.main(["--no-such-option"]) == 2
+    main = cli.commands()[name].load()
+    assert main(["--no-such-option"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"pew-nav {name}: error: "), err
     assert "--no-such-option" in err[0] or "required" in err[0], err
 
 
-@pytest.mark.parametrize("name", sorted(cli.SUBCOMMANDS))
+@pytest.mark.parametrize("name", sorted(n for n in cli.commands() if " " not in n))
 def test_each_subcommand_help_is_status_0(name: str, capsys: pytest.CaptureFixture[str]) -> None:
-    module = importlib.import_module(cli.SUBCOMMANDS[name][0])
-    assert module.main(["--help"]) == 0
+    main = cli.commands()[name].load()
+    assert main(["--help"]) == 0
     assert "usage: pew-nav" in capsys.readouterr().out

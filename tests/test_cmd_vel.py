@@ -17,23 +17,17 @@ import pytest
 import zenoh
 from helpers import OPEN_ROOM, SPEC, MemoryOutputs, fake_runtime, nonzero, stub_models, wait_until
 
-from pew_runtime import run_cli
-from pew_runtime.config import ConfigError, RuntimeConfig
-from pew_runtime.controllers import wheels_to_body
-from pew_runtime.loops import FakeClock
-from pew_runtime.messages import (
-    GoalPose,
-    Image,
-    Odometry,
-    Scan,
-    Twist,
-    TwistStamped,
-    decode,
-    encode,
-    keys,
-)
-from pew_runtime.runtime import Inputs, NavState, Runtime, zenoh_runtime
-from pew_runtime.transport import (
+from pew_runtime.contract.controllers import wheels_to_body
+from pew_runtime.node import run_cli
+from pew_runtime.node.config import ConfigError, RuntimeConfig
+from pew_runtime.node.inputs import Inputs
+from pew_runtime.node.loops import FakeClock
+from pew_runtime.node.navigator import NavState
+from pew_runtime.node.runtime import Runtime
+from pew_runtime.node.zenoh_runtime import zenoh_runtime
+from pew_runtime.wire.codec import decode, encode
+from pew_runtime.wire.topics import keys
+from pew_runtime.wire.transport import (
     LatestValue,
     Publisher,
     bridge_listen,
@@ -42,6 +36,7 @@ from pew_runtime.transport import (
     open_session,
     zenoh_config,
 )
+from pew_runtime.wire.types import GoalPose, Image, Odometry, Scan, Twist, TwistStamped
 
 pytestmark = pytest.mark.timeout(60)
 

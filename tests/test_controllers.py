@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from pew_runtime.controllers import RotationTask, body_to_wheels, wheels_to_body
-from pew_runtime.spec import DEFAULT_SPEC
+from pew_runtime.contract.controllers import RotationTask, body_to_wheels, wheels_to_body
+from pew_runtime.contract.spec import DEFAULT_SPEC
 
 
 def test_body_wheel_round_trip():
@@ -35,7 +35,7 @@ def test_rotation_task_reaches_target_with_ideal_kinematics(relative):
 def test_the_scalar_fast_paths_equal_the_array_maths():
     """``wrap_angle`` and ``body_to_wheels`` take a shortcut for one float (the per-tick rotation
     controller); it must give the array path's numbers bit for bit, signed zeros included."""
-    from pew_runtime.observation import wrap_angle
+    from pew_runtime.contract.observation import wrap_angle
 
     rng = np.random.default_rng(0)
     angles = np.concatenate(

@@ -3,7 +3,7 @@
 import json
 from pathlib import Path
 
-from sim_bridge.demo import ENDED, main
+from sim_bridge.stack.demo import ENDED, main
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 

@@ -1,4 +1,4 @@
-"""The grid lidar by faces (sim_bridge.edge_cast) against the plain cell walk it replaced."""
+"""The grid lidar by faces (sim_bridge.grid.edge_cast) against the plain cell walk it replaced."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ import numba as nb
 import numpy as np
 import pytest
 
-from pew_runtime.spec import DEFAULT_SPEC, Spec
-from sim_bridge.edge_cast import _atan2_fast, front_faces
-from sim_bridge.fast_backend import GridWorldBackend
-from sim_bridge.floorplan import OccupancyGrid
+from pew_runtime.contract.spec import DEFAULT_SPEC, Spec
+from sim_bridge.grid.edge_cast import _atan2_fast, front_faces
+from sim_bridge.grid.fast_backend import GridWorldBackend
+from sim_bridge.worlds.floorplan import OccupancyGrid
 
 
 @nb.njit(cache=True)
@@ -146,7 +146,7 @@ def test_face_cast_equals_the_plain_cell_walk(spec: Spec) -> None:
 def test_face_cast_equals_the_walk_in_generated_homes() -> None:
     """Training homes (walls, turned furniture, doors): the serial and parallel builds and the
     cell walk give the same scans from free poses."""
-    from sim_bridge.world_gen import generate_world
+    from sim_bridge.worlds.generate import generate_world
 
     rng = np.random.default_rng(3)
     for seed in (5, 6):

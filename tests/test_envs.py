@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from pew_runtime.controllers import body_to_wheels
-from pew_runtime.navigation import SubgoalEnd
-from pew_runtime.spec import DEFAULT_SPEC
-from sim_bridge.floorplan import Box, Room, World
-from training.hl_env import HLEnvConfig, HLVecEnv, Task
-from training.ll_env import LLEnv, LLEnvConfig, LLVecEnv
-from training.nav_worlds import NavWorld
-from training.perception import PewLabelPerception
+from pew_runtime.contract.controllers import body_to_wheels
+from pew_runtime.contract.navigation import SubgoalEnd
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from sim_bridge.worlds.floorplan import Box, Room, World
+from training.envs.hl import HLEnvConfig, HLVecEnv, Task
+from training.envs.ll import LLEnv, LLEnvConfig, LLVecEnv
+from training.envs.perception import PewLabelPerception
+from training.worlds.nav_worlds import NavWorld
 
 SPEC = DEFAULT_SPEC
 
@@ -161,7 +161,7 @@ def test_flat_reward_constants_shape_each_outcome(room):
     """The flat baselines' reward (eq. 7 toward the final target) with overridden constants:
     progress times ``c_d`` plus the step cost, the step cost alone while turning in place, and
     the arrival and collision rewards replacing both."""
-    from training.flat_env import FlatEnvConfig, FlatNavVecEnv, parse_reward
+    from training.envs.flat import FlatEnvConfig, FlatNavVecEnv, parse_reward
 
     over = parse_reward("arrive=50,collision=-25,progress=4,step=-0.1")
     env = FlatNavVecEnv(FlatEnvConfig(n_envs=1, **over), worlds=room)

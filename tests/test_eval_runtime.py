@@ -14,15 +14,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pew_runtime.spec import DEFAULT_SPEC as SPEC
-from sim_bridge.kinematic_sim import KinematicSim
-from sim_bridge.world import load_world
+from pew_runtime.contract.spec import DEFAULT_SPEC as SPEC
+from sim_bridge.bridge.kinematic_sim import KinematicSim
+from sim_bridge.worlds.catalog import load_world
+from training.envs.perception import RaycastRenderer
 from training.eval_cli import main
-from training.nav_worlds import NavWorld
-from training.perception import RaycastRenderer
+from training.worlds.nav_worlds import NavWorld
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
-# File name -> (role, net kwargs): what training.evaluate.CHECKPOINTS names, tiny networks.
+# File name -> (role, net kwargs): what training.evaluation.evaluate.CHECKPOINTS names, tiny
+# networks.
 FRESH = {
     "pew_lite": ("pew", None),
     "ll": ("ll", {"hidden": 32}),
@@ -36,8 +37,8 @@ def fresh_models(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Checkpoints (for the in-process run) and their ONNX exports (for the runtime)."""
     from export.manifest import write_manifest
     from export.pipeline import ExportOptions, export_network
-    from training.checkpoint import load_checkpoint, save_fresh_checkpoint
-    from training.pew_net import PewNetConfig
+    from training.nets.checkpoint import load_checkpoint, save_fresh_checkpoint
+    from training.nets.pew import PewNetConfig
 
     root = tmp_path_factory.mktemp("models")
     done = []
@@ -128,7 +129,7 @@ def test_through_runtime_bad_arguments(fresh_models: Path, capsys) -> None:
 
 def test_stale_export_is_refused(fresh_models: Path, tmp_path: Path) -> None:
     """An ONNX file exported from another checkpoint than the .pt beside it: refused up front."""
-    from training.eval_runtime import method_model_dir
+    from training.evaluation.through_runtime import method_model_dir
 
     for f in fresh_models.iterdir():
         (tmp_path / f.name).write_bytes(f.read_bytes())
@@ -182,10 +183,11 @@ def _decision_steps(decisions: str, lidar_only: bool = False) -> tuple[list[int]
     """Drive straight at 1 m/s towards a subgoal 0.5 m ahead; the steps that decided."""
     import dataclasses
 
-    from pew_runtime.config import RuntimeConfig
-    from pew_runtime.loops import FakeClock
-    from pew_runtime.messages import Clock, GoalPose, Image, Odometry, Scan
-    from pew_runtime.runtime import Inputs, Runtime
+    from pew_runtime.node.config import RuntimeConfig
+    from pew_runtime.node.inputs import Inputs
+    from pew_runtime.node.loops import FakeClock
+    from pew_runtime.node.runtime import Runtime
+    from pew_runtime.wire.types import Clock, GoalPose, Image, Odometry, Scan
 
     hl = _Stub(action=np.array([1]), q_values=np.zeros((1, 23), np.float32))  # (0.5, 0) ahead
     models = {"ll": _Stub(wheel_speeds=np.ones((1, 2), np.float32))}

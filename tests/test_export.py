@@ -21,7 +21,7 @@ from export.parity import FP32_TOLERANCE, MIN_SAMPLES, abs_error, check_model
 from export.pipeline import Exported, ExportOptions, export_int8, export_network
 from export.samples import plausible_scenes, random_inputs, real_inputs
 from export.wrappers import RgbFeatures, deployable
-from pew_runtime.models import (
+from pew_runtime.contract.models import (
     META_PREFIX,
     MODEL_ROLES,
     REQUIRED_META,
@@ -31,10 +31,10 @@ from pew_runtime.models import (
     read_manifest,
     role_io,
 )
-from pew_runtime.spec import DEFAULT_SPEC, LidarSpec, Spec
-from training.checkpoint import ROLES, load_checkpoint
-from training.pew_dataset import pack_views, write_manifest, write_shard
-from training.pew_net import decode
+from pew_runtime.contract.spec import DEFAULT_SPEC, LidarSpec, Spec
+from training.nets.checkpoint import ROLES, load_checkpoint
+from training.nets.pew import decode
+from training.pew.dataset import pack_views, write_manifest, write_shard
 
 NETS = {
     "pew": TINY_PEW,
@@ -247,10 +247,11 @@ def test_cli_rejects_bad_arguments(
 
 
 def test_registered_as_pew_nav_subcommand(capsys: pytest.CaptureFixture[str]) -> None:
-    from pew_runtime.cli import SUBCOMMANDS
-    from pew_runtime.cli import main as pew_nav
+    from pew_runtime.cli.dispatch import commands
+    from pew_runtime.cli.dispatch import main as pew_nav
 
-    assert SUBCOMMANDS["export"][:2] == ("export.cli", "export")
+    command = commands()["export"]
+    assert (command.target, command.extra) == ("export.cli:main", "export")
     assert pew_nav(["export", "--help"]) == 0
     assert "--checkpoints" in capsys.readouterr().out
 
@@ -296,14 +297,14 @@ def test_real_pew_inputs_come_from_a_data_set(tmp_path: Path) -> None:
 def test_onnx_pew_perception_matches_torch(exported: dict) -> None:
     """Evaluation and HL training may read PEW through onnxruntime (what the robot runs, and
     faster); on the same rendered images and scans it must give the torch model's values."""
-    from sim_bridge.world import load_world
-    from training.nav_worlds import NavWorld
-    from training.perception import (
+    from sim_bridge.worlds.catalog import load_world
+    from training.envs.perception import (
         OnnxPerception,
         PewModelPerception,
         RaycastRenderer,
         RgbFeaturePerception,
     )
+    from training.worlds.nav_worlds import NavWorld
 
     result, ckpt = exported["pew"]
     nav = NavWorld(load_world("test-b"), DEFAULT_SPEC)
@@ -368,7 +369,7 @@ def test_a_pew_net_on_a_pooled_occupancy_view_exports_and_reads_fractions(tmp_pa
 
 @pytest.mark.parametrize("factor", [0, 3, 8])
 def test_an_occupancy_pooling_that_does_not_fit_the_view_is_refused(factor: int) -> None:
-    from training.pew_net import PewNet, PewNetConfig
+    from training.nets.pew import PewNet, PewNetConfig
 
     with pytest.raises(ValueError, match=r"occ_downsample|occupancy\.cells"):
         PewNet(DEFAULT_SPEC, PewNetConfig(**(TINY_PEW | {"occ_downsample": factor})))
@@ -376,7 +377,7 @@ def test_an_occupancy_pooling_that_does_not_fit_the_view_is_refused(factor: int)
 
 def test_the_micro_variant_costs_under_a_third_of_lite() -> None:
     """What micro is for: the multiply-adds of one image (counted on the convolutions)."""
-    from training.pew_net import PewNet, PewNetConfig
+    from training.nets.pew import PewNet, PewNetConfig
 
     def macs(variant: str) -> int:
         net = PewNet(DEFAULT_SPEC, PewNetConfig.preset(variant)).eval()

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from pew_runtime.spec import DEFAULT_SPEC
-from sim_bridge.fast_backend import GridWorldBackend
-from sim_bridge.floorplan import Box, World, rasterize
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from sim_bridge.grid.fast_backend import GridWorldBackend
+from sim_bridge.worlds.floorplan import Box, World, rasterize
 
 pybullet = pytest.importorskip("pybullet")
-from sim_bridge.sim import PybulletSim  # noqa: E402
+from sim_bridge.bridge.pybullet_sim import PybulletSim  # noqa: E402
 
 WALL = 0.1
 ROBOT = DEFAULT_SPEC.robot

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pew_runtime.observation import ll_observation, polar
-from pew_runtime.spec import DEFAULT_SPEC
-from training.fast_obs import ll_observation_rows
+from pew_runtime.contract.observation import ll_observation, polar
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from training.envs.fast_obs import ll_observation_rows
 
 
 def _scans(rng: np.random.Generator, n: int) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""pew-nav's tasks as registered Gymnasium envs (training.gym_envs): registered on ``import
+"""pew-nav's tasks as registered Gymnasium envs (training.envs.gym_envs): registered on ``import
 training``, each passing gymnasium's checker, worlds by name / seed / map / split, seeding,
 the batched backend as a ``gymnasium.vector.VectorEnv``, and a tiny agent that learns through a
 registered id."""
@@ -16,8 +16,8 @@ from gymnasium.utils.env_checker import check_env
 from helpers import BLOCK_YAML, write_map
 
 import training  # noqa: F401  (registers the ids)
-from training.gym_envs import PewNavVectorEnv
-from training.gym_register import ENV_IDS
+from training.envs.gym_envs import PewNavVectorEnv
+from training.envs.gym_register import ENV_IDS
 
 pytestmark = pytest.mark.timeout(300)
 REPO = Path(__file__).resolve().parent.parent

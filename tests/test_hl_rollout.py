@@ -1,4 +1,5 @@
-"""The HL env's compiled subgoal loop (training.hl_rollout) against its Python loop, bit for bit."""
+"""The HL env's compiled subgoal loop (training.envs.hl_rollout) against its Python loop, bit for
+bit."""
 
 from __future__ import annotations
 
@@ -8,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pew_runtime.navigation import SubgoalEnd
-from pew_runtime.spec import DEFAULT_SPEC
-from sim_bridge.actuation import ROBOT_RANGES
-from training.checkpoint import load_checkpoint
-from training.fast_policy import CompiledMLP
-from training.hl_env import HLEnvConfig, HLVecEnv
-from training.nav_worlds import load_nav_worlds, policy_world_seeds
+from pew_runtime.contract.navigation import SubgoalEnd
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from sim_bridge.grid.actuation import ROBOT_RANGES
+from training.envs.hl import HLEnvConfig, HLVecEnv
+from training.nets.checkpoint import load_checkpoint
+from training.nets.fast_policy import CompiledMLP
+from training.worlds.nav_worlds import load_nav_worlds, policy_world_seeds
 
 SPEC = DEFAULT_SPEC
 LL = Path(__file__).resolve().parents[1] / "models" / "ll.pt"
@@ -107,8 +108,8 @@ def test_eval_runs_the_compiled_loop_on_request(worlds) -> None:
     """``pew-nav eval --ll-loop compiled`` gives the HL env the CompiledMLP (the training
     loop); the default keeps the numpy LL and the Python loop every documented figure used;
     the compiled loop with the shield, or a loop of another name, is refused."""
-    from training.evaluate import EvalConfig, make_env
-    from training.fast_policy import NumpyMLP
+    from training.evaluation.evaluate import EvalConfig, make_env
+    from training.nets.fast_policy import NumpyMLP
 
     models = LL.parent
     kw = {"methods": ("hl-lidar",), "worlds": ("val-00",)}

@@ -2,12 +2,12 @@
 the onboard runtime imports no torch, pybullet, numba or matplotlib.
 
 The static part is import-linter's, with the contracts in pyproject.toml. What it cannot see
-are the subcommands ``pew_runtime.cli`` imports by name at run time; those are checked here.
+are the subcommands ``pew_runtime.cli.dispatch`` imports by name at run time; those are checked
+here.
 """
 
 from __future__ import annotations
 
-import importlib
 import importlib.util
 import tomllib
 from pathlib import Path
@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from importlinter.cli import EXIT_STATUS_SUCCESS, lint_imports
 
-from pew_runtime import cli
+from pew_runtime.cli import dispatch as cli
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -48,20 +48,44 @@ def test_import_linter_contracts_are_kept(
         assert f"{contract['name']} KEPT" in out, out
 
 
-# Every module pew_runtime.cli imports by name: the subcommands, and the nested ones routed to
-# another package (``pew-nav train pipeline`` lives in export).
-NAMED = {name: (module, extra) for name, (module, extra, _) in cli.SUBCOMMANDS.items()}
-NAMED |= {" ".join(key): value for key, value in cli.NESTED.items()}
+# Every registered subcommand (entry-point group ``pew_nav.commands``), nested routes included
+# (``pew-nav train pipeline`` lives in export): its module lives in the package its extra
+# installs, and has a ``main``.
+COMMANDS = cli.commands()
 
 
-@pytest.mark.parametrize("name", sorted(NAMED))
-def test_string_named_subcommands_resolve_inside_their_layer(name: str) -> None:
-    module_name, extra = NAMED[name]
+def test_every_subcommand_is_registered() -> None:
+    assert set(COMMANDS) == {
+        "run",
+        "replay",
+        "world",
+        "sim",
+        "demo",
+        "train",
+        "eval",
+        "export",
+        "bench",
+        "train pipeline",
+    }
+
+
+@pytest.mark.parametrize("name", sorted(COMMANDS))
+def test_registered_subcommands_resolve_inside_their_layer(name: str) -> None:
+    command = COMMANDS[name]
+    module_name = command.target.partition(":")[0]
     top = module_name.split(".")[0]
     assert top in cli.OWN_PACKAGES, f"{name}: {module_name} is outside the project"
-    assert extra in PACKAGE_OF_EXTRA, f"{name}: unknown extra {extra!r}"
-    want = PACKAGE_OF_EXTRA[extra]
-    assert top in want, f"{name}: {module_name} is in {top}; its extra {extra!r} installs {want}"
+    assert command.extra in PACKAGE_OF_EXTRA, f"{name}: unknown extra {command.extra!r}"
+    want = PACKAGE_OF_EXTRA[command.extra]
+    assert top in want, f"{name}: {module_name} is in {top}; its extra installs {want}"
     assert importlib.util.find_spec(module_name) is not None, f"{name}: no module {module_name}"
-    module = importlib.import_module(module_name)
-    assert callable(getattr(module, "main", None)), f"{name}: {module_name} has no main()"
+    assert callable(command.load()), f"{name}: {command.target} is not callable"
+
+
+def test_the_dispatcher_runs_a_nested_route_and_refuses_an_unknown_one(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert cli.main(["train", "pipeline", "--help"]) == 0
+    assert "usage: pew-nav train pipeline" in capsys.readouterr().out
+    assert cli.main(["no-such-command"]) == 2
+    assert "unknown command 'no-such-command'" in capsys.readouterr().err

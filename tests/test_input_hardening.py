@@ -22,25 +22,16 @@ from typing import Any
 import numpy as np
 import pytest
 
-from pew_runtime.config import RuntimeConfig, SensorsConfig
-from pew_runtime.loops import FakeClock
-from pew_runtime.messages import (
-    TYPESTORE,
-    Clock,
-    GoalPose,
-    Image,
-    Message,
-    Odometry,
-    Scan,
-    WheelCommand,
-    decode,
-    encode,
-    validate_goal,
-    validate_odometry,
-    validate_scan,
-)
-from pew_runtime.runtime import Inputs, NavState, Runtime
-from pew_runtime.spec import DEFAULT_SPEC
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from pew_runtime.node.config import RuntimeConfig, SensorsConfig
+from pew_runtime.node.inputs import Inputs
+from pew_runtime.node.loops import FakeClock
+from pew_runtime.node.navigator import NavState
+from pew_runtime.node.runtime import Runtime
+from pew_runtime.wire.codec import decode, encode
+from pew_runtime.wire.ros import TYPESTORE
+from pew_runtime.wire.types import Clock, GoalPose, Image, Message, Odometry, Scan, WheelCommand
+from pew_runtime.wire.validate import validate_goal, validate_odometry, validate_scan
 
 SPEC = DEFAULT_SPEC
 OPEN_ROOM = np.full(SPEC.lidar.beams, 3.0, dtype=np.float32)

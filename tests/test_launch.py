@@ -1,4 +1,5 @@
-"""``sim_bridge.launch``: readiness on a real signal, a clear error for a child that exits early,
+"""``sim_bridge.stack.launch``: readiness on a real signal, a clear error for a child that exits
+early,
 and no process left behind on any way out (an error, Ctrl-C, SIGTERM, a child deaf to SIGTERM).
 
 The children are small Python scripts (and one zenoh publisher on a free loopback port, never
@@ -18,15 +19,16 @@ from pathlib import Path
 
 import pytest
 
-from pew_runtime.messages import WheelCommand, keys
-from pew_runtime.transport import (
+from pew_runtime.wire.topics import keys
+from pew_runtime.wire.transport import (
     bridge_listen,
     check_network_rule,
     free_loopback_port,
     open_session,
     zenoh_config,
 )
-from sim_bridge.launch import Launcher, LaunchError, Recorder
+from pew_runtime.wire.types import WheelCommand
+from sim_bridge.stack.launch import Launcher, LaunchError, Recorder
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -141,7 +143,7 @@ def test_stop_and_kill_one_child_are_not_failures(tmp_path: Path) -> None:
 PARENT = """
 import signal, sys, time
 signal.signal(signal.SIGINT, signal.default_int_handler)
-from sim_bridge.launch import Launcher
+from sim_bridge.stack.launch import Launcher
 with Launcher() as launcher:
     child = launcher.start("sleeper", [sys.executable, "-c", "import time; time.sleep(60)"])
     print(child.pid, flush=True)
@@ -176,8 +178,8 @@ def test_the_parent_interrupted_leaves_no_child_behind(signum: int) -> None:
 
 PUBLISHER = """
 import sys, time
-from pew_runtime.messages import WheelCommand, keys
-from pew_runtime.transport import Publisher, open_session, peer_connect, zenoh_config
+from pew_runtime.wire import WheelCommand, keys
+from pew_runtime.wire.transport import Publisher, open_session, peer_connect, zenoh_config
 port = int(sys.argv[1])
 with open_session(zenoh_config(connect=peer_connect(port))) as session:
     with Publisher(session, keys("launch_test").cmd_wheels) as pub:

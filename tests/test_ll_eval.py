@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from pew_runtime.spec import DEFAULT_SPEC
-from training.checkpoint import build_network, save_checkpoint
+from pew_runtime.contract.spec import DEFAULT_SPEC
 from training.cli import main as train_main
-from training.ll_eval import evaluate_ll
+from training.evaluation.ll_eval import evaluate_ll
+from training.nets.checkpoint import build_network, save_checkpoint
 
 
 def _straight_actor() -> torch.nn.Module:

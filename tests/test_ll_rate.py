@@ -23,21 +23,15 @@ import numpy as np
 import pytest
 import zenoh
 
-from pew_runtime.config import RuntimeConfig
-from pew_runtime.loops import RATE_WINDOW_S, FakeClock, LoopStats
-from pew_runtime.messages import (
-    DiagnosticLevel,
-    GoalPose,
-    Odometry,
-    Scan,
-    WheelCommand,
-    decode,
-    encode,
-    keys,
-)
-from pew_runtime.runtime import Inputs, Runtime, zenoh_runtime
-from pew_runtime.spec import DEFAULT_SPEC
-from pew_runtime.transport import (
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from pew_runtime.node.config import RuntimeConfig
+from pew_runtime.node.inputs import Inputs
+from pew_runtime.node.loops import RATE_WINDOW_S, FakeClock, LoopStats
+from pew_runtime.node.runtime import Runtime
+from pew_runtime.node.zenoh_runtime import zenoh_runtime
+from pew_runtime.wire.codec import decode, encode
+from pew_runtime.wire.topics import keys
+from pew_runtime.wire.transport import (
     Publisher,
     bridge_listen,
     check_network_rule,
@@ -45,6 +39,7 @@ from pew_runtime.transport import (
     open_session,
     zenoh_config,
 )
+from pew_runtime.wire.types import DiagnosticLevel, GoalPose, Odometry, Scan, WheelCommand
 
 pytestmark = pytest.mark.timeout(120)
 

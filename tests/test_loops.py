@@ -8,7 +8,8 @@ import time
 import numpy as np
 import pytest
 
-from pew_runtime.loops import (
+from pew_runtime.node.lockstep import SimSchedule
+from pew_runtime.node.loops import (
     Alignment,
     FakeClock,
     MidpointPhase,
@@ -16,7 +17,6 @@ from pew_runtime.loops import (
     RateLoop,
     RollingStats,
 )
-from pew_runtime.runtime.lockstep import SimSchedule
 
 pytestmark = pytest.mark.timeout(30)
 

@@ -12,9 +12,12 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from mcap_ros2._dynamic import generate_dynamic
 
-from pew_runtime.messages import (
-    MESSAGE_TYPES,
-    TYPESTORE,
+from pew_runtime.contract.spec import Spec
+from pew_runtime.wire.codec import decode, encode
+from pew_runtime.wire.ros import MESSAGE_TYPES, TYPESTORE
+from pew_runtime.wire.stamps import stamp_to_time, time_to_stamp, wire_stamp
+from pew_runtime.wire.topics import keys, validate_namespace
+from pew_runtime.wire.types import (
     WHEEL_JOINT_NAMES,
     Clock,
     DecodeError,
@@ -30,18 +33,8 @@ from pew_runtime.messages import (
     Twist,
     TwistStamped,
     WheelCommand,
-    decode,
-    encode,
-    keys,
-    stamp_to_time,
-    time_to_stamp,
-    validate_image,
-    validate_namespace,
-    validate_odometry,
-    validate_scan,
-    wire_stamp,
 )
-from pew_runtime.spec import Spec
+from pew_runtime.wire.validate import validate_image, validate_odometry, validate_scan
 
 SPEC = Spec()
 

@@ -10,7 +10,7 @@ from train_helpers import TINY_PEW, make_checkpoint
 
 from training.cli import main as train_main
 from training.eval_cli import main as eval_main
-from training.evaluate import CHECKPOINTS
+from training.evaluation.evaluate import CHECKPOINTS
 
 RESULT_KEYS = {
     "method",
@@ -151,7 +151,7 @@ def test_eval_rejects_bad_arguments(models, capsys):
 
 def test_runs_merge_into_the_report_of_one_run(models, tmp_path):
     """Methods evaluated in separate processes merge into exactly the one-run report."""
-    from training.eval_report import markdown_tables, merge_reports
+    from training.evaluation.report import markdown_tables, merge_reports
 
     def run(methods: str, name: str, seed: str = "5", worlds: str = "test-b") -> dict:
         path = tmp_path / f"{name}.json"
@@ -191,7 +191,7 @@ def test_hl_from_exported_perception_keeps_its_role(models, tmp_path, method, ro
     checkpoint must still carry the HL role (a regression: it once took the perception's)."""
 
     from export.cli import main as export_main
-    from training.checkpoint import load_checkpoint
+    from training.nets.checkpoint import load_checkpoint
 
     make_checkpoint(tmp_path / "pew", "pew", TINY_PEW)
     feats = "always" if method == "hl-lidar-rgb" else "never"
@@ -208,7 +208,7 @@ def test_hl_from_exported_perception_keeps_its_role(models, tmp_path, method, ro
 def test_a_checkpoint_whose_network_mismatches_its_role_is_refused(models, tmp_path):
     import torch
 
-    from training.checkpoint import load_checkpoint
+    from training.nets.checkpoint import load_checkpoint
 
     state = torch.load(models / "hl_lidar.pt", weights_only=True)
     state["role"] = "pew"
@@ -280,8 +280,8 @@ def test_robot_actuation_moves_the_same_episodes_differently(models, tmp_path, c
 
 
 def test_turn_back_mask_forbids_only_the_opposite_turn_after_a_turn():
-    from pew_runtime.navigation import turn_back_mask
-    from pew_runtime.spec import DEFAULT_SPEC as spec
+    from pew_runtime.contract.navigation import turn_back_mask
+    from pew_runtime.contract.spec import DEFAULT_SPEC as spec
 
     n_grid = spec.subgoals.n_grid
     signs = np.sign(spec.subgoals.rotation_angles())
@@ -299,11 +299,12 @@ def test_an_hl_trained_with_no_turn_back_turns_the_rule_on_in_the_runtime(models
     import types
 
     from export.cli import main as export_main
-    from pew_runtime.config import RuntimeConfig
-    from pew_runtime.loops import FakeClock
-    from pew_runtime.models import load_model
-    from pew_runtime.runtime import Inputs, Runtime
-    from pew_runtime.spec import DEFAULT_SPEC
+    from pew_runtime.contract.models import load_model
+    from pew_runtime.contract.spec import DEFAULT_SPEC
+    from pew_runtime.node.config import RuntimeConfig
+    from pew_runtime.node.inputs import Inputs
+    from pew_runtime.node.loops import FakeClock
+    from pew_runtime.node.runtime import Runtime
 
     run, ckpts = tmp_path / "run", tmp_path / "ckpts"
     args = ["hl-lidar", "--preset", "ci", "--ll", str(models / "ll.pt"), "--pew-source", "labels"]
@@ -335,7 +336,7 @@ def test_an_hl_trained_with_no_turn_back_turns_the_rule_on_in_the_runtime(models
 
 
 def test_double_dqn_for_the_hl_is_recorded_in_the_checkpoint(models, tmp_path):
-    from training.checkpoint import load_checkpoint
+    from training.nets.checkpoint import load_checkpoint
 
     run = tmp_path / "run"
     args = ["hl-lidar", "--preset", "ci", "--ll", str(models / "ll.pt"), "--pew-source", "labels"]
@@ -345,9 +346,9 @@ def test_double_dqn_for_the_hl_is_recorded_in_the_checkpoint(models, tmp_path):
 
 
 def test_an_hl_trained_with_the_shield_drives_the_shielded_ll_and_records_it(models, tmp_path):
-    from pew_runtime.spec import DEFAULT_SPEC
-    from training.checkpoint import load_checkpoint
+    from pew_runtime.contract.spec import DEFAULT_SPEC
     from training.methods import actor_policy, build_hl_env, shielded_policy
+    from training.nets.checkpoint import load_checkpoint
 
     run = tmp_path / "run"
     args = ["hl-lidar", "--preset", "ci", "--ll", str(models / "ll.pt"), "--pew-source", "labels"]
@@ -379,9 +380,9 @@ def test_a_flat_baselines_reward_override_trains_is_recorded_and_binds_the_run(
 ):
     """``--reward`` reaches the env the baseline trains in, the checkpoint records it, and the
     run refuses to resume on another reward (a mixed reward would be no measurement)."""
-    from training.checkpoint import load_checkpoint, same_reward
-    from training.flat_env import parse_reward
+    from training.envs.flat import parse_reward
     from training.methods import _flat_env
+    from training.nets.checkpoint import load_checkpoint, same_reward
 
     env = _flat_env("ci", "continuous", reward=parse_reward("collision=-20,progress=5"))
     try:

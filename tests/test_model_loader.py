@@ -13,7 +13,7 @@ import numpy as np
 import onnx
 import pytest
 
-from pew_runtime.models import (
+from pew_runtime.contract.models import (
     MANIFEST_NAME,
     META_PREFIX,
     ModelError,
@@ -21,7 +21,7 @@ from pew_runtime.models import (
     load_model_set,
     session_options,
 )
-from pew_runtime.spec import DEFAULT_SPEC, LidarSpec
+from pew_runtime.contract.spec import DEFAULT_SPEC, LidarSpec
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -32,7 +32,7 @@ def models(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     from export.manifest import write_manifest
     from export.pipeline import export_network
-    from training.checkpoint import load_checkpoint, save_fresh_checkpoint
+    from training.nets.checkpoint import load_checkpoint, save_fresh_checkpoint
 
     root = tmp_path_factory.mktemp("models")
     done = []
@@ -191,8 +191,8 @@ def test_runtime_loads_models_without_torch_or_onnx(models: Path) -> None:
 
         sys.meta_path.insert(0, Block())
         import numpy as np
-        from pew_runtime.models import load_model, load_model_set
-        from pew_runtime.spec import DEFAULT_SPEC
+        from pew_runtime.contract.models import load_model, load_model_set
+        from pew_runtime.contract.spec import DEFAULT_SPEC
 
         ll = load_model({str(models / "ll.onnx")!r}, "ll", DEFAULT_SPEC)
         out = ll.run(obs=np.zeros((2, DEFAULT_SPEC.ll_obs_dim), np.float32))

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from pew_runtime.spec import DEFAULT_SPEC
-from sim_bridge.multi_grid import MultiGrid
-from training.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
-from training.world_stream import StreamConfig, stream_seeds, stream_world
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from sim_bridge.grid.multi_grid import MultiGrid
+from training.worlds.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
+from training.worlds.stream import StreamConfig, stream_seeds, stream_world
 
 
 def _poses(navs, rng, per_world):

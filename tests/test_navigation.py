@@ -1,6 +1,7 @@
-"""The navigation rules (pew_runtime.navigation), and the HL env and the runtime agreeing on them.
+"""The navigation rules (pew_runtime.contract.navigation), and the HL env and the runtime agreeing
+on them.
 
-The cross-check runs one action sequence through ``training.hl_env.HLVecEnv`` and through the
+The cross-check runs one action sequence through ``training.envs.hl.HLVecEnv`` and through the
 runtime in lockstep (``navigation.decisions = "subgoal-end"``, as ``eval --through-runtime``
 runs it),
 on the same world backend with the same scripted LL, and compares every subgoal and how each
@@ -17,11 +18,8 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from pew_runtime.config import RuntimeConfig
-from pew_runtime.controllers import wheels_to_body
-from pew_runtime.loops import FakeClock
-from pew_runtime.messages import Clock, GoalPose, Odometry, Scan
-from pew_runtime.navigation import (
+from pew_runtime.contract.controllers import wheels_to_body
+from pew_runtime.contract.navigation import (
     SubgoalEnd,
     decode_action,
     far_subgoal_m,
@@ -31,12 +29,17 @@ from pew_runtime.navigation import (
     subgoal_end,
     time_up,
 )
-from pew_runtime.observation import grid_subgoals, rotation_angles, to_world_frame
-from pew_runtime.runtime import Inputs, NavState, Runtime
-from pew_runtime.spec import DEFAULT_SPEC
-from training.episodes import behaviour_counts
-from training.hl_env import HLEnvConfig, HLVecEnv, Task
-from training.nav_worlds import NavWorld
+from pew_runtime.contract.observation import grid_subgoals, rotation_angles, to_world_frame
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from pew_runtime.node.config import RuntimeConfig
+from pew_runtime.node.inputs import Inputs
+from pew_runtime.node.loops import FakeClock
+from pew_runtime.node.navigator import NavState
+from pew_runtime.node.runtime import Runtime
+from pew_runtime.wire.types import Clock, GoalPose, Odometry, Scan
+from training.envs.episodes import behaviour_counts
+from training.envs.hl import HLEnvConfig, HLVecEnv, Task
+from training.worlds.nav_worlds import NavWorld
 
 SPEC = DEFAULT_SPEC
 T = SPEC.control.subgoal_timeout_s
@@ -115,7 +118,7 @@ def test_one_enum_names_the_ends_and_reads_old_names() -> None:
 
 
 def _open_room() -> NavWorld:
-    from sim_bridge.floorplan import Box, Room, World
+    from sim_bridge.worlds.floorplan import Box, Room, World
 
     w, h, t = 8.0, 6.0, 0.1
     walls = (
@@ -135,7 +138,7 @@ def room() -> NavWorld:
 def _scripted_ll(speed: float) -> Callable[[np.ndarray], np.ndarray]:
     """Turn toward the subgoal and drive at ``speed`` of a go-to controller; actions in
     [-1, 1]. It reads only the subgoal's polar part, which both sides compute in float64."""
-    from pew_runtime.controllers import body_to_wheels
+    from pew_runtime.contract.controllers import body_to_wheels
 
     col = SPEC.lidar.policy_beams
 
@@ -246,8 +249,8 @@ def test_hl_env_and_runtime_give_the_same_subgoals_and_ends(
 
 
 def test_greedy_allowed_skips_the_turn_back_and_the_runtime_config_has_the_switch():
-    from pew_runtime.config import load_config
-    from pew_runtime.navigation import greedy_allowed
+    from pew_runtime.contract.navigation import greedy_allowed
+    from pew_runtime.node.config import load_config
 
     n_grid = SPEC.subgoals.n_grid
     q = np.zeros((2, SPEC.subgoals.n_actions))

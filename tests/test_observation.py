@@ -5,8 +5,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pew_runtime.controllers import body_to_wheels
-from pew_runtime.observation import (
+from pew_runtime.contract.controllers import body_to_wheels
+from pew_runtime.contract.observation import (
     LLObservationBuffer,
     ObservationError,
     clean_ranges,
@@ -20,7 +20,7 @@ from pew_runtime.observation import (
     to_robot_frame,
     to_world_frame,
 )
-from pew_runtime.spec import DEFAULT_SPEC
+from pew_runtime.contract.spec import DEFAULT_SPEC
 
 LIDAR, OCC = DEFAULT_SPEC.lidar, DEFAULT_SPEC.occupancy
 ANGLES = LIDAR.angle_min + np.arange(LIDAR.beams) * LIDAR.angle_increment

@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from pew_runtime.spec import DEFAULT_SPEC
-from training.pew_labels import pew_from_views, pew_labels
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from training.pew.labels import pew_from_views, pew_labels
 
 N = DEFAULT_SPEC.occupancy.cells
 

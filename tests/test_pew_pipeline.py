@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from pew_runtime.observation import occupancy_view
-from pew_runtime.spec import DEFAULT_SPEC
-from training.checkpoint import load_checkpoint
+from pew_runtime.contract.observation import occupancy_view
+from pew_runtime.contract.spec import DEFAULT_SPEC
 from training.cli import main as train_cli
-from training.pew_data import DATA_PRESETS, PewDataConfig, generate
-from training.pew_dataset import flip_left_right, load_split, read_manifest
-from training.pew_eval import evaluate_checkpoints
-from training.pew_train import (
+from training.nets.checkpoint import load_checkpoint
+from training.pew.data import DATA_PRESETS, PewDataConfig, generate
+from training.pew.dataset import flip_left_right, load_split, read_manifest
+from training.pew.evaluate import evaluate_checkpoints
+from training.pew.train import (
     PRESETS,
     PewTrainConfig,
     build_model,
@@ -121,9 +121,9 @@ def test_bf16_autocast_is_chosen_by_the_cpu_and_can_be_forced(tmp_path, monkeypa
     plain.write_text("flags\t\t: fpu sse avx2 avx512f avx512_bf16\n")  # bf16 ops, no AMX
     assert cpu_has_amx(amx) and not cpu_has_amx(plain)
     assert not cpu_has_amx(tmp_path / "missing")
-    monkeypatch.setattr("training.pew_train.cpu_has_amx", lambda: False)
+    monkeypatch.setattr("training.pew.train.cpu_has_amx", lambda: False)
     assert use_bf16(None) is False and use_bf16(True) is True
-    monkeypatch.setattr("training.pew_train.cpu_has_amx", lambda: True)
+    monkeypatch.setattr("training.pew.train.cpu_has_amx", lambda: True)
     assert use_bf16(None) is True and use_bf16(False) is False
     # The CLI passes --bf16 / --no-bf16 through and leaves the choice to the CPU otherwise.
     from training.cli import _parser

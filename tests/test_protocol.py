@@ -11,9 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pew_runtime.dwa import DWAConfig, DWAController
-from pew_runtime.spec import DEFAULT_SPEC as SPEC
-from sim_bridge.splits import (
+from pew_runtime.contract.dwa import DWAConfig, DWAController
+from pew_runtime.contract.spec import DEFAULT_SPEC as SPEC
+from sim_bridge.worlds.catalog import load_world
+from sim_bridge.worlds.draw import describe, world_split
+from sim_bridge.worlds.splits import (
     NAMED_WORLDS,
     PROCGEN_TEST_WORLDS,
     TEST_SEEDS,
@@ -22,14 +24,13 @@ from sim_bridge.splits import (
     VAL_WORLDS,
     expand_entries,
 )
-from sim_bridge.world import describe, load_world, world_split
-from training.episodes import (
+from training.envs.episodes import (
     behaviour_counts,
     build_episode_set,
     episode_record,
     world_identity,
 )
-from training.eval_stats import comparisons, mcnemar_exact
+from training.evaluation.stats import comparisons, mcnemar_exact
 
 BINS = ((2.0, 5.0), (5.0, 8.0))
 
@@ -270,11 +271,13 @@ def test_all_named_worlds_load() -> None:
 def test_runtime_with_the_dwa_controller_drives_to_the_goal_without_models() -> None:
     import dataclasses
 
-    from pew_runtime.config import NavigationConfig, RuntimeConfig
-    from pew_runtime.dwa import DWAModel
-    from pew_runtime.loops import FakeClock
-    from pew_runtime.messages import Clock, GoalPose, Odometry, Scan
-    from pew_runtime.runtime import Inputs, NavState, Runtime
+    from pew_runtime.contract.dwa import DWAModel
+    from pew_runtime.node.config import NavigationConfig, RuntimeConfig
+    from pew_runtime.node.inputs import Inputs
+    from pew_runtime.node.loops import FakeClock
+    from pew_runtime.node.navigator import NavState
+    from pew_runtime.node.runtime import Runtime
+    from pew_runtime.wire.types import Clock, GoalPose, Odometry, Scan
 
     cfg = RuntimeConfig(navigation=NavigationConfig(controller="dwa"))
     cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, enabled=True))
@@ -308,7 +311,7 @@ def test_runtime_with_the_dwa_controller_drives_to_the_goal_without_models() -> 
 
 
 def test_one_row_builder_for_every_way_of_running_a_cell() -> None:
-    from training.evaluate import EvalConfig, cell_row, result_row
+    from training.evaluation.evaluate import EvalConfig, cell_row, result_row
 
     cfg = EvalConfig(methods=("ddpg-flat",), worlds=("test-a",), bins=BINS[:1], episodes=2)
     eps = build_episode_set(cfg.worlds, cfg.bins, cfg.episodes, cfg.seed, SPEC)
@@ -329,7 +332,7 @@ def test_one_row_builder_for_every_way_of_running_a_cell() -> None:
 
 
 def test_drawn_episodes_picks_the_first_or_the_failed_ones_of_a_cell() -> None:
-    from training.eval_report import drawn_episodes
+    from training.evaluation.report import drawn_episodes
 
     outcomes = {
         "a": ["arrived", "timeout", "arrived", "arrived", "collision"],

@@ -13,14 +13,14 @@ import pytest
 import torch
 import toy_tasks  # the toy tasks
 
-from pew_runtime.spec import DEFAULT_SPEC
-from training import cluster as ray_cluster
-from training.checkpoint import load_checkpoint
+from pew_runtime.contract.spec import DEFAULT_SPEC
 from training.cli import main as train_cli
-from training.ddpg import DDPGConfig, DDPGLearner
-from training.pew_data import DATA_PRESETS, PewDataConfig, generate
-from training.pew_dataset import read_manifest
-from training.ray_collect import CollectConfig, CollectStats, train_on_ray
+from training.cluster import session as ray_cluster
+from training.cluster.collect import CollectConfig, CollectStats, train_on_ray
+from training.nets.checkpoint import load_checkpoint
+from training.pew.data import DATA_PRESETS, PewDataConfig, generate
+from training.pew.dataset import read_manifest
+from training.rl.ddpg import DDPGConfig, DDPGLearner
 
 MODELS = Path(__file__).resolve().parents[1] / "models"  # the shipped models
 

@@ -15,19 +15,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pew_runtime.spec import DEFAULT_SPEC as SPEC
-from sim_bridge.floorplan import Box, World
-from sim_bridge.raycast_camera import RaycastCamera
-from sim_bridge.sim import PybulletSim
-from sim_bridge.world import load_world
-from training.nav_worlds import NavWorld
-from training.perception import (
+from pew_runtime.contract.spec import DEFAULT_SPEC as SPEC
+from sim_bridge.bridge.pybullet_sim import PybulletSim
+from sim_bridge.grid.raycast_camera import RaycastCamera
+from sim_bridge.worlds.catalog import load_world
+from sim_bridge.worlds.floorplan import Box, World
+from training.envs.perception import (
     OnnxPerception,
     PybulletRenderer,
     RaycastRenderer,
     make_renderer,
 )
-from training.pew_labels import pew_labels
+from training.pew.labels import pew_labels
+from training.worlds.nav_worlds import NavWorld
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 

@@ -14,18 +14,19 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Reader
 
-from pew_runtime import replay_cli
-from pew_runtime.messages import Scan, WheelCommand, keys
-from pew_runtime.spec import DEFAULT_SPEC
-from pew_runtime.transport import (
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from pew_runtime.node import replay_cli
+from pew_runtime.wire.topics import keys
+from pew_runtime.wire.transport import (
     Publisher,
     bridge_listen,
     free_loopback_port,
     open_session,
     zenoh_config,
 )
-from sim_bridge import bridge_cli
-from sim_bridge.demo import main as demo_main
+from pew_runtime.wire.types import Scan, WheelCommand
+from sim_bridge.bridge import cli as bridge_cli
+from sim_bridge.stack.demo import main as demo_main
 
 pytestmark = pytest.mark.timeout(180)
 MODELS = Path(__file__).resolve().parents[1] / "models"

@@ -1,6 +1,6 @@
 """Reliability suite, part 2: faults injected into a running runtime, and what the robot does.
 
-* In-process (the :class:`~pew_runtime.runtime.Runtime` with its real threads, over loopback
+* In-process (the :class:`~pew_runtime.node.Runtime` with its real threads, over loopback
   zenoh, fed by ``test_runtime.FakeRobot``, deterministic stub policies so every assertion is
   about the runtime and not about what a network happens to output): scans stop and resume,
   arrive out of order or duplicated, the camera stops, the odometry jumps.
@@ -42,11 +42,14 @@ from helpers import (
     wait_until,
 )
 
-from pew_runtime.config import RuntimeConfig
-from pew_runtime.loops import FakeClock
-from pew_runtime.messages import Diagnostics, Odometry, Scan, WheelCommand, keys
-from pew_runtime.runtime import Inputs, NavState, Runtime, zenoh_runtime
-from pew_runtime.transport import (
+from pew_runtime.node.config import RuntimeConfig
+from pew_runtime.node.inputs import Inputs
+from pew_runtime.node.loops import FakeClock
+from pew_runtime.node.navigator import NavState
+from pew_runtime.node.runtime import Runtime
+from pew_runtime.node.zenoh_runtime import zenoh_runtime
+from pew_runtime.wire.topics import keys
+from pew_runtime.wire.transport import (
     Publisher,
     bridge_listen,
     check_network_rule,
@@ -55,7 +58,8 @@ from pew_runtime.transport import (
     peer_connect,
     zenoh_config,
 )
-from sim_bridge.launch import Launcher
+from pew_runtime.wire.types import Diagnostics, Odometry, Scan, WheelCommand
+from sim_bridge.stack.launch import Launcher
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -269,7 +273,7 @@ def test_a_too_close_return_is_contact_not_free_space() -> None:
     cfg = RuntimeConfig()
     out = MemoryOutputs(clock)
     rt = Runtime(stub_models(), Inputs.create(SPEC, cfg, clock), out, SPEC, cfg, clock=clock)
-    from pew_runtime.messages import GoalPose, Image
+    from pew_runtime.wire.types import GoalPose, Image
 
     rt.inputs.goal.offer(GoalPose(0.0, 4.0, 0.0))
     ranges = OPEN_ROOM.copy()
@@ -318,7 +322,7 @@ class Listener:
 
 
 def start_episode(session: zenoh.Session, ns: str, listen: Listener, goal_from: str) -> Any:
-    from sim_bridge import episode_protocol as ep
+    from sim_bridge.bridge import protocol as ep
 
     # A short task: the point is a robot the runtime drives, not where it gets to.
     reply = ep.reset_episode(session, ep.ResetRequest(band=(1.5, 3.0), seed=3), ns)
@@ -375,7 +379,8 @@ def test_bridge_killed_mid_episode_runtime_stops_then_recovers_without_restart()
 @needs_stack
 def test_runtime_killed_bridge_command_timeout_stops_the_robot() -> None:
     pytest.importorskip("pybullet")
-    from sim_bridge.bridge import Bridge, BridgeConfig
+    from sim_bridge.bridge.config import BridgeConfig
+    from sim_bridge.bridge.node import Bridge
 
     port = free_loopback_port()
     ns = f"x{port}"
@@ -407,7 +412,7 @@ def test_runtime_killed_bridge_command_timeout_stops_the_robot() -> None:
 def test_a_stuck_ll_thread_is_stopped_by_the_watchdog() -> None:
     # The LL thread hangs (an inference that never returns): the watchdog loop, which runs on
     # its own thread at the LL rate, commands zero once stall_timeout_s passes without a command.
-    from pew_runtime.messages import GoalPose, Image
+    from pew_runtime.wire.types import GoalPose, Image
 
     clock = FakeClock()
     cfg = RuntimeConfig()

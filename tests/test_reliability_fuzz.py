@@ -31,14 +31,17 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pew_runtime.config import RuntimeConfig, SensorsConfig, TfConfig
-from pew_runtime.loops import FakeClock
-from pew_runtime.messages import (
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from pew_runtime.node.config import RuntimeConfig, SensorsConfig, TfConfig
+from pew_runtime.node.inputs import Inputs
+from pew_runtime.node.loops import FakeClock
+from pew_runtime.node.navigator import NavState
+from pew_runtime.node.runtime import Runtime
+from pew_runtime.wire.codec import decode, encode
+from pew_runtime.wire.ros import MESSAGE_TYPES, TYPESTORE
+from pew_runtime.wire.stamps import time_to_stamp
+from pew_runtime.wire.types import (
     IMAGE_CHANNELS,
-    MAX_POSITION_M,
-    MESSAGE_TYPES,
-    TWIST_MARGIN,
-    TYPESTORE,
     Clock,
     DecodeError,
     EncodeError,
@@ -46,12 +49,8 @@ from pew_runtime.messages import (
     Image,
     Odometry,
     Scan,
-    decode,
-    encode,
-    time_to_stamp,
 )
-from pew_runtime.runtime import Inputs, NavState, Runtime
-from pew_runtime.spec import DEFAULT_SPEC
+from pew_runtime.wire.validate import MAX_POSITION_M, TWIST_MARGIN
 
 SPEC = DEFAULT_SPEC
 LIDAR = SPEC.lidar
@@ -617,7 +616,7 @@ test_runtime_survives_any_feed_with_stub_models, test_runtime_survives_any_feed_
 
 @pytest.fixture(scope="module")
 def shipped_models() -> dict[str, Any]:
-    from pew_runtime.models import load_model_set
+    from pew_runtime.contract.models import load_model_set
 
     if not (REPO / "models" / "manifest.json").exists():
         pytest.skip("no shipped models")

@@ -38,23 +38,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pew_runtime.config import RuntimeConfig, SensorsConfig, TfConfig
-from pew_runtime.loops import FakeClock
-from pew_runtime.messages import (
-    MAX_POSITION_M,
-    MAX_RANGE_M,
-    MAX_SCAN_PERIODS,
-    TWIST_MARGIN,
-    TYPESTORE,
-    Clock,
-    GoalPose,
-    Image,
-    Odometry,
-    Scan,
-    encode,
-)
-from pew_runtime.runtime import Inputs, Runtime
-from pew_runtime.spec import DEFAULT_SPEC
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from pew_runtime.node.config import RuntimeConfig, SensorsConfig, TfConfig
+from pew_runtime.node.inputs import Inputs
+from pew_runtime.node.loops import FakeClock
+from pew_runtime.node.runtime import Runtime
+from pew_runtime.wire.codec import encode
+from pew_runtime.wire.ros import TYPESTORE
+from pew_runtime.wire.types import Clock, GoalPose, Image, Odometry, Scan
+from pew_runtime.wire.validate import MAX_POSITION_M, MAX_RANGE_M, MAX_SCAN_PERIODS, TWIST_MARGIN
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning"),

@@ -28,16 +28,16 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from pew_runtime.models import MANIFEST_NAME
-from pew_runtime.spec import DEFAULT_SPEC
-from pew_runtime.transport import (
+from pew_runtime.contract.models import MANIFEST_NAME
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from pew_runtime.wire.transport import (
     bridge_listen,
     check_network_rule,
     free_loopback_port,
     open_session,
     zenoh_config,
 )
-from sim_bridge.launch import Launcher
+from sim_bridge.stack.launch import Launcher
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -425,7 +425,7 @@ def attempts(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[dict, l
                 argv = [*case.setup(good, scratch), "--connect", f"tcp/127.0.0.1:{port}"]
                 if case.name != "config_bad_namespace":
                     argv += ["--ns", ns]
-                cmd = [sys.executable, "-m", "pew_runtime.cli", "run", *argv]
+                cmd = [sys.executable, "-m", "pew_runtime.cli.dispatch", "run", *argv]
                 started = time.monotonic()
                 proc = launcher.start(case.name, cmd, cwd=REPO, runs_to_end=True)
                 procs.append((case, ns, proc, started))
@@ -470,8 +470,8 @@ def test_the_control_run_is_heard(attempts: tuple[dict, list[str]]) -> None:
 def test_every_numeric_setting_has_a_checked_and_documented_range() -> None:
     # Issue 12, defect 5: a range for every int/float setting, enforced (config_limits) and
     # printed in docs/runtime.md's "Valid ranges" table.
-    from pew_runtime.config import RuntimeConfig
-    from pew_runtime.config_limits import limits
+    from pew_runtime.node.config import RuntimeConfig
+    from pew_runtime.node.config_limits import limits
 
     cfg = RuntimeConfig()
     checked = {limit.key for limit in limits(cfg, DEFAULT_SPEC)}
@@ -486,5 +486,5 @@ def test_every_numeric_setting_has_a_checked_and_documented_range() -> None:
     ]
     assert len(numeric) >= 15
     for key in numeric:
-        assert key in checked, f"{key} has no range in pew_runtime/config_limits.py"
+        assert key in checked, f"{key} has no range in pew_runtime/node/config_limits.py"
         assert f"`{key}`" in ranges, f"docs/runtime.md lists no range for {key}"

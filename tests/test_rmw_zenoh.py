@@ -1,4 +1,4 @@
-"""The rmw_zenoh key layout (pew_runtime.rmw_zenoh) against rmw_zenoh's design document: data
+"""The rmw_zenoh key layout (pew_runtime.wire.rmw_zenoh) against rmw_zenoh's design document: data
 keys, liveliness tokens and the attachment, with golden keys from the document and RIHS01 type
 hashes computed here by an independent REP 2016 implementation (not rosbags'); then a fake
 rmw_zenoh robot over loopback zenoh that sees the runtime in its graph and drives from it."""
@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 from helpers import OPEN_ROOM, SPEC, stub_models, wait_until
 
-from pew_runtime.config import ConfigError, RuntimeConfig, ZenohConfig
-from pew_runtime.messages import GoalPose, Odometry, Scan, WheelCommand, decode, encode
-from pew_runtime.rmw_zenoh import (
+from pew_runtime.node.config import ConfigError, RuntimeConfig, ZenohConfig
+from pew_runtime.node.navigator import NavState
+from pew_runtime.node.zenoh_runtime import zenoh_runtime
+from pew_runtime.wire.codec import decode, encode
+from pew_runtime.wire.rmw_zenoh import (
     Attachment,
     Node,
     data_key,
@@ -24,8 +26,8 @@ from pew_runtime.rmw_zenoh import (
     parse_attachment,
     type_hash,
 )
-from pew_runtime.runtime import NavState, zenoh_runtime
-from pew_runtime.transport import bridge_listen, free_loopback_port, open_session, zenoh_config
+from pew_runtime.wire.transport import bridge_listen, free_loopback_port, open_session, zenoh_config
+from pew_runtime.wire.types import GoalPose, Odometry, Scan, WheelCommand
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -1,11 +1,12 @@
-"""The role registry (pew_runtime.roles) is the one list every layer reads its roles from."""
+"""The role registry (pew_runtime.contract.roles) is the one list every layer reads its roles
+from."""
 
 from __future__ import annotations
 
 import pytest
 
-from pew_runtime import models, roles
-from pew_runtime.spec import DEFAULT_SPEC
+from pew_runtime.contract import models, roles
+from pew_runtime.contract.spec import DEFAULT_SPEC
 
 
 def test_every_role_has_an_io_contract_and_one_description_per_form() -> None:
@@ -29,6 +30,6 @@ def test_derived_lists_come_from_the_registry() -> None:
 def test_training_and_export_read_the_same_registry() -> None:
     pytest.importorskip("torch")
     from export.cli import INT8_ROLES
-    from training.checkpoint import ROLES
+    from training.nets.checkpoint import ROLES
 
     assert ROLES == roles.TRAINED_ROLES and INT8_ROLES == roles.INT8_ROLES

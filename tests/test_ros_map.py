@@ -11,18 +11,12 @@ import numpy as np
 import pytest
 from helpers import BLOCK_YAML, bordered_map, write_map
 
-from sim_bridge import bridge_cli
-from sim_bridge.floorplan import rasterize
-from sim_bridge.world import (
-    describe,
-    load_ros_map,
-    load_world,
-    map_from_world,
-    plot_world,
-    view_box,
-    world_from_map,
-)
-from sim_bridge.world_cli import main as world_main
+from sim_bridge.bridge import cli as bridge_cli
+from sim_bridge.worlds.catalog import load_world
+from sim_bridge.worlds.cli import main as world_main
+from sim_bridge.worlds.draw import describe, plot_world, view_box
+from sim_bridge.worlds.floorplan import rasterize
+from sim_bridge.worlds.ros_map import load_ros_map, map_from_world, world_from_map
 
 
 def test_pyyaml_reads_block_lists_flow_maps_and_booleans(tmp_path: Path) -> None:

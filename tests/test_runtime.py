@@ -40,31 +40,26 @@ from helpers import (
     wait_until,
 )
 
-from pew_runtime import run_cli
-from pew_runtime.config import ConfigError, RuntimeConfig, load_config
-from pew_runtime.controllers import wheels_to_body
-from pew_runtime.loops import FakeClock
-from pew_runtime.messages import (
-    Clock,
-    GoalPose,
-    Image,
-    Odometry,
-    Scan,
-    WheelCommand,
-    decode,
-    encode,
-    keys,
-)
-from pew_runtime.models import load_model_set
-from pew_runtime.runtime import Inputs, NavState, Runtime, zenoh_runtime
-from pew_runtime.transport import (
+from pew_runtime.contract.controllers import wheels_to_body
+from pew_runtime.contract.models import load_model_set
+from pew_runtime.node import run_cli
+from pew_runtime.node.config import ConfigError, RuntimeConfig, load_config
+from pew_runtime.node.inputs import Inputs
+from pew_runtime.node.loops import FakeClock
+from pew_runtime.node.navigator import NavState
+from pew_runtime.node.runtime import Runtime
+from pew_runtime.node.zenoh_runtime import zenoh_runtime
+from pew_runtime.wire.codec import decode, encode
+from pew_runtime.wire.topics import keys
+from pew_runtime.wire.transport import (
     LatestValue,
     Publisher,
     check_network_rule,
     open_session,
     zenoh_config,
 )
-from sim_bridge.launch import Launcher
+from pew_runtime.wire.types import Clock, GoalPose, Image, Odometry, Scan, WheelCommand
+from sim_bridge.stack.launch import Launcher
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -82,8 +77,8 @@ def models_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     from export.manifest import write_manifest
     from export.pipeline import ExportOptions, export_network
-    from training.checkpoint import load_checkpoint, save_fresh_checkpoint
-    from training.pew_net import PewNetConfig
+    from training.nets.checkpoint import load_checkpoint, save_fresh_checkpoint
+    from training.nets.pew import PewNetConfig
 
     root = tmp_path_factory.mktemp("models")
     nets = {
@@ -529,7 +524,7 @@ def test_sigterm_sends_zero_as_the_last_command(
 ) -> None:
     ns = f"p{port}"
     rec = recorder(bridge, ns)
-    cmd = [sys.executable, "-m", "pew_runtime.cli", "run", "--models", str(models_dir),
+    cmd = [sys.executable, "-m", "pew_runtime.cli.dispatch", "run", "--models", str(models_dir),
            "--connect", f"tcp/127.0.0.1:{port}", "--ns", ns]  # fmt: skip
     with Launcher() as launcher, FakeRobot(bridge, ns) as robot:
         proc = launcher.start("pew-nav run", cmd, cwd=REPO)
@@ -590,8 +585,8 @@ def test_docs_describe_every_config_field() -> None:
 
 def test_runtime_imports_neither_torch_nor_pybullet() -> None:
     code = (
-        "import sys, pew_runtime.run_cli, pew_runtime.runtime, pew_runtime.loops, "
-        "pew_runtime.config; "
+        "import sys, pew_runtime.node.run_cli, pew_runtime.node, pew_runtime.node.loops, "
+        "pew_runtime.node.config; "
         "print(sorted(m for m in ('torch', 'pybullet', 'sim_bridge', 'training') "
         "if m in sys.modules))"
     )
@@ -663,7 +658,7 @@ def test_loops_cpus_pins_every_thread_and_refuses_cpus_it_cannot_have(
     config.write_text(
         f'[loops]\ncpus = [{cpu}]\npew_cpus = [{other}]\n[navigation]\ndecisions = "schedule"\n'
     )
-    cmd = [sys.executable, "-m", "pew_runtime.cli", "run", "--models", str(models_dir),
+    cmd = [sys.executable, "-m", "pew_runtime.cli.dispatch", "run", "--models", str(models_dir),
            "--connect", f"tcp/127.0.0.1:{port}", "--ns", ns, "--config", str(config)]  # fmt: skip
     with Launcher() as launcher:
         proc = launcher.start("pew-nav run", cmd, cwd=REPO)

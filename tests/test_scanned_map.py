@@ -8,17 +8,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pew_runtime.spec import DEFAULT_SPEC as SPEC
-from sim_bridge.floorplan import rasterize
-from sim_bridge.ros_map import load_ros_map
-from sim_bridge.scanned_map import (
+from pew_runtime.contract.spec import DEFAULT_SPEC as SPEC
+from sim_bridge.worlds.catalog import load_world
+from sim_bridge.worlds.draw import describe, world_split
+from sim_bridge.worlds.floorplan import rasterize
+from sim_bridge.worlds.generate import generate_world
+from sim_bridge.worlds.ros_map import load_ros_map
+from sim_bridge.worlds.scanned_map import (
     RESOLUTION,
     ScanStyle,
     save_scanned_map,
     scanned_masks,
     scanned_world,
 )
-from sim_bridge.splits import (
+from sim_bridge.worlds.splits import (
     NAMED_WORLDS,
     SCAN_TEST_WORLDS,
     SUITES,
@@ -27,9 +30,7 @@ from sim_bridge.splits import (
     VAL_SEEDS,
     name_split,
 )
-from sim_bridge.world import describe, load_world, world_split
-from sim_bridge.world_gen import generate_world
-from training.episodes import build_episode_set
+from training.envs.episodes import build_episode_set
 
 PLAN = generate_world(900_200, target_area=80.0, rooms=5)
 STILL = ScanStyle(turn_deg=(0.0, 0.0), edge_noise=0.0, clutter_per_m2=0.0)

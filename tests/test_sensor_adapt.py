@@ -1,4 +1,5 @@
-"""Other lidars and cameras brought to the spec's (pew_runtime.sensor_adapt), topic remaps, and a
+"""Other lidars and cameras brought to the spec's (pew_runtime.node.sensor_adapt), topic remaps,
+and a
 TurtleBot3-like robot over loopback zenoh: LDS-01 scans (0..2pi, 360 beams, 0 for no return) on
 ``base_scan`` and 640x480 bgr8 images on ``camera/color/image_raw``.
 
@@ -18,12 +19,12 @@ from helpers import SPEC, StubModel, fake_runtime, stub_models, wait_until
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pew_runtime.config import ConfigError, RuntimeConfig, SensorsConfig, TopicsConfig
-from pew_runtime.loops import FakeClock
-from pew_runtime.messages import GoalPose, Image, Odometry, Scan, keys
-from pew_runtime.runtime import zenoh_runtime
-from pew_runtime.sensor_adapt import AdaptError, ImageAdapter, Mount, ScanAdapter
-from pew_runtime.transport import (
+from pew_runtime.node.config import ConfigError, RuntimeConfig, SensorsConfig, TopicsConfig
+from pew_runtime.node.loops import FakeClock
+from pew_runtime.node.sensor_adapt import AdaptError, ImageAdapter, Mount, ScanAdapter
+from pew_runtime.node.zenoh_runtime import zenoh_runtime
+from pew_runtime.wire.topics import keys
+from pew_runtime.wire.transport import (
     Publisher,
     bridge_listen,
     check_network_rule,
@@ -31,6 +32,7 @@ from pew_runtime.transport import (
     open_session,
     zenoh_config,
 )
+from pew_runtime.wire.types import GoalPose, Image, Odometry, Scan
 
 pytestmark = pytest.mark.timeout(60)
 LIDAR = SPEC.lidar

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pew_runtime.dwa import DWAController, ShieldedModel
-from pew_runtime.spec import Spec
+from pew_runtime.contract.dwa import DWAController, ShieldedModel
+from pew_runtime.contract.spec import Spec
 
 SPEC = Spec()
 NB = SPEC.lidar.policy_beams
@@ -94,7 +94,7 @@ def test_the_runtime_wrapper_filters_the_models_output_and_keeps_its_attributes(
 
 
 def test_navigation_shield_is_a_config_setting() -> None:
-    from pew_runtime.config import RuntimeConfig
+    from pew_runtime.node.config import RuntimeConfig
 
     assert RuntimeConfig().navigation.shield is True  # on the robot it is on unless refused
     cfg = RuntimeConfig.from_dict({"navigation": {"shield": False}})
@@ -106,9 +106,9 @@ def test_evaluation_through_the_runtime_writes_the_shield_out_either_way() -> No
     """The runtime's default is on, so the harness must say off for the paper's tables."""
     import tomllib
 
-    from pew_runtime.config import RuntimeConfig
-    from training.eval_runtime import RuntimeEvalOptions, runtime_config_text
-    from training.evaluate import EvalConfig
+    from pew_runtime.node.config import RuntimeConfig
+    from training.evaluation.evaluate import EvalConfig
+    from training.evaluation.through_runtime import RuntimeEvalOptions, runtime_config_text
 
     opts = RuntimeEvalOptions()
     for shield in (False, True):

@@ -12,11 +12,11 @@ import pytest
 
 pytest.importorskip("pybullet")
 
-from pew_runtime.spec import DEFAULT_SPEC, LidarSpec, RobotSpec, Spec
-from sim_bridge.fast_backend import GridWorldBackend
-from sim_bridge.floorplan import Box, World
-from sim_bridge.ros_map import world_from_masks
-from sim_bridge.sim import PybulletSim, SimOdometry
+from pew_runtime.contract.spec import DEFAULT_SPEC, LidarSpec, RobotSpec, Spec
+from sim_bridge.bridge.pybullet_sim import PybulletSim, SimOdometry
+from sim_bridge.grid.fast_backend import GridWorldBackend
+from sim_bridge.worlds.floorplan import Box, World
+from sim_bridge.worlds.ros_map import world_from_masks
 
 ROBOT = DEFAULT_SPEC.robot
 LIDAR = DEFAULT_SPEC.lidar

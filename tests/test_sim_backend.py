@@ -12,11 +12,11 @@ import pytest
 
 pytest.importorskip("pybullet")
 
-from pew_runtime.spec import DEFAULT_SPEC
-from sim_bridge.floorplan import Box, World
-from sim_bridge.kinematic_sim import KinematicSim
-from sim_bridge.sim import PybulletSim, SimOdometry
-from sim_bridge.sim_backend import PHYSICS, SimBackend, open_sim
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from sim_bridge.bridge.kinematic_sim import KinematicSim
+from sim_bridge.bridge.pybullet_sim import PybulletSim, SimOdometry
+from sim_bridge.bridge.sim_backend import PHYSICS, SimBackend, open_sim
+from sim_bridge.worlds.floorplan import Box, World
 
 WALL = 0.1
 LIMIT = DEFAULT_SPEC.robot.max_wheel_speed

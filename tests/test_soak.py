@@ -25,10 +25,17 @@ import pytest
 import zenoh
 from helpers import MODELS, spawn_bridge, spawn_runtime
 
-from pew_runtime.messages import DecodeError, Diagnostics, WheelCommand, decode, keys
-from pew_runtime.transport import check_network_rule, free_loopback_port, open_session, peer_connect
-from pew_runtime.transport import zenoh_config as make_config
-from sim_bridge.launch import Launcher
+from pew_runtime.wire.codec import decode
+from pew_runtime.wire.topics import keys
+from pew_runtime.wire.transport import (
+    check_network_rule,
+    free_loopback_port,
+    open_session,
+    peer_connect,
+)
+from pew_runtime.wire.transport import zenoh_config as make_config
+from pew_runtime.wire.types import DecodeError, Diagnostics, WheelCommand
+from sim_bridge.stack.launch import Launcher
 
 SOAK_S = float(os.environ.get("PEW_SOAK_S", "600"))
 EPISODE_LIMIT_S = 40.0  # sim s: short episodes, so a soak sees many starts and endings
@@ -78,7 +85,7 @@ class RuntimeDiagnostics:
 @pytest.mark.skipif(not (MODELS / "manifest.json").exists(), reason="no shipped models")
 def test_soak_closed_loop_real_time(tmp_path: Path) -> None:
     pytest.importorskip("pybullet")
-    from sim_bridge import episode_protocol as ep
+    from sim_bridge.bridge import protocol as ep
 
     warmup = min(60.0, SOAK_S / 3)
     port = free_loopback_port()

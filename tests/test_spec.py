@@ -3,7 +3,14 @@ import math
 
 import pytest
 
-from pew_runtime.spec import DEFAULT_SPEC, LidarSpec, RobotSpec, Spec, SpecError, SubgoalSpec
+from pew_runtime.contract.spec import (
+    DEFAULT_SPEC,
+    LidarSpec,
+    RobotSpec,
+    Spec,
+    SpecError,
+    SubgoalSpec,
+)
 
 
 def test_defaults_match_design():

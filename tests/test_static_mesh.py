@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim_bridge.floorplan import Box
-from sim_bridge.ros_map import world_from_masks
-from sim_bridge.static_mesh import MAX_VERTICES_PER_MESH, box_meshes
+from sim_bridge.bridge.static_mesh import MAX_VERTICES_PER_MESH, box_meshes
+from sim_bridge.worlds.floorplan import Box
+from sim_bridge.worlds.ros_map import world_from_masks
 
 RES = 0.05
 H = 2.5

@@ -1,4 +1,5 @@
-"""TF: the planar buffer (pew_runtime.tf_buffer), goals in ``map`` through ``map -> odom`` (refused
+"""TF: the planar buffer (pew_runtime.node.tf_buffer), goals in ``map`` through ``map -> odom``
+(refused
 with the reason until the transform appears, then following it), the lidar's mount from
 ``tf_static``, and all of it from a fake robot over loopback zenoh."""
 
@@ -12,12 +13,13 @@ import numpy as np
 import pytest
 from helpers import OPEN_ROOM, SPEC, fake_runtime, stub_models, wait_until
 
-from pew_runtime.config import RuntimeConfig, TfConfig
-from pew_runtime.loops import FakeClock
-from pew_runtime.messages import GoalPose, Odometry, Scan, TFMessage, Transform, keys
-from pew_runtime.runtime import NavState, zenoh_runtime
-from pew_runtime.tf_buffer import Pose2D, TfBuffer
-from pew_runtime.transport import (
+from pew_runtime.node.config import RuntimeConfig, TfConfig
+from pew_runtime.node.loops import FakeClock
+from pew_runtime.node.navigator import NavState
+from pew_runtime.node.tf_buffer import Pose2D, TfBuffer
+from pew_runtime.node.zenoh_runtime import zenoh_runtime
+from pew_runtime.wire.topics import keys
+from pew_runtime.wire.transport import (
     Publisher,
     bridge_listen,
     check_network_rule,
@@ -25,6 +27,7 @@ from pew_runtime.transport import (
     open_session,
     zenoh_config,
 )
+from pew_runtime.wire.types import GoalPose, Odometry, Scan, TFMessage, Transform
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 from helpers import OPEN_ROOM, SPEC, fake_runtime
 
-from pew_runtime import tick_trace
-from pew_runtime.config import LoopsConfig, RuntimeConfig
-from pew_runtime.loops import FakeClock
-from pew_runtime.messages import GoalPose, Image, Odometry, Scan, encode
-from pew_runtime.tick_trace import INFERRED, OBSERVED, PUBLISHED, STAGES, TickTrace
+from pew_runtime.node import tick_trace
+from pew_runtime.node.config import LoopsConfig, RuntimeConfig
+from pew_runtime.node.loops import FakeClock
+from pew_runtime.node.tick_trace import INFERRED, OBSERVED, PUBLISHED, STAGES, TickTrace
+from pew_runtime.wire.codec import encode
+from pew_runtime.wire.types import GoalPose, Image, Odometry, Scan
 
 
 def test_rows_are_kept_only_for_ticks_that_published() -> None:

@@ -8,7 +8,7 @@ import pytest
 
 from export import train_pipeline
 from export.train_pipeline import CHECKPOINT_NAMES, STAGES, run_pipeline, stage_totals
-from pew_runtime.cli import main as pew_nav
+from pew_runtime.cli.dispatch import main as pew_nav
 
 
 @pytest.fixture

@@ -19,8 +19,8 @@ import pytest
 import zenoh
 from helpers import IDS, SAMPLES, wait_until
 
-from pew_runtime.messages import Clock, Scan, decode, encode
-from pew_runtime.transport import (
+from pew_runtime.wire.codec import decode, encode
+from pew_runtime.wire.transport import (
     BRIDGE_ENDPOINT,
     LOW_LATENCY,
     LatestValue,
@@ -32,7 +32,8 @@ from pew_runtime.transport import (
     peer_connect,
     zenoh_config,
 )
-from sim_bridge.launch import Launcher
+from pew_runtime.wire.types import Clock, Scan
+from sim_bridge.stack.launch import Launcher
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -239,8 +240,8 @@ def test_latest_value_with_fake_clock(
 
 PUBLISHER_SCRIPT = """
 import sys, time
-from pew_runtime.messages import Scan
-from pew_runtime.transport import Publisher, open_session, peer_connect, zenoh_config
+from pew_runtime.wire import Scan
+from pew_runtime.wire.transport import Publisher, open_session, peer_connect, zenoh_config
 
 sys.path.insert(0, sys.argv[3])
 from helpers import SAMPLES

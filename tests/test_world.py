@@ -14,27 +14,23 @@ import numpy as np
 import pytest
 from helpers import write_pgm
 
-from sim_bridge.floorplan import Box, World, rasterize
-from sim_bridge.splits import TEST_WORLDS, TRAIN_SEEDS
-from sim_bridge.world import (
-    AREA_RANGE,
-    COLORS,
+from sim_bridge.worlds.catalog import load_world
+from sim_bridge.worlds.cli import main
+from sim_bridge.worlds.draw import describe, draw_world
+from sim_bridge.worlds.floorplan import Box, World, rasterize
+from sim_bridge.worlds.generate import AREA_RANGE, generate_world, named_world
+from sim_bridge.worlds.geometry import COLORS
+from sim_bridge.worlds.reachability import (
     ROBOT_RADIUS,
     WorldMap,
     area_m2,
-    describe,
-    draw_world,
     free_space,
-    generate_world,
     geodesic_distance,
-    load_ros_map,
-    load_world,
-    merge_cells,
-    named_world,
     plan_raster,
     sample_start_goal,
 )
-from sim_bridge.world_cli import main
+from sim_bridge.worlds.ros_map import load_ros_map, merge_cells
+from sim_bridge.worlds.splits import TEST_WORLDS, TRAIN_SEEDS
 
 RANDOM_SEEDS = [int(s) for s in np.random.default_rng(7).integers(1000, 1_000_000, 20)]
 BANDS = [(2.0, 5.0), (5.0, 8.0), (8.0, 10.0)]
@@ -64,7 +60,7 @@ def test_same_seed_gives_identical_json(seed: int) -> None:
 def test_json_is_identical_in_a_fresh_process() -> None:
     here = hashlib.sha256(generate_world(4242).to_json().encode()).hexdigest()
     code = (
-        "import hashlib; from sim_bridge.world import generate_world; "
+        "import hashlib; from sim_bridge.worlds.catalog import generate_world; "
         "print(hashlib.sha256(generate_world(4242).to_json().encode()).hexdigest())"
     )
     there = subprocess.run(
@@ -353,7 +349,7 @@ def test_cli_bad_arguments_fail_with_one_line(
 
 def test_cli_as_a_module_fails_cleanly() -> None:
     result = subprocess.run(
-        [sys.executable, "-m", "sim_bridge.world_cli", "show", "atlantis"],
+        [sys.executable, "-m", "sim_bridge.worlds.cli", "show", "atlantis"],
         capture_output=True,
         text=True,
         timeout=60,

@@ -5,19 +5,19 @@ import numpy as np
 import pytest
 import torch
 
-from pew_runtime.spec import DEFAULT_SPEC
-from sim_bridge.world import WorldMap, sample_start_goal
-from training.checkpoint import trained_on
-from training.fast_policy import NumpyMLP
-from training.hl_env import HLEnvConfig, HLVecEnv
-from training.ll_env import LLEnvConfig, LLVecEnv
-from training.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
-from training.perception import PewLabelPerception
-from training.pew_labels import pew_labels
-from training.policy_nets import Actor, QNet, hl_obs_scale, ll_obs_scale
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from sim_bridge.worlds.reachability import WorldMap, sample_start_goal
+from training.envs.hl import HLEnvConfig, HLVecEnv
+from training.envs.ll import LLEnvConfig, LLVecEnv
+from training.envs.perception import PewLabelPerception
+from training.nets.checkpoint import trained_on
+from training.nets.fast_policy import NumpyMLP
+from training.nets.policy import Actor, QNet, hl_obs_scale, ll_obs_scale
+from training.pew.labels import pew_labels
 from training.presets import FLAT_PRESETS, HL_PRESETS, LL_PRESETS, typed_preset_help
-from training.world_slots import WorldSlots, stream_start_worlds
-from training.world_stream import (
+from training.worlds.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
+from training.worlds.slots import WorldSlots, stream_start_worlds
+from training.worlds.stream import (
     STREAM_SEEDS,
     StreamConfig,
     WorldStream,

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import torch
 
-from pew_runtime.spec import DEFAULT_SPEC
-from training.checkpoint import build_network, save_checkpoint
-from training.pew_net import PewNetConfig
+from pew_runtime.contract.spec import DEFAULT_SPEC
+from training.nets.checkpoint import build_network, save_checkpoint
+from training.nets.pew import PewNetConfig
 
 TINY_PEW = PewNetConfig.preset("tiny").to_dict()
 

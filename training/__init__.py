@@ -14,6 +14,6 @@ try:  # gymnasium comes with the train extra; without it there is nothing to reg
 except ImportError:
     pass
 else:
-    from training.gym_register import register_envs
+    from training.envs.gym_register import register_envs
 
     register_envs()

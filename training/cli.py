@@ -9,7 +9,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from pew_runtime.cli_base import Parser, guard
+from pew_runtime.cli.args import Parser, guard
 from training.cli_util import (
     add_collect_options,
     add_dataclass_options,
@@ -23,8 +23,8 @@ PROG = "pew-nav train"
 
 
 def _parser() -> argparse.ArgumentParser:
-    from training.pew_data import PewDataConfig
-    from training.pew_train import PRESETS, PewTrainConfig
+    from training.pew.data import PewDataConfig
+    from training.pew.train import PRESETS, PewTrainConfig
 
     parser = Parser(
         prog=PROG,
@@ -34,7 +34,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="what", required=True, metavar="WHAT", parser_class=Parser)
 
     data = sub.add_parser("pew-data", help="generate the PEW data set (resumable)")
-    from training.pew_data import DATA_PRESETS
+    from training.pew.data import DATA_PRESETS
 
     data.add_argument(
         "--preset", choices=sorted(DATA_PRESETS), default="default", help=preset_help(DATA_PRESETS)
@@ -54,7 +54,7 @@ def _parser() -> argparse.ArgumentParser:
     add_dataclass_options(pew, PewTrainConfig)
 
     ll = sub.add_parser("ll", help="train the low-level DDPG policy (resumable)")
-    from sim_bridge.actuation import ACTUATIONS
+    from sim_bridge.grid.actuation import ACTUATIONS
     from training.presets import FLAT_PRESETS, HL_PRESETS, LL_PRESETS, typed_preset_help
 
     ll.add_argument(
@@ -157,7 +157,7 @@ def _parser() -> argparse.ArgumentParser:
         choices=tuple(ACTUATIONS),
         default="ideal",
         help="ideal: the command is the motion (training's default); robot: dynamics drawn "
-        "per episode from sim_bridge.actuation.ROBOT_RANGES",
+        "per episode from sim_bridge.grid.actuation.ROBOT_RANGES",
     )
     lle.add_argument(
         "--chain",
@@ -179,7 +179,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _reward_arg(text: str) -> dict[str, float]:
-    from training.flat_env import parse_reward
+    from training.envs.flat import parse_reward
 
     try:
         return parse_reward(text)
@@ -202,14 +202,14 @@ def _main(argv: list[str] | None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     if args.what == "pew-data":
-        from training.pew_data import DATA_PRESETS, PewDataConfig, generate
+        from training.pew.data import DATA_PRESETS, PewDataConfig, generate
 
         workers = args.workers if args.workers is not None else (0 if args.ray else 1)
         cfg = build_config(PewDataConfig, args, DATA_PRESETS[args.preset])
         generate(cfg, workers=workers, ray=args.ray)
         return 0
     if args.what == "pew":
-        from training.pew_train import PRESETS, PewTrainConfig, train
+        from training.pew.train import PRESETS, PewTrainConfig, train
 
         path = train(build_config(PewTrainConfig, args, PRESETS[args.preset]))
         print(f"checkpoint: {path}")
@@ -255,7 +255,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"published: {publish(args.source, args.target, summary)}")
         return 0
     if args.what == "pew-eval":
-        from training.pew_eval import evaluate_checkpoints, format_report, write_report
+        from training.pew.evaluate import evaluate_checkpoints, format_report, write_report
 
         ablations = {
             name: path
@@ -270,7 +270,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.what == "ll-eval":
         import json
 
-        from training.ll_eval import evaluate_ll
+        from training.evaluation.ll_eval import evaluate_ll
 
         if not args.checkpoint.exists():
             raise FileNotFoundError(f"no LL checkpoint at {args.checkpoint}")

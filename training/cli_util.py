@@ -48,7 +48,8 @@ def build_config(cls: type, args: argparse.Namespace, preset: dict[str, Any] | N
 
 
 def add_ray_option(parser: argparse.ArgumentParser) -> None:
-    """``--ray [ADDRESS]``: run on Ray (training.cluster); bare ``--ray`` starts a local one."""
+    """``--ray [ADDRESS]``: run on Ray (training.cluster.session); bare ``--ray`` starts a local
+    one."""
     parser.add_argument(
         "--ray",
         nargs="?",
@@ -60,7 +61,8 @@ def add_ray_option(parser: argparse.ArgumentParser) -> None:
 
 
 def add_collect_options(parser: argparse.ArgumentParser) -> None:
-    """``--ray [ADDRESS] --workers N --sync-every K`` for the RL trainers (training.ray_collect)."""
+    """``--ray [ADDRESS] --workers N --sync-every K`` for the RL trainers
+    (training.cluster.collect)."""
     add_ray_option(parser)
     parser.add_argument("--workers", type=int, help="with --ray: rollout actors (default 2)")
     parser.add_argument(
@@ -80,7 +82,7 @@ def collect_config(args: argparse.Namespace) -> Any:
             flags = ", ".join("--" + k.replace("_", "-") for k in given)
             raise ValueError(f"{flags}: only with --ray")
         return None
-    from training.ray_collect import CollectConfig
+    from training.cluster.collect import CollectConfig
 
     cfg = CollectConfig(address=args.ray, **given)
     if cfg.workers < 1 or cfg.sync_every < 1:

@@ -2,7 +2,8 @@
 
 In-process by default (torch policies on the grid backend). ``--through-runtime`` drives the
 same episodes through the deployed stack instead (sim bridge + ONNX runtime as processes over
-loopback zenoh, see ``training.eval_runtime``); ``--compare`` runs both and reports how many
+loopback zenoh, see ``training.evaluation.through_runtime``); ``--compare`` runs both and reports
+how many
 episodes end the same way.
 """
 
@@ -12,12 +13,12 @@ import argparse
 import sys
 from pathlib import Path
 
-from pew_runtime.cli_base import Parser, guard
-from sim_bridge.actuation import ACTUATIONS
+from pew_runtime.cli.args import Parser, guard
+from sim_bridge.grid.actuation import ACTUATIONS
 from training.cli_util import add_ray_option
-from training.eval_report import DRAW_PICKS
-from training.eval_runtime import CAMERA, DECISIONS, PHYSICS, RUNTIME_METHODS
-from training.evaluate import CHECKPOINTS, LL_LOOPS, EvalConfig, evaluate, parse_bins
+from training.evaluation.evaluate import CHECKPOINTS, LL_LOOPS, EvalConfig, evaluate, parse_bins
+from training.evaluation.report import DRAW_PICKS
+from training.evaluation.through_runtime import CAMERA, DECISIONS, PHYSICS, RUNTIME_METHODS
 
 PROG = "pew-nav eval"
 
@@ -54,7 +55,7 @@ def _parser() -> argparse.ArgumentParser:
         "--dwa-config",
         type=Path,
         help="TOML file of DWA parameters (the [dwa] table of configs/dwa.toml); "
-        "default: pew_runtime.dwa.DWAConfig's (tuned on val)",
+        "default: pew_runtime.contract.dwa.DWAConfig's (tuned on val)",
     )
     p.add_argument("--episode-time", type=float, default=120.0, help="limit in simulated seconds")
     p.add_argument(
@@ -77,13 +78,14 @@ def _parser() -> argparse.ArgumentParser:
         default="ideal",
         help="in-process: ideal (the command is the motion, as in training; default) or robot "
         "(acceleration limits, wheel gains and command delay drawn per episode from "
-        "sim_bridge.actuation.ROBOT_RANGES)",
+        "sim_bridge.grid.actuation.ROBOT_RANGES)",
     )
     p.add_argument(
         "--shield",
         action="store_true",
         help="pass the LL's (in-process also ddpg-flat's) wheel commands through DWA's "
-        "admissibility check against the scan (pew_runtime.dwa, parameters from --dwa-config; "
+        "admissibility check against the scan (pew_runtime.contract.dwa, parameters from "
+        "--dwa-config; "
         "through the runtime: navigation.shield = true)",
     )
     p.add_argument(
@@ -155,7 +157,7 @@ def _parser() -> argparse.ArgumentParser:
 def _merge(args: argparse.Namespace) -> int:
     import json
 
-    from training.eval_report import merge_reports
+    from training.evaluation.report import merge_reports
 
     try:
         paths = [Path(p) for p in args.merge.split(",") if p]
@@ -197,7 +199,7 @@ def _dwa_params(path: Path | None) -> dict:
         return {}
     import tomllib
 
-    from pew_runtime.dwa import DWAConfig
+    from pew_runtime.contract.dwa import DWAConfig
 
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
@@ -212,7 +214,7 @@ def _dwa_params(path: Path | None) -> dict:
 
 def _write_outputs(report: dict, args: argparse.Namespace) -> None:
     """Print the tables; write the JSON, markdown and bar chart that were asked for."""
-    from training.eval_report import bar_chart, finalize, markdown_tables, write_json
+    from training.evaluation.report import bar_chart, finalize, markdown_tables, write_json
 
     finalize(report)
     tables = markdown_tables(report)
@@ -262,7 +264,7 @@ def _main(argv: list[str] | None) -> int:
         if runtime_only and not args.through_runtime:
             raise ValueError(f"{', '.join(runtime_only)} only apply with --through-runtime")
         if args.through_runtime:
-            from training.eval_runtime import check_methods
+            from training.evaluation.through_runtime import check_methods
 
             check_methods(methods)
         worlds = tuple(w for w in args.worlds.split(",") if w)
@@ -293,7 +295,7 @@ def _main(argv: list[str] | None) -> int:
         if args.through_runtime:
             report, raw = _through_runtime(cfg, args)
         elif args.ray is not None:
-            from training.ray_eval import evaluate_on_ray
+            from training.cluster.eval import evaluate_on_ray
 
             report, raw = evaluate_on_ray(cfg, address=args.ray, workers=args.workers or 0)
         else:
@@ -306,7 +308,7 @@ def _main(argv: list[str] | None) -> int:
         return 1
     _write_outputs(report, args)
     if "agreement" in report:
-        from training.eval_runtime import agreement_lines
+        from training.evaluation.through_runtime import agreement_lines
 
         for line in agreement_lines(report["agreement"]):
             print(line)
@@ -318,14 +320,18 @@ def _main(argv: list[str] | None) -> int:
     for method, counts in report.get("counters", {}).items():
         print(f"counters {method}: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
     if args.trajectories:
-        from training.eval_report import draw_trajectories
+        from training.evaluation.report import draw_trajectories
 
         draw_trajectories(report, raw, args.trajectories, args.draw_count, args.draw)
     return 0
 
 
 def _through_runtime(cfg: EvalConfig, args: argparse.Namespace) -> tuple[dict, dict]:
-    from training.eval_runtime import RuntimeEvalOptions, agreement, evaluate_through_runtime
+    from training.evaluation.through_runtime import (
+        RuntimeEvalOptions,
+        agreement,
+        evaluate_through_runtime,
+    )
 
     opts = RuntimeEvalOptions(physics=args.physics, decisions=args.decisions, camera=args.camera)
     report, raw = evaluate_through_runtime(cfg, opts)

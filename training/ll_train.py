@@ -7,12 +7,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pew_runtime.spec import DEFAULT_SPEC, Spec
-from training.ddpg import DDPGConfig, train
-from training.ll_env import LLEnvConfig, LLVecEnv
-from training.policy_nets import ll_obs_scale
+from pew_runtime.contract.spec import DEFAULT_SPEC, Spec
+from training.envs.ll import LLEnvConfig, LLVecEnv
+from training.nets.policy import ll_obs_scale
 from training.presets import LL_PRESETS as PRESETS
-from training.world_slots import Worlds
+from training.rl.ddpg import DDPGConfig, train
+from training.worlds.slots import Worlds
 
 
 @dataclass
@@ -40,8 +40,8 @@ def run(
     if collect is not None:
         import functools
 
-        from training.ddpg import DDPGLearner
-        from training.ray_collect import train_on_ray
+        from training.cluster.collect import train_on_ray
+        from training.rl.ddpg import DDPGLearner
 
         def learner(info: dict[str, Any]) -> DDPGLearner:
             return DDPGLearner(cfg.ddpg, spec, ll_obs_scale(spec), info["obs_dim"])

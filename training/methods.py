@@ -23,17 +23,17 @@ from typing import Any
 import numpy as np
 import torch
 
-from pew_runtime.spec import DEFAULT_SPEC, Spec
-from training.checkpoint import load_checkpoint
-from training.ddpg import train as train_ddpg
-from training.dqn import DQNConfig
-from training.dqn import train as train_dqn
-from training.fast_policy import CompiledMLP, NumpyMLP
-from training.flat_env import FlatNavVecEnv
-from training.hl_env import HLVecEnv
-from training.perception import NoPerception, PewLabelPerception, model_perception
-from training.policy_nets import hl_obs_scale, ll_obs_scale
+from pew_runtime.contract.spec import DEFAULT_SPEC, Spec
+from training.envs.flat import FlatNavVecEnv
+from training.envs.hl import HLVecEnv
+from training.envs.perception import NoPerception, PewLabelPerception, model_perception
+from training.nets.checkpoint import load_checkpoint
+from training.nets.fast_policy import CompiledMLP, NumpyMLP
+from training.nets.policy import hl_obs_scale, ll_obs_scale
 from training.presets import FLAT_PRESETS, HL_PRESETS
+from training.rl.ddpg import train as train_ddpg
+from training.rl.dqn import DQNConfig
+from training.rl.dqn import train as train_dqn
 
 HL_METHODS = {
     "pew-hrl": ("hl", "pew"),
@@ -65,7 +65,7 @@ def shielded_policy(policy: Any, spec: Spec, params: dict[str, Any]) -> Any:
     """A continuous policy (LL observations -> actions in [-1, 1]) whose wheel commands pass
     DWA's admissibility check first: a command whose arc would come within the margin of a
     lidar point is swapped for the nearest admissible one."""
-    from pew_runtime.dwa import DWAConfig, DWAController
+    from pew_runtime.contract.dwa import DWAConfig, DWAController
 
     ctrl = DWAController(spec, DWAConfig.from_dict(params))
     top = spec.robot.max_wheel_speed
@@ -90,12 +90,12 @@ def build_hl_env(
     compiled: bool = True,
 ) -> HLVecEnv:
     """The HL training env of a method: its worlds, perception and frozen LL policy (a Ray
-    rollout actor calls this too, to build its own). ``camera``: ``training.perception``'s
+    rollout actor calls this too, to build its own). ``camera``: ``training.envs.perception``'s
     renderer for the image input (``raycast``, pixel for pixel pybullet's at a few percent of
     the cost, or ``pybullet``). ``shield``: the LL's commands pass DWA's admissibility check
     (DWA's default parameters), as ``navigation.shield`` runs them on the robot. ``compiled``:
     the LL as a CompiledMLP, so the env runs its subgoals in one numba call per decision
-    (training.hl_rollout; its LL actions differ from numpy's by float32 rounding); False
+    (training.envs.hl_rollout; its LL actions differ from numpy's by float32 rounding); False
     keeps the numpy LL and the env's Python loop, as evaluation runs them."""
     _, state = HL_METHODS[method]
     p = HL_PRESETS[preset]
@@ -179,8 +179,8 @@ def train_hl(
     if collect is not None and no_turn_back:
         raise ValueError("--no-turn-back is not supported with --ray (the actors act unmasked)")
     if collect is not None:
-        from training.dqn import DQNLearner
-        from training.ray_collect import train_on_ray
+        from training.cluster.collect import train_on_ray
+        from training.rl.dqn import DQNLearner
 
         def learner(info: dict[str, Any]) -> DQNLearner:
             cfg, scale = make_cfg(info["perception_dim"])
@@ -235,8 +235,8 @@ def train_flat(
     if mode == "continuous":
         ddpg_cfg = dataclasses.replace(p.ddpg, **common)
         if collect is not None:
-            from training.ddpg import DDPGLearner
-            from training.ray_collect import train_on_ray
+            from training.cluster.collect import train_on_ray
+            from training.rl.ddpg import DDPGLearner
 
             def ddpg_learner(info: dict[str, Any]) -> DDPGLearner:
                 return DDPGLearner(ddpg_cfg, spec, flat_obs_scale(spec), info["obs_dim"])
@@ -249,8 +249,8 @@ def train_flat(
             env.close()
     cfg = dataclasses.replace(p.dqn, **common)
     if collect is not None:
-        from training.dqn import DQNLearner
-        from training.ray_collect import train_on_ray
+        from training.cluster.collect import train_on_ray
+        from training.rl.dqn import DQNLearner
 
         def dqn_learner(info: dict[str, Any]) -> DQNLearner:
             return DQNLearner(cfg, spec, hl_obs_scale(spec, 0), info["n_actions"])

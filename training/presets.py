@@ -6,7 +6,7 @@ Families, the same for every trainer:
 * ``ci``: seconds-long smoke runs for the tests;
 * ``fixed10``: the first shipped budgets, on ten fixed worlds side by side (the shipped LL
   and flat baselines; kept to measure what the stream changes);
-* ``default``: the same budgets on a stream of fresh homes (``training.world_stream``);
+* ``default``: the same budgets on a stream of fresh homes (``training.worlds.stream``);
 * ``long``: ten times the HL's default budget, on the stream (issue 14's budget; the shipped
   HLs, trained with ``--no-turn-back``);
 * ``paper``: the paper's algorithms and budgets on its ten worlds trained in turn (plain DDPG,
@@ -19,17 +19,17 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from sim_bridge.actuation import ROBOT_RANGES
-from training.ddpg import DDPGConfig
-from training.dqn import DQNConfig
-from training.flat_env import FlatEnvConfig
-from training.hl_env import HLEnvConfig
-from training.ll_env import LLEnvConfig
-from training.world_slots import Worlds
-from training.world_stream import StreamConfig
+from sim_bridge.grid.actuation import ROBOT_RANGES
+from training.envs.flat import FlatEnvConfig
+from training.envs.hl import HLEnvConfig
+from training.envs.ll import LLEnvConfig
+from training.rl.ddpg import DDPGConfig
+from training.rl.dqn import DQNConfig
+from training.worlds.slots import Worlds
+from training.worlds.stream import StreamConfig
 
 STREAM = Worlds(fixed=0, stream=StreamConfig())
-# Half the homes as a SLAM map shows them (sim_bridge.scanned_map): what a deployment loads.
+# Half the homes as a SLAM map shows them (sim_bridge.worlds.scanned_map): what a deployment loads.
 SCAN_STREAM = Worlds(fixed=0, stream=StreamConfig(scan_share=0.5))
 # The robust presets count a collision this near an occupied cell: the bridge's pybullet robot
 # touches boxes in about half the poses 0-1 cm from the grid's cells and in none beyond

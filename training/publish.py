@@ -14,8 +14,8 @@ from typing import Any
 
 import torch
 
-from pew_runtime.models import file_sha256
-from training.checkpoint import ROLES, plain, read_checkpoint
+from pew_runtime.contract.models import file_sha256
+from training.nets.checkpoint import ROLES, plain, read_checkpoint
 
 CARD = "MODEL_CARD.md"
 

@@ -1,0 +1,1 @@
+"""The ``pew-nav`` command line: the dispatcher and what every subcommand shares."""

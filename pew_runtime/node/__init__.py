@@ -1,0 +1,2 @@
+"""The onboard node: the runtime, its loops, config, sensor adaptation, TF, ``run`` and
+``replay``."""

@@ -1,0 +1,354 @@
+"""The runtime's input streams: the newest valid sample per topic, with counts of what was refused.
+
+No transport here: :mod:`pew_runtime.node.zenoh_runtime` binds the streams to zenoh subscribers;
+tests and replays ``offer`` messages or payloads directly.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Generic, TypeVar
+
+from pew_runtime.contract.spec import Spec
+from pew_runtime.node.config import RuntimeConfig
+from pew_runtime.node.loops import TimeSource
+from pew_runtime.node.sensor_adapt import AdaptError, ImageAdapter, Mount, ScanAdapter
+from pew_runtime.node.tf_buffer import TfBuffer
+from pew_runtime.node.tick_trace import DECODED, STORED, TickTrace
+from pew_runtime.wire.codec import decode
+from pew_runtime.wire.types import Clock, DecodeError, GoalPose, Image, Odometry, Scan
+from pew_runtime.wire.validate import (
+    validate_goal,
+    validate_image,
+    validate_odometry,
+    validate_scan,
+    validate_stamp,
+)
+
+M = TypeVar("M")
+
+
+@dataclass(frozen=True)
+class Sample(Generic[M]):
+    value: M
+    received: float  # runtime clock seconds when it arrived
+    seq: int  # 1 for the first valid sample, +1 for each after
+    order: int = 0  # arrival index across all streams of one Inputs (Stream.arrival_order)
+
+
+def _no_order(_: Any) -> int:
+    return 0
+
+
+class Stream(Generic[M]):
+    """Keep the newest valid sample of one topic; count undecodable and invalid ones.
+
+    Decoding and validation run in zenoh's callback (tens of microseconds) so every bad
+    message is counted when it arrives, and a bad one never replaces the last good one. Only
+    valid samples pace a loop aligned to this stream (:attr:`valid_trigger`, ``on_arrival``):
+    bad ones, at any rate, neither start nor re-phase an LL tick (issue 12: junk at 40-100 Hz
+    next to the scans drove the LL to 13 Hz). Lockstep still answers every arrival
+    (``arrivals``, ``wait_arrival``, ``last_decoded``).
+
+    With ``reorder_window_s`` a stamped sample no newer than the newest valid one (delivered
+    out of order, or a duplicate) is refused and counted as invalid (and in ``out_of_order``):
+    acting on it would act on old data as if it were fresh, since ages are arrival times. Once
+    the newest valid sample is older than the window, an older stamp starts a new time line
+    instead (a restarted sim bridge stamps from 0 again; a robot's clock stepped back), so a
+    stream never stays refused for longer than the window.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        kind: type[M],
+        clock: TimeSource,
+        validate: Callable[[M], list[str]] | None = None,
+        reorder_window_s: float | None = None,
+        adapt: Callable[[M], M] | None = None,
+    ) -> None:
+        self.name, self.kind, self._clock, self._validate = name, kind, clock, validate
+        # Brings another sensor layout to the spec's before validation (sensor_adapt); raises
+        # AdaptError when it cannot, which makes the message invalid with that reason.
+        self._adapt = adapt
+        self._reorder_window_s = reorder_window_s
+        self.out_of_order = 0
+        self._cond = threading.Condition(threading.Lock())
+        self._latest: Sample[M] | None = None
+        self._last_decoded: M | None = None
+        self._last_arrival = math.nan
+        self._arrivals = 0
+        self.valid = 0
+        self.decode_errors = 0
+        self.invalid = 0
+        self.last_problem = ""
+        # Called with the arrival time after every valid arrival, in the thread that
+        # delivered it (outside the lock); the runtime runs claimed LL ticks from it.
+        self.on_arrival: Callable[[float], None] | None = None
+        self.last_payload: bytes | bytearray | memoryview | None = None  # for a dry decode
+        self.trace: TickTrace | None = None  # stage timestamps (loops.ll_trace_file)
+        # Shared by the streams of one Inputs (``Inputs.arrival``): every arrival, good or
+        # bad, takes the next number, so lockstep can order a goal against the scan of a step
+        # (Runtime.sim_step), and a recorder given the payload at that moment holds the inputs
+        # in exactly that order (pew-nav run --record; replays reproduce it).
+        self.arrival_order: Callable[[Any], int] = _no_order
+        self.last_order = 0
+
+    # Called from zenoh's threads (or a test) ---------------------------------------------
+    def offer_bytes(self, payload: bytes | bytearray | memoryview) -> None:
+        trace = self.trace
+        if trace is not None:
+            trace.begin()
+        now = self._clock.now()
+        self.last_payload = payload
+        try:
+            value = decode(self.kind, payload)
+        except DecodeError as exc:
+            self._store(None, now, [f"undecodable: {exc}"], payload)
+            return
+        if trace is not None:
+            trace.mark(DECODED)
+        self._offer(value, now, payload)
+
+    def offer(self, value: M) -> None:
+        """An already decoded message (in-process feeds, tests)."""
+        self._offer(value, self._clock.now())
+
+    def _offer(self, value: M, now: float, payload: Any = None) -> None:
+        if self._adapt is not None:
+            try:
+                value = self._adapt(value)
+            except AdaptError as exc:
+                self._store(value, now, [f"cannot adapt: {exc}"], payload)
+                return
+        try:
+            # Every input's stamp may be echoed (cmd_wheels answers the scan's, a subgoal the
+            # odometry's): one no Time can carry is refused here, before anything uses it.
+            problems = validate_stamp(getattr(value, "stamp", 0.0))
+            problems += self._validate(value) if self._validate else []
+        except Exception as exc:  # a validator tripping on odd content is still bad input
+            problems = [f"validation failed: {exc}"]
+        self._store(value, now, problems, payload)
+
+    def _store(self, value: M | None, now: float, problems: list[str], payload: Any = None) -> None:
+        with self._cond:
+            self._arrivals += 1
+            self._last_arrival = now
+            self.last_order = arrival = self.arrival_order(payload)
+            if value is None:
+                self.decode_errors += 1
+                self.last_problem = problems[0]
+            else:
+                self._last_decoded = value
+                if not problems and (order := self._order_problem(value, now)):
+                    problems = [order]
+                    self.out_of_order += 1
+                if problems:
+                    self.invalid += 1
+                    self.last_problem = "; ".join(problems)
+                else:
+                    self.valid += 1
+                    self._latest = Sample(value, now, self.valid, arrival)
+            self._cond.notify_all()
+        if self.trace is not None:
+            self.trace.mark(STORED)
+        hook = self.on_arrival
+        # Only a valid sample may start (claim) a tick: junk at any rate must not pace the LL.
+        if hook is not None and not problems and value is not None:
+            hook(now)
+
+    def _order_problem(self, value: M, now: float) -> str:
+        """Why ``value`` is out of order ('' if it is not); the caller holds the lock."""
+        latest = self._latest
+        if self._reorder_window_s is None or latest is None:
+            return ""
+        stamp, newest = getattr(value, "stamp", None), getattr(latest.value, "stamp", None)
+        if stamp is None or newest is None or stamp > newest:
+            return ""
+        if now - latest.received > self._reorder_window_s:
+            return ""  # the newest is stale: a new time line (source restarted), not a reorder
+        what = "duplicate" if stamp == newest else "out of order"
+        return f"{what}: stamp {stamp:.9g} s, newest valid {newest:.9g} s"
+
+    # Read by the loops ----------------------------------------------------------------------
+    def latest(self) -> Sample[M] | None:
+        with self._cond:
+            return self._latest
+
+    @property
+    def last_decoded(self) -> M | None:
+        """The newest decodable message, valid or not (its stamp answers a lockstep step)."""
+        with self._cond:
+            return self._last_decoded
+
+    @property
+    def arrivals(self) -> int:
+        return self._arrivals
+
+    @property
+    def last_arrival(self) -> float:
+        return self._last_arrival
+
+    def wait_arrival(self, after: int, until: float) -> float | None:
+        if self._clock.wait_for(self._cond, lambda: self._arrivals > after, until):
+            return self._last_arrival
+        return None
+
+    @property
+    def valid_trigger(self) -> ValidArrivals:
+        """This stream's valid samples as a loop trigger (alignment, ``MidpointPhase``): bad ones,
+        however many, neither start nor re-phase a tick."""
+        return ValidArrivals(self)
+
+    def wait_valid(self, predicate: Callable[[Sample[M]], bool], until: float) -> bool:
+        """Wait until the newest valid sample satisfies ``predicate`` (or ``until``)."""
+
+        def ok() -> bool:
+            return self._latest is not None and predicate(self._latest)
+
+        return self._clock.wait_for(self._cond, ok, until)
+
+    def counts(self) -> dict[str, int]:
+        return {
+            "received": self._arrivals,
+            "valid": self.valid,
+            "undecodable": self.decode_errors,
+            "invalid": self.invalid,
+            "out_of_order": self.out_of_order,  # included in invalid
+        }
+
+
+class ValidArrivals:
+    """A :class:`~pew_runtime.node.loops.Trigger` over a stream's valid samples only."""
+
+    def __init__(self, stream: Stream[Any]) -> None:
+        self._stream = stream
+
+    @property
+    def arrivals(self) -> int:
+        return self._stream.valid
+
+    @property
+    def last_arrival(self) -> float:
+        latest = self._stream.latest()
+        return math.nan if latest is None else latest.received
+
+    def wait_arrival(self, after: int, until: float) -> float | None:
+        s = self._stream
+        if s._clock.wait_for(s._cond, lambda: s.valid > after, until):
+            return self.last_arrival
+        return None
+
+
+def _goal_validator(odom_frame: str, any_frame: bool) -> Callable[[GoalPose], list[str]]:
+    """``any_frame`` (TF on): a goal in another frame is taken once TF links it to the odometry
+    frame (``GoalIntake.poll``); without TF it is refused here."""
+    frame = None if any_frame else odom_frame
+    return lambda goal: validate_goal(goal, frame)
+
+
+@dataclass
+class Inputs:
+    """The runtime's input streams; ``zenoh_runtime.subscribe_inputs`` binds them to zenoh keys."""
+
+    scan: Stream[Scan]
+    image: Stream[Image]
+    odom: Stream[Odometry]
+    goal: Stream[GoalPose]
+    clock: Stream[Clock]
+    # Undeclare the transport's subscriptions (zenoh_runtime.subscribe_inputs), run by close().
+    _subscribers: list[Callable[[], None]] = field(default_factory=list)
+    # Converts and resizes images for the PEW model (None: images must be the spec's already).
+    image_adapter: ImageAdapter | None = None
+    tf: TfBuffer | None = None  # tf + tf_static (None: tf.enabled = false)
+
+    @classmethod
+    def create(cls, spec: Spec, config: RuntimeConfig, clock: TimeSource) -> Inputs:
+        # Sensor streams refuse reordered and duplicated stamps within their watchdog timeout
+        # (see Stream). Goals may legitimately repeat or carry an older stamp (a new position),
+        # and the clock is only read in lockstep, where the bridge never reorders.
+        wd, sensors = config.watchdog, config.sensors
+        tf = TfBuffer(config.tf.buffer_s) if config.tf.enabled else None
+        mount_of = None
+        if tf is not None:
+            base = config.tf.base_frame
+
+            def mount_of(frame: str) -> Mount | None:
+                pose = tf.static_pose(base, frame) if frame else None
+                return None if pose is None else Mount(pose.x, pose.y, pose.yaw)
+
+        # Other lidar layouts are resampled in the callback (tens of us); images are converted
+        # in the PEW tick (milliseconds for 640x480, never on the scan's callback thread), so
+        # the callback only refuses the images that cannot be adapted. The lidar's mount comes
+        # from the config or else from tf_static (base_link -> the scan's frame).
+        scan_adapter = (
+            ScanAdapter(spec.lidar, sensors.lidar_mount(), mount_of) if sensors.adapt else None
+        )
+        image_adapter = ImageAdapter(spec.camera) if sensors.adapt else None
+        image_check = image_adapter.problems if image_adapter else lambda m: validate_image(m, spec)
+        return cls(
+            scan=Stream(
+                "scan",
+                Scan,
+                clock,
+                lambda m: validate_scan(m, spec),
+                wd.scan_timeout_s,
+                adapt=scan_adapter,
+            ),
+            image=Stream("image", Image, clock, image_check, wd.image_timeout_s),
+            odom=Stream(
+                "odom", Odometry, clock, lambda m: validate_odometry(m, spec), wd.odom_timeout_s
+            ),
+            goal=Stream(
+                "goal",
+                GoalPose,
+                clock,
+                _goal_validator(config.navigation.odom_frame, tf is not None),
+            ),
+            clock=Stream("clock", Clock, clock),
+            image_adapter=image_adapter,
+            tf=tf,
+        )
+
+    def __post_init__(self) -> None:
+        self._counter = itertools.count(1)  # next() on it is atomic under the GIL
+        self._tap: Callable[[str, Any], None] | None = None
+        self._tap_lock = threading.Lock()
+        for name, stream in self.streams().items():
+            stream.arrival_order = self.arrival(name)
+
+    def arrival(self, name: str) -> Callable[[Any], int]:
+        """Stream ``name``'s arrival numbering. With a tap, the number and the tap's copy of
+        the payload are taken under one lock, so the recording's order is the numbering."""
+        count = self._counter.__next__
+
+        def arrival(payload: Any) -> int:
+            tap = self._tap
+            if tap is None or payload is None:
+                return count()
+            with self._tap_lock:
+                tap(name, payload)
+                return count()
+
+        return arrival
+
+    def streams(self) -> dict[str, Stream[Any]]:
+        return {s.name: s for s in (self.scan, self.image, self.odom, self.goal, self.clock)}
+
+    def set_tap(self, tap: Callable[[str, bytes | bytearray | memoryview], None]) -> None:
+        """Hand every input payload, as it arrives, to ``tap(topic, payload)`` (topic: scan,
+        image, odom, goal, clock, tf, tf_static): a recording in the runtime's own order."""
+        self._tap = tap
+
+    def add_closer(self, close: Callable[[], None]) -> None:
+        """Run ``close`` on :meth:`close` (a transport's subscriber undeclaring itself)."""
+        self._subscribers.append(close)
+
+    def close(self) -> None:
+        for close in self._subscribers:
+            close()
+        self._subscribers.clear()

@@ -1,0 +1,8 @@
+"""The onboard node's ``pew-nav`` subcommands (entry-point group ``pew_nav.commands``)."""
+
+from pew_runtime.cli.args import Command
+
+run = Command("run the onboard runtime", "runtime", "pew_runtime.node.run_cli:main")
+replay = Command(
+    "replay a recorded bag in lockstep, compare", "runtime", "pew_runtime.node.replay_cli:main"
+)

@@ -1,0 +1,58 @@
+"""A zenoh session config from ``pew-nav run``'s settings, or one line saying what is wrong.
+
+zenoh reports a bad endpoint or config file as a ``ZError`` whose text is a Rust debug dump
+with source paths; before this module ``--connect garbage``, ``--listen garbage`` and a missing
+or malformed ``--zenoh-config`` each ended ``pew-nav run`` in a Python traceback (issue 12,
+defect 4). Each is now a :class:`~pew_runtime.node.config.ConfigError` naming the setting and the
+value, raised before any model is loaded or session opened.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import zenoh
+
+from pew_runtime.node.config import ConfigError, ZenohConfig
+from pew_runtime.wire.transport import zenoh_config
+
+ENDPOINT_FORM = "<protocol>/<address>[?<metadata>][#<config>], e.g. tcp/127.0.0.1:7447"
+
+
+def _reason(exc: Exception) -> str:
+    """zenoh's message without its Rust locations and debug wrapping, on one line."""
+    text = " ".join(str(exc).split())
+    text = re.sub(r" at /\S+", "", text)
+    match = re.search(r'msg: "(.*?)"', text)
+    return (match.group(1) if match else text)[:200]
+
+
+def _check_endpoints(setting: str, endpoints: tuple[str, ...]) -> None:
+    for endpoint in endpoints:
+        try:
+            zenoh.Config().insert_json5("connect/endpoints", json.dumps([endpoint]))
+        except zenoh.ZError:
+            raise ConfigError(
+                f"{setting} endpoint {endpoint!r} is not a zenoh endpoint ({ENDPOINT_FORM})"
+            ) from None
+
+
+def checked_zenoh_config(z: ZenohConfig) -> zenoh.Config:
+    """The session config ``pew-nav run`` opens; ConfigError names the setting at fault."""
+    _check_endpoints("zenoh.connect", z.connect)
+    _check_endpoints("zenoh.listen", z.listen)
+    if z.config_file is not None:
+        path = Path(z.config_file)
+        if not path.is_file():
+            raise ConfigError(f"zenoh.config_file {path}: no such file")
+        try:
+            path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"zenoh.config_file {path}: cannot be read as text: {exc}") from None
+    try:
+        return zenoh_config(z.mode, z.listen, z.connect, z.config_file)
+    except (zenoh.ZError, OSError, ValueError) as exc:
+        where = f"zenoh.config_file {z.config_file}" if z.config_file else "zenoh settings"
+        raise ConfigError(f"{where} is not a valid zenoh config: {_reason(exc)}") from None

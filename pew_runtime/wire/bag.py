@@ -1,0 +1,188 @@
+"""Record what a robot's stack says on zenoh as a rosbag2 bag (MCAP, ROS 2 CDR).
+
+``BagRecorder(session, path, topics)`` subscribes to the given keys and writes every payload
+as received (it already is ROS 2 CDR) into ``path/``: ``metadata.yaml`` plus one ``.mcap``
+file whose schemas carry the full message definitions (rosbags' writer embeds them, with their
+RIHS01 type hashes), so ``ros2 bag info/play``, mcap-ros2-support and Foxglove read it as they
+read a bag recorded on the robot. Topic names are the ROS names of the keys (``/robot0/scan``).
+Log times are the recorder's wall clock (ns since the epoch), in arrival order.
+
+Beside them ``pew_nav.json`` keeps what a replay needs: the runtime's resolved config and the
+key of every recorded topic with its role (``scan``, ``cmd_wheels``, ...). rosbag2 ignores
+other files in a bag directory; the same JSON is also in ``metadata.yaml``'s ``custom_data``.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import zenoh
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+
+from pew_runtime.wire.ros import TYPESTORE
+from pew_runtime.wire.topics import Keys
+
+SIDECAR = "pew_nav.json"
+# The runtime's inputs: recorded by the runtime itself, in the order its streams received them.
+INPUT_ROLES = frozenset({"scan", "image", "odom", "goal", "clock", "tf", "tf_static"})
+# rosbags writes metadata versions 8 and 9; 8 is the older, so the more ROS releases' ``ros2 bag``
+# read it. The .mcap file alone is readable by any MCAP tool either way.
+BAG_VERSION = 8
+
+
+class BagError(ValueError):
+    """A bag that cannot be written or read (the message says which and why)."""
+
+
+@dataclass(frozen=True)
+class BagTopic:
+    role: str  # the Keys attribute: scan, image, odom, goal, clock, tf, cmd_wheels, ...
+    key: str  # the zenoh key expression
+    ros_type: str  # e.g. sensor_msgs/msg/LaserScan
+
+
+def stack_topics(k: Keys, cmd_vel_type: str | None) -> list[BagTopic]:
+    """Every topic the stack publishes or reads: the robot's sensors, goal, clock and TF, and
+    the runtime's commands, subgoals, PEW values and diagnostics."""
+    from pew_runtime.wire.topics import TOPICS
+
+    out = []
+    for role, (_, kind) in TOPICS.items():
+        if kind is None:
+            continue  # the reset queryable has no payload type
+        ros_type = kind.ROS_TYPE
+        if role == "cmd_vel":
+            if cmd_vel_type is None:
+                continue
+            ros_type = cmd_vel_type
+        out.append(BagTopic(role, getattr(k, role), ros_type))
+    return out
+
+
+def ros_topic(key: str) -> str:
+    return "/" + key
+
+
+class BagRecorder:
+    """Subscribe to ``topics`` on ``session`` and write them to a new bag at ``path``."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        path: str | Path,
+        topics: list[BagTopic],
+        extra: Mapping[str, Any] | None = None,
+        tapped: frozenset[str] = frozenset(),
+    ) -> None:
+        """``tapped``: roles not subscribed here but handed to :meth:`write` by their consumer
+        (the runtime's inputs, ``Inputs.set_tap``), so the bag holds them in the order the
+        runtime received them, which is what a bit-exact replay needs."""
+        self.path = Path(path)
+        if self.path.exists():
+            raise BagError(f"--record {self.path}: already exists (a bag is a new directory)")
+        if not self.path.parent.is_dir():
+            raise BagError(f"--record {self.path}: no directory {self.path.parent}")
+        self._lock = threading.Lock()
+        self._writer = Writer(self.path, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
+        self._writer.open()
+        self._closed = False
+        self.counts: dict[str, int] = {}
+        sidecar = {
+            "format": 1,
+            "topics": [{"role": t.role, "key": t.key, "type": t.ros_type} for t in topics],
+            **(extra or {}),
+        }
+        self._writer.set_custom_data("pew_nav", json.dumps(sidecar, sort_keys=True))
+        (self.path / SIDECAR).write_text(json.dumps(sidecar, indent=2, sort_keys=True) + "\n")
+        self._connections = {}
+        for t in topics:
+            self._connections[t.key] = self._writer.add_connection(
+                ros_topic(t.key), t.ros_type, typestore=TYPESTORE
+            )
+            self.counts[t.role] = 0
+        self._by_role = {t.role: self._connections[t.key] for t in topics}
+        self._subscribers = [
+            session.declare_subscriber(t.key, self._on_sample(t))
+            for t in topics
+            if t.role not in tapped
+        ]
+
+    def write(self, role: str, payload: bytes | bytearray | memoryview) -> None:
+        """One message of ``role``, now (thread-safe; after close, ignored)."""
+        connection = self._by_role.get(role)
+        if connection is None:
+            return
+        with self._lock:
+            if self._closed:
+                return
+            self._writer.write(connection, time.time_ns(), bytes(payload))
+            self.counts[role] += 1
+
+    def _on_sample(self, topic: BagTopic) -> Any:
+        connection = self._connections[topic.key]
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            payload = sample.payload.to_bytes()
+            with self._lock:
+                if self._closed:
+                    return
+                self._writer.write(connection, time.time_ns(), payload)
+                self.counts[topic.role] += 1
+
+        return on_sample
+
+    def close(self) -> None:
+        """Stop recording and finish the files (metadata.yaml is written here)."""
+        for sub in self._subscribers:
+            try:
+                sub.undeclare()
+            except zenoh.ZError:
+                pass
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._writer.close()
+
+    def __enter__(self) -> BagRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@dataclass(frozen=True)
+class BagMessage:
+    role: str
+    log_time_ns: int
+    payload: bytes
+
+
+def read_bag(path: str | Path) -> tuple[dict[str, Any], Iterator[BagMessage]]:
+    """The sidecar (config, topics) and the bag's messages in log-time order."""
+    path = Path(path)
+    try:
+        sidecar = json.loads((path / SIDECAR).read_text())
+    except OSError as exc:
+        raise BagError(f"{path}: no {SIDECAR} (not recorded by pew-nav --record?)") from exc
+    except json.JSONDecodeError as exc:
+        raise BagError(f"{path}/{SIDECAR}: not valid JSON: {exc}") from exc
+    roles = {ros_topic(t["key"]): t["role"] for t in sidecar.get("topics", [])}
+
+    def messages() -> Iterator[BagMessage]:
+        try:
+            with Reader(path) as reader:
+                for connection, stamp, raw in reader.messages():
+                    role = roles.get(connection.topic)
+                    if role is not None:
+                        yield BagMessage(role, stamp, bytes(raw))
+        except Exception as exc:  # rosbags raises its own types for damaged bags
+            raise BagError(f"{path}: cannot read the bag: {exc}") from exc
+
+    return sidecar, messages()

@@ -1,0 +1,173 @@
+"""rmw_zenoh's wire layout: key expressions, liveliness tokens and the sample attachment.
+
+Following rmw_zenoh's own design document (github.com/ros2/rmw_zenoh, docs/design.md), so a
+ROS 2 robot running ``RMW_IMPLEMENTATION=rmw_zenoh_cpp`` talks to the runtime with no bridge:
+
+* data: ``<domain_id>/<fully qualified topic, no leading '/'>/<DDS type name>/<type hash>``,
+  e.g. ``0/robot0/scan/sensor_msgs::msg::dds_::LaserScan_/RIHS01_64c1...``. The hash is REP
+  2016's RIHS01 of the message definition (computed by the rosbags typestore). Subscriptions
+  put ``*`` in the hash chunk, so a Humble robot's ``TypeHashNotSupported`` matches too;
+  publications carry the exact hash.
+* graph: one liveliness token per node and per publisher / subscription, so ``ros2 node
+  list`` and ``ros2 topic list`` on the robot see the runtime:
+  ``@ros2_lv/<domain>/<session zid>/<node id>/<node id>/NN/<enclave>/<namespace>/<node>``
+  and ``@ros2_lv/<domain>/<zid>/<node id>/<entity id>/MP|MS/<enclave>/<namespace>/<node>/
+  <topic>/<type>/<hash>/<qos>``, names mangled (``/`` -> ``%``, empty -> ``%``), QoS in
+  rmw_zenoh's compact form with defaults left empty (``::,<depth>:,:,:,,``: reliable,
+  volatile, keep-last ``depth``).
+* attachment on every published sample: sequence number (int64 LE), source timestamp
+  (int64 LE, ns since the epoch), GID length (1 byte, 16) and the publisher's 16-byte GID.
+  rmw_zenoh derives its GIDs from its own hash; a receiver only compares them, so here a GID
+  is the first 16 bytes of the SHA-256 of the publisher's liveliness key (stable, unique).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import struct
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import zenoh
+
+from pew_runtime.wire.ros import TYPESTORE
+from pew_runtime.wire.topics import Keys
+
+LIVELINESS_PREFIX = "@ros2_lv"
+DEFAULT_DEPTH = 10
+_ATTACHMENT = struct.Struct("<qqB16s")
+
+
+def dds_type_name(ros_type: str) -> str:
+    """``sensor_msgs/msg/LaserScan`` -> ``sensor_msgs::msg::dds_::LaserScan_`` (CDR's name)."""
+    package, kind, name = ros_type.split("/")
+    return f"{package}::{kind}::dds_::{name}_"
+
+
+def type_hash(ros_type: str) -> str:
+    """REP 2016's ``RIHS01_<sha256>`` of the type's definition."""
+    return str(TYPESTORE.hash_rihs01(ros_type))
+
+
+def mangle(name: str) -> str:
+    """A name in a liveliness key: every '/' as '%'; an empty name is '%'."""
+    return name.replace("/", "%") if name else "%"
+
+
+def qos_keyexpr(depth: int = DEFAULT_DEPTH) -> str:
+    """rmw_zenoh's compact QoS with every field at its default but the keep-last depth."""
+    return f"::,{depth}:,:,:,,"
+
+
+def data_key(domain: int, topic: str, ros_type: str, *, any_hash: bool = False) -> str:
+    """The key a ROS 2 topic's samples travel on (``topic`` fully qualified, '/...')."""
+    hash_chunk = "*" if any_hash else type_hash(ros_type)
+    return f"{domain}/{topic.strip('/')}/{dds_type_name(ros_type)}/{hash_chunk}"
+
+
+@dataclass(frozen=True)
+class Node:
+    """The runtime as a ROS 2 node in the graph."""
+
+    domain: int
+    zid: str  # the zenoh session id, as rmw_zenoh prints it (lower-case hex)
+    name: str = "pew_runtime"
+    namespace: str = ""  # "/robot0" or ""
+    node_id: int = 0
+
+    def token(self) -> str:
+        return (
+            f"{LIVELINESS_PREFIX}/{self.domain}/{self.zid}/{self.node_id}/{self.node_id}/NN/%/"
+            f"{mangle(self.namespace)}/{self.name}"
+        )
+
+    def entity_token(
+        self, entity_id: int, kind: str, topic: str, ros_type: str, depth: int = DEFAULT_DEPTH
+    ) -> str:
+        """``kind``: ``MP`` (publisher) or ``MS`` (subscription); ``topic`` fully qualified."""
+        if kind not in ("MP", "MS"):
+            raise ValueError(f"entity kind must be MP or MS, got {kind!r}")
+        return (
+            f"{LIVELINESS_PREFIX}/{self.domain}/{self.zid}/{self.node_id}/{entity_id}/{kind}/%/"
+            f"{mangle(self.namespace)}/{self.name}/{mangle(topic)}/{dds_type_name(ros_type)}/"
+            f"{type_hash(ros_type)}/{qos_keyexpr(depth)}"
+        )
+
+
+def gid_of(token: str) -> bytes:
+    return hashlib.sha256(token.encode()).digest()[:16]
+
+
+class Attachment:
+    """The attachment of one publisher's samples: call it for the next one (thread-safe)."""
+
+    def __init__(self, gid: bytes) -> None:
+        if len(gid) != 16:
+            raise ValueError(f"a GID is 16 bytes, got {len(gid)}")
+        self.gid = gid
+        self._seq = 0
+        self._lock = threading.Lock()
+
+    def __call__(self) -> bytes:
+        with self._lock:
+            self._seq += 1
+            seq = self._seq
+        return _ATTACHMENT.pack(seq, time.time_ns(), 16, self.gid)
+
+
+def parse_attachment(data: bytes) -> tuple[int, int, bytes]:
+    """(sequence number, source timestamp ns, GID) of an rmw_zenoh attachment."""
+    if len(data) != _ATTACHMENT.size:
+        raise ValueError(f"an rmw_zenoh attachment is {_ATTACHMENT.size} bytes, got {len(data)}")
+    seq, stamp, n, gid = _ATTACHMENT.unpack(data)
+    if n != 16:
+        raise ValueError(f"GID length byte is {n}, expected 16")
+    return seq, stamp, gid
+
+
+def rmw_keys(k: Keys, domain: int, types: Mapping[str, str], *, any_hash: bool) -> Keys:
+    """``k`` (bridge layout: ``robot0/scan``) with every typed role on its rmw_zenoh data key;
+    roles missing from ``types`` keep their key."""
+    changes = {
+        role: data_key(domain, "/" + getattr(k, role), ros_type, any_hash=any_hash)
+        for role, ros_type in types.items()
+    }
+    return dataclasses.replace(k, **changes)
+
+
+class Graph:
+    """The runtime's liveliness tokens (node, publishers, subscriptions) on one session."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        node: Node,
+        subscriptions: Mapping[str, tuple[str, str]],
+        publications: Mapping[str, tuple[str, str]],
+    ) -> None:
+        """``subscriptions``/``publications``: role -> (fully qualified topic, ROS type)."""
+        self.node = node
+        self.tokens = [node.token()]
+        self.attachments: dict[str, Attachment] = {}
+        entity = 1
+        for _role, (topic, ros_type) in subscriptions.items():
+            self.tokens.append(node.entity_token(entity, "MS", topic, ros_type))
+            entity += 1
+        for role, (topic, ros_type) in publications.items():
+            token = node.entity_token(entity, "MP", topic, ros_type)
+            self.tokens.append(token)
+            self.attachments[role] = Attachment(gid_of(token))
+            entity += 1
+        liveliness = session.liveliness()
+        self._declared = [liveliness.declare_token(t) for t in self.tokens]
+
+    def close(self) -> None:
+        for token in self._declared:
+            try:
+                token.undeclare()
+            except zenoh.ZError:  # the session went first: its tokens went with it
+                pass
+        self._declared.clear()

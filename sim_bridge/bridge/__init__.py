@@ -1,0 +1,1 @@
+"""The bridge node: the simulated robot on zenoh, its episodes and loops."""

@@ -1,0 +1,294 @@
+"""Episodes on the bridge: what a reset asks for, how one ends, and the world it runs in.
+
+:func:`plan_task` turns a ``sim/reset`` request into a start and a goal; :class:`_Episode` books
+every physics step (path length, collisions) and ends the episode on arrival, contact or time;
+:class:`_EpisodeHost` is the part of :class:`sim_bridge.bridge.node.Bridge` that runs them on the
+sim
+thread: stepping the physics, starting an episode (loading its world first when it names
+another) and reporting ``sim/status``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import zenoh
+
+from pew_runtime.contract.spec import Spec
+from sim_bridge.bridge.config import EPS, BridgeConfig, BridgeStats, _Schedule
+from sim_bridge.bridge.protocol import (
+    DEFAULT_BAND,
+    DEFAULT_TIME_LIMIT_S,
+    EpisodeState,
+    EpisodeStatus,
+    ResetReply,
+    ResetRequest,
+)
+from sim_bridge.bridge.sim_backend import SimBackend, open_sim
+from sim_bridge.worlds.access import network_world
+from sim_bridge.worlds.floorplan import World
+from sim_bridge.worlds.reachability import WorldMap, sample_start_goal
+
+
+@dataclass
+class _Episode:
+    id: int = 0
+    state: EpisodeState = EpisodeState.IDLE
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    goal: tuple[float, float] | None = None
+    start_time: float = 0.0
+    end_time: float | None = None
+    time_limit_s: float = DEFAULT_TIME_LIMIT_S
+    path_length_m: float = 0.0
+    collisions: int = 0
+
+    def advance(
+        self,
+        moved_m: float,
+        distance_to_goal_m: float,
+        colliding: bool,
+        contact_began: bool,
+        now: float,
+        goal_radius: float,
+    ) -> tuple[bool, bool]:
+        """Book one physics step; (a collision was counted, the episode ended now)."""
+        if self.state is EpisodeState.IDLE:
+            # Nothing ends before the first episode, but a contact is still a collision.
+            self.collisions += int(contact_began)
+            return contact_began, False
+        if self.state.terminal:
+            return False, False  # resting where it ended; nothing more to count
+        self.path_length_m += moved_m
+        if colliding:  # any contact ends the episode, even one it started in
+            self.collisions += 1
+            return True, self._end(EpisodeState.COLLISION, now)
+        if distance_to_goal_m <= goal_radius:
+            return False, self._end(EpisodeState.ARRIVED, now)
+        if now - self.start_time >= self.time_limit_s - EPS:
+            return False, self._end(EpisodeState.TIMEOUT, now)
+        return False, False
+
+    def _end(self, state: EpisodeState, now: float) -> bool:
+        self.state, self.end_time = state, now
+        return True
+
+
+def home_pose(world_map: WorldMap) -> tuple[float, float, float]:
+    """The free cell farthest from any obstacle, facing +x: a safe place to stand when idle."""
+    clearance = np.where(world_map.free, world_map.clearance, -1.0)
+    row, col = np.unravel_index(int(np.argmax(clearance)), clearance.shape)
+    if clearance[row, col] < 0:
+        raise ValueError(f"world {world_map.name!r} has no free space for the robot")
+    x, y = world_map.cell_center((int(row), int(col)))
+    return float(x), float(y), 0.0
+
+
+def _world_key(world: str | int) -> str:
+    """The name ``load_world`` would give, without loading when it can be told from the text."""
+    text = str(world).strip()
+    return f"seed-{text}" if text.isdigit() else text
+
+
+@dataclass(frozen=True)
+class EpisodePlan:
+    """Where an episode starts and where it must get to."""
+
+    start: tuple[float, float, float]
+    goal: tuple[float, float]
+    euclidean_m: float
+    geodesic_m: float | None  # None: unreachable
+
+
+def plan_task(
+    request: ResetRequest,
+    world_map: WorldMap,
+    here: tuple[float, float, float],
+    episode_id: int,
+) -> EpisodePlan:
+    """The task a reset asks for, or ValueError saying why it cannot be had.
+
+    ``here`` is where a goal-only request starts (the robot's pose, or the home pose of a world
+    being loaded); ``episode_id`` seeds the sampler when the request gives no seed.
+    """
+    if request.goal is None:
+        band = request.band or DEFAULT_BAND
+        seed = episode_id if request.seed is None else request.seed
+        sampled = sample_start_goal(world_map, np.random.default_rng(seed), band)[0]
+        start = (*sampled.start, sampled.yaw)
+        return EpisodePlan(start, sampled.goal, sampled.euclidean, sampled.geodesic)
+    start = here if request.start is None else request.start
+    goal = request.goal
+    if not world_map.is_free(start[:2]):
+        raise ValueError(
+            f"start ({start[0]:g}, {start[1]:g}) is not in the robot's free space of "
+            f"world {world_map.name!r}"
+        )
+    if world_map.cell(goal) is None:
+        raise ValueError(f"goal ({goal[0]:g}, {goal[1]:g}) is outside world {world_map.name!r}")
+    geodesic = world_map.geodesic(start[:2], goal)
+    euclidean = math.hypot(goal[0] - start[0], goal[1] - start[1])
+    return EpisodePlan(start, goal, euclidean, geodesic if math.isfinite(geodesic) else None)
+
+
+class _EpisodeHost:
+    """The bridge's episodes and physics, run on the sim thread (a part of ``Bridge``).
+
+    The annotations below are what it shares with the rest of
+    :class:`sim_bridge.bridge.node.Bridge`,
+    which sets them in ``__init__`` and provides the methods annotated as callables.
+    """
+
+    config: BridgeConfig
+    spec: Spec
+    stats: BridgeStats
+    sim: SimBackend | None
+    world: World
+    world_map: WorldMap
+    episode: _Episode
+    _clock_offset: float
+    _was_colliding: bool
+    _last_command_wall: float | None
+    _reanchor: bool
+    _goals: _Schedule
+    _steps_per_period: int
+    _pub_episode: zenoh.Publisher  # JSON, declared on the session directly
+    stamp: Callable[[], float]
+    _publish_goal: Callable[[], None]
+
+    if TYPE_CHECKING:  # Bridge's read-only clock (a plain annotation would declare it writable)
+
+        @property
+        def now(self) -> float: ...
+
+    # ------------------------------------------------------------------------------ physics
+    def _physics_step(self) -> None:
+        assert self.sim is not None
+        before = self.sim.pose()
+        self.sim.step(self.sim.time_step)
+        self.stats.steps += 1
+        self._track_episode(before)
+
+    def _track_episode(self, before: tuple[float, float, float]) -> None:
+        assert self.sim is not None
+        colliding = self.sim.in_collision()
+        contact_began = colliding and not self._was_colliding
+        self._was_colliding = colliding
+        x, y, _ = self.sim.pose()
+        goal = self.episode.goal
+        counted, ended = self.episode.advance(
+            moved_m=math.hypot(x - before[0], y - before[1]),
+            distance_to_goal_m=math.inf if goal is None else math.hypot(x - goal[0], y - goal[1]),
+            colliding=colliding,
+            contact_began=contact_began,
+            now=self.now,
+            goal_radius=self.spec.control.goal_radius,
+        )
+        self.stats.collisions += int(counted)
+        if ended:
+            self._on_episode_end()
+
+    def _on_episode_end(self) -> None:
+        assert self.sim is not None
+        self.sim.set_wheel_speeds(0.0, 0.0)
+        self._last_command_wall = None
+        self._pub_episode.put(self.status().to_json())
+
+    # ------------------------------------------------------------------------------ episodes
+    def status(self) -> EpisodeStatus:
+        """The episode as ``sim/status`` reports it (call from the sim thread)."""
+        assert self.sim is not None
+        ep = self.episode
+        pose = self.sim.pose()
+        distance = (
+            None if ep.goal is None else math.hypot(pose[0] - ep.goal[0], pose[1] - ep.goal[1])
+        )
+        end = self.now if ep.end_time is None else ep.end_time
+        return EpisodeStatus(
+            episode=ep.id,
+            state=ep.state,
+            world=self.world.name,
+            mode=self.config.mode,
+            sim_time_s=self.now,
+            time_s=0.0 if ep.id == 0 else end - ep.start_time,
+            time_limit_s=ep.time_limit_s,
+            path_length_m=ep.path_length_m,
+            pose=pose,
+            goal=ep.goal,
+            distance_to_goal_m=distance,
+            collisions=ep.collisions,
+        )
+
+    def _start_episode(self, request: ResetRequest) -> ResetReply:
+        """Validate everything first, then commit: a refused reset leaves the bridge as it was."""
+        world, world_map = self.world, self.world_map
+        if request.world is not None and _world_key(request.world) != self.world.name:
+            world = network_world(request.world, self.config.maps)  # never any file elsewhere
+            world_map = WorldMap(world, self.spec.robot.body_radius)
+        assert self.sim is not None
+        same_world = world is self.world
+        here = self.sim.pose() if same_world else home_pose(world_map)
+        episode_id = self.episode.id + 1
+        task = plan_task(request, world_map, here, episode_id)
+        if not same_world:
+            self._install_world(world, world_map)
+            assert self.sim is not None
+        self.sim.reset(task.start)
+        self._settle()
+        limit = self.config.time_limit_s if request.time_limit_s is None else request.time_limit_s
+        self.episode = _Episode(
+            id=episode_id,
+            state=EpisodeState.RUNNING,
+            start=task.start,
+            goal=task.goal,
+            start_time=self.now,
+            time_limit_s=limit,
+        )
+        self._last_command_wall = None
+        self._reanchor = True
+        self._goals.align(self.now)  # due now: the goal goes out before the first scan
+        self._publish_goal()
+        self._goals.due(self.now)
+        self._pub_episode.put(self.status().to_json())
+        return ResetReply(
+            episode=episode_id,
+            world=world.name,
+            start=task.start,
+            goal=task.goal,
+            euclidean_m=task.euclidean_m,
+            geodesic_m=task.geodesic_m,
+            time_limit_s=limit,
+            stamp=self.stamp(),
+        )
+
+    def _settle(self) -> None:
+        """One control period at rest after placing the robot: it lands on its wheels, and the
+        next stamp is certainly newer than any scan an old answer could refer to."""
+        assert self.sim is not None
+        self.sim.set_wheel_speeds(0.0, 0.0)
+        for _ in range(self._steps_per_period):
+            self.sim.step(self.sim.time_step)
+            self.stats.steps += 1
+        self._was_colliding = self.sim.in_collision()
+
+    def _install_world(self, world: World, world_map: WorldMap | None = None) -> None:
+        """Build the physics for ``world`` (replacing the current one) and place the robot."""
+        cfg = self.config
+        if world_map is None:
+            world_map = WorldMap(world, self.spec.robot.body_radius)
+        pose = home_pose(world_map)
+        old = self.sim
+        if old is not None and cfg.gui:
+            old.close()  # pybullet allows one GUI per process: the old one must go first
+        sim = open_sim(
+            cfg.physics, world, self.spec, gui=cfg.gui, seed=cfg.seed, odom_noise=cfg.odom_noise
+        )
+        if old is not None:
+            # Carry the clock over, one period on, so stamps keep increasing.
+            self._clock_offset += old.time + self.spec.control.ll_period_s
+            old.close()
+        self.sim, self.world, self.world_map = sim, world, world_map
+        sim.reset(pose)

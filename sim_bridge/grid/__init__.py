@@ -1,0 +1,1 @@
+"""Grid backends: lidar, camera, collision and actuation for many robots on a rasterised plan."""

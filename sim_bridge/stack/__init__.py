@@ -1,0 +1,1 @@
+"""The deployed stack as processes: the launcher and ``pew-nav demo``."""

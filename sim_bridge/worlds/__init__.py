@@ -1,0 +1,1 @@
+"""Worlds: generated homes, named worlds and splits, ROS maps, reachability, pictures."""

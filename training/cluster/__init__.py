@@ -1,0 +1,1 @@
+"""Ray: the session, rollout actors, evaluation cells and PEW shards as tasks."""

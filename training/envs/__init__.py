@@ -1,0 +1,1 @@
+"""Vectorised training envs (LL, HL, flat) and their Gymnasium faces."""

@@ -1,0 +1,1 @@
+"""The paper's evaluation: episodes, protocol, reports, paired statistics."""

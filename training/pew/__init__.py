@@ -1,0 +1,1 @@
+"""PEW: labels, the data set, supervised training and held-out accuracy."""

@@ -1,0 +1,1 @@
+"""Off-policy RL: DDPG, DQN and the replay buffer."""

@@ -1,0 +1,1 @@
+"""Worlds prepared for training: grid backends, slots and the stream of fresh homes."""
