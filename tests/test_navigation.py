@@ -96,21 +96,21 @@ def test_subgoal_end_rules_and_their_order() -> None:
     assert time_up(119.99999999999746, 120.0) and not time_up(119.9, 120.0)
 
 
-def test_one_enum_names_the_ends_and_reads_old_names() -> None:
-    assert parse_end("overtime") is SubgoalEnd.TIMED_OUT  # the HL env's name before issue 17
+def test_one_enum_names_the_ends() -> None:
     assert parse_end("timed_out") is SubgoalEnd.TIMED_OUT
     assert parse_end("rotated").value == "rotated"
     with pytest.raises(ValueError, match=r"unknown subgoal end 'late'.*timed_out"):
         parse_end("late")
-    assert [e for e in ("overtime", "timed_out", "abandoned", "reached") if gave_up(e)] == [
-        "overtime",
+    with pytest.raises(ValueError, match="unknown subgoal end 'overtime'"):
+        parse_end("overtime")
+    assert [e for e in ("timed_out", "abandoned", "reached") if gave_up(e)] == [
         "timed_out",
         "abandoned",
     ]
-    # the records count both spellings as given up, so old and new end logs agree
-    old = behaviour_counts([0, 1], ["overtime", "reached"], SPEC)
-    assert old == behaviour_counts([0, 1], [SubgoalEnd.TIMED_OUT, SubgoalEnd.REACHED], SPEC)
-    assert old["abandoned_subgoals"] == 1
+    # the records count an end by its value, enum or string alike
+    named = behaviour_counts([0, 1], ["timed_out", "reached"], SPEC)
+    assert named == behaviour_counts([0, 1], [SubgoalEnd.TIMED_OUT, SubgoalEnd.REACHED], SPEC)
+    assert named["abandoned_subgoals"] == 1
 
 
 # ------------------------------------------------------------------------------------------

@@ -150,7 +150,7 @@ def test_behaviour_counts_find_reversals_and_abandoned_subgoals() -> None:
     n_grid = SPEC.subgoals.n_grid
     plus, minus = n_grid, n_grid + 1  # +pi/7 and -pi/7
     actions = [0, plus, minus, plus, 3, minus, minus]
-    ends = ["reached", "rotated", "rotated", "rotated", "overtime", "rotated", "rotated"]
+    ends = ["reached", "rotated", "rotated", "rotated", "timed_out", "rotated", "rotated"]
     got = behaviour_counts(actions, ends, SPEC)
     assert got == {
         "decisions": 7,

@@ -51,16 +51,12 @@ class SubgoalEnd(StrEnum):
     IDLE = "idle"  # no subgoal at all: an evaluation's slot left without a task
 
 
-# Names written for the same ends before they were one enum: the HL env said "overtime".
-LEGACY_NAMES = {"overtime": SubgoalEnd.TIMED_OUT}
 # Ends that give a grid subgoal up before reaching it (``abandoned_subgoals`` in the records).
 GAVE_UP = frozenset({SubgoalEnd.TIMED_OUT, SubgoalEnd.ABANDONED})
 
 
 def parse_end(name: str) -> SubgoalEnd:
-    """The end named ``name``, old names included; ValueError names the known ones."""
-    if name in LEGACY_NAMES:
-        return LEGACY_NAMES[name]
+    """The end named ``name``; ValueError names the known ones."""
     try:
         return SubgoalEnd(name)
     except ValueError:
@@ -69,8 +65,8 @@ def parse_end(name: str) -> SubgoalEnd:
 
 
 def gave_up(name: str) -> bool:
-    """Whether the end named ``name`` (a :class:`SubgoalEnd` value or an old name) gave up."""
-    return name in LEGACY_NAMES or name in GAVE_UP
+    """Whether the end named ``name`` (a :class:`SubgoalEnd` value) gave up."""
+    return name in GAVE_UP
 
 
 def time_up(elapsed_s: float, limit_s: float) -> bool:
