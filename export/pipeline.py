@@ -132,9 +132,9 @@ def export_network(
     random = random_inputs(inputs, n, seed=0, obs_scale=obs_scale(wrapper))
     real, _ = real_inputs(role, spec, n, inputs, seed=1, data=options.data)
     source_name = (
-        f"PEW data set {options.data} (val split; synthetic rooms if it has < {n})"
+        f"PEW data set {options.data} (val split; generated homes if it has < {n})"
         if (options.data and role in ("pew", "rgb-features"))
-        else "synthetic rooms (export.samples)"
+        else "generated homes (export.samples)"
     )
 
     # Candidates are checked under a staging name and only renamed once they pass.

@@ -257,7 +257,7 @@ def test_registered_as_pew_nav_subcommand(capsys: pytest.CaptureFixture[str]) ->
 
 
 def fake_pew_dataset(root: Path, n: int, spec: Spec = DEFAULT_SPEC) -> Path:
-    """A PEW data set in the on-disk format, from synthetic rooms (no simulator needed)."""
+    """A PEW data set in the on-disk format, from generated homes."""
     scenes = plausible_scenes(spec, n, 11)
     root.mkdir(parents=True)
     write_shard(
