@@ -224,3 +224,11 @@ def test_an_rmw_zenoh_robot_sees_the_runtime_and_drives_from_it() -> None:
     assert decode(WheelCommand, heard[-1][0]).left == 0.0  # the stop's zero, last
     assert not [t for t in gone if zid in t]  # the runtime left the graph with its session
     assert np.isfinite([decode(WheelCommand, p).left for p, _ in heard]).all()
+
+
+def test_gids_are_rmw_zenohs_xxh3_of_the_token() -> None:
+    """XXH3-128 of the empty input is 0x99aa06d3014798d8_6001c324468d497f (xxHash's own test
+    vector): the GID carries the low 64 bits first, then the high 64, each little-endian."""
+    from pew_runtime.wire.rmw_zenoh import gid_of
+
+    assert gid_of("") == bytes.fromhex("7f498d4624c30160d8984701d306aa99")

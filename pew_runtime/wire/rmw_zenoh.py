@@ -17,20 +17,19 @@ ROS 2 robot running ``RMW_IMPLEMENTATION=rmw_zenoh_cpp`` talks to the runtime wi
   volatile, keep-last ``depth``).
 * attachment on every published sample: sequence number (int64 LE), source timestamp
   (int64 LE, ns since the epoch), GID length (1 byte, 16) and the publisher's 16-byte GID.
-  rmw_zenoh derives its GIDs from its own hash; a receiver only compares them, so here a GID
-  is the first 16 bytes of the SHA-256 of the publisher's liveliness key (stable, unique).
+  The GID is rmw_zenoh's: XXH3-128 of the publisher's liveliness token (:func:`gid_of`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import struct
 import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+import xxhash
 import zenoh
 
 from pew_runtime.wire.ros import TYPESTORE
@@ -98,7 +97,10 @@ class Node:
 
 
 def gid_of(token: str) -> bytes:
-    return hashlib.sha256(token.encode()).digest()[:16]
+    """An entity's GID as rmw_zenoh makes it: XXH3-128 (seed 0) of its liveliness token, the
+    low 64 bits then the high 64, each little-endian, so ``ros2 topic info -v`` shows ours."""
+    h = xxhash.xxh3_128_intdigest(token.encode())
+    return (h & 0xFFFF_FFFF_FFFF_FFFF).to_bytes(8, "little") + (h >> 64).to_bytes(8, "little")
 
 
 class Attachment:
