@@ -68,6 +68,11 @@ def test_the_bag_is_a_rosbag2_mcap_with_definitions_embedded(demo_bag: Path) -> 
     assert expected <= set(topics) and topics[f"/{ns.scan}"] >= ticks
     with Reader(demo_bag) as bag:  # and rosbags reads the directory as ros2 bag does
         assert bag.message_count == sum(topics.values())
+        offered = {c.topic: c.ext.offered_qos_profiles for c in bag.connections}
+    # each topic says the QoS it is offered with: tf_static latched, as robot_state_publisher's
+    latched = offered[f"/{ns.tf_static}"]
+    assert [(q.durability.name, q.depth) for q in latched] == [("TRANSIENT_LOCAL", 1)]
+    assert [q.durability.name for q in offered[f"/{ns.scan}"]] == ["VOLATILE"]
 
 
 def test_a_recorded_demo_replays_bit_exact(demo_bag: Path, tmp_path: Path, capsys) -> None:

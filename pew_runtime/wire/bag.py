@@ -23,6 +23,14 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
 from pew_runtime.wire.ros import TYPESTORE
@@ -34,6 +42,32 @@ INPUT_ROLES = frozenset({"scan", "image", "odom", "goal", "clock", "tf", "tf_sta
 # rosbags writes metadata versions 8 and 9; 8 is the older, so the more ROS releases' ``ros2 bag``
 # read it. The .mcap file alone is readable by any MCAP tool either way.
 BAG_VERSION = 8
+
+
+# The QoS each topic is offered with, as rosbag2 records it per topic (``ros2 bag play`` offers
+# the same): rclcpp's default profile (reliable, volatile, keep last 10), and for
+# ``tf_static`` what robot_state_publisher offers, a latched topic (transient local, depth 1),
+# so a replay hands the static transforms to subscribers that join late.
+_DEFAULT_TIME = QosTime(0, 0)
+
+
+def _qos(depth: int, durability: QosDurability) -> Qos:
+    return Qos(
+        QosHistory.KEEP_LAST,
+        depth,
+        QosReliability.RELIABLE,
+        durability,
+        _DEFAULT_TIME,
+        _DEFAULT_TIME,
+        QosLiveliness.AUTOMATIC,
+        _DEFAULT_TIME,
+        False,
+    )
+
+
+DEFAULT_QOS = _qos(10, QosDurability.VOLATILE)
+LATCHED_QOS = _qos(1, QosDurability.TRANSIENT_LOCAL)
+LATCHED_ROLES = frozenset({"tf_static"})
 
 
 class BagError(ValueError):
@@ -102,8 +136,9 @@ class BagRecorder:
         (self.path / SIDECAR).write_text(json.dumps(sidecar, indent=2, sort_keys=True) + "\n")
         self._connections = {}
         for t in topics:
+            qos = LATCHED_QOS if t.role in LATCHED_ROLES else DEFAULT_QOS
             self._connections[t.key] = self._writer.add_connection(
-                ros_topic(t.key), t.ros_type, typestore=TYPESTORE
+                ros_topic(t.key), t.ros_type, typestore=TYPESTORE, offered_qos_profiles=(qos,)
             )
             self.counts[t.role] = 0
         self._by_role = {t.role: self._connections[t.key] for t in topics}
