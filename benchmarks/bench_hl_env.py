@@ -149,7 +149,7 @@ def rate(env, rng: np.random.Generator, steps: int) -> float:
 # onnxruntime's session run is a built-in, reported under file "~".
 PROFILE_PARTS = {
     "subgoal loop (compiled)": ("hl_rollout.py", "run_subgoals"),
-    "lidar cast": ("multi_grid.py", "_cast_multi"),
+    "lidar cast": ("multi_grid.py", "cast_multi"),
     "LL forward": ("fast_policy.py", "__call__"),
     "PEW inference": ("~", "<built-in method onnxruntime.capi.onnxruntime_pybind11_state.run>"),
     "rendering": ("raycast_camera.py", "_render"),

@@ -178,7 +178,8 @@ def test_the_parent_interrupted_leaves_no_child_behind(signum: int) -> None:
 
 PUBLISHER = """
 import sys, time
-from pew_runtime.wire import WheelCommand, keys
+from pew_runtime.wire.topics import keys
+from pew_runtime.wire.types import WheelCommand
 from pew_runtime.wire.transport import Publisher, open_session, peer_connect, zenoh_config
 port = int(sys.argv[1])
 with open_session(zenoh_config(connect=peer_connect(port))) as session:

@@ -76,7 +76,7 @@ def test_the_fast_codec_and_the_codec_import_one_way() -> None:
     wire = ROOT / "pew_runtime" / "wire"
     fast = {m for m, _ in _imports(wire / "cdr_fast.py") if m.startswith("pew_runtime.")}
     assert fast <= {"pew_runtime.wire.types", "pew_runtime.wire.stamps"}, fast
-    assert "pew_runtime.wire.cdr_fast" in {m for m, _ in _imports(wire / "codec.py")}
+    assert ("pew_runtime.wire", "cdr_fast") in _imports(wire / "codec.py")
     for first in ("pew_runtime.wire.cdr_fast", "pew_runtime.wire.codec"):
         code = (
             f"import {first}; from pew_runtime.wire.types import Scan; "

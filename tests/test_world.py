@@ -60,7 +60,7 @@ def test_same_seed_gives_identical_json(seed: int) -> None:
 def test_json_is_identical_in_a_fresh_process() -> None:
     here = hashlib.sha256(generate_world(4242).to_json().encode()).hexdigest()
     code = (
-        "import hashlib; from sim_bridge.worlds.catalog import generate_world; "
+        "import hashlib; from sim_bridge.worlds.generate import generate_world; "
         "print(hashlib.sha256(generate_world(4242).to_json().encode()).hexdigest())"
     )
     there = subprocess.run(
