@@ -20,7 +20,7 @@ from sim_bridge.worlds.floorplan import Box, World
 
 WALL = 0.1
 LIMIT = DEFAULT_SPEC.robot.max_wheel_speed
-BRIDGE_MODULES = ("bridge.py", "bridge_episodes.py", "bridge_loops.py")
+BRIDGE_MODULES = ("bridge/node.py", "bridge/episodes.py", "bridge/loops.py")
 
 
 def room() -> World:
@@ -104,7 +104,7 @@ def test_the_protocol_covers_every_sim_member_the_bridge_uses() -> None:
             owner = node.value
             if isinstance(owner, ast.Attribute) and owner.attr == "sim":  # self.sim.X
                 used.add(node.attr)
-            elif isinstance(owner, ast.Name) and owner.id in ("sim", "old"):  # _install_world
+            elif isinstance(owner, ast.Name) and owner.id in ("sim", "old"):  # Episodes._install
                 used.add(node.attr)
     assert {"step", "scan", "camera", "pose"} <= used  # the walk found the calls at all
     assert used <= _protocol_members(), used - _protocol_members()

@@ -1,5 +1,5 @@
 """The bridge's settings (:class:`BridgeConfig`), counters (:class:`BridgeStats`) and the
-sim-time deadline grid its publications and goal repeats run on (:class:`_Schedule`)."""
+sim-time deadline grid its publications and goal repeats run on (:class:`Schedule`)."""
 
 from __future__ import annotations
 
@@ -86,7 +86,7 @@ class BridgeStats:
 
 
 @dataclass
-class _Schedule:
+class Schedule:
     """Deadlines on a sim-time grid ``k * period``; a missed deadline is skipped, not queued."""
 
     period: float

@@ -1,11 +1,10 @@
 """Episodes on the bridge: what a reset asks for, how one ends, and the world it runs in.
 
-:func:`plan_task` turns a ``sim/reset`` request into a start and a goal; :class:`_Episode` books
+:func:`plan_task` turns a ``sim/reset`` request into a start and a goal; :class:`Episode` books
 every physics step (path length, collisions) and ends the episode on arrival, contact or time;
-:class:`_EpisodeHost` is the part of :class:`sim_bridge.bridge.node.Bridge` that runs them on the
-sim
-thread: stepping the physics, starting an episode (loading its world first when it names
-another) and reporting ``sim/status``.
+:class:`Episodes` owns the world, its physics and the episode on it, on the sim thread: it steps
+and drives the physics, starts an episode (loading its world first when it names another),
+keeps the bridge's clock and reports ``sim/status``.
 """
 
 from __future__ import annotations
@@ -13,13 +12,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
-import zenoh
 
-from pew_runtime.contract.spec import Spec
-from sim_bridge.bridge.config import EPS, BridgeConfig, BridgeStats, _Schedule
+from pew_runtime.wire.stamps import wire_stamp
+from pew_runtime.wire.types import WheelCommand
+from sim_bridge.bridge.config import EPS, BridgeConfig, BridgeStats
 from sim_bridge.bridge.protocol import (
     DEFAULT_BAND,
     DEFAULT_TIME_LIMIT_S,
@@ -30,12 +28,15 @@ from sim_bridge.bridge.protocol import (
 )
 from sim_bridge.bridge.sim_backend import SimBackend, open_sim
 from sim_bridge.worlds.access import network_world
+from sim_bridge.worlds.catalog import load_world
 from sim_bridge.worlds.floorplan import World
 from sim_bridge.worlds.reachability import WorldMap, sample_start_goal
 
 
 @dataclass
-class _Episode:
+class Episode:
+    """One episode's task and its bookkeeping so far (id 0: none started yet)."""
+
     id: int = 0
     state: EpisodeState = EpisodeState.IDLE
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -134,74 +135,120 @@ def plan_task(
     return EpisodePlan(start, goal, euclidean, geodesic if math.isfinite(geodesic) else None)
 
 
-class _EpisodeHost:
-    """The bridge's episodes and physics, run on the sim thread (a part of ``Bridge``).
+class Episodes:
+    """The world the bridge runs in, its physics and the episode on it (sim thread only).
 
-    The annotations below are what it shares with the rest of
-    :class:`sim_bridge.bridge.node.Bridge`,
-    which sets them in ``__init__`` and provides the methods annotated as callables.
+    ``started`` is called once a reset has placed the robot and begun the episode, ``ended`` the
+    moment an episode ends, after the wheels are zeroed: the node publishes the news, and the loop
+    forgets the last command. The world is ``config.world`` until a reset names another.
     """
 
-    config: BridgeConfig
-    spec: Spec
-    stats: BridgeStats
-    sim: SimBackend | None
-    world: World
-    world_map: WorldMap
-    episode: _Episode
-    _clock_offset: float
-    _was_colliding: bool
-    _last_command_wall: float | None
-    _reanchor: bool
-    _goals: _Schedule
-    _steps_per_period: int
-    _pub_episode: zenoh.Publisher  # JSON, declared on the session directly
-    stamp: Callable[[], float]
-    _publish_goal: Callable[[], None]
+    def __init__(
+        self,
+        config: BridgeConfig,
+        stats: BridgeStats,
+        *,
+        started: Callable[[], None],
+        ended: Callable[[], None],
+    ) -> None:
+        self._config = config
+        self._spec = config.spec
+        self._stats = stats
+        self._started = started
+        self._ended = ended
+        self._sim: SimBackend | None = None  # None once closed
+        self._clock_offset = 0.0  # sim time carried over world reloads, so /clock never rewinds
+        world = config.world if isinstance(config.world, World) else load_world(config.world)
+        self._install(world, WorldMap(world, self._spec.robot.body_radius))
+        self._episode = Episode(time_limit_s=config.time_limit_s)
+        self._was_colliding = False
+        # Physics steps in one control period (a lockstep period; the settling after a reset).
+        self.steps_per_period = max(1, round(self._spec.control.ll_period_s / self.sim.time_step))
 
-    if TYPE_CHECKING:  # Bridge's read-only clock (a plain annotation would declare it writable)
+    # ------------------------------------------------------------------------------ state
+    @property
+    def sim(self) -> SimBackend:
+        """The physics of the current world (a world reload replaces it)."""
+        if self._sim is None:
+            raise RuntimeError("the bridge's physics is closed")
+        return self._sim
 
-        @property
-        def now(self) -> float: ...
+    @property
+    def closed(self) -> bool:
+        return self._sim is None
+
+    @property
+    def world(self) -> World:
+        return self._world
+
+    @property
+    def world_map(self) -> WorldMap:
+        return self._world_map
+
+    @property
+    def episode(self) -> Episode:
+        """The current episode (replaced by each reset; read it, do not keep it)."""
+        return self._episode
+
+    @property
+    def now(self) -> float:
+        """Bridge sim time: monotonic over resets and world reloads."""
+        return self._clock_offset + self.sim.time
+
+    def stamp(self) -> float:
+        """``now`` as receivers will decode it (so echoed stamps compare equal)."""
+        return wire_stamp(self.now)
 
     # ------------------------------------------------------------------------------ physics
-    def _physics_step(self) -> None:
-        assert self.sim is not None
-        before = self.sim.pose()
-        self.sim.step(self.sim.time_step)
-        self.stats.steps += 1
-        self._track_episode(before)
+    def drive(self, command: WheelCommand | None) -> None:
+        """Command the wheels; no command, or an ended episode, holds the robot still."""
+        if command is None or self._episode.state.terminal:
+            self.sim.set_wheel_speeds(0.0, 0.0)
+        else:
+            self.sim.set_wheel_speeds(command.left, command.right)
 
-    def _track_episode(self, before: tuple[float, float, float]) -> None:
-        assert self.sim is not None
-        colliding = self.sim.in_collision()
+    def hold(self) -> None:
+        """Zero the wheels."""
+        self.sim.set_wheel_speeds(0.0, 0.0)
+
+    def step(self) -> None:
+        """One physics step, booked on the episode (which may end on it)."""
+        sim = self.sim
+        before = sim.pose()
+        sim.step(sim.time_step)
+        self._stats.steps += 1
+        self._track(before)
+
+    def _track(self, before: tuple[float, float, float]) -> None:
+        sim = self.sim
+        colliding = sim.in_collision()
         contact_began = colliding and not self._was_colliding
         self._was_colliding = colliding
-        x, y, _ = self.sim.pose()
-        goal = self.episode.goal
-        counted, ended = self.episode.advance(
+        x, y, _ = sim.pose()
+        goal = self._episode.goal
+        counted, ended = self._episode.advance(
             moved_m=math.hypot(x - before[0], y - before[1]),
             distance_to_goal_m=math.inf if goal is None else math.hypot(x - goal[0], y - goal[1]),
             colliding=colliding,
             contact_began=contact_began,
             now=self.now,
-            goal_radius=self.spec.control.goal_radius,
+            goal_radius=self._spec.control.goal_radius,
         )
-        self.stats.collisions += int(counted)
+        self._stats.collisions += int(counted)
         if ended:
-            self._on_episode_end()
+            self.hold()
+            self._ended()
 
-    def _on_episode_end(self) -> None:
-        assert self.sim is not None
-        self.sim.set_wheel_speeds(0.0, 0.0)
-        self._last_command_wall = None
-        self._pub_episode.put(self.status().to_json())
+    def close(self) -> None:
+        """Release the physics (safe to call twice)."""
+        if self._sim is not None:
+            self._sim.close()
+            self._sim = None
 
     # ------------------------------------------------------------------------------ episodes
     def status(self) -> EpisodeStatus:
-        """The episode as ``sim/status`` reports it (call from the sim thread)."""
-        assert self.sim is not None
-        ep = self.episode
+        """The episode as ``sim/status`` reports it."""
+        ep = self._episode
         pose = self.sim.pose()
         distance = (
             None if ep.goal is None else math.hypot(pose[0] - ep.goal[0], pose[1] - ep.goal[1])
@@ -210,8 +257,8 @@ class _EpisodeHost:
         return EpisodeStatus(
             episode=ep.id,
             state=ep.state,
-            world=self.world.name,
-            mode=self.config.mode,
+            world=self._world.name,
+            mode=self._config.mode,
             sim_time_s=self.now,
             time_s=0.0 if ep.id == 0 else end - ep.start_time,
             time_limit_s=ep.time_limit_s,
@@ -222,24 +269,22 @@ class _EpisodeHost:
             collisions=ep.collisions,
         )
 
-    def _start_episode(self, request: ResetRequest) -> ResetReply:
+    def start(self, request: ResetRequest) -> ResetReply:
         """Validate everything first, then commit: a refused reset leaves the bridge as it was."""
-        world, world_map = self.world, self.world_map
-        if request.world is not None and _world_key(request.world) != self.world.name:
-            world = network_world(request.world, self.config.maps)  # never any file elsewhere
-            world_map = WorldMap(world, self.spec.robot.body_radius)
-        assert self.sim is not None
-        same_world = world is self.world
+        world, world_map = self._world, self._world_map
+        if request.world is not None and _world_key(request.world) != self._world.name:
+            world = network_world(request.world, self._config.maps)  # never any file elsewhere
+            world_map = WorldMap(world, self._spec.robot.body_radius)
+        same_world = world is self._world
         here = self.sim.pose() if same_world else home_pose(world_map)
-        episode_id = self.episode.id + 1
+        episode_id = self._episode.id + 1
         task = plan_task(request, world_map, here, episode_id)
         if not same_world:
-            self._install_world(world, world_map)
-            assert self.sim is not None
+            self._install(world, world_map)
         self.sim.reset(task.start)
         self._settle()
-        limit = self.config.time_limit_s if request.time_limit_s is None else request.time_limit_s
-        self.episode = _Episode(
+        limit = self._config.time_limit_s if request.time_limit_s is None else request.time_limit_s
+        self._episode = Episode(
             id=episode_id,
             state=EpisodeState.RUNNING,
             start=task.start,
@@ -247,12 +292,7 @@ class _EpisodeHost:
             start_time=self.now,
             time_limit_s=limit,
         )
-        self._last_command_wall = None
-        self._reanchor = True
-        self._goals.align(self.now)  # due now: the goal goes out before the first scan
-        self._publish_goal()
-        self._goals.due(self.now)
-        self._pub_episode.put(self.status().to_json())
+        self._started()
         return ResetReply(
             episode=episode_id,
             world=world.name,
@@ -267,28 +307,26 @@ class _EpisodeHost:
     def _settle(self) -> None:
         """One control period at rest after placing the robot: it lands on its wheels, and the
         next stamp is certainly newer than any scan an old answer could refer to."""
-        assert self.sim is not None
-        self.sim.set_wheel_speeds(0.0, 0.0)
-        for _ in range(self._steps_per_period):
-            self.sim.step(self.sim.time_step)
-            self.stats.steps += 1
-        self._was_colliding = self.sim.in_collision()
+        sim = self.sim
+        sim.set_wheel_speeds(0.0, 0.0)
+        for _ in range(self.steps_per_period):
+            sim.step(sim.time_step)
+            self._stats.steps += 1
+        self._was_colliding = sim.in_collision()
 
-    def _install_world(self, world: World, world_map: WorldMap | None = None) -> None:
+    def _install(self, world: World, world_map: WorldMap) -> None:
         """Build the physics for ``world`` (replacing the current one) and place the robot."""
-        cfg = self.config
-        if world_map is None:
-            world_map = WorldMap(world, self.spec.robot.body_radius)
+        cfg = self._config
         pose = home_pose(world_map)
-        old = self.sim
+        old = self._sim
         if old is not None and cfg.gui:
             old.close()  # pybullet allows one GUI per process: the old one must go first
         sim = open_sim(
-            cfg.physics, world, self.spec, gui=cfg.gui, seed=cfg.seed, odom_noise=cfg.odom_noise
+            cfg.physics, world, self._spec, gui=cfg.gui, seed=cfg.seed, odom_noise=cfg.odom_noise
         )
         if old is not None:
             # Carry the clock over, one period on, so stamps keep increasing.
-            self._clock_offset += old.time + self.spec.control.ll_period_s
+            self._clock_offset += old.time + self._spec.control.ll_period_s
             old.close()
-        self.sim, self.world, self.world_map = sim, world, world_map
+        self._sim, self._world, self._world_map = sim, world, world_map
         sim.reset(pose)

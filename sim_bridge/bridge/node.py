@@ -3,17 +3,19 @@
 Protocol: ``docs/bridge.md`` (topics, rates, the lockstep contract, the episode queryables).
 
 Threading: one *sim thread* owns the physics, the episode and every publication. Zenoh
-callbacks never touch any of it; they only drop decoded commands and raw queries into an
-:class:`_Inbox` and wake the sim thread, so a callback never blocks zenoh and pybullet is only
-ever called from one thread. Queries are therefore answered between physics steps, at most one
-1/120 s step late in real-time mode and at once while lockstep waits for a command.
+callbacks never touch any of it; they only drop decoded commands and raw queries into the
+:class:`~sim_bridge.bridge.loops.Inbox` and wake the sim thread, so a callback never blocks
+zenoh and pybullet is only ever called from one thread. Queries are therefore answered between
+physics steps, at most one 1/120 s step late in real-time mode and at once while lockstep waits
+for a command.
 
 This module is the zenoh node: the session, its publishers, subscribers and queryables, the
-sensor publications and diagnostics. The rest of the bridge lives by concern, and the names
-other code imports are re-exported here: :mod:`sim_bridge.bridge.config` (settings,
-counters), :mod:`sim_bridge.bridge.episodes` (tasks, episodes, world loading),
-:mod:`sim_bridge.bridge.loops` (the real-time and lockstep loops and the inbox) and
-:mod:`sim_bridge.bridge.sim_backend` (the physics interface and its two implementations).
+sensor publications and diagnostics. :class:`Bridge` owns the rest of the bridge as two
+collaborators, each handed what it uses: :class:`~sim_bridge.bridge.episodes.Episodes` (the
+world, its physics, the clock and the episode on it) and a
+:class:`~sim_bridge.bridge.loops.SimLoop` (how the sim thread advances in the configured mode).
+Settings and counters are in :mod:`sim_bridge.bridge.config`, the physics interface in
+:mod:`sim_bridge.bridge.sim_backend`.
 """
 
 from __future__ import annotations
@@ -41,11 +43,12 @@ from pew_runtime.wire.types import (
     Odometry,
     Scan,
 )
-from sim_bridge.bridge.config import BridgeConfig, BridgeStats, _Schedule
-from sim_bridge.bridge.episodes import _Episode, _EpisodeHost, plan_task
-from sim_bridge.bridge.loops import _Inbox, _Loops
+from sim_bridge.bridge.config import BridgeConfig, BridgeStats, Schedule
+from sim_bridge.bridge.episodes import Episodes, plan_task
+from sim_bridge.bridge.loops import Inbox, LockstepLoop, Queries, RealtimeLoop, SimLoop
 from sim_bridge.bridge.protocol import (
     EpisodeState,
+    EpisodeStatus,
     ProtocolError,
     ResetRequest,
     error_payload,
@@ -53,15 +56,15 @@ from sim_bridge.bridge.protocol import (
     sim_keys,
 )
 from sim_bridge.bridge.sim_backend import SimBackend
-from sim_bridge.worlds.catalog import load_world
 from sim_bridge.worlds.floorplan import World
 
 
-class Bridge(_EpisodeHost, _Loops):
+class Bridge:
     """The simulated robot. ``with Bridge(cfg) as b: b.run()`` (or ``b.start()`` for a thread).
 
     Entering opens the zenoh session and declares every key; leaving stops the loop, zeroes the
     wheels, sends a last odometry and diagnostics, and closes the session and the physics.
+    ``episodes`` holds the world, its physics and the episode; ``stats`` the counters.
     """
 
     def __init__(self, config: BridgeConfig) -> None:
@@ -70,35 +73,55 @@ class Bridge(_EpisodeHost, _Loops):
         self.keys = keys(config.ns)
         self.sim_keys = sim_keys(config.ns)
         self.stats = BridgeStats()
-        self._inbox = _Inbox()
-        self._stop = False
+        self._inbox = Inbox()
         self._thread: threading.Thread | None = None
         self._stack = contextlib.ExitStack()
         self._session: zenoh.Session | None = None
         self._opened = False  # every publisher declared (so the shutdown path may publish)
-        self._clock_offset = 0.0  # sim time carried over world reloads, so /clock never rewinds
-        self.sim: SimBackend | None = None  # set by _install_world
-        world = config.world if isinstance(config.world, World) else load_world(config.world)
-        self._install_world(world)
-        assert self.sim is not None
-        self.episode = _Episode(time_limit_s=config.time_limit_s)
-        self._was_colliding = False
-        self._last_command_wall: float | None = None  # None: no command since the last zeroing
-        self._period = self.spec.control.ll_period_s
-        self._steps_per_period = max(1, round(self._period / self.sim.time_step))
-        self._scans = _Schedule(1.0 / self.spec.lidar.rate_hz)
-        self._images = _Schedule(1.0 / self.spec.camera.rate_hz)
-        self._odoms = _Schedule(1.0 / config.odom_rate_hz)
-        self._goals = _Schedule(config.goal_repeat_s)
-        self._reanchor = True
+        self.episodes = Episodes(
+            config, self.stats, started=self._episode_started, ended=self._episode_ended
+        )
+        self._loop = self._make_loop()
+        self._scans = Schedule(1.0 / self.spec.lidar.rate_hz)
+        self._images = Schedule(1.0 / self.spec.camera.rate_hz)
+        self._odoms = Schedule(1.0 / config.odom_rate_hz)
+        self._goals = Schedule(config.goal_repeat_s)
         self._diag_wall = time.monotonic()
         self._diag_mark = (self.now, self.stats.steps, self.stats.periods, 0)
         if config.goal is not None:
             # Validate the launch task now, so the CLI fails before opening any session.
             self._launch: ResetRequest | None = ResetRequest(start=config.start, goal=config.goal)
-            plan_task(self._launch, self.world_map, self.sim.pose(), episode_id=1)
+            episodes = self.episodes
+            plan_task(self._launch, episodes.world_map, episodes.sim.pose(), episode_id=1)
         else:
             self._launch = None
+
+    def _make_loop(self) -> SimLoop:
+        cfg = self.config
+        loop = LockstepLoop if cfg.lockstep else RealtimeLoop
+        return loop(
+            self._inbox,
+            self.episodes,
+            self.stats,
+            publish_due=self._publish_due,
+            diagnostics=self._maybe_diagnostics,
+            answer=self._answer_queries,
+            command_timeout_s=cfg.lockstep_timeout_s if cfg.lockstep else cfg.cmd_timeout_s,
+        )
+
+    # ------------------------------------------------------------------------------ state
+    @property
+    def sim(self) -> SimBackend | None:
+        """The physics of the current world; None once the bridge is closed."""
+        return None if self.episodes.closed else self.episodes.sim
+
+    @property
+    def world(self) -> World:
+        return self.episodes.world
+
+    def status(self) -> EpisodeStatus:
+        """The episode as ``sim/status`` reports it (call from the sim thread)."""
+        return self.episodes.status()
 
     # ------------------------------------------------------------------------------ lifecycle
     def __enter__(self) -> Bridge:
@@ -152,7 +175,7 @@ class Bridge(_EpisodeHost, _Loops):
             )
         self._opened = True
         if self._launch is not None:
-            self._start_episode(self._launch)
+            self.episodes.start(self._launch)
 
     def _publisher(self, key: str, **kwargs: Any) -> Publisher:
         assert self._session is not None
@@ -163,8 +186,8 @@ class Bridge(_EpisodeHost, _Loops):
 
     def _close(self) -> None:
         self.stop()
-        if self.sim is not None:
-            self.sim.set_wheel_speeds(0.0, 0.0)
+        if not self.episodes.closed:
+            self.episodes.hold()
             if self._opened:
                 # The last word on the wire: a stopped robot and its final counters.
                 with contextlib.suppress(zenoh.ZError):
@@ -173,9 +196,7 @@ class Bridge(_EpisodeHost, _Loops):
         self._opened = False
         self._stack.close()
         self._session = None
-        if self.sim is not None:
-            self.sim.close()
-            self.sim = None
+        self.episodes.close()
 
     def start(self) -> None:
         """Run the loop in a background thread (tests, benchmarks)."""
@@ -186,13 +207,12 @@ class Bridge(_EpisodeHost, _Loops):
 
     def request_stop(self) -> None:
         """Ask the loop to end. Only flips a flag, so it is safe in a signal handler."""
-        self._stop = True
+        self._loop.request_stop()
 
     def stop(self) -> None:
         """Stop the loop and wait for it (when it runs in a thread)."""
-        self._stop = True
-        with self._inbox.cond:
-            self._inbox.cond.notify_all()
+        self._loop.request_stop()
+        self._inbox.wake()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=10.0)
             self._thread = None
@@ -202,27 +222,39 @@ class Bridge(_EpisodeHost, _Loops):
         if self._session is None:
             raise RuntimeError("enter the bridge (with Bridge(...) as b) before running it")
         try:
-            if self.config.lockstep:
-                self._run_lockstep()
-            else:
-                self._run_realtime()
+            self._loop.run()
         finally:
-            if self.sim is not None:
-                self.sim.set_wheel_speeds(0.0, 0.0)
+            if not self.episodes.closed:
+                self.episodes.hold()
 
     # ------------------------------------------------------------------------------ clock
     @property
     def now(self) -> float:
         """Bridge sim time: monotonic over resets and world reloads."""
-        assert self.sim is not None
-        return self._clock_offset + self.sim.time
+        return self.episodes.now
 
     def stamp(self) -> float:
         """``now`` as receivers will decode it (so echoed stamps compare equal)."""
-        return wire_stamp(self.now)
+        return self.episodes.stamp()
+
+    # ------------------------------------------------------------------------------ episodes
+    # Episodes calls these on the sim thread: the loop hears of the episode, then the wire does.
+    def _episode_started(self) -> None:
+        self._loop.episode_started()
+        self._goals.align(self.now)  # due now: the goal goes out before the first scan
+        self._publish_goal()
+        self._goals.due(self.now)
+        self._publish_episode()
+
+    def _episode_ended(self) -> None:
+        self._loop.episode_ended()
+        self._publish_episode()
+
+    def _publish_episode(self) -> None:
+        self._pub_episode.put(self.episodes.status().to_json())
 
     # ------------------------------------------------------------------------------ publishing
-    def _publish_due(self, *, force_scan: bool = False) -> float:
+    def _publish_due(self, force_scan: bool = False) -> float:
         """Publish every sensor due now, the scan last (docs/bridge.md: order); the stamp."""
         now, stamp = self.now, self.stamp()
         odom_due, image_due = self._odoms.due(now), self._images.due(now)
@@ -231,26 +263,24 @@ class Bridge(_EpisodeHost, _Loops):
         if odom_due or scan_due:
             self._pub_clock.put(Clock(stamp))
             self._publish_odom(stamp)
+        episodes = self.episodes
         if image_due:
-            assert self.sim is not None
-            self._pub_image.put(Image(stamp, self.sim.camera()))
+            self._pub_image.put(Image(stamp, episodes.sim.camera()))
             self.stats.images_sent += 1
-        if self.episode.state is EpisodeState.RUNNING and self._goals.due(now):
+        if episodes.episode.state is EpisodeState.RUNNING and self._goals.due(now):
             self._publish_goal()
         if scan_due:
-            assert self.sim is not None
-            self._pub_scan.put(Scan.for_spec(stamp, self.sim.scan(), self.spec))
+            self._pub_scan.put(Scan.for_spec(stamp, episodes.sim.scan(), self.spec))
             self.stats.scans_sent += 1
         return stamp
 
     def _publish_odom(self, stamp: float) -> None:
-        assert self.sim is not None
-        o = self.sim.odometry()
+        o = self.episodes.sim.odometry()
         self._pub_odom.put(Odometry(stamp, o.x, o.y, o.yaw, o.vx, o.vy, o.wz))
         self.stats.odoms_sent += 1
 
     def _publish_goal(self) -> None:
-        ep = self.episode
+        ep = self.episodes.episode
         assert ep.goal is not None
         # The episode's start stamp every time: same stamp and position = the same goal.
         self._pub_goal.put(GoalPose(wire_stamp(ep.start_time), ep.goal[0], ep.goal[1]))
@@ -261,7 +291,7 @@ class Bridge(_EpisodeHost, _Loops):
 
     def _publish_diagnostics(self) -> None:
         wall = time.monotonic()
-        s, ep = self.stats, self.episode
+        s, ep = self.stats, self.episodes.episode
         sim0, steps0, periods0, timeouts0 = self._diag_mark
         elapsed = max(wall - self._diag_wall, 1e-9)
         rtf = (self.now - sim0) / elapsed
@@ -272,7 +302,7 @@ class Bridge(_EpisodeHost, _Loops):
         values: dict[str, Any] = {
             "mode": self.config.mode.value,
             "physics": self.config.physics,
-            "world": self.world.name,
+            "world": self.episodes.world.name,
             "episode": ep.id,
             "state": ep.state.value,
             "sim_time_s": f"{self.now:.3f}",
@@ -301,7 +331,7 @@ class Bridge(_EpisodeHost, _Loops):
         self._diag_mark = (self.now, s.steps, s.periods, s.command_timeouts)
         s.max_late_s = 0.0
 
-    def _answer_queries(self, queries: list[tuple[str, zenoh.Query]]) -> None:
+    def _answer_queries(self, queries: Queries) -> None:
         for kind, query in queries:
             self._answer(kind, query)
 
@@ -309,7 +339,7 @@ class Bridge(_EpisodeHost, _Loops):
         payload = b"" if query.payload is None else query.payload.to_bytes()
         try:
             if kind == "reset":
-                body = self._start_episode(ResetRequest.from_json(payload)).to_json()
+                body = self.episodes.start(ResetRequest.from_json(payload)).to_json()
             else:
                 parse_status_request(payload)
                 body = self.status().to_json()
