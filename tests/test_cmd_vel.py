@@ -85,7 +85,7 @@ def test_cmd_vel_follows_every_wheel_command_and_is_zero_on_every_stop(mode: str
     clock.advance(2.0)
     rt.ll_tick(clock.now())  # stale inputs -> zero
     rt.watchdog_tick(clock.now() + 1.0)  # a stalled LL -> zero
-    rt._fault("ll", RuntimeError("boom"), stop_robot=True)  # an LL error -> zero
+    rt.faults.fault("ll", RuntimeError("boom"), stop_robot=True)  # an LL error -> zero
     rt.stop()  # the final zero
     wheels = [m for m, _ in out.of("cmd_wheels")]
     vels = [m for m, _ in out.of("cmd_vel")]

@@ -112,8 +112,8 @@ def navigating_runtime(
             clock.call_at(t, lambda t=t: s.image.offer_bytes(encode(healthy("image", t))))
     clock.call_at(0.0, lambda: s.goal.offer_bytes(encode(GoalPose(0.0, 5.0, 0.0))))
     for i in range(20):
-        clock.call_at(0.01 + 0.2 * i, lambda: rt._guarded("pew", rt.pew_tick, clock.now(), False))
-        clock.call_at(0.015 + 0.2 * i, lambda: rt._guarded("hl", rt.hl_tick, clock.now(), True))
+        clock.call_at(0.01 + 0.2 * i, lambda: rt.faults.run("pew", rt.pew_tick, clock.now(), False))
+        clock.call_at(0.015 + 0.2 * i, lambda: rt.faults.run("hl", rt.hl_tick, clock.now(), True))
     rt.ll_loop.start(at=0.0)
     return rt, out, clock
 
@@ -200,9 +200,9 @@ def test_a_zero_command_never_depends_on_the_stamp_being_encodable() -> None:
     # Whatever stamp the watchdog, a fault or the final stop would echo, the zero goes out.
     rt, out, clock = navigating_runtime()
     run_until(rt, clock, 1.0)
-    rt._last_stamp = 2.0**31  # as if some path had kept an unencodable stamp
+    rt.commands.answer_stamp = 2.0**31  # as if some path had kept an unencodable stamp
     before = len(out.of("cmd_wheels"))
-    rt._fault("test", RuntimeError("injected"), stop_robot=True)
+    rt.faults.fault("test", RuntimeError("injected"), stop_robot=True)
     rt.watchdog_tick(clock.now() + 10.0)
     rt.stop()
     cmds = out.of("cmd_wheels")[before:]

@@ -149,7 +149,7 @@ def test_ll_rate_holds_whatever_arrives_on_scan(
         clock.call_at(t, lambda t=t: odom.offer(Odometry(t, 0.0, 0.0, 0.0)))
     clock.call_at(0.0, lambda: rt.inputs.goal.offer(GoalPose(0.0, 50.0, 0.0)))
     for k in range(int(duration * 5)):
-        clock.call_at(0.017 + 0.2 * k, lambda: rt._guarded("hl", rt.hl_tick, clock.now(), True))
+        clock.call_at(0.017 + 0.2 * k, lambda: rt.faults.run("hl", rt.hl_tick, clock.now(), True))
     rt.ll_loop.start(at=0.0)
     while clock.now() < duration:
         assert rt.ll_iteration()

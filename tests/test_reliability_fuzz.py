@@ -573,7 +573,7 @@ def _runtime_survives_any_feed(models: dict[str, Any], events: list, strict: boo
             else:
                 errors = rt.counts["errors"]
                 was = rt.state()
-                rt._guarded(arg, ticks[arg], clock.now(), arg != "pew")  # as the loops run them
+                rt.faults.run(arg, ticks[arg], clock.now(), arg != "pew")  # as the loops run them
                 if rt.counts["errors"] > errors and arg != "pew":
                     # An error in the LL or HL fails the goal and commands zero at once.
                     cmds = [m for topic, m in out.sent if topic == "cmd_wheels"]
@@ -588,7 +588,7 @@ def _runtime_survives_any_feed(models: dict[str, Any], events: list, strict: boo
                 _check_command(rt, msg)
                 FED["runtime_moving_commands"] += msg.left != 0.0 or msg.right != 0.0
         out.sent.clear()
-        _, _, problem = rt._inputs_now(clock.now())
+        _, _, problem = rt.inputs_now(clock.now())
         if problem:  # stale, missing or invalid inputs: the next LL tick must command zero
             rt.ll_tick(clock.now())
             cmd = out.sent[-1][1]

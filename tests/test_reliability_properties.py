@@ -322,8 +322,10 @@ def run_timeline(timeline: dict[str, Any]) -> None:
     for t, name, payload in timeline["fuzz"]:
         clock.call_at(t, lambda name=name, payload=payload: feed(name, payload))
     for k in range(int(END_S * 5)):  # PEW and HL as their loops run them (errors are counted)
-        clock.call_at(0.011 + 0.2 * k, lambda: rt._guarded("pew", rt.pew_tick, clock.now(), False))
-        clock.call_at(0.017 + 0.2 * k, lambda: rt._guarded("hl", rt.hl_tick, clock.now(), True))
+        clock.call_at(
+            0.011 + 0.2 * k, lambda: rt.faults.run("pew", rt.pew_tick, clock.now(), False)
+        )
+        clock.call_at(0.017 + 0.2 * k, lambda: rt.faults.run("hl", rt.hl_tick, clock.now(), True))
     rt.ll_loop.start(at=0.0)
     while clock.now() < END_S + 1.0:
         assert rt.ll_iteration()

@@ -43,6 +43,9 @@ class CommandOutput:
         self.closed = False
         self.last_time = clock.now()  # when the last command went out (the stall watchdog)
         self.good_stamp = 0.0  # the newest stamp a command carried (lockstep's fallback)
+        # The stamp of the scan being answered (set by the LL tick and by each lockstep step):
+        # a stop from outside the tick (a fault, the watchdog, the final zero) answers it too.
+        self.answer_stamp = 0.0
 
     def close(self) -> None:
         """From now on nothing reaches the wheels (call after the final zero)."""
@@ -75,6 +78,10 @@ class CommandOutput:
             self.last_time = self._clock.now()
             self._counts["commands"] += 1
             self._counts["zero_commands"] += left == 0.0 and right == 0.0
+
+    def publish_zero(self) -> None:
+        """A stop, answering :attr:`answer_stamp`."""
+        self.publish(self.answer_stamp, ZERO)
 
     def _put_stamped(self, topic: str, make: Callable[[float], Message], stamp: float) -> float:
         """Publish ``make(stamp)``; returns the stamp it went out with. A stamp no Time can carry

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from pew_runtime.node.navigator import NavState
@@ -41,28 +42,42 @@ RUNTIME_COUNTS = (
 )
 
 
+@dataclass(frozen=True)
+class NavigationView:
+    """The runtime's navigation state as diagnostics report it, copied under the runtime's lock
+    in one go (``Runtime.navigation_view``), so its fields agree with each other."""
+
+    state: NavState  # STALE while navigating on stale inputs
+    reason: str  # why the goal ended, or why the robot stands (stale inputs, a goal's TF)
+    counts: dict[str, int]  # the navigator's (goals, decisions, subgoal ends, ...)
+    goal: tuple[float, ...] | None
+    subgoal_action: int | None  # of the current subgoal, or of the last one
+    subgoal_kind: str | None
+    subgoal_active: bool
+    subgoal_rotation_rad: float | None  # a rotation subgoal's turn
+    pew_age_s: float  # since the newest PEW values (nan: none yet)
+    goal_frame: str
+    goal_problem: str
+
+
 def snapshot(rt: Runtime) -> dict[str, Any]:
     """Everything diagnostics report, as numbers (seconds, counts)."""
-    with rt._lock:
-        nav = rt.nav
-        sg = nav.subgoal or nav.last_subgoal
-        navigation: dict[str, Any] = {
-            "state": str(rt._state_locked()),
-            "reason": nav.reason
-            or (rt.stale_reason if nav.goal is not None else "")
-            or rt.goals.problem,
-            **nav.counts,
-            "goal": None if nav.goal is None else tuple(float(v) for v in nav.goal),
-            "subgoal_action": None if sg is None else sg.action,
-            "subgoal_kind": None if sg is None else sg.kind,
-            "subgoal_active": nav.subgoal is not None,
-            "pew_age_s": math.nan if rt._pew is None else rt._now() - rt._pew[1],
-            "goal_frame": rt.goals.frame,
-            "goal_problem": rt.goals.problem,
-            "no_turn_back": rt.no_turn_back,
-        }
-        if sg is not None and sg.rotation is not None:
-            navigation["subgoal_rotation_rad"] = sg.rotation.relative
+    view = rt.navigation_view()
+    navigation: dict[str, Any] = {
+        "state": str(view.state),
+        "reason": view.reason,
+        **view.counts,
+        "goal": view.goal,
+        "subgoal_action": view.subgoal_action,
+        "subgoal_kind": view.subgoal_kind,
+        "subgoal_active": view.subgoal_active,
+        "pew_age_s": view.pew_age_s,
+        "goal_frame": view.goal_frame,
+        "goal_problem": view.goal_problem,
+        "no_turn_back": rt.no_turn_back,
+    }
+    if view.subgoal_rotation_rad is not None:
+        navigation["subgoal_rotation_rad"] = view.subgoal_rotation_rad
     # With decisions at subgoal end PEW and HL run inside the LL's ticks: no loops of their own.
     loops = [rt.ll_loop] + ([] if rt.decide_at_subgoal_end else [rt.pew_loop, rt.hl_loop])
     loops = [] if rt.sim else loops
@@ -171,7 +186,7 @@ def diagnostics_message(rt: Runtime) -> Diagnostics:
             values=inputs,
         )
     )
-    stamp = rt._now() if rt.sim else time.time()
+    stamp = rt.now() if rt.sim else time.time()
     return Diagnostics(stamp=max(0.0, stamp), status=statuses)
 
 

@@ -198,6 +198,10 @@ class Stream(Generic[M]):
             return self._last_arrival
         return None
 
+    def wait_valid_count(self, after: int, until: float) -> bool:
+        """Wait until more than ``after`` valid samples have arrived (or ``until``)."""
+        return self._clock.wait_for(self._cond, lambda: self.valid > after, until)
+
     @property
     def valid_trigger(self) -> ValidArrivals:
         """This stream's valid samples as a loop trigger (alignment, ``MidpointPhase``): bad ones,
@@ -238,8 +242,7 @@ class ValidArrivals:
         return math.nan if latest is None else latest.received
 
     def wait_arrival(self, after: int, until: float) -> float | None:
-        s = self._stream
-        if s._clock.wait_for(s._cond, lambda: s.valid > after, until):
+        if self._stream.wait_valid_count(after, until):
             return self.last_arrival
         return None
 

@@ -1,6 +1,7 @@
 """The real-time runtime: sensor streams in, PEW -> HL -> LL, wheel commands out.
 
-Threads (real time), each on its own :class:`~pew_runtime.node.loops.RateLoop`:
+Threads (real time, :mod:`pew_runtime.node.loop_threads`), each on its own
+:class:`~pew_runtime.node.loops.RateLoop`:
 
 * **LL** at the spec's control rate, phase-aligned to the scan stream: newest valid scan and
   odometry -> LL observation -> LL network (or the shared ``RotationTask`` while a rotation
@@ -23,23 +24,24 @@ few assignments only, never around inference.
 
 Lockstep simulation (``sim.enabled``): one thread runs the same ticks one scan at a time on
 simulated time, in the order :mod:`pew_runtime.node.lockstep` sets. What the runtime
-reports is built in :mod:`pew_runtime.node.diagnostics`; its inputs are
-:mod:`pew_runtime.node.inputs`; zenoh binds both ends in :mod:`pew_runtime.node.zenoh_runtime`.
+reports is built in :mod:`pew_runtime.node.diagnostics` from what the runtime hands it (a
+locked :class:`~pew_runtime.node.diagnostics.NavigationView`); its inputs are
+:mod:`pew_runtime.node.inputs`, its wheel commands go out through
+:mod:`pew_runtime.node.commands`; zenoh binds both ends in :mod:`pew_runtime.node.zenoh_runtime`.
 
 Bad input never crashes a loop: undecodable bytes and messages that fail validation are
 counted per stream and reported; an invalid scan counts as no scan. Every error inside a loop
-is caught and counted; one in the LL or HL also commands zero and fails the goal (a PEW error
-only starves the HL of fresh values, which stops it deciding). :meth:`Runtime.stop` ends with a
-zero command as the last message published.
+is caught and counted (:mod:`pew_runtime.node.faults`); one in the LL or HL also commands zero
+and fails the goal (a PEW error only starves the HL of fresh values, which stops it deciding).
+:meth:`Runtime.stop` ends with a zero command as the last message published.
 """
 
 from __future__ import annotations
 
 import math
-import os
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from typing import Any, Protocol
 
 import numpy as np
@@ -59,9 +61,12 @@ from pew_runtime.node import diagnostics
 from pew_runtime.node.commands import ZERO, CommandOutput, Outputs
 from pew_runtime.node.config import RuntimeConfig
 from pew_runtime.node.config_limits import check_limits
+from pew_runtime.node.diagnostics import NavigationView
+from pew_runtime.node.faults import FaultGuard
 from pew_runtime.node.goals import GoalIntake
 from pew_runtime.node.inputs import Inputs, Sample
 from pew_runtime.node.lockstep import Lockstep
+from pew_runtime.node.loop_threads import BACKGROUND_NICE, LoopThreads
 from pew_runtime.node.loops import (
     Alignment,
     MidpointPhase,
@@ -84,7 +89,6 @@ from pew_runtime.wire.types import Diagnostics, Odometry, PewValues, Scan, Subgo
 # The model sets the runtime drives (the paper's method, the Lidar + Target ablation, DWA) are
 # in pew_runtime.contract.roles.
 ROLES = PEW_HRL_ROLES
-BACKGROUND_NICE = 10  # PEW and diagnostics threads: below the LL path (see _lower_thread_priority)
 
 
 class ModelLike(Protocol):
@@ -164,12 +168,10 @@ class Runtime:
         self.diagnostics_loop = RateLoop(
             "diagnostics", 1.0 / loops.diagnostics_rate_hz, self.clock, **kw
         )
-        self.lockstep = Lockstep(self, pew_period, hl_period)  # drives the ticks in sim_step
 
         self.inference = {role: RollingStats(window) for role in ROLES}
         self.data_age = RollingStats(window)
         self.counts = dict.fromkeys(diagnostics.RUNTIME_COUNTS, 0)
-        self.last_error = ""
         self.stale_reason = "no valid scan yet"
         self._lock = threading.Lock()  # navigation state and PEW values
         self._pew: tuple[np.ndarray, float] | None = None  # values (9, 5) and when computed
@@ -183,10 +185,22 @@ class Runtime:
         self.commands = CommandOutput(
             outputs, spec, config.navigation, self.counts, self.clock, self.sim
         )
-        self._last_stamp = 0.0
+        self.faults = FaultGuard(self.counts, self._fail_goal, self.commands)
+        self._threads = LoopThreads(self.faults)
         self._stop = threading.Event()
-        self._threads: list[threading.Thread] = []
         self._started = False
+        self.lockstep = Lockstep(  # drives the ticks in sim_step
+            self,
+            inputs=inputs,
+            commands=self.commands,
+            faults=self.faults,
+            counts=self.counts,
+            clock=self.clock,
+            spec=spec,
+            config=config,
+            pew_period_s=pew_period,
+            hl_period_s=hl_period,
+        )
 
     # ------------------------------------------------------------------------ time and data
     def _age(self, sample: Sample[Any], now: float) -> float:
@@ -194,7 +208,7 @@ class Runtime:
         # (a robot's clock may be offset from ours, so its stamps are not ages).
         return now - (sample.value.stamp if self.sim else sample.received)
 
-    def _inputs_now(self, now: float) -> tuple[Sample[Scan] | None, Sample[Odometry] | None, str]:
+    def inputs_now(self, now: float) -> tuple[Sample[Scan] | None, Sample[Odometry] | None, str]:
         """Newest valid scan and odometry, and why they cannot be used ('' if they can)."""
         wd = self.config.watchdog
         scan, odom = self.inputs.scan.latest(), self.inputs.odom.latest()
@@ -215,26 +229,28 @@ class Runtime:
         self.inference[role].add(time.perf_counter() - t0)
         return out
 
-    def _fault(self, where: str, exc: BaseException, *, stop_robot: bool) -> None:
-        """Count an error; for the LL/HL also stop (fail the goal) and command zero."""
-        self.counts["errors"] += 1
-        self.last_error = f"{where}: {type(exc).__name__}: {exc}"
-        if not stop_robot:
-            return
+    def _fail_goal(self, reason: str) -> None:
+        """The fault guard's stop: the goal fails (its zero command follows)."""
         with self._lock:
-            self.nav.fail(f"error in {where}: {exc}")
-        try:
-            self.commands.publish(self._last_stamp, ZERO)
-        except Exception as publish_exc:  # the session is gone; nothing more can be sent
-            self.last_error += f" (and zero command failed: {publish_exc})"
+            self.nav.fail(reason)
 
-    def _guarded(
-        self, where: str, fn: Callable[[float], None], now: float, stop_robot: bool
-    ) -> None:
-        try:
-            fn(now)
-        except Exception as exc:  # a loop must survive anything its inputs or models do
-            self._fault(where, exc, stop_robot=stop_robot)
+    @property
+    def last_error(self) -> str:
+        """The newest error a loop caught (``faults``), or a prewarm's or the trace's."""
+        return self.faults.last_error
+
+    @property
+    def stopping(self) -> bool:
+        """:meth:`stop` has begun."""
+        return self._stop.is_set()
+
+    def poll_goal(self, now: float, scan_order: int | None = None) -> bool:
+        """Take a new goal (``GoalIntake.poll``, under the lock); in lockstep only one that
+        arrived before the scan numbered ``scan_order``. True if one was taken."""
+        with self._lock:
+            if scan_order is not None:
+                self.goals.scan_order = scan_order
+            return self.goals.poll(now)
 
     # ------------------------------------------------------------------------------ LL tick
     def ll_tick(self, now: float, stamp: float | None = None) -> None:
@@ -242,15 +258,15 @@ class Runtime:
 
         ``stamp`` is the scan stamp to answer (lockstep); by default the newest valid scan's.
         """
-        scan, odom, problem = self._inputs_now(now)
+        scan, odom, problem = self.inputs_now(now)
         new_scan = scan is not None and scan.seq != self._ll_scan_seq
         if new_scan and scan is not None:
             self.counts["scans_skipped"] += max(0, scan.seq - self._ll_scan_seq - 1)
         else:
             self.counts["ll_ticks_without_new_scan"] += 1
         if stamp is None:
-            stamp = scan.value.stamp if scan is not None else self._last_stamp
-        self._last_stamp = stamp
+            stamp = scan.value.stamp if scan is not None else self.commands.answer_stamp
+        self.commands.answer_stamp = stamp
         subgoal = None
         # The observation's beams and the nearest range for the contact check, in one pass
         # outside the lock.
@@ -328,7 +344,7 @@ class Runtime:
             return True
         except Exception as exc:  # a warm-up must never cost a tick; count it and carry on
             self.counts["prewarm_errors"] += 1
-            self.last_error = f"ll prewarm: {type(exc).__name__}: {exc}"
+            self.faults.last_error = f"ll prewarm: {type(exc).__name__}: {exc}"
             return False
 
     def _on_scan_arrival(self, arrival: float) -> None:
@@ -339,7 +355,7 @@ class Runtime:
         try:
             tick = self.ll_loop.claim(arrival)
         except Exception as exc:
-            self._fault("ll claim", exc, stop_robot=True)
+            self.faults.fault("ll claim", exc, stop_robot=True)
             return
         if tick is None:
             return
@@ -348,12 +364,12 @@ class Runtime:
             trace.mark(CLAIMED)
             self._traced = trace
         try:
-            self._guarded("ll", self.control_tick, self.clock.now(), True)
+            self.faults.run("ll", self.control_tick, self.clock.now(), True)
         finally:
             self._traced = None
             self.ll_loop.finish(tick)
         if trace is not None:
-            trace.commit(self._last_stamp)
+            trace.commit(self.commands.answer_stamp)
 
     def ll_iteration(self) -> bool:
         """Wait for the next LL tick and run it; False once stopped."""
@@ -361,7 +377,7 @@ class Runtime:
         if tick is None:
             return False
         try:
-            self._guarded("ll", self.control_tick, self.clock.now(), True)
+            self.faults.run("ll", self.control_tick, self.clock.now(), True)
         finally:
             self.ll_loop.finish(tick)
         return True
@@ -371,8 +387,7 @@ class Runtime:
         decision the ending subgoal calls for (PEW, then HL), then the LL on the new subgoal,
         so the command of the tick a subgoal ends already steers to the next, as in training."""
         if self.decide_at_subgoal_end:
-            with self._lock:
-                self.goals.poll(now)  # a goal that came since the last tick is decided on now
+            self.poll_goal(now)  # a goal that came since the last tick is decided on now
             if self.decision_due(now):
                 self.decide(now)
         self.ll_tick(now)
@@ -383,7 +398,7 @@ class Runtime:
         tick whose yaw is within tolerance (the env checks it before moving);
         ``RotationTask.command`` changes nothing when called again at the same yaw, so the LL's
         own call in this tick agrees with this one."""
-        _, odom, problem = self._inputs_now(now)
+        _, odom, problem = self.inputs_now(now)
         with self._lock:
             nav = self.nav
             if problem or nav.state != NavState.NAVIGATING or nav.goal is None:
@@ -402,8 +417,8 @@ class Runtime:
         leaves the HL waiting for values (the robot stops, as with stale inputs); a failing HL
         fails the goal."""
         if self.uses_pew:
-            self._guarded("pew", self.pew_tick, now, False)
-        self._guarded("hl", self.hl_tick, now, True)
+            self.faults.run("pew", self.pew_tick, now, False)
+        self.faults.run("hl", self.hl_tick, now, True)
 
     # ----------------------------------------------------------------------------- PEW tick
     def pew_tick(self, now: float) -> None:
@@ -435,7 +450,7 @@ class Runtime:
     # ------------------------------------------------------------------------------ HL tick
     def hl_tick(self, now: float) -> None:
         """Pick the next subgoal when there is a goal and the current one is over."""
-        scan, odom, problem = self._inputs_now(now)
+        scan, odom, problem = self.inputs_now(now)
         with self._lock:
             self.goals.poll(now)
             if problem or self.nav.state != NavState.NAVIGATING or self.nav.goal is None:
@@ -495,7 +510,14 @@ class Runtime:
         """The LL thread itself stuck (inference hang, GIL hog): stop the wheels anyway."""
         if now - self.commands.last_time > self.config.watchdog.stall_timeout_s:
             self.counts["stalls"] += 1
-            self.commands.publish(self._last_stamp, ZERO)
+            self.commands.publish_zero()
+
+    def stop_stale(self, problem: str) -> None:
+        """Stale inputs found outside a tick (lockstep's sim-time watchdog): report ``problem``
+        as the LL tick would, and command zero."""
+        with self._lock:
+            self.stale_reason = problem
+        self.commands.publish_zero()
 
     # ----------------------------------------------------------------------------- lockstep
     def sim_step(self, wait_s: float = 0.1) -> bool:
@@ -509,6 +531,29 @@ class Runtime:
         with self._lock:
             return self._state_locked()
 
+    def navigation_view(self) -> NavigationView:
+        """The navigation state diagnostics report, copied under the lock."""
+        with self._lock:
+            nav = self.nav
+            sg = nav.subgoal or nav.last_subgoal
+            return NavigationView(
+                state=self._state_locked(),
+                reason=nav.reason
+                or (self.stale_reason if nav.goal is not None else "")
+                or self.goals.problem,
+                counts=dict(nav.counts),
+                goal=None if nav.goal is None else tuple(float(v) for v in nav.goal),
+                subgoal_action=None if sg is None else sg.action,
+                subgoal_kind=None if sg is None else sg.kind,
+                subgoal_active=nav.subgoal is not None,
+                subgoal_rotation_rad=(
+                    None if sg is None or sg.rotation is None else sg.rotation.relative
+                ),
+                pew_age_s=math.nan if self._pew is None else self.now() - self._pew[1],
+                goal_frame=self.goals.frame,
+                goal_problem=self.goals.problem,
+            )
+
     def snapshot(self) -> dict[str, Any]:
         """Everything diagnostics report, as numbers (seconds, counts)."""
         return diagnostics.snapshot(self)
@@ -517,11 +562,13 @@ class Runtime:
         state = self.nav.state
         return NavState.STALE if state == NavState.NAVIGATING and self.stale_reason else state
 
-    def _now(self) -> float:
+    def now(self) -> float:
+        """The runtime's time: its clock, or in lockstep sim time (the clock topic, else the
+        stamp of the scan being answered)."""
         if not self.sim:
             return self.clock.now()
         clock = self.inputs.clock.latest()
-        return clock.value.stamp if clock is not None else self._last_stamp
+        return clock.value.stamp if clock is not None else self.commands.answer_stamp
 
     def diagnostics_message(self) -> Diagnostics:
         return diagnostics.diagnostics_message(self)
@@ -530,42 +577,14 @@ class Runtime:
         self.outputs.put("diagnostics", self.diagnostics_message())
 
     # --------------------------------------------------------------------------- lifecycle
-    def _thread(self, name: str, body: Callable[[], None]) -> None:
-        t = threading.Thread(target=body, name=f"pew-{name}", daemon=True)
-        self._threads.append(t)
-        t.start()
-
-    def _loop_body(
-        self,
-        loop: RateLoop,
-        fn: Callable[[float], None],
-        stop_robot: bool,
-        nice: int = 0,
-        cpus: tuple[int, ...] = (),
-    ) -> Callable[[], None]:
-        def body() -> None:
-            if nice:
-                _lower_thread_priority(nice)
-            if cpus:
-                try:
-                    os.sched_setaffinity(0, cpus)  # from inside a thread: that thread only
-                except (AttributeError, OSError) as exc:  # run_cli refuses bad CPUs up front
-                    self._fault(f"{loop.name} cpus", exc, stop_robot=False)
-            while (tick := loop.wait()) is not None:
-                try:
-                    self._guarded(loop.name, fn, tick.start, stop_robot)
-                finally:
-                    loop.finish(tick)
-
-        return body
-
     def start(self) -> None:
         if self._started:
             raise RuntimeError("runtime already started")
         self._started = True
         self.commands.last_time = self.clock.now()
+        threads = self._threads
         if self.sim:
-            self._thread("sim", self._run_sim)
+            threads.spawn("sim", self._run_sim)
         else:
 
             def ll_body() -> None:
@@ -580,20 +599,15 @@ class Runtime:
                 )
             self.inputs.scan.on_arrival = self._on_scan_arrival
             self.inputs.scan.trace = self._tick_trace
-            self._thread("ll", ll_body)
+            threads.spawn("ll", ll_body)
             if not self.decide_at_subgoal_end:  # else PEW and HL run inside control_tick
                 pew_cpus = self.config.loops.pew_cpus
-                pew = self._loop_body(
+                threads.run_loop(
                     self.pew_loop, self.pew_tick, False, nice=BACKGROUND_NICE, cpus=pew_cpus
                 )
-                self._thread("pew", pew)
-                self._thread("hl", self._loop_body(self.hl_loop, self.hl_tick, True))
-            watchdog = self._loop_body(self.watchdog_loop, self.watchdog_tick, False)
-            self._thread("watchdog", watchdog)
-        diagnostics = self._loop_body(
-            self.diagnostics_loop, self.diagnostics_tick, False, nice=BACKGROUND_NICE
-        )
-        self._thread("diagnostics", diagnostics)
+                threads.run_loop(self.hl_loop, self.hl_tick, True)
+            threads.run_loop(self.watchdog_loop, self.watchdog_tick, False)
+        threads.run_loop(self.diagnostics_loop, self.diagnostics_tick, False, nice=BACKGROUND_NICE)
 
     def _run_sim(self) -> None:
         while self.sim_step():
@@ -608,17 +622,15 @@ class Runtime:
         for loop in (self.ll_loop, self.pew_loop, self.hl_loop, self.watchdog_loop):
             loop.stop()
         self.diagnostics_loop.stop()
-        deadline = time.monotonic() + join_timeout_s
-        for t in self._threads:
-            t.join(max(0.0, deadline - time.monotonic()))
+        self._threads.join(join_timeout_s)
         self.inputs.close()
         if self._tick_trace is not None:
             try:
                 self._tick_trace.save(self.config.loops.ll_trace_file)
             except OSError as exc:  # the trace is a measurement aid; the stop must go on
-                self.last_error = f"ll trace: {exc}"
+                self.faults.last_error = f"ll trace: {exc}"
         try:
-            self.commands.publish(self._last_stamp, ZERO)
+            self.commands.publish_zero()
         finally:
             self.commands.close()
             self.outputs.close()
@@ -630,7 +642,7 @@ class Runtime:
     @property
     def alive(self) -> bool:
         """False if a loop thread died (it should not: loops catch everything)."""
-        return all(t.is_alive() for t in self._threads)
+        return self._threads.alive
 
     def __enter__(self) -> Runtime:
         self.start()
@@ -638,18 +650,3 @@ class Runtime:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
-
-
-def _lower_thread_priority(nice: int) -> None:
-    """Raise the calling thread's nice value (Linux: per thread; elsewhere a no-op).
-
-    With one intra-op thread onnxruntime runs the PEW model in the calling thread, for
-    milliseconds; at a higher nice value the scheduler lets the LL tick (zenoh's callback
-    thread, the LL thread) preempt it at once instead of after its time slice. Lowering one's
-    own priority needs no privileges.
-    """
-    try:
-        tid = threading.get_native_id()
-        os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + nice)
-    except (AttributeError, OSError):
-        pass
