@@ -56,7 +56,8 @@ def test_the_nodes_tick_code_needs_no_zenoh() -> None:
     """Only the bindings beside the transport talk to zenoh: streams, ticks, lockstep and
     diagnostics run on any feed (tests and replays offer messages directly)."""
     node = ROOT / "pew_runtime" / "node"
-    for name in ("inputs", "runtime", "lockstep", "diagnostics", "navigator", "goals", "loops"):
+    zenoh_free = ("inputs", "runtime", "lockstep", "diagnostics", "navigator", "goals", "loops")
+    for name in (*zenoh_free, "faults", "loop_threads", "commands"):
         modules = {m for m, _ in _imports(node / f"{name}.py")}
         zenoh = {
             m
