@@ -449,7 +449,9 @@ def test_validate_scan() -> None:
     coarse.angle_increment *= 1.01
     assert any("angle_increment" in p for p in validate_scan(coarse, SPEC))
     dead = Scan.for_spec(0.0, np.full(360, np.nan, np.float32), SPEC)
-    assert any("no finite range" in p for p in validate_scan(dead, SPEC))
+    assert any("every beam is NaN" in p for p in validate_scan(dead, SPEC))
+    # nothing within range (REP 117: +inf is no return) is open space, not a dead sensor
+    assert validate_scan(Scan.for_spec(0.0, np.full(360, np.inf, np.float32), SPEC), SPEC) == []
     negative = Scan.for_spec(0.0, -np.ones(360, np.float32), SPEC)
     assert any("negative" in p for p in validate_scan(negative, SPEC))
     # Wire round trip (float32 angles) must not trip the angle checks.
@@ -465,7 +467,7 @@ def test_validate_scan_range_checks_match_their_definition(ranges: list[float]) 
     """The one-pass fast path (min() finite and >= 0) says what the full checks say."""
     r = np.array(ranges, np.float32)
     finite = np.isfinite(r)
-    expected = ["no finite range"] * (not finite.any())
+    expected = ["every beam is NaN"] * bool(np.isnan(r).all())
     expected += ["negative"] * bool(np.count_nonzero(r[finite] < 0))
     got = validate_scan(Scan.for_spec(0.0, r, SPEC), SPEC)
     assert len(got) == len(expected)

@@ -17,6 +17,7 @@ run 10-20x more. Set ``PEW_FUZZ_REPORT=FILE`` to append how many payloads each t
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -264,15 +265,27 @@ def scan_case(draw: st.DrawFn, stamp: float) -> tuple[str, bytes]:
         good.intensities = np.ones(n, np.float32)
     fault = draw(
         st.sampled_from(
-            ["none", "none", "beams", "dead", "negative", "angle_min", "increment", "intensities"]
+            [
+                "none",
+                "none",
+                "open",
+                "beams",
+                "dead",
+                "negative",
+                "angle_min",
+                "increment",
+                "intensities",
+            ]
         )
     )
     msg = good
     if fault == "beams":  # empty, short, long
         m = draw(st.sampled_from([0, 1, 40, n - 1, n + 1, 720]))
         msg = Scan.for_spec(stamp, draw(_ranges(m, need_finite=True)), SPEC, frame_id=frame)
-    elif fault == "dead":  # no finite return at all (REP 117 says nothing is in range)
-        msg.ranges = np.full(n, draw(st.sampled_from([np.nan, np.inf, -np.inf])), np.float32)
+    elif fault == "dead":  # every beam NaN: the lidar measured nothing at all
+        msg.ranges = np.full(n, np.nan, np.float32)
+    elif fault == "open":  # nothing within range (+inf: REP 117's no return) is a valid scan
+        msg.ranges = np.full(n, np.inf, np.float32)
     elif fault == "negative":
         msg.ranges[draw(st.integers(0, n - 1))] = -draw(st.sampled_from([1e-3, 0.5, 3.0, 1e30]))
     elif fault == "angle_min":
@@ -284,7 +297,7 @@ def scan_case(draw: st.DrawFn, stamp: float) -> tuple[str, bytes]:
     data = encode(msg)
     if draw(st.integers(0, 5)) == 0:
         return UNDECODABLE, _junk(draw, data)
-    return (VALID if fault == "none" else INVALID), data
+    return (VALID if fault in ("none", "open") else INVALID), data
 
 
 @st.composite
@@ -320,7 +333,7 @@ def image_case(draw: st.DrawFn, stamp: float) -> tuple[str, bytes]:
         return UNDECODABLE, data
     if draw(st.integers(0, 7)) == 0:
         return UNDECODABLE, _junk(draw, data)
-    return (VALID if fault == "none" else INVALID), data
+    return (VALID if fault in ("none", "open") else INVALID), data
 
 
 _FINITE = st.one_of(
@@ -410,6 +423,18 @@ def stream_feed(draw: st.DrawFn) -> tuple[str, list[tuple[float, str, bytes]]]:
 STRICT = RuntimeConfig(sensors=SensorsConfig(adapt=False), tf=TfConfig(enabled=False))
 
 
+def _as_reported(msg: Any) -> Any:
+    """What the runtime keeps of a valid message: a scan's finite readings outside its own
+    [range_min, range_max], or 0.0, are no return (+inf); everything else as decoded."""
+    if not isinstance(msg, Scan):
+        return msg
+    r = np.asarray(msg.ranges, np.float32)
+    lo, hi = np.float32(msg.range_min), np.float32(msg.range_max)
+    out = r.copy()
+    out[np.isfinite(r) & (r >= 0) & ((r == 0) | (r < lo) | (r > hi))] = np.inf
+    return dataclasses.replace(msg, ranges=out)
+
+
 def _feeds_are_counted_exactly(feed: tuple[str, list[tuple[float, str, bytes]]]) -> None:
     name, items = feed
     clock = FakeClock(start=1000.0)  # time stands still: every reorder is within the window
@@ -437,7 +462,7 @@ def _feeds_are_counted_exactly(feed: tuple[str, list[tuple[float, str, bytes]]])
     if last_valid is None:
         assert latest is None  # nothing bad ever becomes "the newest valid sample"
     else:
-        assert latest is not None and latest.value == decode(stream.kind, last_valid)
+        assert latest is not None and latest.value == _as_reported(decode(stream.kind, last_valid))
         assert latest.seq == want[VALID]
     if want[UNDECODABLE] + want[INVALID] + want["out_of_order"]:
         assert stream.last_problem

@@ -206,7 +206,7 @@ def within_bounds(name: str, m: Any) -> bool:
     if name == "scan":
         r = np.asarray(m.ranges, np.float64)
         n = len(r)
-        finite = r[np.isfinite(r)]
+        finite = r[np.isfinite(r)]  # none at all is open space (every beam +inf) ...
         sweep = MAX_SCAN_PERIODS / LIDAR.rate_hz
         return bool(
             n == LIDAR.beams
@@ -217,7 +217,7 @@ def within_bounds(name: str, m: Any) -> bool:
             and 0.0 <= m.scan_time <= sweep
             and abs(m.time_increment) * n <= sweep
             and len(m.intensities) in (0, n)
-            and finite.size > 0
+            and not np.isnan(r).all()  # ... but every beam NaN measured nothing
             and (finite >= 0).all()
         )
     if name == "odom":

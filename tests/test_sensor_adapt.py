@@ -151,8 +151,8 @@ def test_scans_that_cannot_be_adapted_are_refused_with_the_reason() -> None:
     rt.inputs.scan.offer(sensor_scan(10, 0.0, 0.0, ones))
     assert rt.inputs.scan.invalid == 1 and rt.inputs.scan.valid == 0
     assert rt.inputs.scan.last_problem.startswith("cannot adapt: ")
-    rt.inputs.scan.offer(sensor_scan(360, 0.0, 2 * math.pi / 360, np.zeros(360)))  # all zeros
-    assert "no finite range" in rt.inputs.scan.last_problem  # adapted, but a dead sensor
+    rt.inputs.scan.offer(sensor_scan(360, 0.0, 2 * math.pi / 360, np.full(360, np.nan)))
+    assert "every beam is NaN" in rt.inputs.scan.last_problem  # adapted, but a dead sensor
     # With adaptation off the old, strict check is back.
     cfg = dataclasses.replace(RuntimeConfig(), sensors=SensorsConfig(adapt=False))
     strict, _ = fake_runtime(clock, cfg)
@@ -337,3 +337,71 @@ def test_any_layout_adapts_to_the_spec_beams_or_says_why(
     assert not np.isnan(out.ranges).any()
     finite = out.ranges[np.isfinite(out.ranges)]
     assert np.all(finite >= 0) and np.all(finite <= 12.0 + 0.3)
+
+
+# ------------------------------------------------------------------------------------------
+# What each driver's readings mean: REP 117 plus the conventions real lidar drivers use
+
+
+def _lds(n: int, ranges: np.ndarray, range_min: float) -> Scan:
+    return sensor_scan(n, 0.0, 2 * math.pi / n, ranges, range_min=range_min, range_max=8.0)
+
+
+def test_lds_zero_readings_are_no_return_not_an_obstacle_at_0_m() -> None:
+    """LDS-01 (hls_lfcd_lds_driver, range_min 0.12) and LDS-02 (ld08_driver, range_min 0.0)
+    report an empty beam as 0.0; LDS-02 also as NaN, with a beam count that varies."""
+    for n, range_min in ((360, 0.12), (453, 0.0), (449, 0.0)):
+        theta = 2 * math.pi / n * np.arange(n)
+        ranges = room(theta).astype(np.float32)
+        ranges[: n // 4] = 0.0  # a quarter of the turn sees nothing
+        ranges[n // 2 : n // 2 + 10] = np.nan
+        out = ScanAdapter(LIDAR)(_lds(n, ranges, range_min))
+        assert len(out.ranges) == LIDAR.beams
+        assert np.nanmin(out.ranges) > 0.5, (n, range_min)  # no 0 m obstacle anywhere
+        assert np.isinf(out.ranges).sum() >= LIDAR.beams // 4 - 2
+    # in the spec's own layout too (no resampling): 0.0 becomes no return, the rest is kept
+    spec_like = Scan.for_spec(0.5, room(spec_angles()).astype(np.float32), SPEC)
+    spec_like.range_min = 0.0
+    spec_like.ranges[:30] = 0.0
+    out = ScanAdapter(LIDAR)(spec_like)
+    assert np.isinf(out.ranges[:30]).all()
+    np.testing.assert_array_equal(out.ranges[30:], spec_like.ranges[30:])
+
+
+def test_minus_inf_is_too_close_and_stays_an_obstacle() -> None:
+    ranges = room(spec_angles()).astype(np.float32)
+    ranges[:5] = -np.inf
+    out = ScanAdapter(LIDAR)(Scan.for_spec(0.5, ranges, SPEC))
+    assert (out.ranges[:5] == -np.inf).all()
+
+
+def test_rplidar_inf_readings_resample_as_no_return() -> None:
+    n = 1947  # an RPLIDAR S2 sweep: angle_min -pi, inf where nothing returned
+    theta = -math.pi + 2 * math.pi / n * np.arange(n)
+    ranges = room(theta).astype(np.float32)
+    ranges[::7] = np.inf
+    out = ScanAdapter(LIDAR)(sensor_scan(n, -math.pi, 2 * math.pi / n, ranges, range_min=0.15))
+    assert np.isfinite(out.ranges).all()  # each spec beam has a neighbouring return
+
+
+def test_open_space_is_a_valid_scan_and_a_dead_lidar_is_not() -> None:
+    """Nothing within range (every beam +inf, or 0.0 from an LDS) is open space: the runtime
+    takes it. Every beam NaN measured nothing: refused, so the watchdog stops the robot."""
+    clock = FakeClock()
+    rt, _ = fake_runtime(clock)
+    open_space = Scan.for_spec(1.0, np.full(LIDAR.beams, np.inf, np.float32), SPEC)
+    rt.inputs.scan.offer(open_space)
+    assert rt.inputs.scan.valid == 1, rt.inputs.scan.last_problem
+    rt.inputs.scan.offer(dataclasses.replace(_lds(360, np.zeros(360, np.float32), 0.0), stamp=1.1))
+    assert rt.inputs.scan.valid == 2, rt.inputs.scan.last_problem
+    rt.inputs.scan.offer(
+        dataclasses.replace(_lds(360, np.full(360, np.nan, np.float32), 0.0), stamp=1.2)
+    )
+    assert rt.inputs.scan.invalid == 1 and "every beam is NaN" in rt.inputs.scan.last_problem
+    strict, _ = fake_runtime(
+        clock, dataclasses.replace(RuntimeConfig(), sensors=SensorsConfig(adapt=False))
+    )
+    lds_zeros = Scan.for_spec(1.0, np.zeros(LIDAR.beams, np.float32), SPEC)
+    lds_zeros.range_min = 0.0
+    strict.inputs.scan.offer(lds_zeros)  # strict layout, same reading semantics
+    assert strict.inputs.scan.valid == 1, strict.inputs.scan.last_problem

@@ -288,8 +288,10 @@ class Inputs:
         # in the PEW tick (milliseconds for 640x480, never on the scan's callback thread), so
         # the callback only refuses the images that cannot be adapted. The lidar's mount comes
         # from the config or else from tf_static (base_link -> the scan's frame).
-        scan_adapter = (
-            ScanAdapter(spec.lidar, sensors.lidar_mount(), mount_of) if sensors.adapt else None
+        # The adapter also brings every scan's readings to REP 117's terms (0.0 from an LDS is
+        # no return); ``sensors.adapt = false`` only stops it resampling other layouts.
+        scan_adapter = ScanAdapter(
+            spec.lidar, sensors.lidar_mount(), mount_of, resample=sensors.adapt
         )
         image_adapter = ImageAdapter(spec.camera) if sensors.adapt else None
         image_check = image_adapter.problems if image_adapter else lambda m: validate_image(m, spec)

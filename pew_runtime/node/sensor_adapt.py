@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -117,6 +117,14 @@ class _ScanPlan:
         return out
 
 
+def _limits(scan: Scan) -> tuple[np.float32, np.float32]:
+    """The scan's own valid range; a driver that states none (non-finite or empty) is trusted."""
+    lo, hi = np.float32(scan.range_min), np.float32(scan.range_max)
+    if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
+        return np.float32(0.0), np.float32(np.inf)
+    return lo, hi
+
+
 class ScanAdapter:
     """``adapter(scan) -> scan in the spec's layout`` (the same object when it already is)."""
 
@@ -125,11 +133,15 @@ class ScanAdapter:
         lidar: LidarSpec,
         mount: Mount = Mount(),
         mount_of: Callable[[str], Mount | None] | None = None,
+        resample: bool = True,
     ) -> None:
         """``mount``: the lidar's mount from the config; when it is the default (centre,
         unturned), ``mount_of(scan.frame_id)`` may give it instead (the static TF
-        ``base_link -> <scan frame>``; None while unknown)."""
+        ``base_link -> <scan frame>``; None while unknown). ``resample`` false: another
+        layout is passed on as it is (validation refuses it); readings are still brought to
+        REP 117's terms."""
         self.lidar, self.mount, self._mount_of = lidar, mount, mount_of
+        self.resample = resample
         self._angle_min = float(np.float32(lidar.angle_min))
         self._inc = float(np.float32(lidar.angle_increment))
         self._plans: dict[tuple[int, float, float, Mount], _ScanPlan] = {}
@@ -151,9 +163,11 @@ class ScanAdapter:
         )
 
     def __call__(self, scan: Scan) -> Scan:
+        if len(scan.ranges) and np.isnan(np.asarray(scan.ranges, dtype=np.float32)).all():
+            return scan  # measured nothing: validation refuses it as a dead sensor
         mount = self.mount_for(scan.frame_id)
-        if self.matches(scan, mount):
-            return scan
+        if self.matches(scan, mount) or not self.resample:
+            return self.as_reported(scan)
         n = len(scan.ranges)
         inc, a0 = float(scan.angle_increment), float(scan.angle_min)
         if not 0 < n <= _MAX_SCAN_BEAMS:
@@ -186,13 +200,26 @@ class ScanAdapter:
             scan_time=scan.scan_time,
         )
 
-    def _sensor_ranges(self, scan: Scan) -> np.ndarray:
-        """The sensor's readings with its own invalid ones as no return (+inf), -inf kept."""
+    def as_reported(self, scan: Scan) -> Scan:
+        """The scan in its own layout with its readings in REP 117's terms: a finite reading
+        outside ``[range_min, range_max]``, or 0.0, is no return (+inf); NaN, +-inf and
+        negative readings are kept (validation refuses a negative one). The same object when
+        nothing changes."""
         r = np.asarray(scan.ranges, dtype=np.float32)
-        lo, hi = np.float32(scan.range_min), np.float32(scan.range_max)
-        if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
-            lo, hi = np.float32(0.0), np.float32(np.inf)  # a driver without limits: trust r
-        ok = (r >= lo) & (r <= hi)  # NaN compares false: no return
+        lo, hi = _limits(scan)
+        invalid = np.isfinite(r) & (r >= 0.0) & ((r == 0.0) | (r < lo) | (r > hi))
+        if not invalid.any():
+            return scan
+        return replace(scan, ranges=np.where(invalid, np.float32(np.inf), r))
+
+    def _sensor_ranges(self, scan: Scan) -> np.ndarray:
+        """The sensor's readings with its own invalid ones as no return (+inf), -inf kept.
+
+        Outside ``[range_min, range_max]`` is invalid (REP 117), and 0.0 is never a distance:
+        drivers whose ``range_min`` is 0 (LDS-01/02) report an empty beam as 0.0."""
+        r = np.asarray(scan.ranges, dtype=np.float32)
+        lo, hi = _limits(scan)
+        ok = (r >= lo) & (r <= hi) & (r != 0.0)  # NaN compares false: no return
         out = np.where(ok, r, np.float32(np.inf))
         out[r == -np.inf] = -np.inf  # "too close to measure" stays an obstacle
         return out

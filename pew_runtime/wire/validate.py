@@ -48,7 +48,8 @@ def validate_scan(scan: Scan, spec: Spec) -> list[str]:
     """Reasons this scan cannot be fed to the policies as the spec's lidar; empty if fine.
 
     Individual inf/NaN beams are not problems (REP 117 "no return"; the observation code maps
-    them to range_max), but a scan with no finite beam at all is a dead sensor. Every float
+    them to range_max), and a scan of nothing but +inf is open space (nothing within range);
+    a scan whose every beam is NaN measured nothing at all (a dead or blocked sensor). Every float
     field is checked for non-finite values and physical bounds (comparisons are written so
     that NaN fails them). Intensities are never read: only their count is checked.
     """
@@ -79,9 +80,9 @@ def validate_scan(scan: Scan, spec: Spec) -> list[str]:
     # and >= 0 exactly then (NaN propagates through min; +inf beams are allowed).
     if n and 0.0 <= float(ranges.min()) < math.inf:
         return problems
+    if n and np.isnan(ranges).all():
+        problems.append("scan has no valid range: every beam is NaN (sensor dead or blocked)")
     finite = np.isfinite(ranges)
-    if n and not finite.any():
-        problems.append("scan has no finite range (sensor dead or blocked)")
     negative = int(np.count_nonzero(ranges[finite] < 0))
     if negative:
         problems.append(f"scan has {negative} negative ranges")
