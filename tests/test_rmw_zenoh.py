@@ -21,13 +21,15 @@ from pew_runtime.wire.codec import decode, encode
 from pew_runtime.wire.rmw_zenoh import (
     Attachment,
     Node,
+    TypeHashError,
     data_key,
     dds_type_name,
     parse_attachment,
+    robot_type_hashes,
     type_hash,
 )
 from pew_runtime.wire.transport import bridge_listen, free_loopback_port, open_session, zenoh_config
-from pew_runtime.wire.types import GoalPose, Odometry, Scan, WheelCommand
+from pew_runtime.wire.types import GoalPose, Odometry, Scan, Twist, WheelCommand
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -232,3 +234,100 @@ def test_gids_are_rmw_zenohs_xxh3_of_the_token() -> None:
     from pew_runtime.wire.rmw_zenoh import gid_of
 
     assert gid_of("") == bytes.fromhex("7f498d4624c30160d8984701d306aa99")
+
+
+# Liveliness tokens of a stock TurtleBot's base driver as each distro's rmw_zenoh declares them
+# (the layout above; Humble writes TypeHashNotSupported where later distros put RIHS01).
+def _driver_tokens(hashes: str, zid: str = "0123456789abcdef0123456789abcdef") -> list[str]:
+    node = Node(0, zid, "turtlebot3_node", hashes=hashes)
+    return [
+        node.token(),
+        node.entity_token(1, "MS", "/cmd_vel", "geometry_msgs/msg/Twist"),
+        node.entity_token(2, "MP", "/scan", "sensor_msgs/msg/LaserScan"),
+    ]
+
+
+def test_humble_keys_and_tokens_carry_no_type_hash() -> None:
+    assert data_key(0, "/cmd_vel", "geometry_msgs/msg/Twist", hashes="none") == (
+        "0/cmd_vel/geometry_msgs::msg::dds_::Twist_/TypeHashNotSupported"
+    )
+    sub = _driver_tokens("none")[1]
+    assert sub.endswith(
+        "/%cmd_vel/geometry_msgs::msg::dds_::Twist_/TypeHashNotSupported/::,10:,:,:,,"
+    )
+    with pytest.raises(ValueError, match="type hashes are one of"):
+        type_hash("geometry_msgs/msg/Twist", "sha1")
+
+
+def test_the_robots_convention_is_read_from_its_tokens() -> None:
+    assert robot_type_hashes(_driver_tokens("none")) == "none"
+    assert robot_type_hashes(_driver_tokens("rihs01")) == "rihs01"
+    ours = "ffffffffffffffffffffffffffffffff"
+    # our own tokens do not count: only the robot's entities say what the robot speaks
+    assert robot_type_hashes(_driver_tokens("none") + _driver_tokens("rihs01", ours), ours) == (
+        "none"
+    )
+    with pytest.raises(TypeHashError, match="with and without type hashes"):
+        robot_type_hashes(_driver_tokens("none") + _driver_tokens("rihs01", "ab" * 16))
+    with pytest.raises(TypeHashError, match="no ROS 2 publisher or subscription"):
+        robot_type_hashes([_driver_tokens("none")[0]])  # a node token alone says nothing
+    with pytest.raises(ConfigError, match="type_hash must be one of"):
+        ZenohConfig(type_hash="humble")
+
+
+@pytest.mark.parametrize("distro", ["humble", "jazzy"])
+def test_a_humble_or_jazzy_base_gets_commands_on_its_own_key(distro: str) -> None:
+    """A fake base on loopback zenoh declares its driver's tokens as its distro's rmw_zenoh
+    does and listens on the one cmd_vel key that distro uses; the runtime, with
+    zenoh.type_hash = "auto", reads the convention off those tokens and drives it."""
+    hashes = {"humble": "none", "jazzy": "rihs01"}[distro]
+    port, domain = free_loopback_port(), 3
+    cfg = RuntimeConfig(namespace="")
+    z = dataclasses.replace(
+        cfg.zenoh,
+        connect=(f"tcp/127.0.0.1:{port}",),
+        key_layout="rmw_zenoh",
+        domain_id=domain,
+        type_hash="auto",
+    )
+    cfg = dataclasses.replace(
+        cfg, zenoh=z, navigation=dataclasses.replace(cfg.navigation, cmd_vel="twist")
+    )
+    stubs = stub_models(action=SPEC.subgoals.n_grid)
+    models = {"hl-lidar": stubs["hl"], "ll": stubs["ll"]}
+    heard: list[bytes] = []
+    with open_session(zenoh_config(listen=bridge_listen(port), connect=[])) as robot:
+        driver = Node(domain, str(robot.zid()), "turtlebot3_node", hashes=hashes)
+        tokens = [
+            robot.liveliness().declare_token(t)
+            for t in (
+                driver.token(),
+                driver.entity_token(1, "MS", "/cmd_vel", "geometry_msgs/msg/Twist"),
+                driver.entity_token(2, "MP", "/scan", "sensor_msgs/msg/LaserScan"),
+            )
+        ]
+        cmd_key = data_key(domain, "/cmd_vel", "geometry_msgs/msg/Twist", hashes=hashes)
+        sub = robot.declare_subscriber(cmd_key, lambda s: heard.append(s.payload.to_bytes()))
+        scan_key = data_key(domain, "/scan", "sensor_msgs/msg/LaserScan", hashes=hashes)
+        odom_key = data_key(domain, "/odom", "nav_msgs/msg/Odometry", hashes=hashes)
+        goal_key = data_key(domain, "/goal_pose", "geometry_msgs/msg/PoseStamped", hashes=hashes)
+        with (
+            open_session(zenoh_config(connect=list(z.connect))) as session,
+            zenoh_runtime(session, models, SPEC, cfg) as rt,
+        ):
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 10 and not any(_moving(decode(Twist, p)) for p in heard):
+                t = round(time.monotonic() - t0, 3)
+                robot.put(odom_key, encode(Odometry(t, 0.0, 0.0, 0.0)))
+                robot.put(scan_key, encode(Scan.for_spec(t, OPEN_ROOM, SPEC)))
+                robot.put(goal_key, encode(GoalPose(stamp=1.0, x=3.0, y=0.0)))
+                time.sleep(0.05)  # the robot's sensor rate: real time is what drives it
+            assert rt.state() == NavState.NAVIGATING
+        sub.undeclare()
+        for token in tokens:
+            token.undeclare()
+    assert any(_moving(decode(Twist, p)) for p in heard), f"{distro}: no command on {cmd_key}"
+
+
+def _moving(cmd: Twist) -> bool:
+    return cmd.vx != 0.0 or cmd.wz != 0.0

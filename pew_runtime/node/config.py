@@ -274,6 +274,7 @@ class TopicsConfig:
 
 
 KEY_LAYOUTS = ("bridge", "rmw_zenoh")
+TYPE_HASH_MODES = ("rihs01", "none", "auto")
 
 
 @dataclass(frozen=True)
@@ -289,6 +290,12 @@ class ZenohConfig:
     key_layout: str = "bridge"
     domain_id: int = 0  # ROS_DOMAIN_ID, for the rmw_zenoh layout
     node_name: str = "pew_runtime"  # the node the rmw_zenoh layout shows in the ROS graph
+    # What the rmw_zenoh layout's keys and tokens carry for a type hash: "rihs01" (Iron and
+    # later, Jazzy), "none" (Humble's TypeHashNotSupported), or "auto": read it off the
+    # robot's own liveliness tokens at start (refused when it speaks both, or nobody answers
+    # within type_hash_wait_s).
+    type_hash: str = "rihs01"
+    type_hash_wait_s: float = 3.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "connect", tuple(self.connect))
@@ -298,6 +305,11 @@ class ZenohConfig:
         if self.key_layout not in KEY_LAYOUTS:
             raise ConfigError(
                 f"zenoh.key_layout must be one of {', '.join(KEY_LAYOUTS)}, got {self.key_layout!r}"
+            )
+        if self.type_hash not in TYPE_HASH_MODES:
+            raise ConfigError(
+                f"zenoh.type_hash must be one of {', '.join(TYPE_HASH_MODES)}, "
+                f"got {self.type_hash!r}"
             )
         if not 0 <= self.domain_id <= 232:  # ROS 2's range for ROS_DOMAIN_ID
             raise ConfigError(f"zenoh.domain_id must be in 0..232, got {self.domain_id}")

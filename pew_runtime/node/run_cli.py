@@ -41,6 +41,7 @@ from pew_runtime.node.config_limits import check_limits
 from pew_runtime.node.zenoh_checks import checked_zenoh_config
 from pew_runtime.node.zenoh_runtime import zenoh_runtime
 from pew_runtime.wire.bag import INPUT_ROLES, BagRecorder, stack_topics
+from pew_runtime.wire.rmw_zenoh import TypeHashError
 from pew_runtime.wire.transport import check_network_rule, open_session
 from pew_runtime.wire.types import Twist, TwistStamped
 
@@ -184,6 +185,9 @@ def run(args: argparse.Namespace) -> int:
         status, snap = _serve(conf, models, spec, cfg, stop, reason, args.duration, record)
     except zenoh.ZError as exc:  # e.g. a listen endpoint already taken
         print(f"{PROG}: error: zenoh session failed: {exc}", file=sys.stderr)
+        return 1
+    except TypeHashError as exc:  # zenoh.type_hash = "auto" and the robot did not say
+        print(f"{PROG}: error: zenoh.type_hash auto: {exc}", file=sys.stderr)
         return 1
     finally:
         sys.setswitchinterval(previous_interval)

@@ -18,7 +18,7 @@ from pew_runtime.node.config import RuntimeConfig
 from pew_runtime.node.inputs import Inputs, Stream
 from pew_runtime.node.loops import MonotonicClock, TimeSource
 from pew_runtime.node.runtime import ModelLike, Runtime
-from pew_runtime.wire.rmw_zenoh import Graph, rmw_keys
+from pew_runtime.wire.rmw_zenoh import Graph, discover_type_hashes, rmw_keys
 from pew_runtime.wire.rmw_zenoh import Node as RmwNode
 from pew_runtime.wire.topics import TOPICS, Keys
 from pew_runtime.wire.transport import Publisher
@@ -124,13 +124,15 @@ def _rmw_zenoh_layout(session: zenoh.Session, config: RuntimeConfig, k: Keys) ->
     if cmd_vel is not None:
         outputs["cmd_vel"] = cmd_vel
     z = config.zenoh
+    hashes = z.type_hash
+    if hashes == "auto":
+        hashes = discover_type_hashes(session, z.domain_id, z.type_hash_wait_s)
     # Publishers a config leaves unused keep a key nobody reads, and no token.
     all_out = {**outputs, "cmd_wheels": WheelCommand.ROS_TYPE, "cmd_vel": cmd_vel or Twist.ROS_TYPE}
-    k_in = rmw_keys(k, z.domain_id, inputs, any_hash=True)
-    k_out = rmw_keys(k, z.domain_id, all_out, any_hash=False)
-    node = RmwNode(
-        z.domain_id, str(session.zid()), z.node_name, "/" + k.namespace if k.namespace else ""
-    )
+    k_in = rmw_keys(k, z.domain_id, inputs, any_hash=True)  # either convention is heard
+    k_out = rmw_keys(k, z.domain_id, all_out, any_hash=False, hashes=hashes)
+    namespace = "/" + k.namespace if k.namespace else ""
+    node = RmwNode(z.domain_id, str(session.zid()), z.node_name, namespace, hashes=hashes)
     graph = Graph(
         session,
         node,

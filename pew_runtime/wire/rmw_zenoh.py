@@ -46,9 +46,18 @@ def dds_type_name(ros_type: str) -> str:
     return f"{package}::{kind}::dds_::{name}_"
 
 
-def type_hash(ros_type: str) -> str:
-    """REP 2016's ``RIHS01_<sha256>`` of the type's definition."""
-    return str(TYPESTORE.hash_rihs01(ros_type))
+# What a distro's rmw_zenoh writes where a type hash goes, in data keys and liveliness tokens:
+# REP 2016's RIHS01 hash from Iron on (Jazzy), a fixed word on Humble, which has no type hashes.
+TYPE_HASHES = ("rihs01", "none")
+NO_TYPE_HASH = "TypeHashNotSupported"
+
+
+def type_hash(ros_type: str, hashes: str = "rihs01") -> str:
+    """REP 2016's ``RIHS01_<sha256>`` of the type's definition; ``hashes="none"``: Humble's
+    ``TypeHashNotSupported``."""
+    if hashes not in TYPE_HASHES:
+        raise ValueError(f"type hashes are one of {', '.join(TYPE_HASHES)}, got {hashes!r}")
+    return NO_TYPE_HASH if hashes == "none" else str(TYPESTORE.hash_rihs01(ros_type))
 
 
 def mangle(name: str) -> str:
@@ -61,9 +70,11 @@ def qos_keyexpr(depth: int = DEFAULT_DEPTH) -> str:
     return f"::,{depth}:,:,:,,"
 
 
-def data_key(domain: int, topic: str, ros_type: str, *, any_hash: bool = False) -> str:
+def data_key(
+    domain: int, topic: str, ros_type: str, *, any_hash: bool = False, hashes: str = "rihs01"
+) -> str:
     """The key a ROS 2 topic's samples travel on (``topic`` fully qualified, '/...')."""
-    hash_chunk = "*" if any_hash else type_hash(ros_type)
+    hash_chunk = "*" if any_hash else type_hash(ros_type, hashes)
     return f"{domain}/{topic.strip('/')}/{dds_type_name(ros_type)}/{hash_chunk}"
 
 
@@ -76,6 +87,7 @@ class Node:
     name: str = "pew_runtime"
     namespace: str = ""  # "/robot0" or ""
     node_id: int = 0
+    hashes: str = "rihs01"  # what its tokens carry for a type hash (TYPE_HASHES)
 
     def token(self) -> str:
         return (
@@ -92,7 +104,7 @@ class Node:
         return (
             f"{LIVELINESS_PREFIX}/{self.domain}/{self.zid}/{self.node_id}/{entity_id}/{kind}/%/"
             f"{mangle(self.namespace)}/{self.name}/{mangle(topic)}/{dds_type_name(ros_type)}/"
-            f"{type_hash(ros_type)}/{qos_keyexpr(depth)}"
+            f"{type_hash(ros_type, self.hashes)}/{qos_keyexpr(depth)}"
         )
 
 
@@ -130,14 +142,60 @@ def parse_attachment(data: bytes) -> tuple[int, int, bytes]:
     return seq, stamp, gid
 
 
-def rmw_keys(k: Keys, domain: int, types: Mapping[str, str], *, any_hash: bool) -> Keys:
+def rmw_keys(
+    k: Keys, domain: int, types: Mapping[str, str], *, any_hash: bool, hashes: str = "rihs01"
+) -> Keys:
     """``k`` (bridge layout: ``robot0/scan``) with every typed role on its rmw_zenoh data key;
     roles missing from ``types`` keep their key."""
     changes = {
-        role: data_key(domain, "/" + getattr(k, role), ros_type, any_hash=any_hash)
+        role: data_key(domain, "/" + getattr(k, role), ros_type, any_hash=any_hash, hashes=hashes)
         for role, ros_type in types.items()
     }
     return dataclasses.replace(k, **changes)
+
+
+class TypeHashError(ValueError):
+    """The robot's type-hash convention could not be told from its liveliness tokens."""
+
+
+def token_type_hash(token: str) -> str | None:
+    """``"rihs01"`` or ``"none"`` for a publisher or subscription token (MP/MS), else None."""
+    parts = token.split("/")
+    # @ros2_lv/<domain>/<zid>/<nid>/<eid>/<kind>/<enclave>/<ns>/<node>/<topic>/<type>/<hash>/<qos>
+    if len(parts) < 13 or parts[0] != LIVELINESS_PREFIX or parts[5] not in ("MP", "MS"):
+        return None
+    chunk = parts[11]
+    if chunk == NO_TYPE_HASH:
+        return "none"
+    return "rihs01" if chunk.startswith("RIHS01_") else None
+
+
+def robot_type_hashes(tokens: list[str], own_zid: str = "") -> str:
+    """The type-hash convention of the ROS 2 entities behind ``tokens`` (not the session
+    ``own_zid``'s): one of TYPE_HASHES; TypeHashError when none speaks or they disagree."""
+    seen = {
+        kind
+        for t in tokens
+        if (kind := token_type_hash(t)) is not None and t.split("/")[2] != own_zid
+    }
+    if not seen:
+        raise TypeHashError(
+            "no ROS 2 publisher or subscription answered on the liveliness graph, so its type "
+            "hashes are unknown: start the robot first or set zenoh.type_hash"
+        )
+    if len(seen) > 1:
+        raise TypeHashError(
+            "the robot's graph has entities with and without type hashes (Humble and a later "
+            "distro at once); set zenoh.type_hash to the one that drives the base"
+        )
+    return seen.pop()
+
+
+def discover_type_hashes(session: zenoh.Session, domain: int, timeout_s: float) -> str:
+    """Ask the liveliness graph of ``domain`` which type-hash convention its entities use."""
+    replies = session.liveliness().get(f"{LIVELINESS_PREFIX}/{domain}/**", timeout=timeout_s)
+    tokens = [str(r.ok.key_expr) for r in replies if r.ok is not None]
+    return robot_type_hashes(tokens, str(session.zid()))
 
 
 class Graph:
