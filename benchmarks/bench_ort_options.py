@@ -3,12 +3,12 @@
     taskset -c 1 .venv/bin/python benchmarks/bench_ort_options.py            # models/ll.onnx
     taskset -c 1 .venv/bin/python benchmarks/bench_ort_options.py --rounds 400
 
-Each variant is the runtime's session (``models.session_options(1)``) with one change: memory
-arena off, memory pattern off, basic graph optimisation, no weight pre-packing, denormals as
-zero; plus the runtime's session called through ``run_with_iobinding`` with input and output
-bound once to numpy buffers. Every variant is checked to give the default's outputs, then timed
-round-robin (so load hits them alike), back to back and 0.5 ms after a warm-up call. Prints
-p50 / p90 in microseconds; nothing here is a pass/fail check (docs/bench.md section 6).
+Each variant is the runtime's session (``models.session_options(1)``) with one change: memory arena
+off, memory pattern off, basic graph optimisation, no weight pre-packing, denormals as zero; plus
+the runtime's session called through ``run_with_iobinding`` with input and output bound once to
+numpy buffers. Every variant is checked to give the default's outputs, then timed round-robin (so
+load hits them alike), back to back and 0.5 ms after a warm-up call. Prints p50 / p90 in
+microseconds; nothing here is a pass/fail check (docs/results.md, "Tried and not kept").
 """
 
 from __future__ import annotations

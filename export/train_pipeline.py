@@ -46,7 +46,7 @@ class PipelinePreset:
     eval_bins: str
     eval_episodes: int
     # The turn-back rule for the HLs: how the shipped HLs were trained (docs/results.md, "Why
-    # PEW adds little", point 5: val success 0.46 -> 0.66); not in the paper, so off for it.
+    # PEW adds little", point 2: val success 0.46 -> 0.66); not in the paper, so off for it.
     no_turn_back: bool = False
 
 

@@ -395,3 +395,17 @@ def test_the_micro_variant_costs_under_a_third_of_lite() -> None:
         return sum(total)
 
     assert macs("micro") * 3 < macs("lite")
+
+
+def test_every_shipped_onnx_links_to_its_checkpoint() -> None:
+    """Each shipped ONNX file names the checkpoint it was exported from by sha256, in its own
+    metadata and in the manifest, and that is the checkpoint shipped beside it."""
+    models = Path(__file__).resolve().parents[1] / "models"
+    entries = read_manifest(models)["models"]
+    assert entries
+    for entry in entries:
+        ckpt = models / entry["source_checkpoint"]
+        assert entry["checkpoint_sha256"] == file_sha256(ckpt), entry["file"]
+        assert entry["sha256"] == file_sha256(models / entry["file"]), entry["file"]
+        meta = get_metadata(onnx.load(str(models / entry["file"])))
+        assert meta[META_PREFIX + "checkpoint_sha256"] == entry["checkpoint_sha256"], entry["file"]

@@ -2,7 +2,7 @@
 
 Each package registers its subcommands under the entry-point group ``pew_nav.commands`` (as
 ``ros2cli`` registers its verbs), pointing at a :class:`~pew_runtime.cli.args.Command` in a
-light ``commands`` module of its own. The dispatcher names no package above it: it loads the
+light ``subcommands`` module of its own. The dispatcher names no package above it: it loads the
 one entry point a command line asks for and imports that command's module only then, so
 ``pew-nav run`` on a robot never imports torch or pybullet, and a subcommand whose extra is
 missing says which extra to install. A nested route (``pew-nav train pipeline``, which lives in

@@ -256,12 +256,12 @@ class MidpointPhase:
     """Keep an unaligned loop's ticks midway between the events of a stream.
 
     The PEW, HL, watchdog and diagnostics loops run on their own grids; where one lands on the
-    scans' arrival, its Python work (and its hold on the GIL) delays every scan it meets, for
-    the whole run, since both grids keep their phase. Measured: runs whose PEW ticks met every
-    other scan had those scans reach the callback ~2 ms late (docs/bench.md section 6). With
-    this, each next deadline moves at most ``max_step_s`` towards the midpoint between the
-    stream's events, so the loop keeps its own rate; without fresh events (none for two of
-    the stream's periods) the grid stays put.
+    scans' arrival, its Python work (and its hold on the GIL) delays every scan it meets, for the
+    whole run, since both grids keep their phase. Measured: runs whose PEW ticks met every other
+    scan had those scans reach the callback ~2 ms late (docs/results.md, "The other loops' phase").
+    With this, each next deadline moves at most ``max_step_s`` towards the midpoint between the
+    stream's events, so the loop keeps its own rate; without fresh events (none for two of the
+    stream's periods) the grid stays put.
     """
 
     trigger: Trigger

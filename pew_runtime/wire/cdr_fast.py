@@ -12,8 +12,8 @@ fetched back into a cold cache. ``sensor_msgs/msg/Image`` (5 Hz, 49 KB) joined t
 a camera frame can reach zenoh's callback thread just before a scan, which then waits for the
 frame's callback: decode + validate 218 us through rosbags, 140 us here after a 100 ms
 idle gap (7 and 3 us back to back; ``benchmarks/bench_cold_tick.py``). Scans right behind
-a frame still arrive ~50-130 us later than the others (the transfer and the callback itself;
-docs/bench.md section 6).
+a frame still arrive later than the others (the transfer and the callback itself;
+docs/results.md, "Camera frames ahead of scans").
 
 Contract (what :func:`pew_runtime.wire.encode` / ``decode`` rely on):
 
