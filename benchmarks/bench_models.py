@@ -6,10 +6,9 @@
   Extras are exported with the real pipeline (parity checked) into a separate directory; the
   model directory is never written to.
 * **Timing**: batch-1 calls on one realistic input (``export.samples``), interleaved in rounds
-  across all models so that load from other processes hits every model alike; p50/p99/max over
-  all rounds (``export.timing.interleaved``, the project's one call timer). onnxruntime
-  sessions are opened exactly as the runtime opens them
-  (``pew_runtime.contract.models.session_options``:
+  across all models so that load from other processes hits every model alike; p50/p99/max over all
+  rounds (``export.timing.interleaved``, the project's one call timer). onnxruntime sessions are
+  opened exactly as the runtime opens them (``pew_runtime.contract.models.session_options``:
   ``threads`` intra-op, 1 inter-op, sequential, no spinning); torch runs under
   ``inference_mode`` with ``torch.set_num_threads(threads)``.
 * **torch is optional**: without it (a runtime host) the torch columns are None and the report

@@ -13,8 +13,7 @@ PEW data, each in-process and with 1 and 2 Ray workers (docs/cluster.md quotes t
 * data: PEW data (2 train worlds + 1 held-out, ``--samples``): samples/s.
 
 Every Ray figure is from one cluster started here (``training.cluster.session.start_local``); its
-start
-time is printed separately. Prints the load average before each part: figures from a machine
+start time is printed separately. Prints the load average before each part: figures from a machine
 whose cores other jobs hold are not comparable to a quiet one's.
 """
 

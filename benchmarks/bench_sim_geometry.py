@@ -1,11 +1,10 @@
 """The pybullet robot's cost per world, with the world built as boxes and as meshes, side by side.
 
-For each world prints medians over ``--repeats`` of: building the sim, one 0.1 s physics step,
-one 360-beam scan, one camera image and one contact check, for ``geometry="boxes"`` (multibodies
-of box links) and ``geometry="mesh"`` (sim_bridge.bridge.static_mesh), the mesh's speed-up on each,
-and
-the simulated seconds per wall second of the bridge's lockstep loop (a 0.1 s step and a scan
-every control period, an image every second one: the 5 Hz camera).
+For each world prints medians over ``--repeats`` of: building the sim, one 0.1 s physics step, one
+360-beam scan, one camera image and one contact check, for ``geometry="boxes"`` (multibodies of box
+links) and ``geometry="mesh"`` (sim_bridge.bridge.static_mesh), the mesh's speed-up on each, and the
+simulated seconds per wall second of the bridge's lockstep loop (a 0.1 s step and a scan every
+control period, an image every second one: the 5 Hz camera).
 
 Run: ``.venv/bin/python benchmarks/bench_sim_geometry.py [--worlds val-00,val-scan-00]
 [--repeats 5] [--calls 20]``

@@ -1,7 +1,7 @@
 """``models/manifest.json``: every shipped file with its role, variant, dtype, sha256, size and
 parity figures. The runtime (``pew_runtime.contract.models.load_model_set``) verifies size and
-sha256
-before it parses a file, so a half-copied or swapped model is caught before it drives a robot.
+sha256 before it parses a file, so a half-copied or swapped model is caught before it drives a
+robot.
 
 Exporting into a directory that already has a manifest keeps the entries of files this run did
 not write, as long as those files still match them; stale entries are dropped.

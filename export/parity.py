@@ -1,8 +1,7 @@
 """Checks every exported file passes: ONNX validity and onnxruntime-vs-torch parity.
 
 Parity runs the saved file through ``pew_runtime.contract.models.load_model``, i.e. with the
-runtime's
-own checks and session settings (full graph optimisation), on random and on real inputs.
+runtime's own checks and session settings (full graph optimisation), on random and on real inputs.
 
 How a difference is measured:
 

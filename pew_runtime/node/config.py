@@ -135,8 +135,8 @@ class NavigationConfig:
     cmd_vel: str = "off"
     cmd_vel_frame: str = "base_link"  # TwistStamped header.frame_id
     cmd_wheels: bool = True  # publish sensor_msgs/JointState wheel speeds on cmd_wheels
-    # "learned": the PEW/HL/LL models of --models. "dwa": the classical Dynamic Window Approach
-    # of pew_runtime.contract.dwa (parameters in [dwa]) drives straight at the goal; no model is
+    # "learned": the PEW/HL/LL models of --models. "dwa": the classical Dynamic Window Approach of
+    # pew_runtime.contract.dwa (parameters in [dwa]) drives straight at the goal; no model is
     # loaded.
     controller: str = "learned"
     # Pass the LL's wheel commands through DWA's admissibility check (parameters in [dwa]): a
@@ -147,9 +147,9 @@ class NavigationConfig:
     # (docs/results.md, "The safety layer"). false runs the paper's LL alone.
     shield: bool = True
     # No rotation subgoal right after one the other way
-    # (pew_runtime.contract.navigation.turn_back_mask):
-    # not in the paper (docs/results.md, "Why PEW adds little"). Unset: as the HL model was
-    # trained (its metadata's training_config.no_turn_back); true/false: always on/off.
+    # (pew_runtime.contract.navigation.turn_back_mask): not in the paper (docs/results.md, "Why PEW
+    # adds little"). Unset: as the HL model was trained (its metadata's
+    # training_config.no_turn_back); true/false: always on/off.
     no_turn_back: bool | None = None
     # When the HL decides. "subgoal-end": in the LL tick that finds the subgoal over (reached,
     # turned, timed out), PEW on the newest image and scan, then the HL, then the LL on the new

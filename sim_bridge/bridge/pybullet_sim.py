@@ -47,9 +47,8 @@ URDF_NAME = "diff_drive.urdf"
 _MAX_LINKS_PER_BODY = 127
 # How the world's boxes become static bodies. "boxes": multibodies of box links, exact box-box
 # contacts, cheapest for a generated home (~30 boxes: a camera image 6.4 ms against 8.4 ms as
-# meshes). "mesh": one culled triangle mesh per colour (sim_bridge.bridge.static_mesh); on a
-# scanned map
-# of ~1,200 cell boxes a physics step is 5x, a scan 11x and a camera image 3.5x faster than as
+# meshes). "mesh": one culled triangle mesh per colour (sim_bridge.bridge.static_mesh); on a scanned
+# map of ~1,200 cell boxes a physics step is 5x, a scan 11x and a camera image 3.5x faster than as
 # boxes, with the same images pixel for pixel. "auto" takes meshes past one multibody's worth.
 GEOMETRIES = ("auto", "boxes", "mesh")
 _MESH_ABOVE_BOXES = _MAX_LINKS_PER_BODY + 1

@@ -28,8 +28,7 @@ class SimBackend(Protocol):
 
     Poses are ``(x, y, yaw)`` of the base frame in the world frame; ``scan()`` and ``camera()``
     follow :mod:`pew_runtime.contract.spec`; ``time`` is simulated seconds and never goes back, not
-    even
-    on :meth:`reset`, so a ``/clock`` published from it stays monotonic.
+    even on :meth:`reset`, so a ``/clock`` published from it stays monotonic.
     """
 
     time_step: float  # s; step(dt) advances round(dt / time_step) of these (at least one)

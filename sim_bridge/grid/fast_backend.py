@@ -1,9 +1,8 @@
 """The training backend: lidar, collision and diff-drive kinematics for many robots at once.
 
 RL on two cores lives or dies by environment throughput, so everything here works on batches of
-robots and runs in numba kernels over the rasterised floor plan (:func:`rasterize`), with no
-physics engine. It follows the same conventions as
-:class:`sim_bridge.bridge.pybullet_sim.PybulletSim`:
+robots and runs in numba kernels over the rasterised floor plan (:func:`rasterize`), with no physics
+engine. It follows the same conventions as :class:`sim_bridge.bridge.pybullet_sim.PybulletSim`:
 
 * poses are ``(N, 3)`` arrays of ``(x, y, yaw)`` in the world frame (origin lower-left, x right,
   y up);
