@@ -164,3 +164,51 @@ def test_a_robot_sending_map_goals_and_tf_over_zenoh() -> None:
             assert wait_until(lambda: rt.inputs.scan.latest() is not None)
             mount = rt.inputs.scan._adapt.mount_for("laser")
             assert (mount.x, mount.y, mount.yaw) == (0.1, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("layout", ["bridge", "rmw_zenoh"])
+def test_a_static_mount_published_before_the_runtime_started_reaches_it(layout: str) -> None:
+    """robot_state_publisher sends tf_static once; zenoh-bridge-ros2dds and rmw_zenoh keep it
+    in an AdvancedPublisher cache (transient local). A runtime started afterwards still learns
+    the lidar's mount, where a plain late subscriber hears nothing."""
+    import zenoh.ext as zenoh_ext
+
+    from pew_runtime.wire.codec import encode
+    from pew_runtime.wire.rmw_zenoh import data_key
+
+    port, domain = free_loopback_port(), 4
+    ns = f"late{port}"
+    cfg = RuntimeConfig(namespace=ns)
+    cfg = dataclasses.replace(
+        cfg,
+        zenoh=dataclasses.replace(
+            cfg.zenoh, connect=(f"tcp/127.0.0.1:{port}",), key_layout=layout, domain_id=domain
+        ),
+    )
+    key = keys(ns).tf_static
+    if layout == "rmw_zenoh":
+        key = data_key(domain, f"/{key}", "tf2_msgs/msg/TFMessage")
+    stubs = stub_models(action=SPEC.subgoals.n_grid)
+    models = {"hl-lidar": stubs["hl"], "ll": stubs["ll"]}
+    mount = TFMessage([tf(0.0, "base_link", "laser", -0.04, 0.0, math.pi / 2)])  # a TurtleBot4
+    robot_conf = zenoh_config(listen=bridge_listen(port), connect=[])
+    robot_conf.insert_json5("timestamping/enabled", "true")  # as rmw_zenoh's default config
+    with open_session(robot_conf) as robot:
+        latched = zenoh_ext.declare_advanced_publisher(
+            robot, key, cache=zenoh_ext.CacheConfig(1), publisher_detection=True
+        )
+        latched.put(encode(mount))  # once, before anyone listens
+        with open_session(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"])) as session:
+            plain: list[bytes] = []
+            sub = session.declare_subscriber(key, lambda s: plain.append(s.payload.to_bytes()))
+            with zenoh_runtime(session, models, SPEC, cfg) as rt:
+                assert wait_until(
+                    lambda: rt.inputs.tf.static_pose("base_link", "laser") is not None, 10
+                ), "the cached tf_static never arrived"
+                pose = rt.inputs.tf.static_pose("base_link", "laser")
+            sub.undeclare()
+        latched.undeclare()
+    assert (pose.x, pose.y) == pytest.approx((-0.04, 0.0)) and pose.yaw == pytest.approx(
+        math.pi / 2
+    )
+    assert plain == []  # what the runtime would have had with a plain subscriber

@@ -12,6 +12,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 import zenoh
+import zenoh.ext as zenoh_ext
 
 from pew_runtime.contract.spec import Spec
 from pew_runtime.node.config import RuntimeConfig
@@ -50,6 +51,11 @@ class ZenohOutputs:
             self._graph.close()
 
 
+# What a late joiner asks the latched topics' publishers for: whatever they still cache, and the
+# same from any publisher that appears later (a driver restarted after the runtime).
+LATE_JOINER_HISTORY = zenoh_ext.HistoryConfig(detect_late_publishers=True)
+
+
 def subscribe_inputs(inputs: Inputs, session: zenoh.Session, k: Keys) -> None:
     """Feed every stream of ``inputs`` (and its TF buffer) from ``session`` under keys ``k``;
     ``inputs.close()`` undeclares the subscribers."""
@@ -70,9 +76,16 @@ def subscribe_inputs(inputs: Inputs, session: zenoh.Session, k: Keys) -> None:
                 tf_arrival("tf_static" if static else "tf")(payload)  # numbered, recorded
                 tf.offer_bytes(payload, static)
 
-            # tf_static publishers are transient-local in ROS: a late joiner asks for it
-            # again via the bridge; here it simply arrives with the next republish.
-            inputs.add_closer(_undeclarer(session.declare_subscriber(key, on_tf)))
+            if static:
+                # tf_static is latched in ROS (transient local): robot_state_publisher sends it
+                # once, and zenoh-bridge-ros2dds and rmw_zenoh keep it in an AdvancedPublisher
+                # cache. A late subscriber only gets it by asking those caches for history.
+                sub = zenoh_ext.declare_advanced_subscriber(
+                    session, key, on_tf, history=LATE_JOINER_HISTORY
+                )
+            else:
+                sub = session.declare_subscriber(key, on_tf)
+            inputs.add_closer(_undeclarer(sub))
 
 
 def _undeclarer(sub: Any) -> Callable[[], None]:
