@@ -210,17 +210,6 @@ def checkpoint_worlds(path: Path) -> dict[str, list[str]] | None:
     return {k: list(worlds.get(k, ())) for k in ("trained", "selected")}
 
 
-def record_worlds(path: Path, trained: list[str], selected: list[str]) -> None:
-    """Write a checkpoint's ``worlds`` (e.g. for one trained before checkpoints recorded
-    them, from the preset that trained it); weights and everything else stay as they are.
-    Exported ONNX files then need ``python -m export.relink`` (the checkpoint's sha changed)."""
-    state = read_checkpoint(path)
-    state["worlds"] = {"trained": list(trained), "selected": list(selected)}
-    tmp = Path(path).with_suffix(".tmp")
-    torch.save(state, tmp)
-    tmp.replace(path)
-
-
 def trained_on(env: Any, previous: dict[str, list[str]] | None = None) -> dict[str, list[str]]:
     """The ``worlds`` entry of a checkpoint trained in ``env``: every world it has run in so far
     (``worlds_seen`` of a streamed env, else its ``.worlds``)."""
