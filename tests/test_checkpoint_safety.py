@@ -120,7 +120,7 @@ def test_a_trusted_old_checkpoint_converts_in_place(tmp_path: Path) -> None:
 def test_no_loader_unpickles_objects() -> None:
     # The one weights_only=False left is convert_checkpoint, run only on request.
     hits = []
-    for path in [*REPO.glob("training/*.py"), *REPO.glob("export/*.py"), *REPO.glob("*.py")]:
+    for path in [*REPO.glob("training/**/*.py"), *REPO.glob("export/**/*.py"), *REPO.glob("*.py")]:
         for n, line in enumerate(path.read_text().splitlines(), 1):
             if re.search(r"weights_only\s*=\s*False", line):
                 hits.append(f"{path.relative_to(REPO)}:{n}")
@@ -128,5 +128,5 @@ def test_no_loader_unpickles_objects() -> None:
 
 
 def _convert_line() -> int:
-    text = (REPO / "training" / "checkpoint.py").read_text().splitlines()
+    text = (REPO / "training" / "nets" / "checkpoint.py").read_text().splitlines()
     return next(i for i, line in enumerate(text, 1) if "weights_only=False" in line)
