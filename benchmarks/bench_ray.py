@@ -176,6 +176,7 @@ def evaluate(episodes: int, workers_list: list[int]) -> None:
 
 
 def data(samples: int, workers_list: list[int]) -> None:
+    from training.cluster.pew_data import make_shards
     from training.pew.data import PewDataConfig, generate
 
     print(f"data, {load()}")
@@ -193,7 +194,8 @@ def data(samples: int, workers_list: list[int]) -> None:
         print(f"  in-process, 1 process: {total / dt:6.1f} samples/s ({dt:.1f} s)")
         for n in workers_list:
             t0 = time.perf_counter()
-            generate(cfg(f"{tmp}/ray{n}"), progress=False, workers=n, ray="local")
+            ray = functools.partial(make_shards, address="local", workers=n)
+            generate(cfg(f"{tmp}/ray{n}"), progress=False, make_shards=ray)
             dt = time.perf_counter() - t0
             print(f"  ray, {n} worker(s): {total / dt:6.1f} samples/s ({dt:.1f} s)")
 

@@ -203,3 +203,32 @@ def test_dqn_fine_tuning_refuses_a_checkpoint_of_another_kind(tmp_path, change, 
     cfg = _chain_cfg(tmp_path / "b", init_from=str(trained), **change)
     with pytest.raises(ValueError, match=message):
         train_dqn(cfg, Chain(), DEFAULT_SPEC, torch.ones(8), 3, False)
+
+
+def test_dqn_explores_and_acts_greedily_within_the_turn_back_rule():
+    """The exploring policy every collector runs (in process, on Ray actors): with
+    ``no_turn_back`` neither a random nor a greedy action turns right back after a turn."""
+    from types import SimpleNamespace
+
+    from pew_runtime.contract.navigation import turn_back_mask
+    from training.rl.dqn import DQNExplorer
+
+    spec = DEFAULT_SPEC
+    n_grid, n_actions = spec.subgoals.n_grid, spec.subgoals.n_actions
+    last = np.arange(n_grid, n_actions).repeat(50)  # after each turn, 50 times
+    allowed = turn_back_mask(last, spec)
+    assert not allowed.all()
+
+    class PrefersTurningBack(torch.nn.Module):
+        def forward(self, obs):
+            return torch.from_numpy(np.where(allowed, 0.0, 1.0).astype(np.float32))
+
+    env = SimpleNamespace(last_action=last)
+    obs = np.zeros((len(last), 3), dtype=np.float32)
+    rows = np.arange(len(last))
+    for eps, rule in ((1.0, True), (0.0, True), (0.0, False)):
+        cfg = DQNConfig(no_turn_back=rule, eps_start=eps, eps_end=eps)
+        act = DQNExplorer(cfg, spec, n_actions, PrefersTurningBack())
+        actions = act(obs, 0, np.random.default_rng(0), env)
+        # without the rule the greedy action is the forbidden one: the check can fail
+        assert bool(allowed[rows, actions].all()) is rule, (eps, rule)

@@ -133,6 +133,25 @@ def test_a_trainer_collects_with_ray_actors_from_the_cli(ray_local, tmp_path):
     assert not np.array_equal(first, second)
 
 
+def test_the_turn_back_rule_holds_on_ray_actors(ray_local, tmp_path):
+    """--no-turn-back with --ray: each actor acts with the learner's exploring policy on its
+    own env, so no stored decision turns right back after a turn."""
+    from pew_runtime.contract.navigation import turn_back_mask
+
+    out = tmp_path / "hl"
+    args = ["hl-lidar", "--preset", "ci", "--out", str(out), "--ray", "--workers", "2"]
+    assert train_cli([*args, "--no-turn-back"]) == 0
+    _, _, state = load_checkpoint(out / "checkpoint.pt")
+    assert state["config"]["no_turn_back"] is True
+    buffer = state["train_state"]["buffer"]
+    obs, next_obs, actions = (buffer[k].numpy() for k in ("obs", "next_obs", "actions"))
+    # A decision's successor in its episode is the one that starts where it ended.
+    pairs = [(i, j) for i in range(len(obs)) for j in np.flatnonzero((obs == next_obs[i]).all(1))]
+    first, then = (np.array(side) for side in zip(*pairs, strict=True))
+    assert (actions[first] >= DEFAULT_SPEC.subgoals.n_grid).sum() > 10  # turns to follow
+    assert turn_back_mask(actions[first], DEFAULT_SPEC)[np.arange(len(pairs)), actions[then]].all()
+
+
 def test_eval_on_ray_writes_the_report_of_a_local_run(ray_local, tmp_path, capsys):
     """Cells fan out as tasks on two workers; the merged report is the local run's, byte for
     byte: the same per-episode records and outcomes."""

@@ -6,7 +6,9 @@ evaluation (``pew-nav train pipeline --help``; it lives in export.train_pipeline
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from pew_runtime.cli.args import Parser, guard
@@ -15,7 +17,7 @@ from training.cli_util import (
     add_dataclass_options,
     add_ray_option,
     build_config,
-    collect_config,
+    collection,
     preset_help,
 )
 
@@ -201,91 +203,127 @@ def _main(argv: list[str] | None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    if args.what == "pew-data":
-        from training.pew.data import DATA_PRESETS, PewDataConfig, generate
+    return _commands()[args.what](args)
 
-        workers = args.workers if args.workers is not None else (0 if args.ray else 1)
-        cfg = build_config(PewDataConfig, args, DATA_PRESETS[args.preset])
-        generate(cfg, workers=workers, ray=args.ray)
+
+def _commands() -> dict[str, Callable[[argparse.Namespace], int]]:
+    """Subcommand -> what runs it: each builds its command's one config and calls its trainer
+    (or tool) with it."""
+    from training.methods import FLAT_METHODS, HL_METHODS
+
+    return {
+        "pew-data": _pew_data,
+        "pew": _pew,
+        "ll": _ll,
+        **dict.fromkeys(HL_METHODS, _hl),
+        **dict.fromkeys(FLAT_METHODS, _flat),
+        "publish": _publish,
+        "pew-eval": _pew_eval,
+        "ll-eval": _ll_eval,
+    }
+
+
+def _pew_data(args: argparse.Namespace) -> int:
+    from training.pew.data import DATA_PRESETS, PewDataConfig, generate
+
+    cfg = build_config(PewDataConfig, args, DATA_PRESETS[args.preset])
+    if args.ray is None:
+        generate(cfg, workers=1 if args.workers is None else args.workers)
         return 0
-    if args.what == "pew":
-        from training.pew.train import PRESETS, PewTrainConfig, train
+    from training.cluster.pew_data import make_shards
 
-        path = train(build_config(PewTrainConfig, args, PRESETS[args.preset]))
-        print(f"checkpoint: {path}")
-        return 0
-    if args.what == "ll":
-        from training.ll_train import resolve, run
+    tasks = 0 if args.workers is None else args.workers  # 0: one per cluster CPU
+    generate(cfg, make_shards=functools.partial(make_shards, address=args.ray, workers=tasks))
+    return 0
 
-        cfg = resolve(args.preset, args.out, args.seed)
-        print(f"checkpoint: {run(cfg, collect=collect_config(args))}")
-        return 0
-    from training.methods import FLAT_METHODS, HL_METHODS, train_flat, train_hl
 
-    if args.what in HL_METHODS:
-        path = train_hl(
-            args.what,
-            args.preset,
-            args.ll,
-            args.pew,
-            args.out,
-            args.seed,
-            pew_source=args.pew_source,
-            collect=collect_config(args),
-            no_turn_back=args.no_turn_back,
-            double=args.double_dqn,
-            init=args.init,
-            shield=args.shield,
-        )
-        print(f"checkpoint: {path}")
-        return 0
-    if args.what in FLAT_METHODS:
-        collect = collect_config(args)
-        path = train_flat(
-            args.what, args.preset, args.out, args.seed, collect=collect, reward=args.reward
-        )
-        print(f"checkpoint: {path}")
-        return 0
-    if args.what == "publish":
-        import json
+def _pew(args: argparse.Namespace) -> int:
+    from training.pew.train import PRESETS, PewTrainConfig, train
 
-        from training.publish import publish
+    path = train(build_config(PewTrainConfig, args, PRESETS[args.preset]))
+    print(f"checkpoint: {path}")
+    return 0
 
-        summary = json.loads(args.summary.read_text()) if args.summary else None
-        print(f"published: {publish(args.source, args.target, summary)}")
-        return 0
-    if args.what == "pew-eval":
-        from training.pew.evaluate import evaluate_checkpoints, format_report, write_report
 
-        ablations = {
-            name: path
-            for name, path in (("occupancy-only", args.occupancy_only), ("rgb-only", args.rgb_only))
-            if path
-        }
-        report = evaluate_checkpoints(Path(args.data), Path(args.checkpoint), ablations, args.limit)
-        print(format_report(report))
-        if args.json:
-            write_report(report, args.json)
-        return 0
-    if args.what == "ll-eval":
-        import json
+def _ll(args: argparse.Namespace) -> int:
+    from training.ll_train import resolve, run
 
-        from training.evaluation.ll_eval import evaluate_ll
+    cfg = resolve(args.preset, args.out, args.seed)
+    print(f"checkpoint: {run(cfg, collect=collection(args))}")
+    return 0
 
-        if not args.checkpoint.exists():
-            raise FileNotFoundError(f"no LL checkpoint at {args.checkpoint}")
-        worlds = tuple(w for w in args.worlds.split(",") if w)
-        report = evaluate_ll(
-            args.checkpoint,
-            worlds,
-            args.episodes,
-            args.seed,
-            actuation=args.actuation,
-            chain=args.chain,
-            collision_margin_m=args.collision_margin,
-        )
-        print(json.dumps(report, indent=1))
-        if args.json:
-            args.json.write_text(json.dumps(report, indent=1) + "\n")
-        return 0
-    raise AssertionError(args.what)
+
+def _hl(args: argparse.Namespace) -> int:
+    from training.methods import hl_config, train_hl
+
+    # A switch given turns its setting on; one not given leaves the preset's (hl_config).
+    given = {"no_turn_back": args.no_turn_back, "double": args.double_dqn, "shield": args.shield}
+    cfg = hl_config(
+        args.what,
+        args.preset,
+        args.ll,
+        args.pew,
+        out=args.out,
+        seed=args.seed,
+        pew_source=args.pew_source,
+        init=args.init,
+        **{name: True for name, on in given.items() if on},
+    )
+    print(f"checkpoint: {train_hl(cfg, collect=collection(args))}")
+    return 0
+
+
+def _flat(args: argparse.Namespace) -> int:
+    from training.methods import flat_config, train_flat
+
+    cfg = flat_config(args.what, args.preset, out=args.out, seed=args.seed, reward=args.reward)
+    print(f"checkpoint: {train_flat(cfg, collect=collection(args))}")
+    return 0
+
+
+def _publish(args: argparse.Namespace) -> int:
+    import json
+
+    from training.publish import publish
+
+    summary = json.loads(args.summary.read_text()) if args.summary else None
+    print(f"published: {publish(args.source, args.target, summary)}")
+    return 0
+
+
+def _pew_eval(args: argparse.Namespace) -> int:
+    from training.pew.evaluate import evaluate_checkpoints, format_report, write_report
+
+    ablations = {
+        name: path
+        for name, path in (("occupancy-only", args.occupancy_only), ("rgb-only", args.rgb_only))
+        if path
+    }
+    report = evaluate_checkpoints(Path(args.data), Path(args.checkpoint), ablations, args.limit)
+    print(format_report(report))
+    if args.json:
+        write_report(report, args.json)
+    return 0
+
+
+def _ll_eval(args: argparse.Namespace) -> int:
+    import json
+
+    from training.evaluation.ll_eval import evaluate_ll
+
+    if not args.checkpoint.exists():
+        raise FileNotFoundError(f"no LL checkpoint at {args.checkpoint}")
+    worlds = tuple(w for w in args.worlds.split(",") if w)
+    report = evaluate_ll(
+        args.checkpoint,
+        worlds,
+        args.episodes,
+        args.seed,
+        actuation=args.actuation,
+        chain=args.chain,
+        collision_margin_m=args.collision_margin,
+    )
+    print(json.dumps(report, indent=1))
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=1) + "\n")
+    return 0

@@ -73,21 +73,24 @@ def add_collect_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def collect_config(args: argparse.Namespace) -> Any:
-    """The trainers' ``collect`` argument: None without --ray (collect in this process)."""
+def collection(args: argparse.Namespace) -> Any:
+    """The RL trainers' ``collect`` (``training.rl.off_policy.Collection``) for the options of
+    :func:`add_collect_options`: in this process, or with --ray on Ray rollout actors."""
     options = {"workers": args.workers, "sync_every": args.sync_every}
     given = {k: v for k, v in options.items() if v is not None}
     if args.ray is None:
         if given:
             flags = ", ".join("--" + k.replace("_", "-") for k in given)
             raise ValueError(f"{flags}: only with --ray")
-        return None
-    from training.cluster.collect import CollectConfig
+        from training.rl.off_policy import local_collector
+
+        return local_collector
+    from training.cluster.collect import CollectConfig, RayCollection
 
     cfg = CollectConfig(address=args.ray, **given)
     if cfg.workers < 1 or cfg.sync_every < 1:
         raise ValueError("--workers and --sync-every must be at least 1")
-    return cfg
+    return RayCollection(cfg)
 
 
 def _flatten(prefix: str, value: Any) -> list[str]:

@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from pew_runtime.contract.spec import DEFAULT_SPEC, Spec
 from training.envs.ll import LLEnvConfig, LLVecEnv
 from training.nets.policy import ll_obs_scale
 from training.presets import LL_PRESETS as PRESETS
-from training.rl.ddpg import DDPGConfig, train
+from training.rl.ddpg import DDPGConfig, DDPGLearner
+from training.rl.off_policy import Collection, EnvInfo, local_collector, train_off_policy
 from training.worlds.slots import Worlds
 
 
@@ -23,36 +24,33 @@ class LLTrainConfig:
 
 
 def resolve(preset: str, out: str | None = None, seed: int | None = None) -> LLTrainConfig:
+    """The preset resolved into a run: ``out`` None is ``runs/ll``, ``seed`` None the preset's."""
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
     p = PRESETS[preset]
-    ddpg = dataclasses.replace(p.ddpg, out=out or "runs/ll", role="ll")
-    if seed is not None:
-        ddpg.seed = seed
+    ddpg = dataclasses.replace(
+        p.ddpg,
+        out="runs/ll" if out is None else out,
+        role="ll",
+        seed=p.ddpg.seed if seed is None else seed,
+    )
     env = dataclasses.replace(p.env, sequence_episodes=p.worlds.sequence_episodes)
     return LLTrainConfig(ddpg, env, p.worlds)
 
 
 def run(
-    cfg: LLTrainConfig, spec: Spec = DEFAULT_SPEC, progress: bool = True, collect: Any = None
+    cfg: LLTrainConfig,
+    spec: Spec = DEFAULT_SPEC,
+    progress: bool = True,
+    collect: Collection = local_collector,
 ) -> Path:
-    """``collect`` (a ``ray_collect.CollectConfig``): collect with Ray rollout actors."""
-    if collect is not None:
-        import functools
+    """Train the LL; returns its checkpoint."""
 
-        from training.cluster.collect import train_on_ray
-        from training.rl.ddpg import DDPGLearner
+    def learner(info: EnvInfo) -> DDPGLearner:
+        return DDPGLearner(cfg.ddpg, spec, ll_obs_scale(spec), info["obs_dim"])
 
-        def learner(info: dict[str, Any]) -> DDPGLearner:
-            return DDPGLearner(cfg.ddpg, spec, ll_obs_scale(spec), info["obs_dim"])
-
-        factory = functools.partial(_ll_env, cfg, spec)
-        return train_on_ray("ddpg", factory, learner, collect, progress=progress)
-    env = _ll_env(cfg, spec, cfg.ddpg.seed)
-    try:
-        return train(cfg.ddpg, env, spec, ll_obs_scale(spec), progress=progress)
-    finally:
-        env.close()
+    with collect(functools.partial(_ll_env, cfg, spec), cfg.ddpg.seed) as collector:
+        return train_off_policy(learner, collector, progress)
 
 
 def _ll_env(cfg: LLTrainConfig, spec: Spec, seed: int = 0) -> LLVecEnv:

@@ -7,7 +7,11 @@
 * ``ddqn-discrete`` baseline, Marchesini & Farinelli 2020: Double DQN over 5 discrete actions;
 * ``hl-oracle``    experiment: the paper's HL fed ground-truth PEW (an upper bound for PEW).
 
-Presets (budgets, networks, worlds) live in :mod:`training.presets`.
+Presets (budgets, networks, worlds) live in :mod:`training.presets`. A run is one typed
+config, resolved from its preset and flags in one place (:func:`hl_config`,
+:func:`flat_config`), and the trainer takes that config and a ``collect``
+(:data:`training.rl.off_policy.Collection`: in this process by default; the CLI passes the Ray
+one for ``--ray``).
 
 The HL methods need a trained LL checkpoint (``pew-nav train ll``) and, for ``pew-hrl`` and
 ``hl-lidar-rgb``, a trained PEW checkpoint (``pew-nav train pew``).
@@ -17,6 +21,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -31,9 +37,9 @@ from training.nets.checkpoint import load_checkpoint
 from training.nets.fast_policy import CompiledMLP, NumpyMLP
 from training.nets.policy import hl_obs_scale, ll_obs_scale
 from training.presets import FLAT_PRESETS, HL_PRESETS
-from training.rl.ddpg import train as train_ddpg
-from training.rl.dqn import DQNConfig
-from training.rl.dqn import train as train_dqn
+from training.rl.ddpg import DDPGConfig, DDPGLearner
+from training.rl.dqn import DQNConfig, DQNLearner
+from training.rl.off_policy import Collection, EnvInfo, local_collector, train_off_policy
 
 HL_METHODS = {
     "pew-hrl": ("hl", "pew"),
@@ -121,78 +127,86 @@ def build_hl_env(
     return HLVecEnv(env_cfg, ll, perception, spec, seed, worlds, stream)
 
 
-def train_hl(
+@dataclass(frozen=True)
+class HLTrainConfig:
+    """One HL run (``pew-nav train pew-hrl|hl-lidar|hl-lidar-rgb|hl-oracle``), as
+    :func:`hl_config` resolves it: all the trainer reads. ``dqn`` is the preset's DQN config
+    with the run's directory, role, seed and switches in it (``shield`` there also picks the
+    env's LL); ``preset`` names the env and worlds."""
+
+    method: str
+    preset: str
+    dqn: DQNConfig
+    ll_checkpoint: Path
+    pew_checkpoint: Path | None
+    pew_source: str = "model"
+
+
+def hl_config(
     method: str,
     preset: str,
     ll_checkpoint: Path,
     pew_checkpoint: Path | None,
+    *,
     out: str | None = None,
     seed: int = 0,
-    spec: Spec = DEFAULT_SPEC,
     pew_source: str = "model",
-    progress: bool = True,
-    collect: Any = None,
-    no_turn_back: bool = False,
-    double: bool = False,
+    no_turn_back: bool | None = None,
+    double: bool | None = None,
+    shield: bool | None = None,
     init: Path | None = None,
-    shield: bool = False,
-) -> Path:
-    """``collect`` (a ``ray_collect.CollectConfig``): collect with Ray rollout actors.
-    ``shield``: train over the LL as ``navigation.shield`` runs it (recorded in the checkpoint).
-    ``no_turn_back``: train under ``navigation.turn_back_mask`` (recorded in the checkpoint).
-    ``double``: Double DQN targets. ``init``: a checkpoint of this method whose Q-network
+) -> HLTrainConfig:
+    """The preset resolved into a run: ``out`` None is ``runs/METHOD``; a switch left None
+    keeps the preset's setting. ``no_turn_back``: train under ``navigation.turn_back_mask``;
+    ``double``: Double DQN targets; ``shield``: over the LL as ``navigation.shield`` runs it
+    (each recorded in the checkpoint); ``init``: a checkpoint of this method whose Q-network
     starts the run (``DQNConfig.init_from``; the fine-tuning presets need one)."""
-    role, state = HL_METHODS[method]
-    p = HL_PRESETS[preset]
-    if p.needs_init and init is None:
-        raise ValueError(f"preset {preset} fine-tunes a trained HL: give --init CHECKPOINT")
-    if init is not None and not Path(init).exists():
+    role, _ = HL_METHODS[method]
+    switches = {"no_turn_back": no_turn_back, "double": double, "shield": shield}
+    switches["init_from"] = None if init is None else str(init)
+    dqn = dataclasses.replace(
+        HL_PRESETS[preset].dqn,
+        out=f"runs/{method}" if out is None else out,
+        role=role,
+        seed=seed,
+        **{name: value for name, value in switches.items() if value is not None},
+    )
+    return HLTrainConfig(method, preset, dqn, ll_checkpoint, pew_checkpoint, pew_source)
+
+
+def train_hl(
+    cfg: HLTrainConfig,
+    spec: Spec = DEFAULT_SPEC,
+    collect: Collection = local_collector,
+    progress: bool = True,
+) -> Path:
+    """Train an HL method; returns its checkpoint."""
+    _, state = HL_METHODS[cfg.method]
+    init = cfg.dqn.init_from
+    if HL_PRESETS[cfg.preset].needs_init and not init:
+        raise ValueError(f"preset {cfg.preset} fine-tunes a trained HL: give --init CHECKPOINT")
+    if init and not Path(init).exists():
         raise FileNotFoundError(f"no checkpoint at {init} (--init)")
-
-    def make_cfg(perception_dim: int) -> tuple[DQNConfig, torch.Tensor]:
-        extra_dim = {"pew": None, "pew-labels": None, "lidar": 0}.get(state, perception_dim)
-        net_extra = {"rgb_features": perception_dim} if state == "lidar-rgb" else {}
-        cfg = dataclasses.replace(
-            p.dqn,
-            out=out or f"runs/{method}",
-            role=role,
-            seed=seed,
-            net_extra=net_extra,
-            no_turn_back=no_turn_back or p.dqn.no_turn_back,
-            double=double or p.dqn.double,
-            init_from=str(init) if init is not None else p.dqn.init_from,
-            shield=shield or p.dqn.shield,
-        )
-        return cfg, hl_obs_scale(spec, extra_dim)
-
     factory = functools.partial(
         build_hl_env,
-        method,
-        preset,
-        ll_checkpoint,
-        pew_checkpoint,
+        cfg.method,
+        cfg.preset,
+        cfg.ll_checkpoint,
+        cfg.pew_checkpoint,
         spec=spec,
-        pew_source=pew_source,
-        shield=shield or p.dqn.shield,
+        pew_source=cfg.pew_source,
+        shield=cfg.dqn.shield,
     )
-    n_actions = spec.subgoals.n_actions
-    if collect is not None and no_turn_back:
-        raise ValueError("--no-turn-back is not supported with --ray (the actors act unmasked)")
-    if collect is not None:
-        from training.cluster.collect import train_on_ray
-        from training.rl.dqn import DQNLearner
 
-        def learner(info: dict[str, Any]) -> DQNLearner:
-            cfg, scale = make_cfg(info["perception_dim"])
-            return DQNLearner(cfg, spec, scale, n_actions)
+    def learner(info: EnvInfo) -> DQNLearner:
+        perception_dim = info["perception_dim"]
+        extra_dim = {"pew": None, "pew-labels": None, "lidar": 0}.get(state, perception_dim)
+        net_extra = {"rgb_features": perception_dim} if state == "lidar-rgb" else {}
+        dqn = dataclasses.replace(cfg.dqn, net_extra=net_extra)
+        return DQNLearner(dqn, spec, hl_obs_scale(spec, extra_dim), spec.subgoals.n_actions)
 
-        return train_on_ray("dqn", factory, learner, collect, progress=progress)
-    env = factory(seed=seed)
-    try:
-        cfg, scale = make_cfg(env.perception.dim)
-        return train_dqn(cfg, env, spec, scale, n_actions, progress=progress)
-    finally:
-        env.close()
+    with collect(factory, cfg.dqn.seed) as collector:
+        return train_off_policy(learner, collector, progress)
 
 
 def _flat_env(
@@ -200,7 +214,7 @@ def _flat_env(
     mode: str,
     spec: Spec = DEFAULT_SPEC,
     seed: int = 0,
-    reward: dict[str, float] | None = None,
+    reward: Mapping[str, float] | None = None,
 ) -> FlatNavVecEnv:
     p = FLAT_PRESETS[preset]
     worlds, stream = p.worlds.build(p.env.n_envs, spec, seed)
@@ -215,49 +229,52 @@ def _flat_env(
     return FlatNavVecEnv(env_cfg, spec, seed, worlds, stream)
 
 
-def train_flat(
+@dataclass(frozen=True)
+class FlatTrainConfig:
+    """One flat baseline's run (``pew-nav train ddpg-flat|ddqn-discrete``), as
+    :func:`flat_config` resolves it: ``algo`` is the preset's DDPG (ddpg-flat) or DQN
+    (ddqn-discrete) config with the run's directory, role and seed in it; ``reward``: the
+    FlatEnvConfig reward fields to override (``flat.parse_reward``; the checkpoint records the
+    reward it trained on)."""
+
+    method: str
+    preset: str
+    algo: DDPGConfig | DQNConfig
+    reward: Mapping[str, float] = field(default_factory=dict)
+
+
+def flat_config(
     method: str,
     preset: str,
+    *,
     out: str | None = None,
     seed: int = 0,
-    spec: Spec = DEFAULT_SPEC,
-    progress: bool = True,
-    collect: Any = None,
-    reward: dict[str, float] | None = None,
-) -> Path:
-    """``collect`` (a ``ray_collect.CollectConfig``): collect with Ray rollout actors.
-    ``reward``: FlatEnvConfig reward fields to override (``flat_env.parse_reward``); the
-    checkpoint records the reward it trained on."""
-    mode = FLAT_METHODS[method]
+    reward: Mapping[str, float] | None = None,
+) -> FlatTrainConfig:
+    """The preset resolved into a run: ``out`` None is ``runs/METHOD``; ``reward`` None keeps
+    the preset's reward."""
     p = FLAT_PRESETS[preset]
-    factory = functools.partial(_flat_env, preset, mode, spec, reward=reward)
-    common = {"out": out or f"runs/{method}", "role": method, "seed": seed}
-    if mode == "continuous":
-        ddpg_cfg = dataclasses.replace(p.ddpg, **common)
-        if collect is not None:
-            from training.cluster.collect import train_on_ray
-            from training.rl.ddpg import DDPGLearner
+    base = p.ddpg if FLAT_METHODS[method] == "continuous" else p.dqn
+    run = {"out": f"runs/{method}" if out is None else out, "role": method, "seed": seed}
+    algo = dataclasses.replace(base, **run)  # type: ignore[type-var]
+    return FlatTrainConfig(method, preset, algo, {} if reward is None else dict(reward))
 
-            def ddpg_learner(info: dict[str, Any]) -> DDPGLearner:
-                return DDPGLearner(ddpg_cfg, spec, flat_obs_scale(spec), info["obs_dim"])
 
-            return train_on_ray("ddpg", factory, ddpg_learner, collect, progress=progress)
-        env = factory(seed=seed)
-        try:
-            return train_ddpg(ddpg_cfg, env, spec, flat_obs_scale(spec), progress=progress)
-        finally:
-            env.close()
-    cfg = dataclasses.replace(p.dqn, **common)
-    if collect is not None:
-        from training.cluster.collect import train_on_ray
-        from training.rl.dqn import DQNLearner
+def train_flat(
+    cfg: FlatTrainConfig,
+    spec: Spec = DEFAULT_SPEC,
+    collect: Collection = local_collector,
+    progress: bool = True,
+) -> Path:
+    """Train a flat baseline; returns its checkpoint."""
+    mode = FLAT_METHODS[cfg.method]
+    factory = functools.partial(_flat_env, cfg.preset, mode, spec, reward=dict(cfg.reward))
+    algo = cfg.algo
 
-        def dqn_learner(info: dict[str, Any]) -> DQNLearner:
-            return DQNLearner(cfg, spec, hl_obs_scale(spec, 0), info["n_actions"])
+    def learner(info: EnvInfo) -> DDPGLearner | DQNLearner:
+        if isinstance(algo, DDPGConfig):
+            return DDPGLearner(algo, spec, flat_obs_scale(spec), info["obs_dim"])
+        return DQNLearner(algo, spec, hl_obs_scale(spec, 0), info["n_actions"])
 
-        return train_on_ray("dqn", factory, dqn_learner, collect, progress=progress)
-    env = factory(seed=seed)
-    try:
-        return train_dqn(cfg, env, spec, hl_obs_scale(spec, 0), env.n_actions, progress=progress)
-    finally:
-        env.close()
+    with collect(factory, algo.seed) as collector:
+        return train_off_policy(learner, collector, progress)

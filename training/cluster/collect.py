@@ -3,8 +3,11 @@
 Ape-X's split (Horgan et al. 2018), with one learner: N rollout actors, each with its own
 vectorised env (its own worlds and episode stream) and a copy of the policy network, step their
 envs with exploration and send the transitions back; this process keeps the replay buffer and
-the optimiser (``DQNLearner``/``DDPGLearner``, the same objects the local trainer drives), so the
-checkpoint, its resuming and everything downstream are unchanged.
+the optimiser (``DQNLearner``/``DDPGLearner``, driven by the same loop,
+``training.rl.off_policy.train_off_policy``, as in process), so the checkpoint, its resuming and
+everything downstream are the same. :class:`RayCollector` is that loop's ``Collector``; each
+actor steps its env with the loop's ``EnvRollout`` and acts with the learner's ``Explorer``.
+The CLI passes :class:`RayCollection` to a trainer for ``--ray``.
 
 Collection runs in rounds, so a run is reproducible for a fixed N and seed:
 
@@ -12,7 +15,7 @@ Collection runs in rounds, so a run is reproducible for a fixed N and seed:
   the learner adds the N batches to the buffer in actor order (never in arrival order), then
   makes the updates owed (``updates_per_env_step`` per transition, as locally);
 * the learner hands out new weights once it has made ``sync_every`` (K) updates since the last
-  hand-out, checked after each round; an actor pulls them at the start of its next round;
+  hand-out, checked when it queues a round; an actor pulls them at the start of that round;
 * round r+1 is queued before round r's transitions are learned from, so the actors collect while
   the learner updates: the weights that collect round r+1 are those from after round r-1.
 
@@ -26,23 +29,31 @@ not), as for any torch run on two machines.
 from __future__ import annotations
 
 import math
-import time
+from collections import deque
 from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from training.cluster.session import ClusterError, cluster_cpus, ray_session
-from training.nets.checkpoint import reward_of, same_reward, trained_on
-from training.nets.policy import Actor, QNet
-from training.rl.ddpg import DDPGConfig, DDPGLearner, explore_actions
-from training.rl.dqn import DQNConfig, DQNLearner, epsilon
-from training.rl.replay import log_finished_episodes, next_obs_for_replay
-
-EnvFactory = Callable[..., Any]  # (seed=int) -> a vectorised env (the trainers' contract)
+from training.nets.checkpoint import trained_on
+from training.rl.ddpg import DDPGConfig
+from training.rl.dqn import DQNConfig
+from training.rl.off_policy import (
+    EnvFactory,
+    EnvInfo,
+    EnvRollout,
+    Explorer,
+    LoopStats,
+    OffPolicyLearner,
+    Rollout,
+    describe,
+    train_off_policy,
+)
 
 
 @dataclass
@@ -53,16 +64,6 @@ class CollectConfig:
     round_steps: int = 0  # vector steps per actor per round; 0: sized so a round owes ~K updates
 
 
-class _Episodes:
-    """Stands in for EpisodeLog on an actor: the finished episodes go back with the batch."""
-
-    def __init__(self) -> None:
-        self.items: list[tuple[int, float, str]] = []
-
-    def add(self, step: int, ret: float, outcome: str) -> None:
-        self.items.append((step, ret, outcome))
-
-
 class RolloutWorker:
     """One rollout actor: its own env and rng; the network comes from the learner's weights."""
 
@@ -70,79 +71,37 @@ class RolloutWorker:
         torch.set_num_threads(1)  # the actor's core is its own; more threads only contend
         self.env = env_factory(seed=index)  # reseeded by setup(): this seed is only a start
         self.index = index
-        self.net: torch.nn.Module | None = None
+        self.explorer: Explorer | None = None
 
-    def describe(self) -> dict[str, Any]:
-        perception = getattr(self.env, "perception", None)
-        return {
-            "worlds": trained_on(self.env),
-            "reward": reward_of(self.env),
-            "obs_dim": int(self.env.obs_dim),
-            "n_actions": int(getattr(self.env, "n_actions", 0)),
-            "perception_dim": int(getattr(perception, "dim", 0)),
-        }
+    def describe(self) -> EnvInfo:
+        return describe(self.env)
 
-    def setup(
-        self, algo: str, cfg: Any, net: torch.nn.Module, n_actions: int, start_step: int
-    ) -> int:
-        """Take the config and a network of the learner's shape; seed by (seed, actor, step the
-        run starts from: a resumed run sees new episodes); reset the env; returns its slots."""
-        self.algo, self.cfg, self.net, self.n_actions = algo, cfg, net, n_actions
-        self.rng = np.random.default_rng([cfg.seed, self.index, start_step])
-        self.obs = self.env.reset(seed=int(self.rng.integers(2**31)))
-        self.ep_return = np.zeros(len(self.obs))
-        return len(self.obs)
+    def worlds(self, previous: dict[str, list[str]]) -> dict[str, list[str]]:
+        return trained_on(self.env, previous)
+
+    def setup(self, explorer: Explorer, seed: int, gamma: float, start_step: int) -> int:
+        """Take the learner's exploring policy (over a network of its shape); seed by (seed,
+        actor, step the run starts from: a resumed run sees new episodes); reset the env;
+        returns its slots."""
+        self.explorer = explorer
+        self.rollout = EnvRollout(
+            self.env, np.random.default_rng([seed, self.index, start_step]), gamma
+        )
+        return self.rollout.reset()
 
     def collect(
         self, weights: dict[str, torch.Tensor], base_step: int, n_steps: int, stride: int
-    ) -> dict[str, Any]:
-        """``n_steps`` vector steps; step k counts as global step ``base_step + k * stride``
-        (for the exploration schedule and the episode log)."""
-        assert self.net is not None, "setup() first"
-        self.net.load_state_dict(weights)
-        cfg, rng, n_envs = self.cfg, self.rng, len(self.obs)
-        parts: dict[str, list[np.ndarray]] = {
-            k: [] for k in ("obs", "actions", "rewards", "next_obs", "discount")
-        }
-        episodes = _Episodes()
-        t0 = time.perf_counter()
-        for k in range(n_steps):
-            step = base_step + k * stride
-            obs = self.obs
-            if self.algo == "dqn":
-                with torch.no_grad():
-                    greedy = self.net(torch.from_numpy(obs)).argmax(dim=1).numpy()
-                explore = rng.random(n_envs) < epsilon(cfg, step)
-                actions = np.where(explore, rng.integers(0, self.n_actions, n_envs), greedy)
-            else:
-                actions = explore_actions(cfg, self.net, obs, step, rng)
-            next_obs, reward, term, trunc, info = self.env.step(actions)
-            k_steps = info.get("discount_steps", np.ones(n_envs))
-            discount = (cfg.gamma**k_steps) * (1.0 - term.astype(np.float32))
-            for key, value in (
-                ("obs", obs),
-                ("actions", actions),
-                ("rewards", reward),
-                ("next_obs", next_obs_for_replay(next_obs, info)),
-                ("discount", discount.astype(np.float32)),
-            ):
-                parts[key].append(value)
-            log_finished_episodes(episodes, step, self.ep_return, reward, term, trunc, info)
-            self.obs = next_obs
-        batch = {k: np.concatenate(v) for k, v in parts.items()}
-        return {"batch": batch, "episodes": episodes.items, "env_s": time.perf_counter() - t0}
+    ) -> Rollout:
+        """``n_steps`` vector steps with ``weights`` (``EnvRollout.run``)."""
+        assert self.explorer is not None, "setup() first"
+        self.explorer.net.load_state_dict(weights)
+        return self.rollout.run(self.explorer, base_step, n_steps, stride)
 
 
 @dataclass
-class CollectStats:
-    """What a run measured: wall time, transitions, learner updates and where the time went."""
+class CollectStats(LoopStats):
+    """The loop's figures and the rounds and weight hand-outs of the actors."""
 
-    wall_s: float = 0.0
-    transitions: int = 0
-    updates: int = 0
-    learn_s: float = 0.0  # learner busy updating
-    wait_s: float = 0.0  # learner waiting for the actors' batches
-    actor_env_s: float = 0.0  # summed over actors: stepping envs and acting
     rounds: int = 0
     syncs: int = 0
 
@@ -167,115 +126,129 @@ def round_steps(cfg: DQNConfig | DDPGConfig, ccfg: CollectConfig, n_envs: int) -
     return max(1, math.ceil(ccfg.sync_every / per_step)) if per_step > 0 else 1
 
 
+class RayCollector:
+    """``ccfg.workers`` rollout actors on the Ray cluster at ``ccfg.address``, each with its own
+    ``env_factory(seed=index)``, collecting in rounds (the module docstring): the loop's
+    ``Collector``. Entering connects and starts the actors (they build their envs, worlds,
+    perception and LL policy, while the learner waits for the first to describe its env);
+    leaving stops them and disconnects."""
+
+    def __init__(
+        self, env_factory: EnvFactory, ccfg: CollectConfig, stats: CollectStats | None = None
+    ) -> None:
+        if ccfg.workers < 1:
+            raise ValueError(f"--workers must be at least 1 with --ray, got {ccfg.workers}")
+        self.env_factory, self.ccfg = env_factory, ccfg
+        self.stats = stats if stats is not None else CollectStats()
+        self.label = f" (ray, {ccfg.workers} workers)"
+
+    def __enter__(self) -> RayCollector:
+        ccfg = self.ccfg
+        with ExitStack() as stack:
+            self.ray = ray = stack.enter_context(
+                ray_session(ccfg.address, num_cpus=max(ccfg.workers, 1))
+            )
+            have = cluster_cpus(ray)
+            if have < ccfg.workers:
+                raise ClusterError(
+                    f"--workers {ccfg.workers} needs {ccfg.workers} CPUs; the cluster has {have}"
+                )
+            remote = ray.remote(num_cpus=1)(RolloutWorker)
+            self.actors = [remote.remote(self.env_factory, i) for i in range(ccfg.workers)]
+            stack.callback(lambda: [ray.kill(a) for a in self.actors])
+            self._stack = stack.pop_all()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stack.close()
+
+    def describe(self) -> EnvInfo:
+        return self.ray.get(self.actors[0].describe.remote())
+
+    def worlds(self, previous: dict[str, list[str]]) -> dict[str, list[str]]:
+        """Every actor's worlds (each has its own env, so its own stream of homes)."""
+        each = self.ray.get([a.worlds.remote(previous) for a in self.actors])
+        trained = sorted({name for w in each for name in w["trained"]})
+        return {"trained": trained, "selected": list(previous.get("selected", ()))}
+
+    def start(self, learner: OffPolicyLearner) -> None:
+        cfg = learner.cfg
+        explorer = learner.explorer(learner.fresh_policy())
+        setups = [a.setup.remote(explorer, cfg.seed, cfg.gamma, learner.step) for a in self.actors]
+        self.n_envs = self.ray.get(setups)[0]
+        self.round_steps = round_steps(cfg, self.ccfg, self.n_envs)
+        self.stride = self.ccfg.workers * self.n_envs
+        self.next_base = learner.step
+        self.queued: deque[list[Any]] = deque()
+        self.weights: Any = None
+        self.synced_at = learner.updates
+
+    def _hand_out(self, learner: OffPolicyLearner) -> None:
+        self.stats.syncs += 1
+        net = learner.policy
+        self.weights = self.ray.put({k: v.detach().clone() for k, v in net.state_dict().items()})
+        self.synced_at = learner.updates
+
+    def _launch(self, total_steps: int) -> None:
+        """Queue a round from global step ``next_base``; the last round stops at the budget."""
+        self.stats.rounds += 1
+        base, n_envs = self.next_base, self.n_envs
+        n = min(self.round_steps, math.ceil((total_steps - base) / self.stride))
+        self.queued.append(
+            [
+                a.collect.remote(self.weights, base + i * n_envs, n, self.stride)
+                for i, a in enumerate(self.actors)
+            ]
+        )
+        self.next_base += n * self.stride
+
+    def collect(self, learner: OffPolicyLearner) -> list[Rollout]:
+        """The oldest queued round's batches, in actor order (never in arrival order), after
+        queueing the next round, so the actors collect while the learner updates."""
+        total = learner.cfg.total_steps
+        if self.weights is None or learner.updates - self.synced_at >= self.ccfg.sync_every:
+            self._hand_out(learner)
+        if not self.queued:  # the first round
+            self._launch(total)
+        if self.next_base < total:
+            self._launch(total)
+        return self.ray.get(self.queued.popleft())
+
+
+@dataclass(frozen=True)
+class RayCollection:
+    """The trainers' ``collect`` for ``--ray``: a :class:`RayCollector` for their env factory
+    (the actors seed their envs by their index, so the run's seed is the learner config's)."""
+
+    ccfg: CollectConfig
+
+    def __call__(self, env_factory: EnvFactory, seed: int) -> RayCollector:
+        return RayCollector(env_factory, self.ccfg)
+
+
 def train_on_ray(
     algo: str,
     env_factory: EnvFactory,
-    make_learner: Callable[[dict[str, Any]], DQNLearner | DDPGLearner],
+    make_learner: Callable[[EnvInfo], OffPolicyLearner],
     ccfg: CollectConfig,
     progress: bool = True,
     stats: CollectStats | None = None,
-):
+) -> Path:
     """Train with ``ccfg.workers`` rollout actors; returns the checkpoint path.
 
     ``make_learner(info)`` builds the learner (resuming its checkpoint) once an actor has built
-    its env and reported ``obs_dim``/``n_actions``/``perception_dim``, which the network needs.
+    its env and reported ``obs_dim``/``n_actions``/``perception_dim``, which the network needs;
+    ``algo`` ("dqn" or "ddpg") names the learner it must build.
     """
     if algo not in ("dqn", "ddpg"):
         raise ValueError(f"algo must be dqn or ddpg, got {algo!r}")
-    if ccfg.workers < 1:
-        raise ValueError(f"--workers must be at least 1 with --ray, got {ccfg.workers}")
     stats = stats if stats is not None else CollectStats()
-    with ray_session(ccfg.address, num_cpus=max(ccfg.workers, 1)) as ray:
-        have = cluster_cpus(ray)
-        if have < ccfg.workers:
-            raise ClusterError(
-                f"--workers {ccfg.workers} needs {ccfg.workers} CPUs; the cluster has {have}"
-            )
-        return _train(ray, algo, env_factory, make_learner, ccfg, progress, stats)
 
+    def learner(info: EnvInfo) -> OffPolicyLearner:
+        built = make_learner(info)
+        if built.algo != algo:
+            raise ValueError(f"train_on_ray({algo!r}) got a {built.algo} learner")
+        return built
 
-def _train(ray, algo, env_factory, make_learner, ccfg, progress, stats):
-    # The actors build their envs (worlds, perception, LL policy) while the learner waits for
-    # the first to say what the network's input is.
-    remote = ray.remote(num_cpus=1)(RolloutWorker)
-    actors = [remote.remote(env_factory, i) for i in range(ccfg.workers)]
-    info = ray.get(actors[0].describe.remote())
-    learner = make_learner(info)
-    learner.worlds = info["worlds"]  # every actor's env has the same worlds
-    learner.reward = same_reward(learner.ckpt, learner.reward, info["reward"])
-    cfg = learner.cfg
-    net = learner.q if algo == "dqn" else learner.actor
-    shape = _net_copy(algo, learner)
-    n_actions = getattr(learner, "n_actions", 0)
-    n_envs = ray.get([a.setup.remote(algo, cfg, shape, n_actions, learner.step) for a in actors])[0]
-    steps = round_steps(cfg, ccfg, n_envs)
-    stride = ccfg.workers * n_envs
-
-    def weights_ref():
-        stats.syncs += 1
-        return ray.put({k: v.detach().clone() for k, v in net.state_dict().items()})
-
-    def launch(base: int) -> tuple[list, int]:
-        """Queue a round from global step ``base``; the last round stops at the budget."""
-        stats.rounds += 1
-        n = min(steps, math.ceil((cfg.total_steps - base) / stride))
-        refs = [a.collect.remote(w_ref, base + i * n_envs, n, stride) for i, a in enumerate(actors)]
-        return refs, n * stride
-
-    bar = tqdm(
-        total=cfg.total_steps,
-        initial=learner.step,
-        desc=f"{algo} {cfg.role} (ray, {ccfg.workers} workers)",
-        unit="step",
-        disable=not progress,
-        mininterval=2.0,
-    )
-    t_start = time.perf_counter()
-    w_ref, synced_at = weights_ref(), learner.updates
-    current, size = launch(learner.step) if learner.step < cfg.total_steps else ([], 0)
-    next_base = learner.step + size
-    next_save = (learner.step // cfg.save_every + 1) * cfg.save_every
-    while current:
-        t0 = time.perf_counter()
-        queued, queued_size = launch(next_base) if next_base < cfg.total_steps else ([], 0)
-        next_base += queued_size
-        results = ray.get(current)  # actor order: the buffer's order never depends on timing
-        t1 = time.perf_counter()
-        for res in results:
-            b = res["batch"]
-            learner.buffer.add(b["obs"], b["actions"], b["rewards"], b["next_obs"], b["discount"])
-            for step, ret, outcome in res["episodes"]:
-                learner.log.add(step, ret, outcome)
-            stats.actor_env_s += res["env_s"]
-        learner.step += size
-        before = learner.updates
-        learner.learn()
-        t2 = time.perf_counter()
-        if learner.updates - synced_at >= ccfg.sync_every:
-            w_ref, synced_at = weights_ref(), learner.updates
-        learner.wall += time.perf_counter() - t0
-        stats.transitions += size
-        stats.updates += learner.updates - before
-        stats.wait_s += t1 - t0
-        stats.learn_s += t2 - t1
-        bar.update(size)
-        if learner.log.returns:
-            log = learner.log
-            bar.set_postfix(ret=f"{log.recent_mean():.2f}", success=f"{log.recent_success():.2f}")
-        if learner.step >= next_save:
-            learner.save()
-            next_save += cfg.save_every
-        current, size = queued, queued_size
-    stats.wall_s = time.perf_counter() - t_start
-    bar.close()
-    for a in actors:
-        ray.kill(a)
-    learner.save()
-    return learner.ckpt
-
-
-def _net_copy(algo: str, learner: DQNLearner | DDPGLearner) -> torch.nn.Module:
-    """A fresh network of the learner's shape for an actor (its weights arrive with each round)."""
-    if algo == "dqn":
-        return QNet(learner.obs_scale, learner.n_actions, tuple(learner.cfg.hidden))
-    return Actor(learner.obs_scale, learner.cfg.hidden)
+    with RayCollector(env_factory, ccfg, stats) as collector:
+        return train_off_policy(learner, collector, progress, stats)

@@ -1,4 +1,5 @@
-"""PEW data shards as Ray tasks: ``pew-nav train pew-data --ray [ADDRESS]``.
+"""PEW data shards as Ray tasks: ``pew-nav train pew-data --ray [ADDRESS]`` (the CLI passes
+:func:`make_shards` to ``training.pew.data.generate``).
 
 A task makes one shard's arrays with the same function the local workers use
 (``pew_data.shard_arrays``: seeded by (seed, world, shard), the world's sampler kept in the worker
@@ -13,14 +14,13 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from training.cluster.session import cluster_cpus, ray_session
-from training.pew.data import ShardPlan, shard_arrays
+from training.pew.data import Job, ShardPlan, shard_arrays
 from training.pew.dataset import write_shard
-
-Job = tuple[str, dict, ShardPlan, int, float]
 
 
 def make_shards(jobs: list[Job], address: str, workers: int = 0) -> Iterator[ShardPlan]:
-    """Yield each plan once its shard is written, in the order shards finish.
+    """Yield each plan once its shard is written, in the order shards finish: with ``address``
+    and ``workers`` bound, ``training.pew.data.generate``'s ``make_shards``.
 
     At most ``workers`` tasks are in flight (0 or less: one per cluster CPU), which also bounds
     the object store to that many shards.

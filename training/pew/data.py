@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -159,17 +160,25 @@ def _make_shard(job: tuple[str, dict, ShardPlan, int, float]) -> ShardPlan:
     return job[2]
 
 
+# One shard to make: (data set directory, spec dict, plan, seed, clearance), as shard_arrays
+# takes it.
+Job = tuple[str, dict, ShardPlan, int, float]
+# Makes and writes the shards of the jobs it is given, yielding each plan once its shard is
+# written (in any order): ``training.cluster.pew_data.make_shards`` on Ray.
+ShardMaker = Callable[[list[Job]], Iterable[ShardPlan]]
+
+
 def generate(
     cfg: PewDataConfig,
     spec: Spec = DEFAULT_SPEC,
     progress: bool = True,
     workers: int = 1,
-    ray: str | None = None,
+    make_shards: ShardMaker | None = None,
 ) -> Path:
     """Generate (or finish) the data set described by ``cfg``; returns its directory.
 
-    ``workers`` > 1 makes shards in that many processes; ``ray`` (a cluster address, or
-    "local") makes them as Ray tasks instead, ``workers`` at a time (0: one per cluster CPU).
+    ``workers`` > 1 makes shards in that many processes; ``make_shards`` makes them instead
+    (the CLI passes ``training.cluster.pew_data.make_shards`` for ``--ray``, as Ray tasks).
     The data are the same either way, since each shard is seeded by itself.
     """
     root = Path(cfg.out)
@@ -214,10 +223,8 @@ def generate(
 
     global _WORKER_SAMPLER
     try:
-        if ray is not None:
-            from training.cluster.pew_data import make_shards
-
-            for plan in make_shards(jobs, ray, workers):
+        if make_shards is not None:
+            for plan in make_shards(jobs):
                 record(plan)
         elif workers > 1:
             # spawn, not fork: pybullet and numba state must not be shared across processes.

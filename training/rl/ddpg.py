@@ -1,10 +1,9 @@
 """DDPG (Lillicrap et al. 2015) for the low-level policy and the flat baseline, cleanrl-style.
 
-Reads top to bottom: config, the two update functions, the loop. ``train(cfg, env) -> Path``
-is importable (tests call it with tiny budgets); the env is any vectorised env with
-``reset(seed) -> obs`` and ``step(actions in [-1, 1]) -> obs, reward, terminated, truncated,
-info`` that auto-resets finished slots and puts their terminal observations in
-``info["final_obs"]`` at ``info["done_idx"]`` (``LLVecEnv`` and ``GymVecAdapter`` do).
+Reads top to bottom: config, the two update functions, the learner, its exploring policy.
+The loop is :mod:`training.rl.off_policy`'s, shared with DQN. ``train(cfg, env) -> Path`` is
+importable (tests call it with tiny budgets); the env is a vectorised env as that module says
+(``LLVecEnv`` and ``GymVecAdapter`` are), with actions in [-1, 1].
 
 Speed on this CPU (measured, see the issue notes): fused Adam, one torch thread, and several
 updates per vectorised env step; bf16 autocast is available but off (it broke Pendulum-v1).
@@ -20,29 +19,18 @@ unchanged, so the runtime cannot tell which variant trained it.
 from __future__ import annotations
 
 import copy
-import dataclasses
-import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from pew_runtime.contract.spec import Spec
-from training.curves import EpisodeLog, plot_learning_curve
-from training.nets.checkpoint import (
-    read_checkpoint,
-    reward_of,
-    same_reward,
-    save_checkpoint,
-    trained_on,
-)
 from training.nets.policy import Actor, Critic
-from training.rl.replay import ReplayBuffer, log_finished_episodes, next_obs_for_replay
-from training.threads import set_threads
+from training.rl.off_policy import LocalCollector, OffPolicyLearner, VecEnv, train_off_policy
+from training.rl.replay import ReplayBuffer
 
 
 @dataclass
@@ -70,15 +58,6 @@ class DDPGConfig:
     seed: int = 0
     save_every: int = 50_000
     threads: int = 1  # 2 torch threads on shared cores ran 15-40x slower (measured)
-
-
-class VecEnv(Protocol):
-    obs_dim: int
-
-    def reset(self, seed: int | None = None) -> np.ndarray: ...
-    def step(
-        self, actions: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]: ...
 
 
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
@@ -130,19 +109,13 @@ def actor_update(
     return loss.item()
 
 
-class DDPGLearner:
-    """Everything of a DDPG run but the env: networks, optimisers, replay, log, counters, the
-    rng, resuming and saving. ``train`` below drives it from one vectorised env in this process;
-    ``training.cluster.collect`` feeds it transitions from Ray rollout actors instead."""
+class DDPGLearner(OffPolicyLearner):
+    """DDPG's networks, optimisers and update; the rest of a run is ``OffPolicyLearner``'s."""
+
+    algo, title = "ddpg", "DDPG"
 
     def __init__(self, cfg: DDPGConfig, spec: Spec, obs_scale: torch.Tensor, obs_dim: int) -> None:
-        set_threads(cfg.threads)
-        torch.manual_seed(cfg.seed)
-        self.cfg, self.spec, self.obs_scale = cfg, spec, obs_scale
-        self.rng = np.random.default_rng(cfg.seed)
-        self.out = Path(cfg.out)
-        self.out.mkdir(parents=True, exist_ok=True)
-        self.ckpt = self.out / "checkpoint.pt"
+        super().__init__(cfg, spec, obs_scale)
         self.actor = Actor(obs_scale, cfg.hidden)
         n_critics = 2 if cfg.twin_critics else 1
         self.critics = [Critic(obs_scale, cfg.hidden) for _ in range(n_critics)]
@@ -151,15 +124,19 @@ class DDPGLearner:
         critic_params = [p for c in self.critics for p in c.parameters()]
         self.opt_c = torch.optim.Adam(critic_params, lr=cfg.critic_lr, fused=True)
         self.buffer = ReplayBuffer(cfg.buffer_size, obs_dim, (2,))
-        self.log = EpisodeLog()
-        self.step, self.updates, self.wall = 0, 0, 0.0
-        # The checkpoint's ``worlds`` entry: set from the env by whoever drives the learner.
-        self.worlds: dict[str, list[str]] = {"trained": [], "selected": []}
-        self.reward: dict[str, float] = {}  # the ``reward`` entry, likewise
-        if self.ckpt.exists():
-            self._load(read_checkpoint(self.ckpt))
+        self.resume()
 
-    def _load(self, state: dict) -> None:
+    @property
+    def policy(self) -> nn.Module:
+        return self.actor
+
+    def fresh_policy(self) -> nn.Module:
+        return Actor(self.obs_scale, self.cfg.hidden)
+
+    def explorer(self, net: nn.Module) -> DDPGExplorer:
+        return DDPGExplorer(self.cfg, net)
+
+    def load_train_state(self, state: dict[str, Any]) -> None:
         cfg, ckpt = self.cfg, self.ckpt
         self.actor.load_state_dict(state["model"])
         ts = state["train_state"]
@@ -178,54 +155,28 @@ class DDPGLearner:
         targets = ((self.actor_t, "actor_t"), (self.opt_a, "opt_a"), (self.opt_c, "opt_c"))
         for module, key in targets:
             module.load_state_dict(ts[key])
-        self.buffer.load(ts["buffer"])
-        self.log = EpisodeLog.from_state(ts["log"])
-        self.reward = dict(state.get("reward", {}))
-        self.step, self.updates, self.wall = state["step"], ts["updates"], state["wall_s"]
-        self.rng = np.random.default_rng([cfg.seed, self.step])
 
-    def save(self) -> None:
-        cfg = self.cfg
-        save_checkpoint(
-            self.ckpt,
-            role=cfg.role,
-            model=self.actor,
-            net={"hidden": cfg.hidden, "obs_dim": len(self.obs_scale)},
-            spec=self.spec,
-            config=dataclasses.asdict(cfg),
-            step=self.step,
-            wall_s=self.wall,
-            worlds=self.worlds,
-            reward=self.reward,
-            train_state={
-                "critics": [c.state_dict() for c in self.critics],
-                "actor_t": self.actor_t.state_dict(),
-                "critics_t": [c.state_dict() for c in self.critics_t],
-                "opt_a": self.opt_a.state_dict(),
-                "opt_c": self.opt_c.state_dict(),
-                "buffer": self.buffer.state(),
-                "updates": self.updates,
-                "log": self.log.state(),
-            },
-        )
-        plot_learning_curve(self.log, self.out / "learning_curve.png", f"DDPG {cfg.role}")
+    def net_kwargs(self) -> dict[str, Any]:
+        return {"hidden": self.cfg.hidden, "obs_dim": len(self.obs_scale)}
 
-    def learn(self) -> None:
-        """The updates owed for the env steps so far (``updates_per_env_step`` per step)."""
+    def train_state(self) -> dict[str, Any]:
+        return {
+            "critics": [c.state_dict() for c in self.critics],
+            "actor_t": self.actor_t.state_dict(),
+            "critics_t": [c.state_dict() for c in self.critics_t],
+            "opt_a": self.opt_a.state_dict(),
+            "opt_c": self.opt_c.state_dict(),
+        }
+
+    def update(self, batch: dict[str, np.ndarray]) -> None:
         cfg = self.cfg
-        if self.step < cfg.learning_starts:
-            return
-        n_updates = int((self.step * cfg.updates_per_env_step) - self.updates)
-        for _ in range(max(n_updates, 0)):
-            batch = self.buffer.sample(self.rng, cfg.batch_size)
-            b = {k: torch.from_numpy(v) for k, v in batch.items()}
-            critic_update(b, self.actor_t, self.critics, self.critics_t, self.opt_c, cfg)
-            if self.updates % cfg.policy_delay == 0:
-                actor_update(b, self.actor, self.critics[0], self.opt_a, cfg.bf16)
-                soft_update(self.actor_t, self.actor, cfg.tau)
-                for c_t, c in zip(self.critics_t, self.critics, strict=True):
-                    soft_update(c_t, c, cfg.tau)
-            self.updates += 1
+        b = {k: torch.from_numpy(v) for k, v in batch.items()}
+        critic_update(b, self.actor_t, self.critics, self.critics_t, self.opt_c, cfg)
+        if self.updates % cfg.policy_delay == 0:
+            actor_update(b, self.actor, self.critics[0], self.opt_a, cfg.bf16)
+            soft_update(self.actor_t, self.actor, cfg.tau)
+            for c_t, c in zip(self.critics_t, self.critics, strict=True):
+                soft_update(c_t, c, cfg.tau)
 
 
 def explore_actions(
@@ -239,46 +190,25 @@ def explore_actions(
     return np.clip(actions + rng.normal(0, cfg.exploration_noise, actions.shape), -1, 1)
 
 
+@dataclass
+class DDPGExplorer:
+    """DDPG's exploring policy (:func:`explore_actions`) over ``net``."""
+
+    cfg: DDPGConfig
+    net: nn.Module
+
+    def __call__(
+        self, obs: np.ndarray, step: int, rng: np.random.Generator, env: Any
+    ) -> np.ndarray:
+        return explore_actions(self.cfg, self.net, obs, step, rng)
+
+
 def train(
     cfg: DDPGConfig, env: VecEnv, spec: Spec, obs_scale: torch.Tensor, progress: bool = True
 ) -> Path:
-    """Train (resuming from ``cfg.out/checkpoint.pt`` when present); returns the checkpoint."""
-    learner = DDPGLearner(cfg, spec, obs_scale, env.obs_dim)
-    rng, log = learner.rng, learner.log
-    learner.worlds = trained_on(env, learner.worlds)
-    learner.reward = same_reward(learner.ckpt, learner.reward, reward_of(env))
-    obs = env.reset(seed=int(rng.integers(2**31)))
-    n_envs = len(obs)
-    ep_return = np.zeros(n_envs)
-    bar = tqdm(
-        total=cfg.total_steps,
-        initial=learner.step,
-        desc=f"ddpg {cfg.role}",
-        unit="step",
-        disable=not progress,
-        mininterval=2.0,
-    )
-    next_save = (learner.step // cfg.save_every + 1) * cfg.save_every
-    while learner.step < cfg.total_steps:
-        t0 = time.perf_counter()
-        actions = explore_actions(cfg, learner.actor, obs, learner.step, rng)
-        next_obs, reward, term, trunc, info = env.step(actions)
-        stored_next = next_obs_for_replay(next_obs, info)
-        discount = cfg.gamma * (1.0 - term.astype(np.float32))
-        learner.buffer.add(obs, actions, reward, stored_next, discount)
-        log_finished_episodes(log, learner.step, ep_return, reward, term, trunc, info)
-        obs = next_obs
-        learner.step += n_envs
-        learner.learn()
-        learner.wall += time.perf_counter() - t0
-        bar.update(n_envs)
-        if log.returns:
-            bar.set_postfix(ret=f"{log.recent_mean():.2f}", success=f"{log.recent_success():.2f}")
-        if learner.step >= next_save:
-            learner.worlds = trained_on(env, learner.worlds)  # a streamed env's homes grow
-            learner.save()
-            next_save += cfg.save_every
-    bar.close()
-    learner.worlds = trained_on(env, learner.worlds)  # a streamed env's homes grow
-    learner.save()
-    return learner.ckpt
+    """Train in ``env`` (resuming from ``cfg.out/checkpoint.pt`` when present); returns the
+    checkpoint. The caller keeps ``env`` (and closes it)."""
+    with LocalCollector(env) as collector:
+        return train_off_policy(
+            lambda info: DDPGLearner(cfg, spec, obs_scale, info["obs_dim"]), collector, progress
+        )

@@ -1,17 +1,15 @@
 """DQN (Mnih et al. 2015) for the high-level policy, and Double DQN (van Hasselt et al. 2016)
 for the discrete baseline, cleanrl-style.
 
-``train(cfg, env, spec, obs_scale) -> Path``; the env is vectorised with discrete actions and
-the same contract as in :mod:`training.rl.ddpg` (auto-reset, ``final_obs``/``done_idx`` in info).
-For the HL env one step is one subgoal decision (an SMDP step); the env reports the discount
-to use in ``info["discount_steps"]`` when a decision spans several ticks (else 1).
+The loop is :mod:`training.rl.off_policy`'s, shared with DDPG. ``train(cfg, env, spec,
+obs_scale, n_actions) -> Path``; the env is vectorised as that module says, with discrete
+actions. For the HL env one step is one subgoal decision.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,21 +17,13 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from pew_runtime.contract.navigation import greedy_allowed, turn_back_mask
 from pew_runtime.contract.spec import Spec
-from training.curves import EpisodeLog, plot_learning_curve
-from training.nets.checkpoint import (
-    read_checkpoint,
-    reward_of,
-    same_reward,
-    save_checkpoint,
-    trained_on,
-)
+from training.nets.checkpoint import read_checkpoint
 from training.nets.policy import QNet
-from training.rl.replay import ReplayBuffer, log_finished_episodes, next_obs_for_replay
-from training.threads import set_threads
+from training.rl.off_policy import LocalCollector, OffPolicyLearner, train_off_policy
+from training.rl.replay import ReplayBuffer
 
 
 @dataclass
@@ -106,41 +96,43 @@ def td_update(
     return loss.item()
 
 
-class DQNLearner:
-    """Everything of a DQN run but the env: networks, optimiser, replay, log, counters, the rng,
-    resuming and saving. ``train`` below drives it from one vectorised env in this process;
-    ``training.cluster.collect`` feeds it transitions from Ray rollout actors instead."""
+class DQNLearner(OffPolicyLearner):
+    """DQN's networks, optimiser and update; the rest of a run is ``OffPolicyLearner``'s."""
+
+    algo, title = "dqn", "DQN"
 
     def __init__(self, cfg: DQNConfig, spec: Spec, obs_scale: torch.Tensor, n_actions: int) -> None:
-        set_threads(cfg.threads)
-        torch.manual_seed(cfg.seed)
-        self.cfg, self.spec, self.obs_scale, self.n_actions = cfg, spec, obs_scale, n_actions
-        self.rng = np.random.default_rng(cfg.seed)
-        self.out = Path(cfg.out)
-        self.out.mkdir(parents=True, exist_ok=True)
-        self.ckpt = self.out / "checkpoint.pt"
+        super().__init__(cfg, spec, obs_scale)
+        self.n_actions = n_actions
         self.q = QNet(obs_scale, n_actions, tuple(cfg.hidden))  # type: ignore[arg-type]
         self.q_t = copy.deepcopy(self.q)
         self.opt = torch.optim.Adam(self.q.parameters(), lr=cfg.lr)
         self.buffer = ReplayBuffer(cfg.buffer_size, len(obs_scale), (), act_dtype=np.int64)
-        self.log = EpisodeLog()
-        self.step, self.updates, self.wall = 0, 0, 0.0
-        # The checkpoint's ``worlds`` entry: set from the env by whoever drives the learner.
-        self.worlds: dict[str, list[str]] = {"trained": [], "selected": []}
-        self.reward: dict[str, float] = {}  # the ``reward`` entry, likewise
-        if self.ckpt.exists():
-            state = read_checkpoint(self.ckpt)
-            self.q.load_state_dict(state["model"])
-            ts = state["train_state"]
-            self.q_t.load_state_dict(ts["q_t"])
-            self.opt.load_state_dict(ts["opt"])
-            self.buffer.load(ts["buffer"])
-            self.log = EpisodeLog.from_state(ts["log"])
-            self.reward = dict(state.get("reward", {}))
-            self.step, self.updates, self.wall = state["step"], ts["updates"], state["wall_s"]
-            self.rng = np.random.default_rng([cfg.seed, self.step])
-        elif cfg.init_from:
-            self._init_weights(Path(cfg.init_from))
+        self.resume()
+
+    @property
+    def policy(self) -> nn.Module:
+        return self.q
+
+    def fresh_policy(self) -> nn.Module:
+        return QNet(self.obs_scale, self.n_actions, tuple(self.cfg.hidden))  # type: ignore[arg-type]
+
+    def explorer(self, net: nn.Module) -> DQNExplorer:
+        return DQNExplorer(self.cfg, self.spec, self.n_actions, net)
+
+    @property
+    def x_label(self) -> str:
+        return "HL decisions" if self.cfg.role != "ddqn-discrete" else "environment steps"
+
+    def load_train_state(self, state: dict[str, Any]) -> None:
+        self.q.load_state_dict(state["model"])
+        ts = state["train_state"]
+        self.q_t.load_state_dict(ts["q_t"])
+        self.opt.load_state_dict(ts["opt"])
+
+    def start_fresh(self) -> None:
+        if self.cfg.init_from:
+            self._init_weights(Path(self.cfg.init_from))
 
     def _init_weights(self, path: Path) -> None:
         """Start from ``path``'s Q-network (online and target nets alike), refusing one of
@@ -164,55 +156,55 @@ class DQNLearner:
         self.q.load_state_dict(state["model"])
         self.q_t.load_state_dict(state["model"])
 
-    def save(self) -> None:
-        cfg = self.cfg
-        net = {
-            "hidden": list(cfg.hidden),
+    def net_kwargs(self) -> dict[str, Any]:
+        return {
+            "hidden": list(self.cfg.hidden),
             "n_actions": self.n_actions,
             "obs_dim": len(self.obs_scale),
-            **cfg.net_extra,
+            **self.cfg.net_extra,
         }
-        save_checkpoint(
-            self.ckpt,
-            role=cfg.role,
-            model=self.q,
-            net=net,
-            spec=self.spec,
-            config=dataclasses.asdict(cfg),
-            step=self.step,
-            wall_s=self.wall,
-            worlds=self.worlds,
-            reward=self.reward,
-            train_state={
-                "q_t": self.q_t.state_dict(),
-                "opt": self.opt.state_dict(),
-                "buffer": self.buffer.state(),
-                "updates": self.updates,
-                "log": self.log.state(),
-            },
-        )
-        x_label = "HL decisions" if cfg.role != "ddqn-discrete" else "environment steps"
-        plot_learning_curve(
-            self.log, self.out / "learning_curve.png", f"DQN {cfg.role}", x_label=x_label
-        )
 
-    def learn(self) -> None:
-        """The updates owed for the decisions so far (``updates_per_env_step`` per decision)."""
+    def train_state(self) -> dict[str, Any]:
+        return {"q_t": self.q_t.state_dict(), "opt": self.opt.state_dict()}
+
+    def update(self, batch: dict[str, np.ndarray]) -> None:
         cfg = self.cfg
-        if self.step < cfg.learning_starts:
-            return
-        n_updates = int(self.step * cfg.updates_per_env_step) - self.updates
-        for _ in range(max(n_updates, 0)):
-            batch = self.buffer.sample(self.rng, cfg.batch_size)
-            b = {k: torch.from_numpy(v) for k, v in batch.items()}
-            if cfg.no_turn_back:
-                b["next_allowed"] = torch.from_numpy(turn_back_mask(batch["actions"], self.spec))
-            td_update(b, self.q, self.q_t, self.opt, cfg)
-            with torch.no_grad():
-                torch._foreach_lerp_(
-                    list(self.q_t.parameters()), list(self.q.parameters()), cfg.target_tau
-                )
-            self.updates += 1
+        b = {k: torch.from_numpy(v) for k, v in batch.items()}
+        if cfg.no_turn_back:
+            b["next_allowed"] = torch.from_numpy(turn_back_mask(batch["actions"], self.spec))
+        td_update(b, self.q, self.q_t, self.opt, cfg)
+        with torch.no_grad():
+            torch._foreach_lerp_(
+                list(self.q_t.parameters()), list(self.q.parameters()), cfg.target_tau
+            )
+
+
+@dataclass
+class DQNExplorer:
+    """Epsilon-greedy over ``net``'s Q-values; with ``no_turn_back`` both the greedy and the
+    random action keep to ``turn_back_mask`` of the env's ``last_action``."""
+
+    cfg: DQNConfig
+    spec: Spec
+    n_actions: int
+    net: nn.Module
+
+    def __call__(
+        self, obs: np.ndarray, step: int, rng: np.random.Generator, env: Any
+    ) -> np.ndarray:
+        cfg, n_envs = self.cfg, len(obs)
+        with torch.no_grad():
+            q_values = self.net(torch.from_numpy(obs)).numpy()
+        explore = rng.random(n_envs) < epsilon(cfg, step)
+        if cfg.no_turn_back:
+            allowed = turn_back_mask(env.last_action, self.spec)
+            greedy = greedy_allowed(q_values, env.last_action, self.spec)
+            # uniform over the allowed actions: the largest of random keys where allowed
+            randoms = np.where(allowed, rng.random(allowed.shape), -1.0).argmax(axis=1)
+        else:
+            greedy = q_values.argmax(axis=1)
+            randoms = rng.integers(0, self.n_actions, n_envs)
+        return np.where(explore, randoms, greedy)
 
 
 def train(
@@ -223,54 +215,9 @@ def train(
     n_actions: int,
     progress: bool = True,
 ) -> Path:
-    learner = DQNLearner(cfg, spec, obs_scale, n_actions)
-    q, rng, log = learner.q, learner.rng, learner.log
-    learner.worlds = trained_on(env, learner.worlds)
-    learner.reward = same_reward(learner.ckpt, learner.reward, reward_of(env))
-    obs = env.reset(seed=int(rng.integers(2**31)))
-    n_envs = len(obs)
-    ep_return = np.zeros(n_envs)
-    bar = tqdm(
-        total=cfg.total_steps,
-        initial=learner.step,
-        desc=f"dqn {cfg.role}",
-        unit="step",
-        disable=not progress,
-        mininterval=2.0,
-    )
-    next_save = (learner.step // cfg.save_every + 1) * cfg.save_every
-    while learner.step < cfg.total_steps:
-        t0 = time.perf_counter()
-        with torch.no_grad():
-            q_values = q(torch.from_numpy(obs)).numpy()
-        explore = rng.random(n_envs) < epsilon(cfg, learner.step)
-        if cfg.no_turn_back:
-            allowed = turn_back_mask(env.last_action, spec)
-            greedy = greedy_allowed(q_values, env.last_action, spec)
-            # uniform over the allowed actions: the largest of random keys where allowed
-            randoms = np.where(allowed, rng.random(allowed.shape), -1.0).argmax(axis=1)
-        else:
-            greedy = q_values.argmax(axis=1)
-            randoms = rng.integers(0, n_actions, n_envs)
-        actions = np.where(explore, randoms, greedy)
-        next_obs, reward, term, trunc, info = env.step(actions)
-        stored_next = next_obs_for_replay(next_obs, info)
-        k_steps = info.get("discount_steps", np.ones(n_envs))
-        discount = (cfg.gamma**k_steps) * (1.0 - term.astype(np.float32))
-        learner.buffer.add(obs, actions, reward, stored_next, discount.astype(np.float32))
-        log_finished_episodes(log, learner.step, ep_return, reward, term, trunc, info)
-        obs = next_obs
-        learner.step += n_envs
-        learner.learn()
-        learner.wall += time.perf_counter() - t0
-        bar.update(n_envs)
-        if log.returns:
-            bar.set_postfix(ret=f"{log.recent_mean():.2f}", success=f"{log.recent_success():.2f}")
-        if learner.step >= next_save:
-            learner.worlds = trained_on(env, learner.worlds)  # a streamed env's homes grow
-            learner.save()
-            next_save += cfg.save_every
-    bar.close()
-    learner.worlds = trained_on(env, learner.worlds)  # a streamed env's homes grow
-    learner.save()
-    return learner.ckpt
+    """Train in ``env`` (resuming from ``cfg.out/checkpoint.pt`` when present); returns the
+    checkpoint. The caller keeps ``env`` (and closes it)."""
+    with LocalCollector(env) as collector:
+        return train_off_policy(
+            lambda info: DQNLearner(cfg, spec, obs_scale, n_actions), collector, progress
+        )

@@ -8,6 +8,8 @@ import numpy as np
 
 
 class ReplayBuffer:
+    FIELDS = ("obs", "actions", "rewards", "next_obs", "discount")  # what ``add`` takes
+
     def __init__(
         self, capacity: int, obs_dim: int, act_shape: tuple[int, ...], act_dtype=np.float32
     ):
