@@ -59,7 +59,7 @@ def sensor_scan(n: int, angle_min: float, inc: float, ranges: np.ndarray, **kw: 
         angle_increment=inc,
         range_min=kw.get("range_min", 0.12),
         range_max=kw.get("range_max", 12.0),
-        frame_id="base_scan",
+        frame_id="base_link",
     )
 
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from helpers import OPEN_ROOM, SPEC, fake_runtime, stub_models, wait_until
 
-from pew_runtime.node.config import RuntimeConfig, TfConfig
+from pew_runtime.node.config import ConfigError, RuntimeConfig, SensorsConfig, TfConfig
 from pew_runtime.node.loops import FakeClock
 from pew_runtime.node.navigator import NavState
 from pew_runtime.node.tf_buffer import Pose2D, TfBuffer
@@ -121,12 +121,28 @@ def test_the_lidar_mount_comes_from_tf_static() -> None:
     ranges[180] = 1.0  # straight ahead of the lidar
     scan = dataclasses.replace(Scan.for_spec(0.0, ranges, SPEC), frame_id="base_scan")
     rt.inputs.scan.offer(scan)
-    assert rt.inputs.scan.latest().value.ranges[180] == np.float32(1.0)  # no TF: as sent
+    # No mount known yet: refused, never read as if the lidar sat centred and unturned.
+    assert rt.inputs.scan.latest() is None and rt.inputs.scan.invalid == 1
+    assert "no tf_static to the scan's frame 'base_scan'" in rt.inputs.scan.last_problem
     # Mounted backwards: the lidar's "ahead" is behind the robot.
     rt.inputs.tf.add([tf(0.0, "base_link", "base_scan", 0.0, 0.0, math.pi)], static=True)
     rt.inputs.scan.offer(dataclasses.replace(scan, stamp=0.1))
     got = rt.inputs.scan.latest().value.ranges
     assert got[0] == np.float32(1.0) and got[180] == np.float32(3.0)
+
+
+def test_a_robot_without_tf_sets_its_mount_in_the_config() -> None:
+    cfg = dataclasses.replace(RuntimeConfig(), sensors=SensorsConfig(mount="config"))
+    rt, _ = fake_runtime(FakeClock(), cfg)
+    scan = dataclasses.replace(Scan.for_spec(0.0, OPEN_ROOM, SPEC), frame_id="laser")
+    rt.inputs.scan.offer(scan)  # centred and unturned, as the config says (all zero)
+    assert rt.inputs.scan.valid == 1, rt.inputs.scan.last_problem
+    in_base = Scan.for_spec(0.1, OPEN_ROOM, SPEC)  # base_link: no mount needed in any mode
+    rt2, _ = fake_runtime(FakeClock())
+    rt2.inputs.scan.offer(in_base)
+    assert rt2.inputs.scan.valid == 1, rt2.inputs.scan.last_problem
+    with pytest.raises(ConfigError, match=r"sensors\.mount must be one of"):
+        SensorsConfig(mount="guess")
 
 
 def test_a_robot_sending_map_goals_and_tf_over_zenoh() -> None:

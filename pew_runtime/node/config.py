@@ -205,6 +205,9 @@ class SimConfig:
         _positive("sim", self, "sync_timeout_s")
 
 
+MOUNT_SOURCES = ("tf", "config")
+
+
 @dataclass(frozen=True)
 class SensorsConfig:
     """How the robot's own lidar and camera are brought to the spec's
@@ -212,6 +215,11 @@ class SensorsConfig:
 
     # Resample other lidar layouts and convert/resize other images; false: refuse them.
     adapt: bool = True
+    # Where the lidar's mount on base_link comes from. "tf": tf_static base_link -> the scan's
+    # frame (a scan in base_link itself needs none), unless lidar_x/y/yaw below set one; a scan
+    # in a frame whose mount is not known yet is refused, never read as if centred. "config":
+    # lidar_x/y/yaw alone, even all zero (a robot that publishes no TF).
+    mount: str = "tf"
     # The lidar's mount on base_link (m, m, rad); applied when resampling its scans.
     lidar_x: float = 0.0
     lidar_y: float = 0.0
@@ -224,6 +232,10 @@ class SensorsConfig:
                 raise ConfigError(f"sensors.{name} must be finite and within 10, got {value!r}")
         if not self.adapt and self.lidar_mount() != Mount():
             raise ConfigError("sensors.lidar_x/y/yaw need sensors.adapt = true")
+        if self.mount not in MOUNT_SOURCES:
+            raise ConfigError(
+                f"sensors.mount must be one of {', '.join(MOUNT_SOURCES)}, got {self.mount!r}"
+            )
 
     def lidar_mount(self) -> Mount:
         return Mount(self.lidar_x, self.lidar_y, self.lidar_yaw)

@@ -277,11 +277,13 @@ class Inputs:
         wd, sensors = config.watchdog, config.sensors
         tf = TfBuffer(config.tf.buffer_s) if config.tf.enabled else None
         mount_of = None
-        if tf is not None:
+        if tf is not None and sensors.mount == "tf":
             base = config.tf.base_frame
 
             def mount_of(frame: str) -> Mount | None:
-                pose = tf.static_pose(base, frame) if frame else None
+                if frame.lstrip("/") in ("", base.lstrip("/")):
+                    return Mount()  # a scan in the robot's own frame needs no mount
+                pose = tf.static_pose(base, frame)
                 return None if pose is None else Mount(pose.x, pose.y, pose.yaw)
 
         # Other lidar layouts are resampled in the callback (tens of us); images are converted

@@ -136,8 +136,8 @@ class ScanAdapter:
         resample: bool = True,
     ) -> None:
         """``mount``: the lidar's mount from the config; when it is the default (centre,
-        unturned), ``mount_of(scan.frame_id)`` may give it instead (the static TF
-        ``base_link -> <scan frame>``; None while unknown). ``resample`` false: another
+        unturned), ``mount_of(scan.frame_id)`` gives it instead (the static TF ``base_link -> <scan
+        frame>``; None while unknown, and such a scan is refused). ``resample`` false: another
         layout is passed on as it is (validation refuses it); readings are still brought to
         REP 117's terms."""
         self.lidar, self.mount, self._mount_of = lidar, mount, mount_of
@@ -148,9 +148,18 @@ class ScanAdapter:
         self._trig: dict[tuple[int, float, float, Mount], tuple[np.ndarray, np.ndarray]] = {}
 
     def mount_for(self, frame_id: str) -> Mount:
+        """The lidar's mount for a scan in ``frame_id``; AdaptError while ``mount_of`` does not
+        know it yet (the robot is not driven on a scan read in an unknown orientation)."""
         if self.mount != _CENTRE or self._mount_of is None:
             return self.mount
-        return self._mount_of(frame_id) or _CENTRE
+        mount = self._mount_of(frame_id)
+        if mount is None:
+            raise AdaptError(
+                f"the lidar's mount is unknown: no tf_static to the scan's frame {frame_id!r} "
+                "yet (publish it, e.g. robot_state_publisher, or set sensors.mount = "
+                '"config" with sensors.lidar_x/y/yaw)'
+            )
+        return mount
 
     def matches(self, scan: Scan, mount: Mount | None = None) -> bool:
         """The scan is the spec's layout already (and the lidar sits at the centre, unturned)."""

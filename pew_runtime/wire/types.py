@@ -84,7 +84,7 @@ class Scan(_ArrayEq):
     angle_increment: float
     range_min: float
     range_max: float
-    frame_id: str = "base_scan"
+    frame_id: str = "base_link"
     scan_time: float = 0.0
     time_increment: float = 0.0
     intensities: np.ndarray = field(default_factory=_empty_f32)
@@ -97,7 +97,7 @@ class Scan(_ArrayEq):
 
     @classmethod
     def for_spec(
-        cls, stamp: float, ranges: np.ndarray, spec: Spec, frame_id: str = "base_scan"
+        cls, stamp: float, ranges: np.ndarray, spec: Spec, frame_id: str = "base_link"
     ) -> Scan:
         """A scan laid out as the spec's lidar (what the sim bridge publishes).
 
