@@ -1,5 +1,5 @@
-"""The HL env's compiled subgoal loop (training.envs.hl_rollout) against its Python loop, bit for
-bit."""
+"""The HL env's compiled subgoal loop (training.envs.hl_rollout) against its Python loop: the same
+outcomes, and the same numbers to within rounding."""
 
 from __future__ import annotations
 
@@ -43,6 +43,45 @@ def _pair(worlds, mlp: CompiledMLP, **cfg):
 
 STATE = ("poses", "scans", "wheels", "time", "path", "goals", "last_action")
 ACTUATION = ("velocity", "actual", "previous", "accel", "gain", "delay")
+# The two loops are two code paths of float code: numba compiles the pose step with fastmath,
+# and how it vectorises (several robots' rows in the Python loop, one in the compiled loop)
+# depends on the CPU, so positions may differ in their last bits. Float64 numbers are held to
+# TOL (metres, seconds, rad/s), far below what a changed constant or rule makes and far above
+# rounding; float32 ones (scans, observations, rewards) to a few of their own rounding steps.
+TOL = 1e-9
+F32_RTOL = 4 * float(np.finfo(np.float32).eps)
+
+
+def _close(got, want, what: str) -> None:
+    """Floats within TOL (float32 to F32_RTOL besides); everything else, and every shape,
+    exactly."""
+    if isinstance(got, dict):
+        assert got.keys() == want.keys(), what
+        for key in got:
+            _close(got[key], want[key], f"{what}[{key!r}]")
+        return
+    if isinstance(got, list) and got and isinstance(got[0], dict | list):
+        assert len(got) == len(want), what
+        for i, (a, b) in enumerate(zip(got, want, strict=True)):
+            _close(a, b, f"{what}[{i}]")
+        return
+    a, b = np.asarray(got), np.asarray(want)
+    assert (a.shape, a.dtype) == (b.shape, b.dtype), what
+    if a.dtype.kind == "f":
+        rtol = F32_RTOL if a.dtype == np.float32 else 0.0
+        np.testing.assert_allclose(a, b, rtol=rtol, atol=TOL, err_msg=what)
+    else:
+        np.testing.assert_array_equal(a, b, err_msg=what)
+
+
+def _resync(slow: HLVecEnv, fast: HLVecEnv) -> None:
+    """The compiled env's state into the Python env, once compared: each step then starts both
+    loops from the same bits, so rounding cannot grow into another trajectory."""
+    for name in STATE:
+        getattr(slow, name)[...] = getattr(fast, name)
+    for name in ACTUATION:
+        getattr(slow.actuation, name)[...] = getattr(fast.actuation, name)
+    slow.trajectories[:] = [list(t) for t in fast.trajectories]
 
 
 @pytest.mark.parametrize(
@@ -60,30 +99,30 @@ ACTUATION = ("velocity", "actual", "previous", "accel", "gain", "delay")
 )
 def test_compiled_subgoal_loop_is_the_python_loop(worlds, mlp: CompiledMLP, cfg: dict) -> None:
     """Random HL actions (grid points and turns) from the same states: every output of every
-    step, the env's state, the actuation state and the episode records are the same bits,
-    over enough steps that every way a subgoal ends occurs."""
+    step, the env's state, the actuation state and the episode records agree (discrete ones
+    exactly, numbers within rounding), over enough steps that every way a subgoal ends
+    occurs."""
     fast, slow = _pair(worlds, mlp, **cfg)
     rng = np.random.default_rng(5)
-    np.testing.assert_array_equal(fast.reset(seed=2), slow.reset(seed=2))
+    np.testing.assert_array_equal(fast.reset(seed=2), slow.reset(seed=2))  # one code path
     ends: Counter[str] = Counter()
     records = 0
-    for _ in range(60):
+    for step in range(60):
         actions = rng.integers(0, fast.n_actions, fast.cfg.n_envs)
         got, want = fast.step(actions), slow.step(actions)
-        for a, b in zip(got[:4], want[:4], strict=True):
-            np.testing.assert_array_equal(a, b)
-        info_a, info_b = got[4], want[4]
-        assert info_a.keys() == info_b.keys()
-        np.testing.assert_array_equal(info_a["step_outcome"], info_b["step_outcome"])
-        assert info_a.get("episodes", []) == info_b.get("episodes", [])
-        records += len(info_a.get("episodes", []))
-        ends.update(str(e) for e in info_a["step_outcome"])
+        for name, a, b in zip(
+            ("obs", "reward", "terminated", "truncated", "info"), got, want, strict=True
+        ):
+            _close(a, b, f"step {step} {name}")
+        records += len(got[4].get("episodes", []))
+        ends.update(str(e) for e in got[4]["step_outcome"])
         for name in STATE:
-            np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
+            _close(getattr(fast, name), getattr(slow, name), f"step {step} {name}")
         for name in ACTUATION:
             a, b = getattr(fast.actuation, name), getattr(slow.actuation, name)
-            np.testing.assert_array_equal(a, b, err_msg=name)
-        assert fast.trajectories == slow.trajectories
+            _close(a, b, f"step {step} actuation.{name}")
+        _close(fast.trajectories, slow.trajectories, f"step {step} trajectories")
+        _resync(slow, fast)
     expected = {SubgoalEnd.REACHED, SubgoalEnd.ROTATED, SubgoalEnd.COLLISION}
     expected |= {SubgoalEnd.EPISODE_TIMEOUT} if "episode_time_s" in cfg else {SubgoalEnd.ARRIVED}
     assert expected <= set(ends), ends
