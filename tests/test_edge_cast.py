@@ -92,6 +92,12 @@ def _grazes_a_corner(gx: float, gy: float, dx: float, dy: float, t_end: float) -
     return False
 
 
+# The faces' one division per ray and the walk's summed steps are two roundings of the same
+# distance, in kernels whose fastmath code the CPU decides: a range may land a float32
+# rounding step either side.
+F32_RTOL = 4 * float(np.finfo(np.float32).eps)
+
+
 def _beam_dirs(backend: GridWorldBackend, yaw: float) -> tuple[np.ndarray, np.ndarray]:
     cy, sy = math.cos(yaw), math.sin(yaw)
     bc, bs = backend._beam_cos, backend._beam_sin
@@ -105,9 +111,10 @@ def _beam_dirs(backend: GridWorldBackend, yaw: float) -> tuple[np.ndarray, np.nd
 )
 def test_face_cast_equals_the_plain_cell_walk(spec: Spec) -> None:
     """Random grids (rooms, clutter, single-cell specks, tile-edge runs), poses anywhere in and
-    around them: the same float32 ranges as walking the cells one by one, bit for bit, the same
-    misses and the same range_min from inside or outside. From cell corners with axis-aligned
-    headings (rays through corners on purpose) only rounding-level ties may differ."""
+    around them: the same float32 ranges as walking the cells one by one to within a few
+    rounding steps, the same misses and the same range_min from inside or outside. From cell
+    corners with axis-aligned headings (rays through corners on purpose) only rounding-level
+    ties may differ."""
     rng = np.random.default_rng(11)
     compared = hits = ties = 0
     res, origin = 0.05, (-1.3, 0.7)
@@ -129,13 +136,13 @@ def test_face_cast_equals_the_plain_cell_walk(spec: Spec) -> None:
             want = _walked_scan(backend, pose)
             compared += 1
             hits += int(np.isfinite(want).sum())
-            if k >= 8:
-                np.testing.assert_array_equal(scan, want)
+            if k >= 8:  # inf (a miss) only where the walk misses
+                np.testing.assert_allclose(scan, want, rtol=F32_RTOL, atol=0)
                 continue
             gx, gy = (pose[0] - origin[0]) / res, (pose[1] - origin[1]) / res
             dx, dy = _beam_dirs(backend, pose[2])
             t_max = spec.lidar.range_max / res
-            for j in np.flatnonzero(scan != want):
+            for j in np.flatnonzero(~np.isclose(scan, want, rtol=F32_RTOL, atol=0)):
                 ends = [t_max if math.isinf(v) else v / res for v in (scan[j], want[j])]
                 assert _grazes_a_corner(gx, gy, dx[j], dy[j], max(ends)), (pose, j)
                 ties += 1
