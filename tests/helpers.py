@@ -55,6 +55,8 @@ OPEN_ROOM = np.full(SPEC.lidar.beams, 3.0, dtype=np.float32)  # walls 3 m away a
 
 
 def wait_until(predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
+    """Whether ``predicate`` came true within ``timeout`` s (polled every 10 ms); callers
+    ``assert`` it, with a message where the predicate does not say what was awaited."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if predicate():
@@ -112,6 +114,7 @@ class FakeRobot:
             t, np.full((spec.camera.height, spec.camera.width, 3), 90, np.uint8)
         )
         self.scan_times: list[tuple[float, float]] = []  # (stamp, publish time)
+        self.ticks = 0  # control periods published, each one whole
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -125,7 +128,7 @@ class FakeRobot:
         goal = GoalPose(stamp=time.time(), x=x, y=y)
         for _ in range(3):
             self.put("goal", goal)
-            time.sleep(0.03)
+            time.sleep(0.03)  # spaced in real time, as the bridge spaces them
 
     def _run(self) -> None:
         dt, k, t0 = 0.02, 0, time.monotonic()
@@ -145,6 +148,13 @@ class FakeRobot:
             if k % 10 == 0:
                 self.put("image", self.image_fn(stamp))
             k += 1
+            self.ticks = k
+
+    def wait_ticks(self, n: int, timeout: float = 5.0) -> None:
+        """Until ``n`` more periods were published whole: a change to ``scans`` or the message
+        functions then holds for everything published since."""
+        start = self.ticks
+        assert wait_until(lambda: self.ticks >= start + n, timeout), "the fake robot stopped"
 
     def __enter__(self) -> FakeRobot:
         self._thread.start()

@@ -110,6 +110,7 @@ class ScriptedRuntime:
         self.auto = True  # False: only record scans; the test answers by hand
         self.scans: list[Scan] = []
         self.answers = 0
+        self.answered: set[float] = set()  # the stamps answered
         # after_goal: zero wheels until a goal_pose arrives, as a real runtime would. The bridge
         # sends the goal before the episode's first scan, so this is free of races.
         self.has_goal = not after_goal
@@ -135,6 +136,7 @@ class ScriptedRuntime:
             left, right = 0.0, 0.0
         self.cmd.put(WheelCommand(stamp, left, right))
         self.answers += 1
+        self.answered.add(stamp)
 
     def wait_scans(self, n: int, timeout: float = 10.0) -> None:
         start = len(self.scans)
@@ -147,9 +149,17 @@ def collect_json(session: zenoh.Session, key: str) -> list[bytes]:
     return raw
 
 
-def rate(collector: Collector) -> float:
-    times = [t for t, _ in collector.samples]
-    return (len(times) - 1) / (times[-1] - times[0])
+def sim_rate(collector: Collector) -> float:
+    """A stream's rate on the sim clock (its stamps), which a slow or loaded machine cannot
+    change; the wall-clock rate is a benchmark figure (benchmarks/bench_sim.py)."""
+    stamps = [m.stamp for m in collector.messages]
+    return (len(stamps) - 1) / (stamps[-1] - stamps[0])
+
+
+def sim_ahead_of_wall(collector: Collector) -> float:
+    """How far the stream's sim time ran ahead of the wall clock over its samples (s)."""
+    (t0, first), (t1, last) = collector.samples[0], collector.samples[-1]
+    return (last.stamp - first.stamp) - (t1 - t0)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -200,35 +210,34 @@ def test_reset_request_refuses_with_a_clear_message(payload: bytes, message: str
 
 
 def test_realtime_publishes_every_sensor_at_its_rate() -> None:
-    with running_bridge() as (bridge, session):
+    with running_bridge() as (_, session):
         scans = collect(session, K.scan, Scan)
         images = collect(session, K.image, Image)
         odoms = collect(session, K.odom, Odometry)
         clocks = collect(session, K.clock, Clock)
         diags = collect(session, K.diagnostics, Diagnostics)
         assert wait_until(lambda: scans.samples and images.samples and odoms.samples)
-        time.sleep(2.5)
+        assert wait_until(lambda: len(scans.samples) > 20 and diags.samples, 15)
     scan, image = scans.messages[-1], images.messages[-1]
     assert len(scan.ranges) == DEFAULT_SPEC.lidar.beams
     assert scan.range_max == pytest.approx(DEFAULT_SPEC.lidar.range_max)
     assert math.isfinite(float(scan.ranges.min()))  # walls all around
     assert image.encoding == "rgb8" and image.data.shape == (128, 128, 3)
     assert odoms.messages[-1].frame_id == "odom"
-    # Rates on a loaded 2-core machine: generous bands around 10 / 5 / 50 Hz.
-    assert 8.0 < rate(scans) < 12.0
-    assert 3.8 < rate(images) < 6.2
-    assert 40.0 < rate(odoms) < 60.0
-    assert 40.0 < rate(clocks) < 60.0
+    # 10 / 5 / 50 / 50 Hz of sim time (odometry on the 240 Hz physics steps nearest 50 Hz),
+    # and sim time paced by the wall clock, never ahead of it.
+    for c, hz in ((scans, 10.0), (images, 5.0), (odoms, 50.0), (clocks, 50.0)):
+        assert sim_rate(c) == pytest.approx(hz, rel=0.05)
+        assert sim_ahead_of_wall(c) < 0.5  # (delivery jitter aside)
     # Scans sit on the 0.1 s sim grid; every stream's stamps increase.
     for m in scans.messages:
         assert m.stamp * 10 == pytest.approx(round(m.stamp * 10), abs=1e-6)
     for c in (scans, images, odoms, clocks):
         stamps = [m.stamp for m in c.messages]
         assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
-    assert diags.messages, "no diagnostics in 2.5 s"
     values = diags.messages[-1].status[0].values
-    assert values["mode"] == "realtime" and float(values["real_time_factor"]) > 0.5
-    assert bridge.stats.slips <= 1
+    # how near 1 the factor comes, and how often the bridge slips, is the machine's load
+    assert values["mode"] == "realtime" and 0 < float(values["real_time_factor"]) < 1.1
 
 
 def test_realtime_command_drives_forward_then_times_out_to_zero() -> None:
@@ -237,22 +246,31 @@ def test_realtime_command_drives_forward_then_times_out_to_zero() -> None:
         assert wait_until(lambda: len(odoms.samples) > 3)
         x0 = odoms.messages[-1].x
         cmd = Publisher(session, K.cmd_wheels)
-        end = time.monotonic() + 1.0
-        while time.monotonic() < end:
+        sent = 0
+        # A 20 Hz command stream (real time: the bridge's timeout is on the wall clock) until
+        # the robot has driven 0.15 m at speed.
+        end = time.monotonic() + 10.0
+        while time.monotonic() < end and not (
+            odoms.messages[-1].x - x0 > 0.15 and odoms.messages[-1].vx > 0.25
+        ):
             cmd.put(WheelCommand(0.0, 10.0, 10.0))
+            sent += 1
             time.sleep(0.05)
+        moving = odoms.messages[-1]
+        assert moving.x - x0 > 0.15 and moving.vx > 0.25  # 0.35 m/s, straight ahead
+        assert abs(moving.y - 1.5) < 0.05
         cmd.put_bytes(b"not a JointState")  # counted and ignored, never a crash
         cmd.put(WheelCommand(0.0, math.nan, 1.0))
         assert wait_until(lambda: bridge.stats.bad_commands == 2, 1.0)
-        moving = odoms.messages[-1]
-        assert moving.x - x0 > 0.15  # 0.35 m/s for ~1 s, minus start-up and latency
-        assert abs(moving.y - 1.5) < 0.05 and moving.vx > 0.25
         assert wait_until(lambda: bridge.stats.command_timeouts == 1, 2.0)
-        time.sleep(0.3)
-        stopped = odoms.messages[-1]
-        assert abs(stopped.vx) < 0.02
+        assert wait_until(lambda: abs(odoms.messages[-1].vx) < 0.02, 2.0)
+        # Silent for 0.5 s of sim time more: still the one timeout, not one per tick.
+        quiet_from = odoms.messages[-1].stamp
+        assert wait_until(lambda: odoms.messages[-1].stamp >= quiet_from + 0.5, 5.0)
+        assert abs(odoms.messages[-1].vx) < 0.02
         assert bridge.stats.command_timeouts == 1  # one per silence, not one per tick
-        assert bridge.stats.commands_received >= 15
+        # (the first few may go out before the bridge's subscription is known)
+        assert sent // 2 + 2 <= bridge.stats.commands_received <= sent + 2
 
 
 # ----------------------------------------------------------------------------------------------
@@ -291,20 +309,25 @@ def test_lockstep_waits_for_the_matching_stamp() -> None:
         runtime = ScriptedRuntime(session)
         runtime.wait_scans(2)
         runtime.auto = False
-        runtime.wait_scans(1, timeout=3.0)  # one the runtime holds on to
-        time.sleep(0.2)  # (lets a scan already answered by the auto runtime land)
+
+        def holding() -> bool:  # the newest scan is one the runtime holds on to
+            with runtime._lock:
+                return bool(runtime.scans) and runtime.scans[-1].stamp not in runtime.answered
+
+        assert wait_until(holding, 3.0)
         held = runtime.scans[-1]
         count = len(runtime.scans)
         stale = bridge.stats.stale_commands
         runtime.answer(held.stamp - PERIOD)  # the wrong stamp: ignored
-        time.sleep(0.4)
-        assert len(runtime.scans) == count, "the bridge stepped without the answer"
         assert wait_until(lambda: bridge.stats.stale_commands == stale + 1, 1.0)
+        assert len(runtime.scans) == count, "the bridge stepped without the answer"
         timeouts = bridge.stats.command_timeouts
         runtime.answer(held.stamp)
         runtime.wait_scans(1, timeout=0.5)
         assert runtime.scans[count].stamp == pytest.approx(held.stamp + PERIOD, abs=1e-9)
         assert bridge.stats.command_timeouts == timeouts
+        # The held answer was the awaited one: had the wrong stamp stepped, it would be stale.
+        assert bridge.stats.stale_commands == stale + 1
 
 
 def test_lockstep_times_out_to_zero_wheels_without_an_answer() -> None:

@@ -195,7 +195,13 @@ def test_a_twist_stamped_robot_drives_over_zenoh_and_gets_zero_last() -> None:
                 goal = GoalPose(stamp=time.time(), x=4.0, y=1.0)
                 assert wait_until(lambda: robot.pubs["goal"].put(goal) or rt.inputs.goal.valid)
                 assert wait_until(lambda: abs(robot.pose[2]) > 0.2, 10), "never turned"
-            time.sleep(0.3)
+
+            def stop_heard() -> bool:  # the stop's zero: nothing is published after it
+                vels = [b for t, b in heard if t == "cmd_vel"]
+                last = decode(TwistStamped, vels[-1]) if vels else None
+                return last is not None and last.vx == 0.0 and last.wz == 0.0
+
+            assert wait_until(stop_heard)
         wheels_sub.undeclare()
         vel_sub.undeclare()
     assert not [t for t, _ in heard if t == "cmd_wheels"]

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers import wait_until
 
 from pew_runtime.wire.topics import keys
 from pew_runtime.wire.transport import (
@@ -166,10 +167,7 @@ def test_the_parent_interrupted_leaves_no_child_behind(signum: int) -> None:
         assert not gone(child_pid)
         parent.send_signal(signum)
         parent.wait(15)
-        deadline = time.monotonic() + 5
-        while not gone(child_pid) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert gone(child_pid), "the child outlived its launcher"
+        assert wait_until(lambda: gone(child_pid), 5), "the child outlived its launcher"
     finally:
         if parent.poll() is None:
             parent.kill()
@@ -178,7 +176,8 @@ def test_the_parent_interrupted_leaves_no_child_behind(signum: int) -> None:
 
 PUBLISHER = """
 import sys, time
-from pew_runtime.wire import WheelCommand, keys
+from pew_runtime.wire.topics import keys
+from pew_runtime.wire.types import WheelCommand
 from pew_runtime.wire.transport import Publisher, open_session, peer_connect, zenoh_config
 port = int(sys.argv[1])
 with open_session(zenoh_config(connect=peer_connect(port))) as session:

@@ -120,7 +120,7 @@ def test_scans_stop_zero_within_threshold_then_resume_without_restart(
 ) -> None:
     rt, robot, rec = live
     robot.scans = False
-    time.sleep(0.05)  # a scan being published right now still counts as the last one
+    robot.wait_ticks(1)  # a scan being published right now still counts as the last one
     last_scan = robot.scan_times[-1][1]
     assert wait_until(lambda: rt.state() == NavState.STALE, 3)
     # The zero command reaches the recorder over zenoh a little after the state changes.
@@ -128,9 +128,9 @@ def test_scans_stop_zero_within_threshold_then_resume_without_restart(
     first_zero = next(t for t, c in commands_since(rec, last_scan) if not nonzero(c))
     delay = first_zero - last_scan
     assert TIMEOUT < delay <= TIMEOUT + PERIOD + SLACK_S
-    time.sleep(1.0)  # stays stopped, still commanding at its rate
-    stopped = commands_since(rec, first_zero)
-    assert len(stopped) >= 8 and not any(nonzero(c) for _, c in stopped)
+    # Stays stopped, still commanding.
+    assert wait_until(lambda: len(commands_since(rec, first_zero)) >= 8, 5)
+    assert not any(nonzero(c) for _, c in commands_since(rec, first_zero))
     assert rt.snapshot()["counts"]["stale_stops"] == 1
 
     resumed = time.monotonic()
@@ -155,6 +155,10 @@ def test_reordered_and_duplicated_scans_are_counted_and_never_used(
     before = rt.inputs.scan.counts()
     old_stamps = set()
     n_old, n_dup = 6, 6
+
+    def counted(n: int) -> bool:  # the first n injected scans, and nothing else
+        return rt.inputs.scan.counts()["out_of_order"] == before["out_of_order"] + n
+
     assert wait_until(lambda: robot.scan_times[-1][0] > 1.0, 3)
     for i in range(n_old):
         newest = robot.scan_times[-1][0]
@@ -163,14 +167,18 @@ def test_reordered_and_duplicated_scans_are_counted_and_never_used(
         old = round(newest - 0.25 - 0.001 * (i + 1), 6)
         old_stamps.add(old)
         inject.put(Scan.for_spec(old, wall, SPEC))
-        time.sleep(0.03)
-    for _ in range(n_dup):
-        time.sleep(0.07)
+        assert wait_until(lambda n=i + 1: counted(n), 3)
+    newest = robot.scan_times[-1][0]
+    for i in range(n_dup):
+        # each a second copy of another scan the robot sent
+        assert wait_until(lambda last=newest: robot.scan_times[-1][0] > last, 3)
+        robot.wait_ticks(1)  # ... and published
         newest = robot.scan_times[-1][0]
-        inject.put(Scan.for_spec(newest, OPEN_ROOM, SPEC))  # a second copy of a sent scan
+        inject.put(Scan.for_spec(newest, OPEN_ROOM, SPEC))
+        assert wait_until(lambda n=n_old + i + 1: counted(n), 3)
     expected = before["out_of_order"] + n_old + n_dup
-    assert wait_until(lambda: rt.inputs.scan.counts()["out_of_order"] == expected, 3)
-    time.sleep(0.3)
+    # Three more of the robot's scans commanded on: none of them counted as out of order.
+    assert wait_until(lambda: max(c.stamp for _, c in rec["cmd_wheels"]) >= newest + 0.3, 3)
     after = rt.inputs.scan.counts()
     assert after["out_of_order"] == expected  # exactly one per injected scan, nothing else
     assert after["invalid"] - before["invalid"] == n_old + n_dup
@@ -195,7 +203,7 @@ def test_camera_stops_ll_finishes_its_subgoal_then_waits_for_pew(
     robot.put = lambda name, msg: None if name == "image" and not camera["on"] else put(name, msg)
     camera["on"] = False
     off = time.monotonic()
-    time.sleep(2.0)
+    time.sleep(2.0)  # real time measured: twice image_timeout_s with no image
     pew_times = [t for t, _ in rec["pew_values"]]
     last_pew = max(pew_times)
     # PEW runs only when the HL decides (navigation.decisions = "subgoal-end"), and never on an
@@ -217,10 +225,11 @@ def test_camera_stops_ll_finishes_its_subgoal_then_waits_for_pew(
     assert wait_until(lambda: rt.snapshot()["counts"]["hl_waiting_for_pew"] > 0, 2)
     assert wait_until(lambda: not nonzero(rec["cmd_wheels"][-1][1]), 1)
     first_zero = next(t for t, c in commands_since(rec, reached) if not nonzero(c))
-    time.sleep(0.5)
+    skipped = rt.snapshot()["counts"]["pew_skipped"]
+    # each tick tries, on a stale image
+    assert wait_until(lambda: rt.snapshot()["counts"]["pew_skipped"] >= skipped + 3, 3)
     assert not any(nonzero(c) for _, c in commands_since(rec, first_zero))
     assert rt.snapshot()["navigation"]["decisions"] == decisions  # no decision without PEW
-    assert rt.snapshot()["counts"]["pew_skipped"] >= 3  # each tick tried, on a stale image
 
     camera["on"] = True
     back = time.monotonic()
@@ -357,7 +366,8 @@ def test_bridge_killed_mid_episode_runtime_stops_then_recovers_without_restart()
         first_zero = next(t for t, c in after if not nonzero(c))
         delay = first_zero - last_scan
         assert delay <= TIMEOUT + PERIOD + SLACK_S
-        time.sleep(1.0)
+        # Stays stopped, still commanding.
+        assert wait_until(lambda: len(commands_since(listen.rec, first_zero)) >= 8, 5)
         assert not any(nonzero(c) for _, c in commands_since(listen.rec, first_zero))
         assert runtime.running()
 

@@ -398,11 +398,12 @@ def test_bad_input_is_counted_and_stale_scans_stop_the_wheels(
     assert wait_until(zeros_since_stale, timeout=1)
     # threshold + one period + scheduling noise on a loaded machine
     assert zeros_since_stale()[0] - t_bad < 0.5 + 0.1 + 0.25
-    # Stopped scan stream: still zero, still ticking at its rate.
+    # Stopped scan stream: still zero, still ticking.
     robot.scans = False
-    time.sleep(0.5)
-    tail = [(t, c) for t, c in rec["cmd_wheels"] if t > time.monotonic() - 0.4]
-    assert len(tail) >= 2 and all(not nonzero(c) for _, c in tail)
+    robot.wait_ticks(1)
+    off = time.monotonic()
+    assert wait_until(lambda: len([t for t, _ in rec["cmd_wheels"] if t > off]) >= 3)
+    assert all(not nonzero(c) for t, c in rec["cmd_wheels"] if t > off)
     # Good scans again: it drives again.
     robot.scan_fn = lambda t: Scan.for_spec(t, OPEN_ROOM, SPEC)
     robot.scans = True
@@ -417,8 +418,9 @@ def test_runtime_stop_sends_zero_last(live: tuple[Runtime, FakeRobot, Recorder])
     robot.goal(4.0, 0.0)
     assert wait_until(lambda: any(nonzero(c) for _, c in rec["cmd_wheels"]))
     rt.stop()
-    time.sleep(0.3)
-    assert not nonzero(rec["cmd_wheels"][-1][1])
+    # Nothing is published after stop() returns, and one publisher's samples arrive in order:
+    # once the zero is the newest it stays the last.
+    assert wait_until(lambda: not nonzero(rec["cmd_wheels"][-1][1]))
 
 
 def test_lockstep_over_zenoh_answers_each_scan(
@@ -451,17 +453,21 @@ def test_lockstep_over_zenoh_answers_each_scan(
         assert wait_until(
             lambda: pubs["goal"].put(GoalPose(0.0, 3.0, 0.0)) or rt.inputs.goal.latest()
         )
-        time.sleep(0.2)
+        # One step more, answered: the answers to the repeated first step all landed before it
+        # (the runtime answers in order, and one publisher's samples arrive in order).
+        step(0.1, image=False)
+        assert wait_until(lambda: answers.latest().value.stamp == 0.1)
         base, steps_before = answers.latest().seq, rt.snapshot()["counts"]["sim_steps"]
-        for i in range(1, 21):
+        for i in range(2, 23):
             t = round(0.1 * i, 6)
             seq = answers.latest().seq
             step(t, image=i % 2 == 0)
             got = answers.wait_newer(seq, timeout=5.0)
             assert got is not None and got.value.stamp == t
-        time.sleep(0.1)
-        assert answers.latest().seq == base + 20  # exactly one answer per scan, none extra
-        assert rt.snapshot()["counts"]["sim_steps"] == steps_before + 20
+        # exactly one answer per scan, none extra (an extra one for a step would have come
+        # before the next step's answer)
+        assert answers.latest().seq == base + 21
+        assert rt.snapshot()["counts"]["sim_steps"] == steps_before + 21
         assert rt.snapshot()["navigation"]["decisions"] >= 1
 
 
@@ -474,6 +480,8 @@ def nothing_published(session: zenoh.Session, run: Callable[[], int]) -> tuple[i
     heard: list[str] = []
     sub = session.declare_subscriber("**", lambda s: heard.append(str(s.key_expr)))
     rc = run()
+    # A grace period for anything still in flight from a process that has exited: no event
+    # marks the arrival of what was never sent.
     time.sleep(0.3)
     sub.undeclare()
     return rc, heard
@@ -533,13 +541,17 @@ def test_sigterm_sends_zero_as_the_last_command(
         assert wait_until(lambda: any(nonzero(c) for _, c in rec["cmd_wheels"]), timeout=10)
         returncode = launcher.stop(proc, timeout_s=15)  # SIGTERM
         err = proc.output()
-        time.sleep(0.3)
+
+        def zero_is_last() -> bool:
+            everything = [(t, name, m) for name in OUT_TOPICS for t, m in rec[name]]
+            _, name, msg = max(everything, key=lambda e: e[0])
+            return name == "cmd_wheels" and not nonzero(msg)
+
+        # The zero command is the last message of all, on every topic the runtime publishes
+        # (sent last, on one session: what was sent before it arrived before it).
+        assert wait_until(zero_is_last)
     assert returncode == 0, err
     assert "stopped (SIGTERM)" in err
-    # The zero command is the last message of all, on every topic the runtime publishes.
-    everything = [(t, name, m) for name in OUT_TOPICS for t, m in rec[name]]
-    everything.sort(key=lambda e: e[0])
-    assert everything[-1][1] == "cmd_wheels" and not nonzero(everything[-1][2])
     assert any(nonzero(c) for _, c in rec["cmd_wheels"])
 
 
@@ -603,9 +615,9 @@ def test_cli_runs_for_a_duration_in_process(
     handler, interval = signal.getsignal(signal.SIGTERM), sys.getswitchinterval()
     argv = ["--models", str(models_dir), "--connect", f"tcp/127.0.0.1:{port}", "--ns", ns]
     assert run_cli.main([*argv, "--duration", "1.0"]) == 0
-    time.sleep(0.2)
+    assert wait_until(lambda: rec["cmd_wheels"] and not nonzero(rec["cmd_wheels"][-1][1]))
     assert "stopped (duration elapsed)" in capsys.readouterr().err
-    assert len(rec["cmd_wheels"]) >= 3 and not nonzero(rec["cmd_wheels"][-1][1])
+    assert len(rec["cmd_wheels"]) >= 3
     # The process is handed back as it was: signal handlers and the GIL switch interval.
     assert signal.getsignal(signal.SIGTERM) == handler and sys.getswitchinterval() == interval
     assert run_cli.main(["--print-config", "--ns", "x"]) == 0

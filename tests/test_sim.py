@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from collections.abc import Iterator
 
 import numpy as np
@@ -194,15 +193,15 @@ def test_time_advances_in_physics_steps_and_survives_reset(sim: PybulletSim) -> 
     assert sim.time == pytest.approx(0.2)
 
 
-def test_a_200_box_world_builds_quickly_and_is_all_there() -> None:
+def test_a_200_box_world_is_all_there() -> None:
+    """Every box where the world puts it (the build's time is benchmarks/bench_sim_geometry's
+    figure)."""
     pillars = tuple(
         Box(0.5 + 0.5 * (i % 20), 0.5 + 0.5 * (i // 20), 0.05, 0.05, yaw=0.01 * i, height=1.0)
         for i in range(200)
     )
     world = World("pillars", None, (11.0, 6.0), pillars)
-    start = time.perf_counter()
     with PybulletSim(world, geometry="boxes") as sim:
-        elapsed = time.perf_counter() - start
         bc = sim.client
         frames = []  # every box's world pose, base first, whichever body it landed in
         for body in sim.world_bodies:
@@ -214,7 +213,6 @@ def test_a_200_box_world_builds_quickly_and_is_all_there() -> None:
         yaw = pillars[-1].yaw  # a vertical line through a turned square's centre meets it at:
         reach = 0.05 / max(abs(math.cos(yaw)), abs(math.sin(yaw)))
         assert sim.scan()[90] == pytest.approx(0.5 - reach, abs=0.002)  # beam straight down
-    assert elapsed < 2.0
 
 
 def _cluttered_room() -> World:

@@ -240,7 +240,7 @@ def test_latest_value_with_fake_clock(
 
 PUBLISHER_SCRIPT = """
 import sys, time
-from pew_runtime.wire import Scan
+from pew_runtime.wire.types import Scan
 from pew_runtime.wire.transport import Publisher, open_session, peer_connect, zenoh_config
 
 sys.path.insert(0, sys.argv[3])
