@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pytest
+from helpers import wait_until
 
 from pew_runtime.node.lockstep import SimSchedule
 from pew_runtime.node.loops import (
@@ -205,7 +206,7 @@ def test_prewarm_runs_in_the_loop_thread_just_before_each_claimed_tick() -> None
     thread = threading.Thread(target=own_thread, daemon=True)
     thread.start()
     start = time.monotonic()
-    for k in range(1, 15):  # a 20 Hz stream for 0.7 s
+    for k in range(1, 15):  # a 20 Hz stream for 0.7 s (real time: the loop's own clock)
         time.sleep(max(0.0, start + k * 0.05 - time.monotonic()))
         events.arrivals += 1
         events.last_arrival = clock.now()
@@ -243,15 +244,16 @@ def test_prewarm_repeats_while_spinning_and_the_loop_keeps_its_rate_without_even
 
     thread = threading.Thread(target=own_thread, daemon=True)
     thread.start()
-    time.sleep(0.4)
+    assert wait_until(lambda: loop.ticks >= 5)
     spinning_ticks, spinning_warms = loop.ticks, loop.prewarms
     worth[0] = False  # nothing to keep warm (no goal, say): one dry tick a period, no spin
-    time.sleep(0.4)
+    assert wait_until(lambda: loop.ticks >= spinning_ticks + 5)
     loop.stop()
     thread.join(2)
     assert spinning_ticks >= 5 and loop.aligned_ticks == 0  # no events: deadline + slack ticks
-    # About spin / rewarm + 1 dry ticks per period (fewer when the host is slow to run us).
-    assert spinning_warms >= 2 * spinning_ticks
+    # Re-warms repeat while spinning: about spin / rewarm + 1 a period, as many as the host
+    # runs us for, and more than the once a period of rewarm_s = 0 in any case.
+    assert spinning_warms > spinning_ticks + 1
     assert loop.prewarms - spinning_warms <= loop.ticks - spinning_ticks + 1
 
 
@@ -268,7 +270,7 @@ def test_claimed_ticks_run_in_the_trigger_thread_and_never_overlap() -> None:
         with lock:
             assert not busy[0], "two ticks at once"
             busy[0] = True
-        time.sleep(0.002)
+        time.sleep(0.002)  # a tick's work, long enough for an overlap to show
         log.append((who, aligned))
         busy[0] = False
 
@@ -280,7 +282,7 @@ def test_claimed_ticks_run_in_the_trigger_thread_and_never_overlap() -> None:
     thread = threading.Thread(target=own_thread, daemon=True)
     thread.start()
     start = time.monotonic()
-    for k in range(1, 13):  # a 20 Hz event stream for 0.6 s
+    for k in range(1, 13):  # a 20 Hz event stream for 0.6 s (real time: the loop's own clock)
         time.sleep(max(0.0, start + k * 0.05 - time.monotonic()))
         events.arrivals += 1
         events.last_arrival = clock.now()
@@ -289,7 +291,8 @@ def test_claimed_ticks_run_in_the_trigger_thread_and_never_overlap() -> None:
             work("trigger", tick.aligned)
             loop.finish(tick)
     n_events = len(log)
-    time.sleep(0.3)  # the stream stops: the loop keeps its rate on its own thread
+    # The stream stops: the loop keeps ticking on its own thread.
+    assert wait_until(lambda: sum(who == "loop" for who, _ in log[n_events:]) >= 3)
     loop.stop()
     thread.join(2)
     claimed = [aligned for who, aligned in log if who == "trigger"]

@@ -10,6 +10,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from helpers import wait_until
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Reader
@@ -104,12 +105,10 @@ def test_sim_record_writes_what_the_bridge_publishes(tmp_path: Path) -> None:
         pub = Publisher(bridge, k.scan)
         with bridge_cli._recording(bag, config):
             scan = Scan.for_spec(1.5, np.full(360, 2.0, np.float32), DEFAULT_SPEC)
-            deadline = time.monotonic() + 10
-            while time.monotonic() < deadline and not any(bag.glob("*.mcap")):
-                time.sleep(0.05)
+            assert wait_until(lambda: any(bag.glob("*.mcap")), 10), "the recorder never started"
             for _ in range(20):
                 pub.put(scan)
-                time.sleep(0.05)
+                time.sleep(0.05)  # a 20 Hz lidar
     sidecar = json.loads((bag / "pew_nav.json").read_text())
     assert sidecar["recorded_by"] == "pew-nav sim" and sidecar["namespace"] == "rec"
     with Reader(bag) as reader:

@@ -435,7 +435,9 @@ def attempts(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[dict, l
                 # stdout and stderr together: stricter than stderr alone (nothing else printed).
                 results[case.name] = Attempt(case, ns, rc, proc.output(),
                                              time.monotonic() - started)  # fmt: skip
-        time.sleep(0.5)  # anything in flight lands
+        # A grace period for anything in flight from processes that have exited: no event
+        # marks the arrival of what was never sent.
+        time.sleep(0.5)
         with lock:
             yield results, list(heard)
 

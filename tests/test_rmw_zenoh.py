@@ -212,11 +212,17 @@ def test_an_rmw_zenoh_robot_sees_the_runtime_and_drives_from_it() -> None:
                 robot.put(odom_key, encode(Odometry(t, 0.0, 0.0, 0.0)))
                 robot.put(scan_key, encode(Scan.for_spec(t, OPEN_ROOM, SPEC)))
                 robot.put(goal_key, encode(goal))
-                time.sleep(0.05)
+                time.sleep(0.05)  # a 20 Hz robot
             assert rt.state() == NavState.NAVIGATING
-        time.sleep(0.2)
+        gone: list[str] = []
+
+        def left() -> bool:  # the stop's zero heard, and the runtime's tokens gone
+            gone[:] = [str(r.ok.key_expr) for r in robot.liveliness().get(f"@ros2_lv/{domain}/**")]
+            stopped = bool(heard) and decode(WheelCommand, heard[-1][0]).left == 0.0
+            return stopped and not [t for t in gone if zid in t]
+
+        assert wait_until(left)
         sub.undeclare()
-        gone = [str(r.ok.key_expr) for r in robot.liveliness().get(f"@ros2_lv/{domain}/**")]
     assert heard and any(decode(WheelCommand, p).left != 0.0 for p, _ in heard)
     seqs = [parse_attachment(a)[0] for _, a in heard]
     assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)  # one counter per publisher

@@ -61,6 +61,7 @@ class RuntimeDiagnostics:
         self.ll: dict[str, str] = {}
         self.inputs: dict[str, str] = {}
         self.commands = 0
+        self.messages = 0  # diagnostics messages heard
         session.declare_subscriber(keys(ns).diagnostics, self._on_diag)
         session.declare_subscriber(keys(ns).cmd_wheels, self._on_cmd)
 
@@ -70,6 +71,7 @@ class RuntimeDiagnostics:
         except DecodeError:
             return
         with self.lock:
+            self.messages += 1
             for s in diag.status:
                 if s.name == "pew_runtime: ll loop":
                     self.ll = dict(s.values)
@@ -134,9 +136,11 @@ def test_soak_closed_loop_real_time(tmp_path: Path) -> None:
                     rss.append((round(now - t0, 1), rss_kib(runtime.pid)))
                     next_sample += SAMPLE_EVERY_S
                 assert bridge.running() and runtime.running(), "a process died"
-                time.sleep(0.25)
+                time.sleep(0.25)  # the episode's status and the RSS, polled in real time
         wall = time.monotonic() - t0
-        time.sleep(1.5)  # one more diagnostics period
+        heard = diags.messages
+        # Two more diagnostics messages: the second was published after the soak's end.
+        launcher.wait_for(lambda: diags.messages >= heard + 2, "no diagnostics after it", 10)
         with diags.lock:
             ll, inputs = dict(diags.ll), dict(diags.inputs)
 

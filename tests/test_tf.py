@@ -155,7 +155,7 @@ def test_a_robot_sending_map_goals_and_tf_over_zenoh() -> None:
                 if t > 0.5:  # localisation comes up after the goal was sent
                     pubs["tf"].put(TFMessage([tf(t, "map", "odom", -1.0, 0.5, 0.0)]))
                     static.put(TFMessage([tf(0.0, "base_link", "laser", 0.1, 0.0, 0.0)]))
-                time.sleep(0.05)
+                time.sleep(0.05)  # a 20 Hz robot
             snap = rt.snapshot()
             assert rt.state() == NavState.NAVIGATING, snap["navigation"]
             np.testing.assert_allclose(rt.nav.goal, [3.0, 0.5])  # map (2, 1) in odom

@@ -23,7 +23,7 @@ def test_rounds_interleave_the_candidates_after_their_warm_up() -> None:
 
 def test_the_budget_sets_the_calls_clamped_to_the_bounds() -> None:
     def slow() -> None:
-        time.sleep(0.01)
+        time.sleep(0.01)  # real time: what the budget is spent on
 
     got = interleaved({"slow": slow, "fast": lambda: None}, rounds=2, budget_s=0.04, warmup=0,
                       min_calls=3, max_calls=50)  # fmt: skip

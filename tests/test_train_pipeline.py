@@ -61,7 +61,7 @@ def test_a_stages_wall_time_is_summed_over_its_attempts(fake_stages, monkeypatch
     seen = []
     # While a stage runs, its elapsed time is on disk (what survives a SIGKILL).
     during["pew"] = lambda: (
-        time.sleep(0.15),
+        time.sleep(0.15),  # real time: the wall time the stage's record must show
         seen.append(json.loads((stages / "pew.partial.json").read_text())),
     )
     fail.add("pew")

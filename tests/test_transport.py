@@ -42,11 +42,15 @@ def get(conf: zenoh.Config, key: str) -> Any:
     return json.loads(conf.get_json(key))
 
 
-def prime(pub: Publisher, sub: LatestValue, msg: Any) -> None:
-    """Publish until the subscriber hears it (declarations propagate asynchronously), then let
-    the extra copies still in flight land so counts taken afterwards are exact."""
+def prime(pub: Publisher, sub: LatestValue, msg: Any, then: Any = None) -> None:
+    """Publish until the subscriber hears it (declarations propagate asynchronously). With
+    ``then``: publish that once and wait for it, so the copies of ``msg`` still in flight have
+    landed before it (one publisher's samples arrive in order) and counts taken afterwards are
+    exact."""
     assert wait_until(lambda: pub.put(msg) or sub.latest() is not None)
-    time.sleep(0.2)
+    if then is not None:
+        pub.put(then)
+        assert wait_until(lambda: (got := sub.latest()) is not None and got.value == then)
 
 
 def bridge_config(port: int) -> zenoh.Config:
@@ -176,7 +180,7 @@ def test_latest_value_keeps_only_the_newest(
         LatestValue(bridge, key, Clock) as sub,
         Publisher(peer, key, congestion_control=block) as pub,
     ):
-        prime(pub, sub, Clock(stamp=-1.0))
+        prime(pub, sub, Clock(stamp=-2.0), then=Clock(stamp=-1.0))
         before = sub.received
         for i in range(100):
             pub.put(Clock(stamp=float(i)))
@@ -194,7 +198,7 @@ def test_latest_value_counts_bad_bytes_and_keeps_the_last_good(
     bridge, peer = session_pair
     key = "test/garbage"
     with LatestValue(bridge, key, Clock) as sub, Publisher(peer, key) as pub:
-        prime(pub, sub, Clock(stamp=1.5))
+        prime(pub, sub, Clock(stamp=1.0), then=Clock(stamp=1.5))
         good = sub.latest()
         for payload in (b"", b"\x00\x01\x00\x00\x01", b"garbage!" * 10, encode(SAMPLES[0])):
             pub.put_bytes(payload)
@@ -207,7 +211,7 @@ def test_wait_newer(session_pair: tuple[zenoh.Session, zenoh.Session]) -> None:
     bridge, peer = session_pair
     key = "test/wait"
     with LatestValue(bridge, key, Clock) as sub, Publisher(peer, key) as pub:
-        prime(pub, sub, Clock(stamp=0.0))
+        prime(pub, sub, Clock(stamp=-1.0), then=Clock(stamp=0.0))
         seq = sub.latest().seq  # type: ignore[union-attr]
         assert sub.wait_newer(seq, timeout=0.05) is None
         timer = threading.Timer(0.1, lambda: pub.put(Clock(stamp=42.0)))
@@ -287,7 +291,7 @@ def test_a_second_bridge_on_a_busy_port_fails_loudly() -> None:
 def test_subscriber_started_before_the_listening_peer_connects() -> None:
     port, key = free_loopback_port(), "test/late/clock"
     with open_session(peer_config(port)) as early, LatestValue(early, key, Clock) as sub:
-        time.sleep(0.5)  # connect attempts to the absent bridge fail and are retried
+        time.sleep(0.5)  # real time: connect attempts to the absent bridge fail and are retried
         assert sub.received == 0
         with open_session(bridge_config(port)) as late, Publisher(late, key) as pub:
             assert wait_until(lambda: pub.put(Clock(stamp=1.0)) or sub.received > 0, 5.0)
