@@ -408,9 +408,14 @@ def test_bad_input_is_counted_and_stale_scans_stop_the_wheels(
     robot.scan_fn = lambda t: Scan.for_spec(t, OPEN_ROOM, SPEC)
     robot.scans = True
     assert wait_until(lambda: rt.state() == NavState.NAVIGATING, timeout=3)
-    diag = rec["diagnostics"][-1][1]
-    inputs = next(s for s in diag.status if s.name == "pew_runtime: inputs")
-    assert int(inputs.values["scan_invalid"]) >= 2 and "scan_last_problem" in inputs.values
+
+    def reported() -> dict[str, str]:  # the inputs in the newest diagnostics message
+        diag = rec["diagnostics"][-1][1]
+        return next(s for s in diag.status if s.name == "pew_runtime: inputs").values
+
+    # Diagnostics go out at 1 Hz: the next one reports the counts.
+    assert wait_until(lambda: int(reported()["scan_invalid"]) >= 2, 3)
+    assert "scan_last_problem" in reported()
 
 
 def test_runtime_stop_sends_zero_last(live: tuple[Runtime, FakeRobot, Recorder]) -> None:
