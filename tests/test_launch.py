@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers import wait_until
 
 from pew_runtime.wire.topics import keys
 from pew_runtime.wire.transport import (
@@ -166,10 +167,7 @@ def test_the_parent_interrupted_leaves_no_child_behind(signum: int) -> None:
         assert not gone(child_pid)
         parent.send_signal(signum)
         parent.wait(15)
-        deadline = time.monotonic() + 5
-        while not gone(child_pid) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert gone(child_pid), "the child outlived its launcher"
+        assert wait_until(lambda: gone(child_pid), 5), "the child outlived its launcher"
     finally:
         if parent.poll() is None:
             parent.kill()
