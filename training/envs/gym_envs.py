@@ -48,7 +48,7 @@ from training.envs.ll import LLEnvConfig, LLVecEnv, ll_observation_space
 from training.envs.perception import NoPerception, PewLabelPerception, model_perception
 from training.worlds.nav_worlds import NavWorld, policy_world_seeds
 
-MODELS = Path(__file__).resolve().parent.parent / "models"
+MODELS = Path(__file__).resolve().parents[2] / "models"  # the repository's models/
 SPLITS = ("train", "test")
 
 
