@@ -8,7 +8,8 @@ from pew_runtime.contract.controllers import body_to_wheels
 from pew_runtime.contract.navigation import SubgoalEnd
 from pew_runtime.contract.spec import DEFAULT_SPEC
 from sim_bridge.worlds.floorplan import Box, Room, World
-from training.envs.hl import HLEnvConfig, HLVecEnv, Task
+from training.envs.base import Task
+from training.envs.hl import HLEnvConfig, HLVecEnv
 from training.envs.ll import LLEnv, LLEnvConfig, LLVecEnv
 from training.envs.perception import PewLabelPerception
 from training.worlds.nav_worlds import NavWorld

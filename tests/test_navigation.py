@@ -37,8 +37,9 @@ from pew_runtime.node.loops import FakeClock
 from pew_runtime.node.navigator import NavState
 from pew_runtime.node.runtime import Runtime
 from pew_runtime.wire.types import Clock, GoalPose, Odometry, Scan
+from training.envs.base import Task
 from training.envs.episodes import behaviour_counts
-from training.envs.hl import HLEnvConfig, HLVecEnv, Task
+from training.envs.hl import HLEnvConfig, HLVecEnv
 from training.worlds.nav_worlds import NavWorld
 
 SPEC = DEFAULT_SPEC

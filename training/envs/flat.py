@@ -6,7 +6,9 @@
   5 actions, as the paper adapted them: forward, or turn in place at two rates either way.
 
 Both use the reward shape of eq. 7 toward the final target (arrive / collide / approach) and the
-same start-goal distances and episode limit in simulated seconds as the HL methods.
+same start-goal distances and episode limit in simulated seconds as the HL methods: the world
+slots, the start-goal episodes, their records and the step contract are
+:class:`training.envs.base.GoalVecEnv`'s, as the HL env's.
 """
 
 from __future__ import annotations
@@ -17,14 +19,13 @@ from typing import Any
 import numpy as np
 
 from pew_runtime.contract.controllers import body_to_wheels
+from pew_runtime.contract.navigation import TIME_EPS_S
 from pew_runtime.contract.observation import polar, policy_beams
 from pew_runtime.contract.spec import DEFAULT_SPEC, Spec
-from sim_bridge.grid.actuation import Actuation, ActuationConfig
-from sim_bridge.grid.multi_grid import MultiGrid
-from sim_bridge.worlds.reachability import sample_start_goal
+from sim_bridge.grid.actuation import ActuationConfig
+from training.envs.base import ActResult, GoalVecEnv, Task
 from training.envs.fast_obs import ll_observation_rows
-from training.envs.hl import TIME_EPS_S, Task
-from training.worlds.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
+from training.worlds.nav_worlds import NavWorld, policy_world_seeds
 from training.worlds.slots import WorldSlots
 from training.worlds.stream import WorldStream
 
@@ -109,7 +110,7 @@ class FlatEnvConfig:
     geodesics: bool = True  # each task's geodesic for SPL (as HLEnvConfig.geodesics)
 
 
-class FlatNavVecEnv:
+class FlatNavVecEnv(GoalVecEnv):
     def __init__(
         self,
         cfg: FlatEnvConfig,
@@ -117,56 +118,21 @@ class FlatNavVecEnv:
         seed: int = 0,
         worlds: list[NavWorld] | None = None,
         stream: WorldStream | None = None,
+        slots: WorldSlots | None = None,
     ) -> None:
+        """The worlds: ``slots``, or ``worlds`` and ``stream`` (see
+        :class:`training.envs.base.SlotVecEnv`)."""
         if cfg.action_mode not in ("continuous", "discrete"):
             raise ValueError(f"action_mode must be continuous or discrete, got {cfg.action_mode!r}")
-        self.cfg, self.spec = cfg, spec
-        worlds = worlds if worlds is not None else load_nav_worlds(cfg.world_seeds, spec)
-        self.slots = WorldSlots(worlds, cfg.n_envs, spec, stream, cfg.sequence_episodes)
-        self.worlds, self.maps = self.slots.worlds, self.slots.maps  # change in place on swaps
-        self.grids = MultiGrid([w.backend for w in self.worlds])
-        self.slots.on_swap.append(lambda i, nav: self.grids.set(i, nav.backend))
-        self.rng = np.random.default_rng(seed)
-        n = cfg.n_envs
+        super().__init__(cfg, spec, seed, worlds, stream, slots)
         self.discrete = cfg.action_mode == "discrete"
         self.n_actions = len(DISCRETE_ACTIONS)
         self.obs_dim = spec.lidar.policy_beams + 2 + (0 if self.discrete else 2)
-        self.world_of = self.slots.world_of
-        self.poses, self.goals = np.zeros((n, 3)), np.zeros((n, 2))
-        self.wheels = np.zeros((n, 2))  # actual wheel speeds, as odometry reports them
-        # Its own generator: the ideal robot draws nothing, so old runs replay exactly.
-        self.actuation = Actuation(cfg.actuation, n, spec, np.random.default_rng([seed, 1]))
-        self.scans = np.zeros((n, spec.lidar.beams), dtype=np.float32)
-        self.time, self.path, self.geodesic = np.zeros(n), np.zeros(n), np.zeros(n)
-        self.dist = np.zeros(n)
-        self.tasks: list[Task] | None = None
-        self.alive = np.ones(n, dtype=bool)
-        self.trajectories: list[list[tuple[float, float]]] = [[] for _ in range(n)]
+        self.dist = np.zeros(cfg.n_envs)  # to the goal, after the last step
 
-    def _begin(self, k: int) -> None:
-        if self.tasks is not None:
-            task = self.tasks.pop(0)
-        else:
-            w = self.slots.next_episode(k)
-            band, geodesic = self.cfg.distance_band, self.cfg.geodesics
-            pair = sample_start_goal(self.maps[w], self.rng, band, n=1, geodesic=geodesic)[0]
-            task = Task(w, (*pair.start, pair.yaw), pair.goal, pair.geodesic)
-        self.world_of[k] = task.world
-        self.poses[k], self.goals[k], self.geodesic[k] = task.start, task.goal, task.geodesic
-        self.wheels[k] = 0.0
-        self.actuation.reset(np.array([k]))
-        self.time[k] = self.path[k] = 0.0
-        self.scans[k] = self.worlds[task.world].backend.cast(self.poses[k])
+    def _begin(self, k: int, task: Task) -> None:
+        super()._begin(k, task)
         self.dist[k] = np.hypot(*(self.goals[k] - self.poses[k, :2]))
-        self.trajectories[k] = [tuple(task.start[:2])]
-
-    @property
-    def worlds_seen(self) -> set[str]:
-        return self.slots.seen
-
-    def close(self) -> None:
-        if self.slots.stream is not None:
-            self.slots.stream.close()
 
     def observe(self, idx: np.ndarray | None = None) -> np.ndarray:
         idx = np.arange(self.cfg.n_envs) if idx is None else idx
@@ -176,42 +142,19 @@ class FlatNavVecEnv:
             return np.concatenate([beams, goal], axis=1).astype(np.float32)
         return ll_observation_rows(self.scans, self.poses, self.goals, self.wheels, idx, self.spec)
 
-    def reset(self, seed: int | None = None, tasks: list[Task] | None = None) -> np.ndarray:
-        if seed is not None:
-            self.rng = np.random.default_rng(seed)
-        self.tasks = list(tasks) if tasks is not None else None
-        self.alive[:] = True
-        for k in range(self.cfg.n_envs):
-            if self.tasks is not None and not self.tasks:
-                self.alive[k:] = False
-                break
-            self._begin(k)
-        return self.observe()
-
-    def step(self, actions: np.ndarray):
+    def _act(self, actions: np.ndarray) -> ActResult:
+        """One control period of wheel commands (continuous) or of a discrete action."""
         cfg, spec = self.cfg, self.spec
         if self.discrete:
             wheels = discrete_wheels(np.asarray(actions, dtype=np.int64), spec)
         else:
             wheels = np.clip(actions, -1.0, 1.0) * spec.robot.max_wheel_speed
-        wheels = np.where(self.alive[:, None], wheels, 0.0)
         collided = np.zeros(cfg.n_envs, dtype=bool)
         sel = np.flatnonzero(self.alive)
-        if len(sel):  # every robot in its own world, one kernel call each (multi_grid)
-            before = self.poses[sel, :2].copy()
-            self.poses[sel] = self.actuation.move(
-                self.worlds[0].backend, self.poses[sel], wheels[sel], sel, spec.control.ll_period_s
-            )
-            where = self.world_of[sel]
-            self.scans[sel] = self.grids.cast(where, self.poses[sel])
-            collided[sel] = self.grids.collides(
-                where, self.poses[sel, :2], margin=self.cfg.collision_margin_m
-            )
-            self.path[sel] += np.hypot(*(self.poses[sel, :2] - before).T)
-            for k in sel:
-                self.trajectories[k].append((self.poses[k, 0], self.poses[k, 1]))
-        self.wheels = np.where(self.alive[:, None], self.actuation.actual, 0.0)
-        self.time[self.alive] += spec.control.ll_period_s
+        if len(sel):
+            collided[sel] = self._move(sel, wheels[sel])
+            self._trace(sel)
+        self.wheels[~self.alive] = 0.0  # an idle slot's robot observes standing wheels
         new_dist = np.hypot(*(self.goals - self.poses[:, :2]).T)
         arrived = (new_dist <= spec.control.goal_radius) & ~collided & self.alive
         reward = cfg.c_d * (self.dist - new_dist) + cfg.r_step
@@ -220,32 +163,8 @@ class FlatNavVecEnv:
         terminated = (arrived | collided) & self.alive
         truncated = (self.time >= cfg.episode_time_s - TIME_EPS_S) & ~terminated & self.alive
         outcome = np.where(collided, "collision", np.where(arrived, "arrived", "timeout"))
-        obs = self.observe()
         info: dict[str, Any] = {"outcome": outcome, "arrived": arrived, "collided": collided}
-        done = np.flatnonzero(terminated | truncated)
-        if len(done):
-            info["done_idx"], info["final_obs"] = done, obs[done].copy()
-            info["episodes"] = [
-                {
-                    "world": int(self.world_of[k]),
-                    "outcome": str(outcome[k]),
-                    "time_s": float(self.time[k]),
-                    "path_length_m": float(self.path[k]),
-                    "geodesic_m": float(self.geodesic[k]),
-                    "goal": tuple(self.goals[k]),
-                    "trajectory": list(self.trajectories[k]),
-                    "subgoals": [],
-                }
-                for k in done
-            ]
-            restarted = []
-            for k in done:
-                if self.tasks is not None and not self.tasks:
-                    self.alive[k] = False
-                    continue
-                self._begin(k)
-                restarted.append(k)
-            if restarted:
-                obs[restarted] = self.observe(np.asarray(restarted))
-            info["exhausted"] = self.tasks is not None and not self.tasks
-        return obs, reward.astype(np.float32), terminated, truncated, info
+        return reward, terminated, truncated, info
+
+    def _episode_record(self, k: int, outcome: str) -> dict[str, Any]:
+        return {**super()._episode_record(k, outcome), "subgoals": []}

@@ -22,6 +22,7 @@ a change to one that the other does not follow fails there.
 from __future__ import annotations
 
 import math
+from typing import Any, NamedTuple
 
 import numba as nb
 import numpy as np
@@ -45,6 +46,102 @@ END_NAMES = (
 _COLLISION, _ARRIVED, _REACHED, _ROTATED, _ABANDONED, _EPISODE_TIMEOUT, _TIMED_OUT = range(7)
 
 
+# What run_subgoals reads and writes, by name (numba passes named tuples into nopython code as
+# structs: an attribute is a field read, no lookup). The HL env builds the constant ones once.
+
+
+class Subgoals(NamedTuple):
+    """This decision's subgoals, (n,) or (n, 2); ``active`` and the rotation progress change."""
+
+    active: np.ndarray  # bool: the robot's subgoal has not ended
+    is_grid: np.ndarray  # bool: a grid subgoal (the LL drives), else a rotation
+    xy: np.ndarray  # grid subgoals' points (world frame)
+    rot_remaining: np.ndarray  # rotations: the angle still to turn (controllers.RotationTask)
+    rot_last_yaw: np.ndarray  # rotations: the yaw at the last command
+
+
+class Robots(NamedTuple):
+    """The env's per-robot state, updated in place (HLVecEnv's arrays of the same names)."""
+
+    goals: np.ndarray
+    poses: np.ndarray
+    scans: np.ndarray  # (n, beams) float32
+    wheels: np.ndarray
+    time: np.ndarray
+    path: np.ndarray
+    world_of: np.ndarray
+
+
+class ActuationState(NamedTuple):
+    """sim_bridge.grid.actuation.Actuation's arrays (updated in place) and settings."""
+
+    velocity: np.ndarray
+    actual: np.ndarray
+    previous: np.ndarray
+    accel: np.ndarray
+    gain: np.ndarray
+    delay: np.ndarray
+    substeps: int
+    ideal: bool
+
+
+class LLNet(NamedTuple):
+    """A CompiledMLP's layers (training.nets.fast_policy.mlp_rows)."""
+
+    weights: Any  # numba typed List of float32 (in, out) matrices
+    biases: Any
+    tanh_out: bool
+
+
+class Grid(NamedTuple):
+    """MultiGrid.kernel_arrays(), in that order: every world's cells for the lidar and contact."""
+
+    stack: np.ndarray
+    shapes: np.ndarray
+    origins: np.ndarray
+    resolution: float
+    segments: np.ndarray
+    starts: np.ndarray
+    tiles: np.ndarray
+
+
+class Lidar(NamedTuple):
+    group: int  # beams per policy sector
+    range_min: float
+    range_max: float
+    angle_min: float
+    increment: float
+    beam_cos: np.ndarray  # cos and sin of each beam's angle, as MultiGrid casts them
+    beam_sin: np.ndarray
+
+
+class Body(NamedTuple):
+    wheel_radius: float
+    wheel_separation: float
+    max_wheel_speed: float
+    max_angular_speed: float
+    collision_radius: float  # body radius plus the env's contact margin
+
+
+class Rules(NamedTuple):
+    """The navigation rules' and the episode's limits (navigation.goal_end, subgoal_end)."""
+
+    goal_radius: float
+    subgoal_radius: float
+    subgoal_timeout_s: float
+    rotation_tolerance_rad: float
+    period_s: float  # the LL's control period
+    episode_time_s: float
+
+
+class Trace(NamedTuple):
+    """What the loop writes: each robot's positions after each tick, their count, its end."""
+
+    trajectory: np.ndarray  # (ticks, n, 2)
+    steps: np.ndarray  # (n,) int64, from 0
+    outcome: np.ndarray  # (n,) int64 END_NAMES codes, from -1
+
+
 @nb.njit(cache=True)
 def _time_up(elapsed: float, limit: float) -> bool:
     return elapsed >= limit - TIME_EPS_S  # navigation.time_up
@@ -63,21 +160,21 @@ def _end_after_move(
     d_sub: float,
     elapsed: float,
     episode_over: bool,
-    c: np.ndarray,
+    rules: Rules,
 ) -> int:
     """navigation.goal_end, else navigation.subgoal_end(turned=False, far_m=inf)."""
     if collided:
         return _COLLISION
-    if d_goal <= c[0]:
+    if d_goal <= rules.goal_radius:
         return _ARRIVED
     if not rotation:
-        if d_sub <= c[1]:
+        if d_sub <= rules.subgoal_radius:
             return _REACHED
         if not d_sub <= math.inf:
             return _ABANDONED
     if episode_over:
         return _EPISODE_TIMEOUT
-    if _time_up(elapsed, c[2]):
+    if _time_up(elapsed, rules.subgoal_timeout_s):
         return _TIMED_OUT
     return -1
 
@@ -87,23 +184,22 @@ def _move(
     k: int,
     command: np.ndarray,
     poses: np.ndarray,
-    act: tuple,
-    substeps: int,
-    ideal: bool,
+    act: ActuationState,
     dt: float,
-    robot: np.ndarray,
+    body: Body,
     pose_out: np.ndarray,
 ) -> None:
     """sim_bridge.grid.actuation.Actuation.move for robot ``k``: its new pose into ``pose_out``
     (1, 3); updates its actuation state (velocity, actual wheels, previous command)."""
-    velocity, actual, previous, accel, gain, delay = act
-    radius, separation, limit = robot[0], robot[1], robot[2]
+    velocity, actual, previous = act.velocity, act.actual, act.previous
+    accel, gain, delay, substeps = act.accel, act.gain, act.delay, act.substeps
+    radius, separation, limit = body.wheel_radius, body.wheel_separation, body.max_wheel_speed
     half = separation / 2
     wl = min(max(command[0], -limit), limit)
     wr = min(max(command[1], -limit), limit)
     pose_in = poses[k : k + 1]
     wheels = np.empty((1, 2))
-    if ideal:
+    if act.ideal:
         actual[k, 0], actual[k, 1] = wl, wr
         previous[k, 0], previous[k, 1] = wl, wr
         wheels[0, 0], wheels[0, 1] = wl, wr
@@ -139,50 +235,33 @@ def _move(
 
 @nb.njit(cache=True)
 def run_subgoals(
-    active: np.ndarray,
-    is_grid: np.ndarray,
-    subgoal_xy: np.ndarray,
-    rot_remaining: np.ndarray,
-    rot_last_yaw: np.ndarray,
-    goals: np.ndarray,
-    poses: np.ndarray,
-    scans: np.ndarray,
-    wheels: np.ndarray,
-    time: np.ndarray,
-    path: np.ndarray,
-    act: tuple,
-    substeps: int,
-    ideal: bool,
-    weights: nb.typed.List,
-    biases: nb.typed.List,
-    tanh_out: bool,
-    world_of: np.ndarray,
-    grid: tuple,
-    lidar: np.ndarray,
-    robot: np.ndarray,
-    rules: np.ndarray,
-    trajectory: np.ndarray,
-    steps: np.ndarray,
-    outcome: np.ndarray,
+    sub: Subgoals,
+    robots: Robots,
+    act: ActuationState,
+    ll: LLNet,
+    grid: Grid,
+    lidar: Lidar,
+    body: Body,
+    rules: Rules,
+    out: Trace,
 ) -> None:
-    """Run every ``active`` robot's subgoal to its end, as HLVecEnv._subgoals (Python) does.
+    """Run every ``sub.active`` robot's subgoal to its end, as HLVecEnv._subgoals (Python) does.
 
-    Updates ``poses``, ``scans``, ``wheels``, ``time``, ``path`` and the actuation state
-    ``act`` in place; writes each robot's end code (END_NAMES) to ``outcome``, its positions
-    after each tick to ``trajectory[:steps[k], k]``. ``grid``: MultiGrid's arrays; ``lidar``:
-    (group, range_min, range_max, angle_min, increment, beam_cos..., beam_sin...); ``robot``:
-    (wheel radius, separation, max wheel speed, max angular speed, collision radius);
-    ``rules``: (goal radius, subgoal radius, subgoal timeout, rotation tolerance, period,
-    episode time)."""
-    n, beams = scans.shape
-    stack, shapes, origins, resolution, segments, starts, tiles = grid
-    group = int(lidar[0])
-    range_min, range_max, angle_min, increment = lidar[1], lidar[2], lidar[3], lidar[4]
-    beam_cos, beam_sin = lidar[5 : 5 + beams], lidar[5 + beams : 5 + 2 * beams]
-    rmin32, rmax32 = np.float32(range_min), np.float32(range_max)
-    max_wheel, max_ang, body = robot[2], robot[3], robot[4]
-    dt, episode_time, tolerance = rules[4], rules[5], rules[3]
-    obs = np.empty((n, 4 + beams // group), dtype=np.float32)
+    Updates ``robots``' poses, scans, wheels, time and path, the actuation state ``act`` and
+    ``sub`` (active flags, rotation progress) in place; writes each robot's end code
+    (END_NAMES) to ``out.outcome``, its positions after each tick to
+    ``out.trajectory[:out.steps[k], k]``."""
+    active, is_grid, subgoal_xy = sub.active, sub.is_grid, sub.xy
+    rot_remaining, rot_last_yaw = sub.rot_remaining, sub.rot_last_yaw
+    goals, poses, scans, wheels = robots.goals, robots.poses, robots.scans, robots.wheels
+    time, path, world_of = robots.time, robots.path, robots.world_of
+    trajectory, steps, outcome = out.trajectory, out.steps, out.outcome
+    n = scans.shape[0]
+    group = lidar.group
+    rmin32, rmax32 = np.float32(lidar.range_min), np.float32(lidar.range_max)
+    max_wheel, max_ang = body.max_wheel_speed, body.max_angular_speed
+    dt, tolerance = rules.period_s, rules.rotation_tolerance_rad
+    obs = np.empty((n, 4 + scans.shape[1] // group), dtype=np.float32)
     one = np.zeros(1, dtype=np.int64)
     command = np.empty((n, 2))
     new_pose = np.empty((1, 3))
@@ -197,7 +276,7 @@ def run_subgoals(
                 one[0] = k
                 ll_rows(scans, poses, subgoal_xy, wheels, one, group, rmin32, rmax32, obs[rows:])
                 rows += 1
-        out = mlp_rows(obs[:rows], weights, biases, tanh_out)
+        actions = mlp_rows(obs[:rows], ll.weights, ll.biases, ll.tanh_out)
         row = 0
         moving = 0
         for k in range(n):
@@ -205,7 +284,7 @@ def run_subgoals(
                 continue
             if is_grid[k]:
                 for c in range(2):
-                    a = min(max(out[row, c], np.float32(-1.0)), np.float32(1.0))
+                    a = min(max(actions[row, c], np.float32(-1.0)), np.float32(1.0))
                     command[k, c] = a * np.float32(max_wheel)
                 row += 1
             else:  # controllers.RotationTask.command
@@ -219,9 +298,9 @@ def run_subgoals(
                 w = min(max(2.5 * rot_remaining[k], -w_lim), w_lim)
                 if 0 < abs(w) < w_floor:
                     w = math.copysign(w_floor, w)
-                half = robot[1] / 2
-                command[k, 0] = (0.0 - w * half) / robot[0]
-                command[k, 1] = (0.0 + w * half) / robot[0]
+                half = body.wheel_separation / 2
+                command[k, 0] = (0.0 - w * half) / body.wheel_radius
+                command[k, 1] = (0.0 + w * half) / body.wheel_radius
             moving += 1
         if moving == 0:
             return
@@ -230,21 +309,22 @@ def run_subgoals(
             if not active[k]:
                 continue
             bx, by = poses[k, 0], poses[k, 1]
-            _move(k, command[k], poses, act, substeps, ideal, dt, robot, new_pose)
+            _move(k, command[k], poses, act, dt, body, new_pose)
             poses[k, 0], poses[k, 1], poses[k, 2] = new_pose[0, 0], new_pose[0, 1], new_pose[0, 2]
             # The env's own kernels on this one robot, so the fast-math flags and the
             # bits are theirs.
             cast_multi(
-                stack, shapes, origins, resolution, segments, starts, tiles,
-                world_of[k : k + 1], poses[k : k + 1], beam_cos, beam_sin, angle_min,
-                increment, range_min, range_max, scans[k : k + 1],
+                grid.stack, grid.shapes, grid.origins, grid.resolution, grid.segments,
+                grid.starts, grid.tiles, world_of[k : k + 1], poses[k : k + 1], lidar.beam_cos,
+                lidar.beam_sin, lidar.angle_min, lidar.increment, lidar.range_min,
+                lidar.range_max, scans[k : k + 1],
             )  # fmt: skip
             collides_multi(
-                stack, shapes, origins, resolution, world_of[k : k + 1], poses[k : k + 1, :2],
-                body, hit,
+                grid.stack, grid.shapes, grid.origins, grid.resolution, world_of[k : k + 1],
+                poses[k : k + 1, :2], body.collision_radius, hit,
             )  # fmt: skip
             path[k] += math.hypot(poses[k, 0] - bx, poses[k, 1] - by)
-            wheels[k, 0], wheels[k, 1] = act[1][k, 0], act[1][k, 1]
+            wheels[k, 0], wheels[k, 1] = act.actual[k, 0], act.actual[k, 1]
             time[k] += dt
             if steps[k] >= trajectory.shape[0]:
                 raise ValueError("a subgoal ran past the trajectory buffer (subgoal timeout?)")
@@ -258,7 +338,7 @@ def run_subgoals(
                 not is_grid[k],
                 d_sub,
                 ticks * dt,
-                _time_up(time[k], episode_time),
+                _time_up(time[k], rules.episode_time_s),
                 rules,
             )
             if end >= 0:

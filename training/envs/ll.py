@@ -8,12 +8,13 @@ Subgoals are drawn as in IV-A: free, at least 0.5 m away, within a 4 m square ar
 
 Under an HL the robot reaches each subgoal moving and gets the next one where it stands; an LL
 episode starts from rest at a random pose. ``chain_prob`` > 0 makes an arrival start the next
-episode where the last one ended, wheels turning, with a new subgoal around it (a separate
-random stream, so runs with 0 replay exactly as before).
+episode where the last one ended, wheels turning, with a new subgoal around it (drawn from a
+random stream of its own, so ``chain_prob`` 0 leaves every other draw as it is).
 
 :class:`LLVecEnv` steps many robots at once on the grid backend (that is what makes RL on two
-cores feasible) and resets finished ones in place; :class:`LLEnv` is the single-robot Gymnasium
-view of the same code, for ``check_env`` and for users.
+cores feasible) and resets finished ones in place (the world slots and the step contract are
+:class:`training.envs.base.SlotVecEnv`'s; the subgoal episodes are its own); :class:`LLEnv`
+is the single-robot Gymnasium view of the same code, for ``check_env`` and for users.
 """
 
 from __future__ import annotations
@@ -25,10 +26,10 @@ import gymnasium as gym
 import numpy as np
 
 from pew_runtime.contract.spec import DEFAULT_SPEC, Spec
-from sim_bridge.grid.actuation import Actuation, ActuationConfig
-from sim_bridge.grid.multi_grid import MultiGrid
+from sim_bridge.grid.actuation import ActuationConfig
+from training.envs.base import ActResult, SlotVecEnv
 from training.envs.fast_obs import ll_observation_rows
-from training.worlds.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
+from training.worlds.nav_worlds import NavWorld, policy_world_seeds
 from training.worlds.slots import WorldSlots
 from training.worlds.stream import WorldStream
 
@@ -53,9 +54,12 @@ class LLEnvConfig:
     collision_margin_m: float = 0.0
 
 
-class LLVecEnv:
+class LLVecEnv(SlotVecEnv):
     """``n_envs`` robots spread over the worlds; ``step`` auto-resets finished robots and returns
-    the terminal observation in ``info["final_obs"]`` for them."""
+    the terminal observation in ``info["final_obs"]`` for them (training.envs.base)."""
+
+    # The LL samples poses from the grid, not start-goal pairs: no WorldMap needed.
+    needs_maps = False
 
     def __init__(
         self,
@@ -64,35 +68,19 @@ class LLVecEnv:
         seed: int = 0,
         worlds: list[NavWorld] | None = None,
         stream: WorldStream | None = None,
+        slots: WorldSlots | None = None,
     ) -> None:
-        self.cfg, self.spec = cfg, spec
-        worlds = worlds if worlds is not None else load_nav_worlds(cfg.world_seeds, spec)
-        n = cfg.n_envs
-        # The LL samples poses from the grid, not start-goal pairs: no WorldMap needed.
-        self.slots = WorldSlots(worlds, n, spec, stream, cfg.sequence_episodes, with_maps=False)
-        self.worlds = self.slots.worlds  # changes in place on swaps
-        self.grids = MultiGrid([w.backend for w in self.worlds])
-        self.slots.on_swap.append(lambda i, nav: self.grids.set(i, nav.backend))
-        self.rng = np.random.default_rng(seed)
-        self.world_of = self.slots.world_of
-        self.poses = np.zeros((n, 3))
-        self.goals = np.zeros((n, 2))
-        self.wheels = np.zeros((n, 2))  # actual wheel speeds, as odometry reports them
-        # Its own generator: the ideal robot draws nothing, so old runs replay exactly.
-        self.actuation = Actuation(cfg.actuation, n, spec, np.random.default_rng([seed, 1]))
-        self.chain_rng = np.random.default_rng([seed, 2])
+        """The worlds: ``slots``, or ``worlds`` and ``stream`` (see
+        :class:`training.envs.base.SlotVecEnv`)."""
         if not 0.0 <= cfg.chain_prob <= 1.0:
             raise ValueError(f"chain_prob must be in [0, 1], got {cfg.chain_prob}")
-        self.steps = np.zeros(n, dtype=np.int64)
-        self.scans = np.zeros((n, spec.lidar.beams), dtype=np.float32)
-        self.dist = np.zeros(n)
+        super().__init__(cfg, spec, seed, worlds, stream, slots)
+        self.chain_rng = np.random.default_rng([seed, 2])
+        self.steps = np.zeros(cfg.n_envs, dtype=np.int64)
+        self.dist = np.zeros(cfg.n_envs)  # to the subgoal, after the last step
         self.obs_dim = spec.ll_obs_dim
 
-    def _cast(self, idx: np.ndarray) -> None:
-        if len(idx):
-            self.scans[idx] = self.grids.cast(self.world_of[idx], self.poses[idx])
-
-    def _reset_slots(self, idx: np.ndarray, chained: np.ndarray | None = None) -> None:
+    def _start(self, idx: np.ndarray, chained: np.ndarray | None = None) -> np.ndarray:
         """New episodes in slots ``idx``; where ``chained`` (a mask over ``idx``) holds and the
         slot stays in its world, the robot keeps its pose and wheel speeds."""
         keep = np.zeros(len(idx), dtype=bool) if chained is None else chained.copy()
@@ -107,7 +95,7 @@ class LLVecEnv:
                 self.poses[fresh] = nav.sample_free_poses(
                     self.rng, len(fresh), self.cfg.clearance_m
                 )
-            # One draw for both, fresh first: without chaining, the draws of old runs.
+            # One draw for both, fresh first: without chaining, the draws of unchained runs.
             sel = np.concatenate([fresh, moving])
             if not len(sel):
                 continue
@@ -118,48 +106,31 @@ class LLVecEnv:
                 self.cfg.subgoal_half_square_m,
                 self.cfg.clearance_m,
             )
-        restart = idx[~keep]
-        self.wheels[restart] = 0.0
-        self.actuation.reset(restart)
+        self._stop(idx[~keep])
         self.steps[idx] = 0
-        self._cast(idx)
+        self.time[idx] = 0.0
+        self.path[idx] = 0.0
+        self._scan(idx)
         self.dist[idx] = np.hypot(*(self.goals[idx] - self.poses[idx, :2]).T)
+        return idx
 
-    @property
-    def worlds_seen(self) -> set[str]:
-        return self.slots.seen
-
-    def close(self) -> None:
-        if self.slots.stream is not None:
-            self.slots.stream.close()
+    def _end_episodes(self, done: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        chained = None
+        if self.cfg.chain_prob > 0.0:
+            draw = self.chain_rng.random(len(done)) < self.cfg.chain_prob
+            chained = info["arrived"][done] & draw
+        info["chained"] = np.zeros(len(done), dtype=bool) if chained is None else chained
+        return self._start(done, chained)
 
     def observe(self, idx: np.ndarray | None = None) -> np.ndarray:
         idx = np.arange(self.cfg.n_envs) if idx is None else idx
         return ll_observation_rows(self.scans, self.poses, self.goals, self.wheels, idx, self.spec)
 
-    def reset(self, seed: int | None = None) -> np.ndarray:
-        if seed is not None:
-            self.rng = np.random.default_rng(seed)
-        self._reset_slots(np.arange(self.cfg.n_envs))
-        return self.observe()
-
-    def step(
-        self, actions: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        """Actions (N, 2) in [-1, 1] -> obs, reward, terminated, truncated, info."""
+    def _act(self, actions: np.ndarray) -> ActResult:
+        """Actions (N, 2) in [-1, 1]: one control period of wheel speeds for every robot."""
         cfg, spec = self.cfg, self.spec
         commands = np.clip(actions, -1.0, 1.0) * spec.robot.max_wheel_speed
-        collided = np.zeros(cfg.n_envs, dtype=bool)
-        every = np.arange(cfg.n_envs)
-        self.poses = self.actuation.move(
-            self.worlds[0].backend, self.poses, commands, every, spec.control.ll_period_s
-        )
-        self.wheels = self.actuation.wheels(every).copy()
-        # Every robot in its own world, one kernel call each (sim_bridge.grid.multi_grid).
-        self.scans[:] = self.grids.cast(self.world_of, self.poses)
-        collided[:] = self.grids.collides(
-            self.world_of, self.poses[:, :2], margin=cfg.collision_margin_m
-        )
+        collided = self._move(np.arange(cfg.n_envs), commands)
         self.steps += 1
         new_dist = np.hypot(*(self.goals - self.poses[:, :2]).T)
         arrived = (new_dist <= spec.control.subgoal_radius) & ~collided
@@ -169,20 +140,8 @@ class LLVecEnv:
         self.dist = new_dist
         terminated = arrived | collided
         truncated = (self.steps >= cfg.max_steps) & ~terminated
-        obs = self.observe()
         info: dict[str, Any] = {"arrived": arrived, "collided": collided}
-        done = np.flatnonzero(terminated | truncated)
-        if len(done):
-            info["final_obs"] = obs[done].copy()
-            info["done_idx"] = done
-            chained = None
-            if cfg.chain_prob > 0.0:
-                draw = self.chain_rng.random(len(done)) < cfg.chain_prob
-                chained = arrived[done] & draw
-            info["chained"] = np.zeros(len(done), dtype=bool) if chained is None else chained
-            self._reset_slots(done, chained)
-            obs[done] = self.observe(done)
-        return obs, reward.astype(np.float32), terminated, truncated, info
+        return reward, terminated, truncated, info
 
 
 def ll_observation_space(spec: Spec) -> gym.spaces.Box:

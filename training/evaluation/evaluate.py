@@ -24,9 +24,10 @@ from pew_runtime.contract.navigation import greedy_allowed
 from pew_runtime.contract.spec import DEFAULT_SPEC, Spec
 from sim_bridge.grid.actuation import named_actuation
 from sim_bridge.worlds.splits import expand_entries
+from training.envs.base import Task
 from training.envs.episodes import EpisodeSet, build_episode_set, episode_record
 from training.envs.flat import FlatEnvConfig, FlatNavVecEnv
-from training.envs.hl import HLEnvConfig, HLVecEnv, Task, check_collision_margin
+from training.envs.hl import HLEnvConfig, HLVecEnv, check_collision_margin
 from training.envs.perception import NoPerception, PewLabelPerception, model_perception
 from training.methods import FLAT_METHODS, HL_METHODS, actor_policy, shielded_policy
 from training.nets.checkpoint import load_checkpoint, read_checkpoint

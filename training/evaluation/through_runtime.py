@@ -55,8 +55,8 @@ from sim_bridge.bridge.protocol import (
 )
 from sim_bridge.stack.launch import BRIDGE_READY, Launcher, LaunchError, pew_nav
 from sim_bridge.worlds.splits import entry_worlds
+from training.envs.base import Task
 from training.envs.episodes import build_episode_set
-from training.envs.hl import Task
 from training.evaluation.evaluate import CHECKPOINTS, EvalConfig, cell_row, report_config
 
 # The model sets ``pew-nav run`` drives (pew_runtime.node ROLES and LIDAR_ROLES):
