@@ -7,6 +7,7 @@ import torch
 
 from pew_runtime.contract.spec import DEFAULT_SPEC
 from sim_bridge.worlds.reachability import WorldMap, sample_start_goal
+from training.envs.flat import FlatEnvConfig, FlatNavVecEnv
 from training.envs.hl import HLEnvConfig, HLVecEnv
 from training.envs.ll import LLEnvConfig, LLVecEnv
 from training.envs.perception import PewLabelPerception
@@ -16,7 +17,7 @@ from training.nets.policy import Actor, QNet, hl_obs_scale, ll_obs_scale
 from training.pew.labels import pew_labels
 from training.presets import FLAT_PRESETS, HL_PRESETS, LL_PRESETS, typed_preset_help
 from training.worlds.nav_worlds import NavWorld, load_nav_worlds, policy_world_seeds
-from training.worlds.slots import WorldSlots, stream_start_worlds
+from training.worlds.slots import Worlds, WorldSlots, stream_start_worlds
 from training.worlds.stream import (
     STREAM_SEEDS,
     StreamConfig,
@@ -109,6 +110,29 @@ def test_slots_refuse_a_stream_without_one_world_per_slot():
     stream = WorldStream(INLINE)
     with pytest.raises(ValueError, match="one starting world per slot"):
         WorldSlots(stream_start_worlds(stream, 1, SPEC), 2, SPEC, stream)
+
+
+def test_an_env_takes_its_world_slots_whole():
+    """Worlds.slots is the one object an env's worlds come from (its starting worlds, stream
+    and sequence): the env runs in them, and refuses a second source beside them."""
+    slots = Worlds(fixed=2, sequence_episodes=3).slots(3, SPEC)
+    env = FlatNavVecEnv(FlatEnvConfig(n_envs=3, episode_time_s=0.5), SPEC, slots=slots)
+    assert env.slots is slots and env.worlds is slots.worlds
+    env.reset(seed=0)
+    assert list(env.world_of) == [0, 0, 0]  # the sequence's first three episodes
+    for _ in range(5):  # standing still: every episode runs out of time at the fifth step
+        *_, info = env.step(np.zeros((3, 2)))
+    assert list(info["done_idx"]) == [0, 1, 2] and list(env.world_of) == [1, 1, 1]
+    with pytest.raises(ValueError, match="belong to another env"):
+        LLVecEnv(LLEnvConfig(n_envs=3), SPEC, slots=slots)
+    fresh = Worlds(fixed=1).slots(3, SPEC, with_maps=False)
+    with pytest.raises(ValueError, match="give no worlds, stream or sequence_episodes"):
+        LLVecEnv(LLEnvConfig(n_envs=3, sequence_episodes=2), SPEC, slots=fresh)
+    with pytest.raises(ValueError, match="3 world slots for 2 robots"):
+        LLVecEnv(LLEnvConfig(n_envs=2), SPEC, slots=fresh)
+    with pytest.raises(ValueError, match="need their maps"):
+        FlatNavVecEnv(FlatEnvConfig(n_envs=3), SPEC, slots=fresh)
+    assert LLVecEnv(LLEnvConfig(n_envs=3), SPEC, slots=fresh).slots is fresh
 
 
 def _ll_actor() -> Actor:

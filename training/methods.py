@@ -104,21 +104,17 @@ def build_hl_env(
     ll = actor_policy(ll_checkpoint, compiled and not shield)  # before the worlds: fail fast
     if shield:
         ll = shielded_policy(ll, spec, {})
-    worlds, stream = p.worlds.build(p.env.n_envs, spec, seed)
+    slots = p.worlds.slots(p.env.n_envs, spec, seed)
     perception: Any = NoPerception()
     if state == "pew-labels" or (state == "pew" and pew_source == "labels"):
-        perception = PewLabelPerception(worlds, spec)
+        perception = PewLabelPerception(slots.worlds, spec)
     elif state in ("pew", "lidar-rgb"):
         assert pew_checkpoint is not None
         # An .onnx path is the exported model: 2.5-3.9x faster per image than torch.
-        perception = model_perception(state, pew_checkpoint, worlds, spec, camera)
-    env_cfg = dataclasses.replace(
-        p.env,
-        world_seeds=tuple(w.world.seed for w in worlds),
-        sequence_episodes=p.worlds.sequence_episodes,
-        geodesics=False,  # a Dijkstra per episode for an SPL training never reads
-    )
-    return HLVecEnv(env_cfg, ll, perception, spec, seed, worlds, stream)
+        perception = model_perception(state, pew_checkpoint, slots.worlds, spec, camera)
+    # No geodesics: a Dijkstra per episode for an SPL training never reads.
+    env_cfg = dataclasses.replace(p.env, geodesics=False)
+    return HLVecEnv(env_cfg, ll, perception, spec, seed, slots=slots)
 
 
 def train_hl(

@@ -1,8 +1,8 @@
 """Which world each slot of a vectorised training env runs its next episode in.
 
-Three ways, one per preset family (``training.presets.Worlds``):
+Three ways, which a preset names with a :class:`Worlds`:
 
-* fixed worlds, slots spread over them (``k mod n``): the old default;
+* fixed worlds, slots spread over them (``k mod n``);
 * fixed worlds in sequence: every slot in world 0 for ``sequence_episodes`` episodes (counted
   over all slots), then world 1, ...; the paper trains its policies in its ten environments in
   turn;
@@ -58,6 +58,13 @@ class Worlds:
             return load_nav_worlds(policy_world_seeds(self.fixed), spec), None
         stream = WorldStream(self.stream, seed)
         return stream_start_worlds(stream, n_slots, spec), stream
+
+    def slots(self, n_slots: int, spec: Spec, seed: int = 0, with_maps: bool = True) -> WorldSlots:
+        """The world slots of an env of ``n_slots`` slots (``training.envs.base``'s ``slots``):
+        the starting worlds, the stream if any, the sequence; closing the env closes the
+        stream. ``with_maps``: build each world's WorldMap (start-goal envs need them)."""
+        worlds, stream = self.build(n_slots, spec, seed)
+        return WorldSlots(worlds, n_slots, spec, stream, self.sequence_episodes, with_maps)
 
 
 class WorldSlots:
