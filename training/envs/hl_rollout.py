@@ -15,8 +15,9 @@ It is a second statement of rules that live in ``pew_runtime`` (``navigation.goa
 written in the same float operations in the same order. tests/test_hl_rollout.py runs both
 loops from the same states (grid and rotation subgoals, collisions, arrivals, timeouts, the
 episode limit, the randomised robot, a contact margin, several worlds) with the same
-:class:`training.nets.fast_policy.CompiledMLP` and holds every output to the Python loop's bits, so
-a change to one that the other does not follow fails there.
+:class:`training.nets.fast_policy.CompiledMLP` and holds every outcome to the Python loop's and
+every number to it within rounding (fast-math kernels round one robot and a batch differently),
+so a change to one that the other does not follow fails there.
 """
 
 from __future__ import annotations
