@@ -9,7 +9,6 @@ as ``python -m benchmarks.NAME`` or ``python benchmarks/NAME.py``.
 Shared pieces live where their other users can reach them: calls are timed by the one
 interleaved timer, ``export.timing`` (the export pipeline times fp32 against int8 with it), and
 processes are started, waited for and stopped by ``sim_bridge.stack.launch``. This package is the
-top
-layer: it may import every other package, and none imports it (``pew_runtime.cli.dispatch`` names
-``benchmarks.bench_cli`` by string only, imported when ``pew-nav bench`` runs).
+top layer: it may import every other package, and none imports it (``pew_runtime.cli.dispatch``
+names ``benchmarks.bench_cli`` by string only, imported when ``pew-nav bench`` runs).
 """

@@ -1,4 +1,4 @@
-"""Input attacks on a live ``pew-nav run`` (shipped models), measured from outside (issue 12).
+"""Input attacks on a live ``pew-nav run`` (shipped models), measured from outside.
 
 A fake robot on loopback zenoh (this script) publishes healthy scans (10 Hz, walls 3 m away),
 odometry (50 Hz), images (5 Hz) and a goal 50 m ahead to a ``pew-nav run`` process with the

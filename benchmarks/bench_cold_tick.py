@@ -3,10 +3,10 @@
     .venv/bin/python benchmarks/bench_cold_tick.py                  # models/ll.onnx, 40 rounds
     taskset -c 1 .venv/bin/python benchmarks/bench_cold_tick.py     # one CPU, as loops.cpus
 
-Why it exists: ``pew-nav bench`` showed the runtime's LL tick at ~0.8 ms p50 while the same code
-back to back takes ~0.1 ms. This script measures, in one process, each piece of the tick
-(scan decode and validation, contact check, observation, the LL network, the command encode)
-three ways per round:
+Why it exists: the runtime's LL tick, as ``pew-nav bench`` measures it, costs several times what
+the same code costs back to back (docs/results.md, "The cold LL tick"). This script measures, in
+one process, each piece of the tick (scan decode and validation, contact check, observation, the
+LL network, the command encode) three ways per round:
 
 * ``cold``: the first call after sleeping ``--gap`` (100 ms, one control period);
 * ``warm 1 ms``: a call 1 ms after a warm-up call of the same piece, the core idle between;

@@ -1,4 +1,4 @@
-"""HL training-env throughput (decisions/s): the old code and today's, side by side.
+"""HL training-env throughput (decisions/s): an old revision and this tree, side by side.
 
 * old: the project as it was before the HL env's speed work (``--old-rev``, by default
   8caf233, the last commit before it), run from a copy of that revision in a child process:
@@ -8,8 +8,8 @@
 * new: a stream of fresh homes (one per slot, ``training.worlds.stream``), the LL and every
   control tick of a decision in one compiled call (``training.envs.hl_rollout``), the lidar by cell
   faces (``sim_bridge.grid.edge_cast``), the camera ray-cast (``sim_bridge.grid.raycast_camera``,
-  the same
-  pixels), torch and BLAS pinned to one thread (``training.threads``), as training builds it;
+  the same pixels), torch and BLAS pinned to one thread (``training.threads``), as training
+  builds it;
 * new, Python loop: the same with the numpy LL and the env's tick-by-tick Python loop (as
   evaluation runs it), which isolates what the compiled loop gives;
 * for methods with a camera, also the new path with pybullet's camera, which isolates the

@@ -1,5 +1,6 @@
 """Ray scaling on this machine's local cluster (127.0.0.1): experience collection, evaluation and
-PEW data, each in-process and with 1 and 2 Ray workers (docs/cluster.md quotes the output).
+PEW data, each in-process and with 1 and 2 Ray workers (docs/results.md, "Ray", records its
+output).
 
     python benchmarks/bench_ray.py [--what collect,collect-hl,eval,data] [--ll-steps 12000]
 

@@ -4,11 +4,11 @@
     .venv/bin/python benchmarks/bench_runtime.py --duration 60 --json e2e.json
     .venv/bin/python benchmarks/bench_runtime.py --quick              # 5 s
 
-The three-process design that lived here (this process as the robot, ``pew-nav run``, an echo
-process answering scan copies 50 ms after the real ones, for the zenoh round trip of the same
-payloads at the same gaps) is ``benchmarks/bench_e2e.py`` (torch-free), and the command
-``benchmarks/bench_cli.py``. Every option of ``pew-nav bench`` is accepted; ``--models``
-defaults to ``models/``. Figures and how to read them: ``docs/bench.md``.
+The measurement (a process as the robot, ``pew-nav run``, an echo process answering scan
+copies 50 ms after the real ones, for the zenoh round trip of the same payloads at the same
+gaps) is ``benchmarks/bench_e2e.py`` (torch-free), and the command ``benchmarks/bench_cli.py``.
+Every option of ``pew-nav bench`` is accepted; ``--models`` defaults to ``models/``. Figures and
+how to read them: ``docs/bench.md``.
 """
 
 from __future__ import annotations

@@ -18,14 +18,14 @@ wait that many ms on absolute deadlines, so the transport goes idle between mess
 does at the 10 Hz control rate. Every session obeys the network rule: multicast scouting off,
 endpoints on 127.0.0.1 only.
 
-Findings (zenoh 1.10.2, 2-core shared VM, so p99 is mostly the host's scheduling noise):
+What its runs have shown (zenoh 1.10.2; on a shared VM p99 is mostly the host's scheduling
+noise, so run it for this machine's figures):
 
-* Idle gaps dominate: one-way p50 is ~30-70 us back to back, ~200 us at 10 ms gaps and
-  ~450-500 us at 100 ms gaps whatever the options (threads park and wake). All of it is far
-  below the 100 ms control period.
-* ``express=True`` publishers were the one consistent win, ~10-20 % lower p50 at 10 ms gaps;
-  they are the default of ``pew_runtime.wire.transport.Publisher``.
-* ``transport/unicast/lowlatency`` gave no consistent gain and LOSES messages of about 49 KB
+* Idle gaps dominate: one-way latency grows with the gap between messages whatever the options
+  (threads park and wake), and all of it stays far below the 100 ms control period.
+* ``express=True`` publishers are the one consistent win, a lower p50 at 10 ms gaps; they are
+  the default of ``pew_runtime.wire.transport.Publisher``.
+* ``transport/unicast/lowlatency`` gives no consistent gain and LOSES messages of about 49 KB
   and up (every one without shared memory; the first one with it), so it stays off.
 * REAL_TIME priority, batching off and shared memory off: no difference beyond noise.
 """

@@ -1,4 +1,4 @@
-"""How far the bridge's pybullet robot is from the training env's (issue 14, item 7).
+"""How far the bridge's pybullet robot is from the training env's.
 
     python benchmarks/sim_gap.py [--world val-00] [--poses 300] [--seed 0] [--json F] [--png F]
 

@@ -9,9 +9,8 @@ How a difference is measured:
   the same axis, and ``decode`` wraps a value just below 0 to just below pi), so their error is
   the circular distance; every other output is the plain absolute difference.
 * a file passes when every error is within ``tolerance * (1 + |torch's value|)``: float32
-  rounding grows with the magnitude, and a Q-network's values of 20-300 differ by a few
-  1e-4 between CPUs (1.5e-4 for ddqn_discrete on an AMD EPYC, under 1e-4 on the Intel it was
-  first exported on), which an absolute bound called a failed export;
+  rounding grows with the magnitude, and a Q-network's values of 20-300 differ by up to a few
+  1e-4 between CPU models, which an absolute bound would call a failed export;
 * ``action`` (argmax) must agree exactly, except where torch's two best Q-values are closer
   than the tolerance: there a different but equally good pick is a legitimate outcome of
   rounding, and the disagreement rate is reported.

@@ -9,7 +9,8 @@ Resumable at two levels: a finished stage leaves ``<out>/stages/<stage>.json`` (
 and outputs) and is skipped when run again; an interrupted training stage resumes from its own
 checkpoint, as every trainer does. A stage's wall time is summed over its attempts: a running
 stage rewrites ``<out>/stages/<stage>.partial.json`` every ``HEARTBEAT_S``, so even a process
-that is killed outright (a session's end) loses at most that much of the measured total.
+that is killed outright (at a job's time limit, say) loses at most that much of the measured
+total.
 
 Each stage runs through the same ``main`` as its own ``pew-nav`` subcommand, so the pipeline
 adds no second code path. It lives in ``export`` because it ends with the export, and
@@ -46,7 +47,8 @@ class PipelinePreset:
     eval_bins: str
     eval_episodes: int
     # The turn-back rule for the HLs: how the shipped HLs were trained (docs/results.md, "Why
-    # PEW adds little", point 2: val success 0.46 -> 0.66); not in the paper, so off for it.
+    # PEW adds little: the HL experiments on val", point 2: val success 0.46 -> 0.66); not in
+    # the paper, so off for it.
     no_turn_back: bool = False
 
 

@@ -252,7 +252,8 @@ class DWAController:
     def _admissible(self, beams: np.ndarray, wl: np.ndarray, wr: np.ndarray) -> np.ndarray:
         """(R,) whether each row's one command (wl, wr) passes :meth:`_arcs`' rule, by the
         same rollout and rule without its bookkeeping for many candidates: the shield's common
-        case, run every LL tick, where a dozen numpy calls fewer is half the cost."""
+        case, run every LL tick, where a dozen numpy calls fewer matter (docs/results.md, "The
+        safety layer's cost per LL call")."""
         v, x, y, _ = self._rollout(wl, wr)  # arcs (R, T)
         pts = self._obstacles(beams)  # every point: those out of reach cannot be the nearest
         dx = x.astype(np.float32)[:, :, None] - pts[:, None, :, 0]

@@ -37,8 +37,8 @@ DEFAULT_ROLES = PEW_HRL_ROLES  # what the onboard runner drives
 BATCH = "batch"  # name of the dynamic leading axis
 
 # role -> what its ONNX file is (pew_runtime.contract.roles): the training roles plus
-# ``rgb-features``,
-# which is exported from a PEW checkpoint (its ResNet trunk) to feed the hl-lidar-rgb ablation.
+# ``rgb-features``, which is exported from a PEW checkpoint (its ResNet trunk) to feed the
+# hl-lidar-rgb ablation.
 MODEL_ROLES: dict[str, str] = EXPORTED_ROLES
 
 
@@ -348,7 +348,7 @@ def read_manifest(directory: str | Path) -> dict[str, Any]:
     for entry in manifest["models"]:
         if not isinstance(entry, dict) or not {"file", "role", "sha256", "size"} <= set(entry):
             raise ModelError(f"{path}: a models entry lacks file/role/sha256/size: {entry!r}")
-        # Types too: a list as a role or a number as a file name used to end in a traceback.
+        # Types too: a list as a role or a number as a file name would end in a traceback later.
         for key, kind in (("file", str), ("role", str), ("sha256", str), ("size", int)):
             value = entry[key]
             if not isinstance(value, kind) or isinstance(value, bool):

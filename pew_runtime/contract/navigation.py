@@ -121,8 +121,9 @@ def turn_back_mask(previous: np.ndarray, spec: Spec) -> np.ndarray:
     yet): everything, except that right after a rotation the rotations the other way are not.
 
     An option of the HL's greedy choice (``navigation.no_turn_back``; off by default, the paper
-    has no such rule): in the shipped HL's timeouts most decisions were a turn undoing the one
-    before (docs/results.md), a two-step loop a greedy Q argmax cannot leave by itself.
+    has no such rule): in the shipped HL's timeouts most decisions are a turn undoing the one
+    before (docs/results.md, "Why PEW adds little: the HL experiments on val", point 2), a
+    two-step loop a greedy Q argmax cannot leave by itself.
     """
     n_grid, n_actions = spec.subgoals.n_grid, spec.subgoals.n_actions
     _, angles = _tables(spec)

@@ -86,7 +86,7 @@ def occupancy_view(ranges: np.ndarray, lidar: LidarSpec, occ: OccupancySpec) -> 
 
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
     """Wrap to [-pi, pi). A float gives a float (Python's ``%`` is numpy's for floats: the
-    same result, at a tenth of the cost for the per-tick controllers)."""
+    same result, without numpy's per-call cost, for the per-tick controllers)."""
     if isinstance(angle, float):
         return (angle + math.pi) % (2 * math.pi) - math.pi
     return (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi

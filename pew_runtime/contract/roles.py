@@ -25,7 +25,7 @@ class Role:
     # own (rgb-features is cut out of a PEW checkpoint at export).
     checkpoint: str | None
     # Whether ``pew-nav export --int8`` also writes an int8 model (the MLPs do not get faster:
-    # see the benchmark).
+    # ``benchmarks/bench_export.py --quant-variants`` times them; docs/results.md, "int8").
     int8: bool = False
 
 

@@ -142,22 +142,23 @@ class NavigationConfig:
     # Pass the LL's wheel commands through DWA's admissibility check (parameters in [dwa]): a
     # command whose arc would come within dwa.margin of a lidar point, or could not brake
     # before it, is swapped for the nearest admissible one (pew_runtime.contract.dwa.ShieldedModel).
-    # Not in the paper, but on by default: through this runtime on pybullet physics it took
+    # Not in the paper, but on by default: through this runtime on pybullet physics it takes
     # PEW-HRL on scanned homes from 0.556 success and 0.400 collisions to 0.867 and none
-    # (docs/results.md, "The safety layer"). false runs the paper's LL alone.
+    # (docs/results.md, "The safety layer: DWA's check under the learned LL"). false runs the
+    # paper's LL alone.
     shield: bool = True
     # No rotation subgoal right after one the other way
     # (pew_runtime.contract.navigation.turn_back_mask): not in the paper (docs/results.md, "Why PEW
-    # adds little"). Unset: as the HL model was trained (its metadata's
-    # training_config.no_turn_back); true/false: always on/off.
+    # adds little: the HL experiments on val", point 2). Unset: as the HL model was trained (its
+    # metadata's training_config.no_turn_back); true/false: always on/off.
     no_turn_back: bool | None = None
     # When the HL decides. "subgoal-end": in the LL tick that finds the subgoal over (reached,
     # turned, timed out), PEW on the newest image and scan, then the HL, then the LL on the new
     # subgoal, all in that tick, as the training env decides; the PEW and HL loops do not run.
     # "schedule": PEW and HL on their own fixed-rate loops (loops.pew_rate_hz / hl_rate_hz);
     # a decision then comes up to one HL period late, on PEW values up to one PEW period old.
-    # Through the deployed stack that cost 4.4 points of success and 1.27x the collisions on
-    # 160 val episodes (docs/runtime.md section 9, "Decision timing").
+    # Through the deployed stack that costs 4.4 points of success and 1.27x the collisions on
+    # 160 val episodes (docs/results.md, "Decision timing").
     # Lockstep (sim.enabled) follows the same setting on sim time.
     decisions: str = "subgoal-end"
 

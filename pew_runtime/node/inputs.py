@@ -47,12 +47,13 @@ def _no_order(_: Any) -> int:
 class Stream(Generic[M]):
     """Keep the newest valid sample of one topic; count undecodable and invalid ones.
 
-    Decoding and validation run in zenoh's callback (tens of microseconds) so every bad
-    message is counted when it arrives, and a bad one never replaces the last good one. Only
-    valid samples pace a loop aligned to this stream (:attr:`valid_trigger`, ``on_arrival``):
-    bad ones, at any rate, neither start nor re-phase an LL tick (issue 12: junk at 40-100 Hz
-    next to the scans drove the LL to 13 Hz). Lockstep still answers every arrival
-    (``arrivals``, ``wait_arrival``, ``last_decoded``).
+    Decoding and validation run in zenoh's callback (cheap enough for it:
+    ``benchmarks/bench_cold_tick.py`` times both) so every bad message is counted when it
+    arrives, and a bad one never replaces the last good one. Only valid samples pace a loop
+    aligned to this stream (:attr:`valid_trigger`, ``on_arrival``): bad ones, at any rate,
+    neither start nor re-phase an LL tick (junk at 40-100 Hz next to the scans would otherwise
+    pull the LL above its rate: docs/results.md, "The LL rate under floods and odd lidars").
+    Lockstep still answers every arrival (``arrivals``, ``wait_arrival``, ``last_decoded``).
 
     With ``reorder_window_s`` a stamped sample no newer than the newest valid one (delivered
     out of order, or a duplicate) is refused and counted as invalid (and in ``out_of_order``):
@@ -284,10 +285,11 @@ class Inputs:
                 pose = tf.static_pose(base, frame) if frame else None
                 return None if pose is None else Mount(pose.x, pose.y, pose.yaw)
 
-        # Other lidar layouts are resampled in the callback (tens of us); images are converted
-        # in the PEW tick (milliseconds for 640x480, never on the scan's callback thread), so
-        # the callback only refuses the images that cannot be adapted. The lidar's mount comes
-        # from the config or else from tf_static (base_link -> the scan's frame).
+        # Other lidar layouts are resampled in the callback (cheap); images are converted in
+        # the PEW tick (far costlier at camera resolutions, so never on the scan's callback
+        # thread; docs/results.md, "Sensor adaptation"), so the callback only refuses the images
+        # that cannot be adapted. The lidar's mount comes from the config or else from tf_static
+        # (base_link -> the scan's frame).
         # The adapter also brings every scan's readings to REP 117's terms (0.0 from an LDS is
         # no return); ``sensors.adapt = false`` only stops it resampling other layouts.
         scan_adapter = ScanAdapter(

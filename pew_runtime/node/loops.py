@@ -17,22 +17,23 @@ stream that runs ahead of the grid (its scan came before the window opened) move
 window onto its predicted next arrival, the nearer way round. Every re-phasing is a correction
 of the fixed grid, and the corrections within any :data:`RATE_WINDOW_S` are held to a phase
 budget (:meth:`RateLoop._budgeted`), so no pattern of arrivals can change the loop's rate by
-more than one tick per window (issue 12: junk or floods on ``scan`` drove it to 13 Hz). When the
-stream stops, the loop carries on at its own rate, ticking at deadline + slack (the watchdog
-decides what to command).
+more than one tick per window (junk or floods on ``scan`` would otherwise pull it to 13 Hz:
+docs/results.md, "The LL rate under floods and odd lidars"). When the stream stops, the loop
+carries on at its own rate, ticking at deadline + slack (the watchdog decides what to command).
 
 Claims (:meth:`RateLoop.enable_claims`): waking the loop's thread when a scan arrives costs a
-thread hand-over (a wake-up, the GIL, the scheduler: 0.2 ms at p50 and tens of ms at p99 on a
-busy 2-core machine). With claims on, the thread that delivered the event (zenoh's callback
-thread) calls :meth:`RateLoop.claim` and, when the window is open, runs the tick itself at
-once; the loop's own thread only ticks when no event came by deadline + slack. Both ticks go
-through the same window under one lock, so they never run at the same time and the timing
-statistics mean the same thing either way.
+thread hand-over (a wake-up, the GIL, the scheduler), which on a busy machine is most of the
+runtime's jitter (docs/results.md, "Ticking in the scan's callback thread"). With claims on, the
+thread that delivered the event (zenoh's callback thread) calls :meth:`RateLoop.claim` and, when
+the window is open, runs the tick itself at once; the loop's own thread only ticks when no event
+came by deadline + slack. Both ticks go through the same window under one lock, so they never
+run at the same time and the timing statistics mean the same thing either way.
 
 Pre-warm (:meth:`RateLoop.enable_prewarm`, claims only): on a CPU that idles between ticks
-the tick's code and data leave the caches within milliseconds (on this project's 2-vCPU VM an
-LL network call costs ~16 us back to back but ~430 us after a 100 ms sleep, and a warm-up call
-3 ms earlier only brings it to ~290 us). So the loop's thread runs a dry tick ``lead_s`` before
+the tick's code and data leave the caches within milliseconds: an LL network call after one
+control period of sleep costs many times what it costs back to back, and a warm-up call a few
+milliseconds earlier wins back only part of that (``benchmarks/bench_cold_tick.py``;
+docs/results.md, "The cold LL tick"). So the loop's thread runs a dry tick ``lead_s`` before
 the predicted event, then busy-yields (GIL released) up to ``spin_s`` until the claim, repeating
 the dry tick every ``rewarm_s``, so the claim finds its caches warm. Cost: up to ``spin_s`` of
 one core per period.
@@ -211,7 +212,7 @@ class LoopStats:
     rate_recent_hz: float = math.nan  # achieved over the last RATE_WINDOW_S (5 s)
 
 
-# The window the LL's rate is held over (issue 12: within 2 % of the spec's over any 5 s) and
+# The window the LL's rate is held over (within 2 % of the spec's over any 5 s) and
 # diagnostics measure ``rate_recent_hz`` over.
 RATE_WINDOW_S = 5.0
 
@@ -258,7 +259,8 @@ class MidpointPhase:
     The PEW, HL, watchdog and diagnostics loops run on their own grids; where one lands on the
     scans' arrival, its Python work (and its hold on the GIL) delays every scan it meets, for the
     whole run, since both grids keep their phase. Measured: runs whose PEW ticks met every other
-    scan had those scans reach the callback ~2 ms late (docs/results.md, "The other loops' phase").
+    scan had those scans reach the callback milliseconds after the others (docs/results.md, "The
+    other loops' phase").
     With this, each next deadline moves at most ``max_step_s`` towards the midpoint between the
     stream's events, so the loop keeps its own rate; without fresh events (none for two of the
     stream's periods) the grid stays put.
@@ -547,9 +549,9 @@ class RateLoop:
         shift from the fixed grid, ``tick.deadline + period``) clamped so that the corrections
         of any run of ticks within :data:`RATE_WINDOW_S` sum to at most ``_budget_s`` either way.
 
-        Why: every aligned tick used to re-phase the grid to its event, so events early in each
-        window (junk at 100 Hz, a 10 kHz flood) pulled the LL to 13 Hz, and late ones would drag
-        it down. With the budget, the starts of the ticks in any window W lie on a grid whose
+        Why: were every aligned tick to re-phase the grid to its event, events early in each
+        window (junk at 100 Hz, a 10 kHz flood) would pull the LL to 13 Hz, and late ones would
+        drag it down. With the budget, the starts of the ticks in any window W lie on a grid whose
         span differs from (n - 1) periods by at most the budget, and each start lies within
         [deadline - early, deadline + slack]; budget + early + slack < period then gives
         W / period +- 1 ticks in any window (10 Hz over 5 s: 49-51, within 2 %), whatever

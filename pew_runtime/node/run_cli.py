@@ -132,7 +132,8 @@ def run(args: argparse.Namespace) -> int:
             )
     try:
         spec = cfg.spec()
-        check_limits(cfg, spec)  # every numeric setting in its range (docs/runtime.md 6)
+        # every numeric setting in its range (docs/runtime.md, "Valid ranges")
+        check_limits(cfg, spec)
         conf = checked_zenoh_config(cfg.zenoh)  # endpoints, config file: before any model
     except ConfigError as exc:
         raise UsageError(str(exc)) from exc

@@ -325,8 +325,9 @@ class Runtime:
         """A dry LL tick on the newest inputs, a moment before the next scan is due: the same
         decode, contact check, observation, network and encode as the tick, nothing published
         or changed. On a shared or power-saving CPU the caches go cold within milliseconds of
-        idling, and a cold tick costs several times a warm one (docs/bench.md). Returns whether
-        the next tick will run the LL network (False: nothing worth keeping warm). Never raises."""
+        idling, and a cold tick costs several times a warm one (docs/results.md, "The cold LL
+        tick"). Returns whether the next tick will run the LL network (False: nothing worth
+        keeping warm). Never raises."""
         try:
             payload = self.inputs.scan.last_payload
             if payload is not None:
@@ -349,9 +350,10 @@ class Runtime:
 
     def _on_scan_arrival(self, arrival: float) -> None:
         """A scan arrived (zenoh's callback thread): run the LL tick here, now, if its window
-        is open (see loops: claims). Saves the hand-over to the LL thread, which was most of
-        the runtime's share of scan -> command and its p99 jitter. Never raises: this runs
-        inside zenoh's callback."""
+        is open (see loops: claims). Saves the hand-over to the LL thread, otherwise a large
+        part of the runtime's share of scan -> command and of its jitter (docs/results.md,
+        "Ticking in the scan's callback thread"). Never raises: this runs inside zenoh's
+        callback."""
         try:
             tick = self.ll_loop.claim(arrival)
         except Exception as exc:

@@ -7,7 +7,7 @@ same scan (``stage_table``) this splits ``e2e - zenoh_rtt`` into the runtime's p
 clocks are shared by the processes of one machine, so the bench's and the runtime's stamps
 compare directly.
 
-A mark is one list store: a few hundred nanoseconds against ticks of tens of microseconds.
+A mark is one list store, a small fraction of the cheapest stage it marks.
 """
 
 from __future__ import annotations

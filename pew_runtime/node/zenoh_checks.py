@@ -1,10 +1,10 @@
 """A zenoh session config from ``pew-nav run``'s settings, or one line saying what is wrong.
 
 zenoh reports a bad endpoint or config file as a ``ZError`` whose text is a Rust debug dump
-with source paths; before this module ``--connect garbage``, ``--listen garbage`` and a missing
-or malformed ``--zenoh-config`` each ended ``pew-nav run`` in a Python traceback (issue 12,
-defect 4). Each is now a :class:`~pew_runtime.node.config.ConfigError` naming the setting and the
-value, raised before any model is loaded or session opened.
+with source paths, and ``--connect garbage``, ``--listen garbage`` or a missing or malformed
+``--zenoh-config`` would end ``pew-nav run`` in a Python traceback. Here each is a
+:class:`~pew_runtime.node.config.ConfigError` naming the setting and the value, raised before any
+model is loaded or session opened.
 """
 
 from __future__ import annotations

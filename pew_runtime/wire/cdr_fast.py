@@ -3,24 +3,25 @@
 Why this exists: the runtime decodes a 360-beam ``sensor_msgs/msg/LaserScan`` (10 Hz) and a
 ``nav_msgs/msg/Odometry`` (50 Hz) in zenoh callbacks and encodes one ``sensor_msgs/msg/JointState``
 wheel command per scan. Through rosbags' generic ``deserialize_cdr``/``serialize_cdr`` plus the
-dataclass conversion in :mod:`pew_runtime.wire`, with caches cold after a 100 ms idle gap,
-decoding a scan cost 205 us (28 us warm) and encoding a wheel command 90 us (20 us warm): most
-of the runtime's budget for scan -> command (under 300 us p50). The generic path runs many small
-generated functions and builds rosbags objects only to copy their fields out again; each
-function below is a few ``struct`` calls and one ``np.frombuffer``, so little code has to be
-fetched back into a cold cache. ``sensor_msgs/msg/Image`` (5 Hz, 49 KB) joined them because
-a camera frame can reach zenoh's callback thread just before a scan, which then waits for the
-frame's callback: decode + validate 218 us through rosbags, 140 us here after a 100 ms
-idle gap (7 and 3 us back to back; ``benchmarks/bench_cold_tick.py``). Scans right behind
-a frame still arrive later than the others (the transfer and the callback itself;
+dataclass conversion in :mod:`pew_runtime.wire`, with caches cold after an idle control period,
+decoding a scan and encoding a wheel command take most of the runtime's budget for scan ->
+command (its target: under 300 us p50; ``benchmarks/bench_cold_tick.py``, docs/results.md,
+"The cold LL tick"). The generic path runs many small generated functions and builds rosbags
+objects only to copy their fields out again; each function below is a few ``struct`` calls and
+one ``np.frombuffer``, so little code has to be fetched back into a cold cache.
+``sensor_msgs/msg/Image`` (5 Hz, 49 KB) is here too because a camera frame can reach zenoh's
+callback thread just before a scan, which then waits for the frame's callback, and the fast
+decode shortens that wait (the ``frame`` rows of ``benchmarks/bench_cold_tick.py``). Scans right
+behind a frame still arrive later than the others (the transfer and the callback itself;
 docs/results.md, "Camera frames ahead of scans").
 
 Contract (what :func:`pew_runtime.wire.encode` / ``decode`` rely on):
 
 * rosbags is the reference and the fallback. A fast function returns the message (or bytes) or
   ``None``/raises; on either, ``encode``/``decode`` run the rosbags path, which decides errors
-  (``EncodeError``/``DecodeError``) exactly as before. So a fast function only needs to be
-  right on the input it accepts, and must never accept what the reference rejects.
+  (``EncodeError``/``DecodeError``) exactly as it does for every other type. So a fast function
+  only needs to be right on the input it accepts, and must never accept what the reference
+  rejects.
 * Decoders accept little-endian CDR only (encapsulation ``00 01``; the two option bytes are
   ignored, as rosbags does) and up to 3 trailing bytes (rosbags' tolerance for alignment
   padding; more is a size mismatch). Strings must have a length >= 1, fit the buffer and end in
@@ -33,7 +34,7 @@ Contract (what :func:`pew_runtime.wire.encode` / ``decode`` rely on):
   :func:`~pew_runtime.wire.stamp_to_time`, yaw through
   :func:`~pew_runtime.wire.quaternion_to_yaw`.
 * The encoder handles only ``float`` wheel speeds and a ``str`` frame id; anything else (ints,
-  numpy scalars, a bad stamp) goes to the reference, which converts or raises as before.
+  numpy scalars, a bad stamp) goes to the reference, which converts or raises.
 
 ``tests/test_cdr_fast.py`` pins all of it against rosbags: byte equality of every encoded
 command, field-for-field equality of decoded messages, and identical outcomes (same message, or

@@ -38,7 +38,7 @@ def decode(kind: type[M], data: bytes | bytearray | memoryview) -> M:
     """CDR bytes -> ``kind`` instance. Raises :class:`DecodeError`, and only that, on bad bytes."""
     # Hot types first take a hand-laid path (cdr_fast) that gives the same message; bytes it
     # does not take (None or an exception: big endian, bad or odd input) go through rosbags,
-    # which decides DecodeError exactly as before.
+    # which decides DecodeError exactly as it does for the other types.
     fast = cdr_fast.DECODERS.get(kind)
     if fast is not None and (type(data) is bytes or type(data) is bytearray):
         try:

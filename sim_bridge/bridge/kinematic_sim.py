@@ -1,15 +1,13 @@
 """The training env's robot behind the bridge's sim interface (``pew-nav sim --physics kinematic``).
 
 :class:`KinematicSim` is a drop-in for :class:`sim_bridge.bridge.pybullet_sim.PybulletSim` as the
-bridge uses it
-(both are :class:`sim_bridge.bridge.sim_backend.SimBackend`), but the robot moves, senses and
-collides
-exactly as in the in-process evaluation (``training.envs.hl.HLVecEnv`` on
+bridge uses it (both are :class:`sim_bridge.bridge.sim_backend.SimBackend`), but the robot moves,
+senses and collides exactly as in the in-process evaluation (``training.envs.hl.HLVecEnv`` on
 :class:`~sim_bridge.grid.fast_backend.GridWorldBackend`):
 
 * motion: the exact arc of constant wheel speeds over one control period
   (``GridWorldBackend.step_diff_drive``), no dynamics, so a command takes effect at once;
-* lidar: the grid DDA cast (``GridWorldBackend.cast``) at the new pose;
+* lidar: the grid lidar by cell faces (``GridWorldBackend.cast``) at the new pose;
 * collision: the robot disc against the occupied cells (``GridWorldBackend.collides``),
   checked once per control period, as the env checks it;
 * camera: :class:`~sim_bridge.grid.raycast_camera.RaycastCamera` at the kinematic pose, the

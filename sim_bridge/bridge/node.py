@@ -255,7 +255,8 @@ class Bridge:
 
     # ------------------------------------------------------------------------------ publishing
     def _publish_due(self, force_scan: bool = False) -> float:
-        """Publish every sensor due now, the scan last (docs/bridge.md: order); the stamp."""
+        """Publish every sensor due now, the scan last (docs/bridge.md, "Topics": order within
+        one instant); the stamp."""
         now, stamp = self.now, self.stamp()
         odom_due, image_due = self._odoms.due(now), self._images.due(now)
         image_due = image_due or (force_scan and self.config.camera_every_step)

@@ -46,10 +46,11 @@ URDF_NAME = "diff_drive.urdf"
 # built from chunks of one base box plus up to this many link boxes.
 _MAX_LINKS_PER_BODY = 127
 # How the world's boxes become static bodies. "boxes": multibodies of box links, exact box-box
-# contacts, cheapest for a generated home (~30 boxes: a camera image 6.4 ms against 8.4 ms as
-# meshes). "mesh": one culled triangle mesh per colour (sim_bridge.bridge.static_mesh); on a scanned
-# map of ~1,200 cell boxes a physics step is 5x, a scan 11x and a camera image 3.5x faster than as
-# boxes, with the same images pixel for pixel. "auto" takes meshes past one multibody's worth.
+# contacts, quick to build for a generated home (~30 boxes). "mesh": one culled triangle mesh per
+# colour (sim_bridge.bridge.static_mesh); on a scanned map of ~1,200 cell boxes a physics step, a
+# scan and a camera image are many times faster than as boxes, with the same images pixel for
+# pixel (benchmarks/bench_sim_geometry.py; docs/results.md, "pybullet's world geometry: boxes or
+# meshes"). "auto" takes meshes past one multibody's worth.
 GEOMETRIES = ("auto", "boxes", "mesh")
 _MESH_ABOVE_BOXES = _MAX_LINKS_PER_BODY + 1
 # getClosestPoints distance below which the robot counts as touching the world. A few mm so a
@@ -123,7 +124,8 @@ class PybulletSim:
             (m, rad, m/s, rad/s alike); 0 gives ground truth.
         time_step: physics step in seconds; ``step(dt)`` runs ``round(dt / time_step)`` of them.
             1/120 s drives as straight and turns as accurately as 1/240 s here (measured) at
-            half the cost, which is what keeps the bridge well above 20x real time.
+            half the cost, which keeps the bridge's lockstep loop fast (its real-time factor:
+            ``benchmarks/bench_sim.py``, target >= 20x).
         geometry: ``"boxes"``, ``"mesh"`` or ``"auto"`` (see :data:`GEOMETRIES`): how the
             world's boxes are built. Both give the same scans, images and contacts.
     """
@@ -469,7 +471,7 @@ class PybulletSim:
             renderer=renderer,
             flags=pb.ER_NO_SEGMENTATION_MASK,
             # Explicit lighting: pybullet keeps the last call's shadow setting when it is left
-            # out, and shadows double the TinyRenderer's cost (3.5 -> 8 ms at 128x128).
+            # out, and shadows add much to the TinyRenderer's cost per image.
             shadow=0,
             lightDirection=LIGHT_DIRECTION,
             lightAmbientCoeff=LIGHT_COEFFS[0],

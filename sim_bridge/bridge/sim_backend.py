@@ -1,11 +1,10 @@
 """The interface the bridge drives a simulated robot through, and the one place that picks one.
 
 Two classes implement it: :class:`sim_bridge.bridge.pybullet_sim.PybulletSim` (dynamics, ray-cast
-lidar,
-contact points) and :class:`sim_bridge.bridge.kinematic_sim.KinematicSim` (the training env's arc
-kinematics, grid lidar and disc-vs-cells collision, the ray-cast camera). :class:`SimBackend` is
-written from what :class:`sim_bridge.bridge.node.Bridge` calls, so either can stand behind it, and
-``tests/test_sim_backend.py`` checks that both do.
+lidar, contact points) and :class:`sim_bridge.bridge.kinematic_sim.KinematicSim` (the training
+env's arc kinematics, grid lidar and disc-vs-cells collision, the ray-cast camera).
+:class:`SimBackend` is written from what :class:`sim_bridge.bridge.node.Bridge` calls, so either
+can stand behind it, and ``tests/test_sim_backend.py`` checks that both do.
 """
 
 from __future__ import annotations

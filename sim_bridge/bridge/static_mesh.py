@@ -1,12 +1,13 @@
 """A world's boxes as a few static triangle meshes, with the faces no one can see left out.
 
-pybullet handled a scanned map (sim_bridge.worlds.scanned_map: ~1,200 cell boxes, walls turned into
-5 cm staircases) as ten 128-link multibodies, and a bridge episode there took 10-70 s: a physics
-step cost 18x, a lidar scan 10x and a camera image 5x what they cost in a generated home of ~30
-boxes. One concave mesh per colour is a single static body with a bounding-volume tree, and a
+As box multibodies a scanned map (sim_bridge.worlds.scanned_map: ~1,200 cell boxes, walls turned
+into 5 cm staircases) is ten 128-link multibodies, and a physics step, a lidar scan and a camera
+image there cost pybullet many times what they cost in a generated home of ~30 boxes
+(benchmarks/bench_sim_geometry.py; docs/results.md, "pybullet's world geometry: boxes or
+meshes"). One concave mesh per colour is a single static body with a bounding-volume tree, and a
 side face that another box touches from outside is skipped (most faces of a staircase are), so
-the TinyRenderer camera draws fewer triangles too. The geometry is unchanged: every visible face
-is still there, at the same place, with its box's colour and an outward normal for the shading.
+the TinyRenderer camera draws fewer triangles too. The geometry is the boxes': every visible face
+is there, at the same place, with its box's colour and an outward normal for the shading.
 
 Only boxes with ``yaw == 0`` hide each other's faces (every scanned-map box is axis aligned);
 a turned box keeps all of its faces. A face is hidden only by a box at least as tall as its own,

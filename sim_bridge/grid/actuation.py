@@ -1,11 +1,12 @@
 """How commanded wheel speeds become motion in the grid env: ideal, or with the robot's dynamics.
 
-The training env's robot used to move along the exact arc of its commanded wheel speeds from
-the first instant. The bridge's pybullet robot does not: its body speed ramps up at a
-traction-limited rate (``python benchmarks/sim_gap.py``: about 1.5 m/s^2 straight and 6-7
-rad/s^2 turning on the spot; 0.2-0.5 s to 63 % of a full-speed step), and it coasts about 10 cm
-when a full-speed command drops to zero. A policy trained on the ideal robot brakes and turns
-too late on that one. :class:`Actuation` models the difference for many robots at once:
+The ideal robot moves along the exact arc of its commanded wheel speeds from the first instant.
+A real one does not: motor and firmware acceleration limits make its body speed ramp up, its
+wheels are not quite equal and its commands arrive late, and the bridge's pybullet robot too
+takes part of a period to follow a step and coasts a little when the command drops to zero
+(``python benchmarks/sim_gap.py``; docs/results.md, "The bridge's robot against the training
+env"). A policy trained on the ideal robot brakes and turns too late on a slower one.
+:class:`Actuation` models the difference for many robots at once:
 
 * the body velocity ``(v, w)`` moves toward the commanded one at most ``accel_lin`` /
   ``accel_ang`` per second (a rate limit, which is the shape pybullet's step responses have);
@@ -15,8 +16,8 @@ too late on that one. :class:`Actuation` models the difference for many robots a
 Parameters are drawn per robot and episode from :class:`ActuationConfig`'s ranges, so a policy
 trained over ranges around the measured values is robust to what cannot be matched exactly.
 The observation's wheel speeds are then the robot's actual ones at the end of the period, as
-the runtime reads them from odometry. ``ActuationConfig()`` is the ideal robot, and its path
-is the old one, bit for bit (tested).
+the runtime reads them from odometry. ``ActuationConfig()`` is the ideal robot, whose path is
+the exact arc, bit for bit as without this model (tested).
 """
 
 from __future__ import annotations
@@ -74,8 +75,8 @@ class ActuationConfig:
 
 
 # Ranges a policy is trained over to be robust (the `robust` presets). The bridge's pybullet
-# robot measures 5.3 m/s^2 and 28 rad/s^2 (benchmarks/sim_gap.py, val-00, after the caster fix;
-# docs/training.md, "The robot's dynamics"); a real base with firmware acceleration limits is
+# robot measures 5.3 m/s^2 and 28 rad/s^2 (benchmarks/sim_gap.py on val-00; docs/results.md,
+# "The bridge's robot against the training env"); a real base with firmware acceleration limits is
 # slower, so the ranges reach down to 1.5 m/s^2 (0.33 s to full speed) and 6 rad/s^2.
 ROBOT_RANGES = ActuationConfig(
     accel_lin=(1.5, 6.0),
@@ -132,7 +133,7 @@ class Actuation:
         actual velocity. ``backend``: anything with ``step_diff_drive`` (the grid backend)."""
         limit = self.spec.robot.max_wheel_speed
         commands = np.clip(np.asarray(commands, dtype=np.float64), -limit, limit)
-        if self.cfg.ideal:  # the old path, exactly: the command is the motion
+        if self.cfg.ideal:  # the ideal robot, exactly: the command is the motion
             self.actual[idx] = commands
             self.previous[idx] = commands
             return backend.step_diff_drive(poses, commands, dt)

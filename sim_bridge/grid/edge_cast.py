@@ -6,13 +6,14 @@ scan is, per beam, the nearest such face along it. :func:`front_faces` lists a g
 per world (collinear faces merged into segments, binned by tiles of ``TILE`` cells);
 :func:`cast_faces` then takes the segments within range that face the robot, finds from each
 one's angular extent the few beams that can cross it and keeps each beam's nearest crossing.
-A ray march visits every cell a beam passes; here each segment costs only the beams it spans
-(``benchmarks/bench_sim.py`` times the backend: 2.6x the march's robot-steps/s, README).
+A cell walk visits every cell a beam passes; here each segment costs only the beams it spans
+(``benchmarks/bench_sim.py`` times the backend; docs/results.md, "Worlds, backends and the
+bridge").
 
-The beam directions are the same products of the robot's and the beam's cosines and sines as
-the march used, the crossing is decided by an exact test on them (the angular extent only picks
+The beam directions are the products of the robot's and the beam's cosines and sines that a
+cell walk uses, the crossing is decided by an exact test on them (the angular extent only picks
 candidates, widened past the bound of the fast arctangent), and a crossing's distance is one
-division, ``(face - start) / direction``. The march summed its cell steps instead, so the two
+division, ``(face - start) / direction``. A cell walk sums its cell steps instead, so the two
 agree to float64 rounding; tests/test_edge_cast.py holds the float32 ranges to the plain cell
 walk's on random grids and homes.
 """

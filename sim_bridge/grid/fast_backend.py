@@ -170,17 +170,17 @@ def _cast_boxes_body(
 
 # Each caster is compiled twice. The serial build is what ``threads=1`` (every training job)
 # runs, and it never touches OpenMP: numba's omp layer shares torch's libgomp, and setting its
-# thread count back after a parallel call reset the OpenMP thread count of the calling thread,
-# so torch's own kernels in the same thread silently ran on two threads again (found with gdb:
-# a trainer with torch.set_num_threads(1) kept a second core busy, halving every other job).
+# thread count back after a parallel call resets the OpenMP thread count of the calling thread,
+# so torch's own kernels in the same thread would silently run on two threads again (a trainer
+# with torch.set_num_threads(1) would keep a second core busy, slowing every other job).
 _cast_grid = nb.njit(parallel=True, cache=True, fastmath=FASTMATH)(_cast_grid_body)
 _cast_grid_serial = nb.njit(cache=True, fastmath=FASTMATH)(_cast_grid_body)
 _cast_boxes = nb.njit(parallel=True, cache=True, fastmath=FASTMATH)(_cast_boxes_body)
 _cast_boxes_serial = nb.njit(cache=True, fastmath=FASTMATH)(_cast_boxes_body)
 
 
-# Serial on purpose: ~80 cells per robot is microseconds for a whole batch, less than what a
-# parallel region costs to start (and far less when a core is busy elsewhere).
+# Serial on purpose: ~80 cells per robot is, for a whole batch, less work than a parallel
+# region costs to start (and far less when a core is busy elsewhere).
 @nb.njit(cache=True, fastmath=FASTMATH)
 def collides(
     occ: np.ndarray,
@@ -271,10 +271,10 @@ class GridWorldBackend:
         spec: robot and lidar contract.
         boxes: the world's boxes, needed only for ``cast(..., source="boxes")``.
         threads: numba threads for the lidar kernels; ``None`` uses every core.
-            Measured on the 2-core dev box: 2 threads double throughput when the machine is
-            otherwise idle, but when another process keeps a core busy they are ~4x slower
-            than 1 thread (every parallel region waits for its descheduled thread), so pass
-            ``threads=1`` when the env shares the cores with a learner or other workers.
+            More threads help only on cores nothing else uses: when another process keeps a
+            core busy, every parallel region waits for its descheduled thread and the kernels
+            run slower than on 1 thread, so pass ``threads=1`` when the env shares the cores
+            with a learner or other workers (``benchmarks/bench_sim.py`` times both).
     """
 
     def __init__(

@@ -1,11 +1,12 @@
 """Lidar and collision for robots spread over many worlds, in one kernel call per tick.
 
 A training env on a stream of homes has one world per slot, so a per-world loop makes 16
-numba calls per tick for each of cast and collision, each for a single robot: the call overhead
-was half the HL env's time (``benchmarks/bench_hl_env.py``). :class:`MultiGrid` keeps every
-world's occupancy grid in one padded stack and runs each robot against its own grid, with the
-same kernels as :class:`sim_bridge.grid.fast_backend.GridWorldBackend` (``scan_row``,
-``collides``), so its ranges and collision flags are bit-identical to the per-world calls (tested).
+numba calls per tick for each of cast and collision, each for a single robot, and their call
+overhead becomes a large share of the HL env's time (``benchmarks/bench_hl_env.py --profile``
+shows where a step's time goes). :class:`MultiGrid` keeps every world's occupancy grid in one
+padded stack and runs each robot against its own grid, with the same kernels as
+:class:`sim_bridge.grid.fast_backend.GridWorldBackend` (``scan_row``, ``collides``), so its
+ranges and collision flags are bit-identical to the per-world calls (tested).
 """
 
 from __future__ import annotations

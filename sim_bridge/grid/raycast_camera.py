@@ -1,10 +1,11 @@
 """The robot's forward camera, ray-cast over the floor plan's boxes, not rasterised by pybullet.
 
-Training renders one image per HL decision for every env, and pybullet's TinyRenderer was the
-largest cost of a ``pew-hrl`` decision (docs/results.md, "The training camera"). A world here is
-only boxes standing on a floor, seen by a level pinhole camera, so each pixel's ray can be
-intersected with the boxes analytically: per image column the ray's 2D footprint is slab-tested
-against every box once, and per row only the boxes that column crosses are checked in height.
+Training renders one image per HL decision for every env, and with pybullet's TinyRenderer
+that image is the largest cost of a ``pew-hrl`` decision (docs/results.md, "The training
+camera"). A world here is only boxes standing on a floor, seen by a level pinhole camera, so each
+pixel's ray can be intersected with the boxes analytically: per image column the ray's 2D
+footprint is slab-tested against every box once, and per row only the boxes that column crosses
+are checked in height.
 
 Shading is TinyRenderer's as pybullet configures it here (no shadows, a directional light
 :data:`sim_bridge.worlds.rendering.LIGHT_DIRECTION`, ambient / diffuse / specular coefficients

@@ -1,12 +1,12 @@
 """Which worlds a network client may ask the sim bridge for (``sim/reset``'s ``world``).
 
-Before this module a reset with ``{"world": "<path>.yaml"}`` made the bridge read any YAML
-file on the machine, and the image file that YAML names, and its error reply said whether the
-file existed and quoted its first line (issue 12, defect 6). A network request may now name:
+A reset's ``world`` comes from the network, so it must not make the bridge read any YAML file
+on the machine (or the image file that YAML names), and no error reply may tell whether a file
+exists or quote its contents. A network request may name:
 
 * a named world (``test-a``, ``val-03``, ``procgen-test-12``; the val and procgen-test suites
-  were refused until ``pew-nav eval --through-runtime --worlds val`` needed them) or a seed
-  (``123``, ``"seed-123"``);
+  too, which ``pew-nav eval --through-runtime --worlds val`` needs) or a seed (``123``,
+  ``"seed-123"``);
 * a ROS map file inside one of the directories the bridge was started with
   (``pew-nav sim --maps DIR``, repeatable), by its name relative to such a directory or by a
   path that resolves inside one; the image the YAML names must resolve inside one too.

@@ -1,10 +1,9 @@
 """The lattice, the palette and the rectangle helpers every world builder shares.
 
 Generated homes (:mod:`sim_bridge.worlds.generate`), their furniture
-(:mod:`sim_bridge.worlds.furniture`)
-and ROS maps (:mod:`sim_bridge.worlds.ros_map`) all end as
-:class:`~sim_bridge.worlds.floorplan.Box` es made
-here, so pybullet, the raster and the pictures agree on what is solid and what colour it is.
+(:mod:`sim_bridge.worlds.furniture`) and ROS maps (:mod:`sim_bridge.worlds.ros_map`) all end as
+:class:`~sim_bridge.worlds.floorplan.Box` objects made here, so pybullet, the raster and the
+pictures agree on what is solid and what colour it is.
 """
 
 from __future__ import annotations

@@ -193,8 +193,8 @@ class WorldMap:
     """A world's raster, the robot's free space, its components and cached distance fields.
 
     Build one per world and robot radius and query it many times: component look-ups are O(1),
-    a geodesic costs one Dijkstra per distinct start (or goal) cell, ~10-30 ms for a home, and
-    the last ``cache_size`` fields are kept.
+    a geodesic costs one Dijkstra per distinct start (or goal) cell (``benchmarks/bench_world.py``
+    times a cold and a warm query), and the last ``cache_size`` fields are kept.
 
     Accuracy of :meth:`geodesic`: a 16-neighbour grid path between cell centres through free
     cells, plus the two straight offsets from the query points to their cell centres. It is
