@@ -162,8 +162,8 @@ class LatestValue(Generic[M]):
 
     Decoding runs in zenoh's callback (cheap: ``benchmarks/bench_zenoh.py --codec-only`` times
     it), so arrival time is stamped before any queueing and bad bytes are counted when they
-    arrive; a bad sample never replaces the last good one. The callback only takes a lock held for a few assignments, so it never
-    blocks zenoh's thread. ``wait_newer`` lets a control loop align its phase to the stream.
+    arrive; a bad sample never replaces the last good one. The callback only takes a lock held for
+    a few assignments, so it never blocks zenoh's thread. ``wait_newer`` lets a control loop align its phase to the stream.
     """
 
     def __init__(
