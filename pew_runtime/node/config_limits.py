@@ -1,13 +1,13 @@
 """The valid range of every numeric ``pew-nav run`` setting, checked before anything starts.
 
 ``config.py`` refuses values that are not numbers, not finite, or not positive. This module adds
-the upper (and sensible lower) bounds, which depend on the spec the models were trained for and
-on the machine. Without them a PEW loop at 1 GHz burns most of a core,
-``models.threads = 100000`` hangs the start, ``stats_window = 1e13`` asks for terabytes, a rate
-of ``1e-300`` Hz kills its loop with an OverflowError, and ``scan_timeout_s = 1e9`` silently
-switches off the stale-scan stop. :func:`limits` is the table (``docs/runtime.md``, "Valid
-ranges", prints the same ranges); :func:`check_limits` raises :class:`~pew_runtime.node.config.ConfigError` naming
-the key, the range and the value.
+the upper (and sensible lower) bounds, which depend on the spec the models were trained for and on
+the machine. Without them a PEW loop at 1 GHz burns most of a core, ``models.threads = 100000``
+hangs the start, ``stats_window = 1e13`` asks for terabytes, a rate of ``1e-300`` Hz kills its loop
+with an OverflowError, and ``scan_timeout_s = 1e9`` silently switches off the stale-scan stop.
+:func:`limits` is the table (``docs/runtime.md``, "Valid ranges", prints the same ranges);
+:func:`check_limits` raises :class:`~pew_runtime.node.config.ConfigError` naming the key, the range
+and the value.
 
 Watchdog timeouts are held to a few control periods (a stop must follow stale data quickly);
 ``watchdog.long_timeouts = true`` allows up to :data:`LONG_TIMEOUT_S` for a robot whose sensors

@@ -160,10 +160,11 @@ class Received(Generic[M]):
 class LatestValue(Generic[M]):
     """Subscribe to ``key`` and keep only the newest good sample of type ``kind``.
 
-    Decoding runs in zenoh's callback (cheap: ``benchmarks/bench_zenoh.py --codec-only`` times
-    it), so arrival time is stamped before any queueing and bad bytes are counted when they
-    arrive; a bad sample never replaces the last good one. The callback only takes a lock held for
-    a few assignments, so it never blocks zenoh's thread. ``wait_newer`` lets a control loop align its phase to the stream.
+    Decoding runs in zenoh's callback (cheap: ``benchmarks/bench_zenoh.py --codec-only`` times it),
+    so arrival time is stamped before any queueing and bad bytes are counted when they arrive; a bad
+    sample never replaces the last good one. The callback only takes a lock held for a few
+    assignments, so it never blocks zenoh's thread. ``wait_newer`` lets a control loop align its
+    phase to the stream.
     """
 
     def __init__(
