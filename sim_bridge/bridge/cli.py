@@ -101,8 +101,8 @@ def _parser() -> argparse.ArgumentParser:
         "--physics",
         choices=PHYSICS,
         default="pybullet",
-        help="pybullet dynamics (default) or the training env's kinematics, grid lidar and "
-        "collision (camera still pybullet); see docs/bridge.md",
+        help="pybullet dynamics (default) or the training env's kinematics, grid lidar, "
+        "ray-cast camera and collision; see docs/bridge.md",
     )
     p.add_argument(
         "--camera-every-step",

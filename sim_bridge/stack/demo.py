@@ -99,7 +99,11 @@ def _parse_band(text: str) -> tuple[float, float]:
 
 def _parser() -> argparse.ArgumentParser:
     p = Parser(prog="pew-nav demo", description=__doc__)
-    p.add_argument("--world", default="test-c", help="world name or seed (default test-c)")
+    p.add_argument(
+        "--world",
+        default="test-c",
+        help="world name (test-c, val-03, ...), seed, or a ROS map .yaml (default test-c)",
+    )
     p.add_argument("--distance", type=_parse_band, default=(8.0, 10.0), help="start-goal band, m")
     p.add_argument("--seed", type=int, default=0, help="seeds the start/goal draw")
     p.add_argument("--models", default="models", help="exported model directory")
