@@ -539,3 +539,19 @@ def test_cli_runs_until_sigterm_and_stops_the_robot() -> None:
             assert launcher.stop(proc, timeout_s=15) == 0  # SIGTERM
             assert abs(odoms.messages[-1].vx) < 0.02
         assert "listening on tcp/127.0.0.1:" in proc.output()
+
+
+def test_sensor_grids_start_at_the_episodes_first_instant() -> None:
+    """``Schedule.restart`` puts the grid's origin at the episode's start: which steps carry a
+    camera frame is then the same in every run of an episode, whatever the bridge's clock
+    read at the reset (the 5 Hz camera used to be phased to absolute sim time)."""
+    from sim_bridge.bridge.config import Schedule
+
+    def due_steps(start_step: int) -> list[int]:
+        camera = Schedule(0.2)
+        for k in range(start_step):  # the bridge idling before the reset, 0.1 s steps
+            camera.due(k * 0.1)
+        camera.restart(start_step * 0.1)
+        return [k for k in range(8) if camera.due((start_step + k) * 0.1)]
+
+    assert due_steps(0) == due_steps(3) == due_steps(4) == [0, 2, 4, 6]

@@ -12,7 +12,7 @@ import pytest
 pytest.importorskip("pybullet")
 
 from pew_runtime.contract.spec import DEFAULT_SPEC, LidarSpec, RobotSpec, Spec
-from sim_bridge.bridge.pybullet_sim import PybulletSim, SimOdometry
+from sim_bridge.bridge.pybullet_sim import OdometryNoise, PybulletSim, SimOdometry
 from sim_bridge.grid.fast_backend import GridWorldBackend
 from sim_bridge.worlds.floorplan import Box, World
 from sim_bridge.worlds.ros_map import world_from_masks
@@ -284,3 +284,21 @@ def test_close_is_idempotent_and_a_closed_sim_refuses_work() -> None:
     sim.close()
     with pytest.raises(RuntimeError, match="closed"):
         sim.scan()
+
+
+def test_an_episodes_odometry_noise_is_the_same_whatever_came_before() -> None:
+    """The noise stream restarts at each placement (seeded by the seed and the placement count),
+    so an episode's noisy odometry does not depend on how many messages the bridge sent while
+    it idled before the reset."""
+
+    def episode(idle_draws: int) -> np.ndarray:
+        noise = OdometryNoise(seed=3, std=0.05)
+        noise.restart()  # the bridge's first placement (its home pose)
+        for _ in range(idle_draws):
+            noise.apply(np.zeros(8))
+        noise.restart()  # the episode's reset
+        return np.stack([noise.apply(np.zeros(8)) for _ in range(5)])
+
+    np.testing.assert_array_equal(episode(0), episode(37))
+    assert np.abs(episode(0)).max() > 0  # it is noise, not zeros
+    assert np.all(np.abs(episode(0)[:, 2]) <= np.pi)  # yaw stays wrapped

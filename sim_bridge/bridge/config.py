@@ -87,16 +87,21 @@ class BridgeStats:
 
 @dataclass
 class Schedule:
-    """Deadlines on a sim-time grid ``k * period``; a missed deadline is skipped, not queued."""
+    """Deadlines on a sim-time grid ``origin + k * period``; a missed deadline is skipped, not
+    queued. ``restart`` moves the grid's origin (an episode's first instant), so what is due in
+    an episode never depends on how long the bridge ran before it."""
 
     period: float
     next_due: float = 0.0
+    origin: float = 0.0
 
-    def align(self, now: float) -> None:
-        self.next_due = math.ceil((now - EPS) / self.period) * self.period
+    def restart(self, now: float) -> None:
+        """Put the grid's origin at ``now``: due now, then every period after."""
+        self.origin = self.next_due = now
 
     def due(self, now: float) -> bool:
         if now + EPS < self.next_due:
             return False
-        self.next_due = (math.floor((now + EPS) / self.period) + 1) * self.period
+        k = math.floor((now + EPS - self.origin) / self.period) + 1
+        self.next_due = self.origin + k * self.period
         return True

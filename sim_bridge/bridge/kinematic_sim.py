@@ -23,12 +23,10 @@ float32/float64 wire encoding and the runtime's decision timing, which is what
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from pew_runtime.contract.spec import DEFAULT_SPEC, Spec
-from sim_bridge.bridge.pybullet_sim import PybulletSim, SimOdometry
+from sim_bridge.bridge.pybullet_sim import OdometryNoise, PybulletSim, SimOdometry
 from sim_bridge.grid.fast_backend import GridWorldBackend
 from sim_bridge.grid.raycast_camera import RaycastCamera
 from sim_bridge.worlds.floorplan import World
@@ -50,15 +48,13 @@ class KinematicSim:
         seed: int = 0,
         odom_noise: float = 0.0,
     ) -> None:
-        if odom_noise < 0:
-            raise ValueError(f"odom_noise must be >= 0, got {odom_noise}")
-        self.world, self.spec, self.gui, self.odom_noise = world, spec, gui, odom_noise
+        self.world, self.spec, self.gui = world, spec, gui
+        self.odom_noise = OdometryNoise(seed, odom_noise)
         self.time_step = spec.control.ll_period_s
         # One numba thread, as NavWorld: the bridge shares the cores with the runtime.
         self.backend = GridWorldBackend.from_world(world, spec, GRID_RESOLUTION_M, threads=1)
         self._render = PybulletSim(world, spec, gui=gui, seed=seed) if gui else None
         self._camera = RaycastCamera(world, spec)
-        self._rng = np.random.default_rng(seed)
         self._steps = 0
         self._pose = np.zeros(3)
         self._targets = np.zeros(2)  # commanded for the next period
@@ -88,6 +84,7 @@ class KinematicSim:
 
     # ----------------------------------------------------------------------------- control
     def reset(self, pose: tuple[float, float, float]) -> None:
+        self.odom_noise.restart()
         self._pose = np.array([float(v) for v in pose], dtype=np.float64)
         self._targets[:] = 0.0
         self._applied[:] = 0.0
@@ -117,9 +114,7 @@ class KinematicSim:
         v = robot.wheel_radius * (wl + wr) / 2.0
         w = robot.wheel_radius * (wr - wl) / robot.wheel_separation
         values = np.array([*self._pose, v, 0.0, w, wl, wr])
-        if self.odom_noise > 0:
-            values = values + self._rng.normal(0.0, self.odom_noise, size=values.shape)
-            values[2] = math.remainder(values[2], 2.0 * math.pi)
+        values = self.odom_noise.apply(values)
         return SimOdometry(*(float(x) for x in values), stamp=self.time)
 
     def in_collision(self) -> bool:

@@ -241,7 +241,11 @@ class Bridge:
     # Episodes calls these on the sim thread: the loop hears of the episode, then the wire does.
     def _episode_started(self) -> None:
         self._loop.episode_started()
-        self._goals.align(self.now)  # due now: the goal goes out before the first scan
+        # Every sensor's grid starts at the episode's first instant (the goal is due now, so it
+        # goes out before the first scan): which camera frame a step sees is then the same in
+        # every run of an episode, however long the bridge idled before the reset.
+        for schedule in (self._scans, self._images, self._odoms, self._goals):
+            schedule.restart(self.now)
         self._publish_goal()
         self._goals.due(self.now)
         self._publish_episode()

@@ -79,6 +79,31 @@ class SimOdometry:
     stamp: float  # sim seconds
 
 
+class OdometryNoise:
+    """Gaussian noise of std ``std`` on every odometry field (yaw wrapped), one stream per
+    placement of the robot: ``restart`` (each reset) seeds it from ``(seed, placements so far)``,
+    so an episode's noise never depends on how many odometry messages came before it."""
+
+    def __init__(self, seed: int, std: float) -> None:
+        if std < 0:
+            raise ValueError(f"odom_noise must be >= 0, got {std}")
+        self.seed, self.std = seed, std
+        self._placements = 0
+        self._rng = np.random.default_rng((seed, 0))
+
+    def restart(self) -> None:
+        self._rng = np.random.default_rng((self.seed, self._placements))
+        self._placements += 1
+
+    def apply(self, values: np.ndarray) -> np.ndarray:
+        """``values`` = (x, y, yaw, ...) with noise added (unchanged when ``std`` is 0)."""
+        if self.std == 0:
+            return values
+        noisy = values + self._rng.normal(0.0, self.std, size=values.shape)
+        noisy[2] = math.remainder(noisy[2], 2.0 * math.pi)
+        return noisy
+
+
 def urdf_path() -> str:
     """Filesystem path of the packaged robot URDF."""
     return str(resources.files("sim_bridge").joinpath("assets", URDF_NAME))
@@ -145,8 +170,6 @@ class PybulletSim:
             raise ValueError(f"geometry must be one of {', '.join(GEOMETRIES)}, got {geometry!r}")
         if time_step <= 0:
             raise ValueError(f"time_step must be > 0, got {time_step}")
-        if odom_noise < 0:
-            raise ValueError(f"odom_noise must be >= 0, got {odom_noise}")
         self.world = world
         self.spec = spec
         self.gui = gui
@@ -154,8 +177,7 @@ class PybulletSim:
         if geometry == "auto":
             geometry = "mesh" if len(world.boxes) > _MESH_ABOVE_BOXES else "boxes"
         self.geometry = geometry
-        self.odom_noise = odom_noise
-        self._rng = np.random.default_rng(seed)
+        self.odom_noise = OdometryNoise(seed, odom_noise)
         self._time = 0.0
         with _quiet_stdout():  # pybullet's C side prints "argv[0]=" on connect
             self._client: BulletClient | None = BulletClient(
@@ -354,6 +376,7 @@ class PybulletSim:
     # ----------------------------------------------------------------------------- control
     def reset(self, pose: tuple[float, float, float]) -> None:
         """Place the robot at rest at ``(x, y, yaw)`` with the wheels stopped."""
+        self.odom_noise.restart()
         bc = self.client
         x, y, yaw = (float(v) for v in pose)
         base_z = self.spec.robot.wheel_radius  # the base frame is the axle, one radius up
@@ -419,9 +442,7 @@ class PybulletSim:
                 bc.getJointState(self.robot, self._right)[1],
             ]
         )
-        if self.odom_noise > 0:
-            values = values + self._rng.normal(0.0, self.odom_noise, size=values.shape)
-            values[2] = math.remainder(values[2], 2.0 * math.pi)
+        values = self.odom_noise.apply(values)
         return SimOdometry(*(float(v) for v in values), stamp=self._time)
 
     def in_collision(self) -> bool:
