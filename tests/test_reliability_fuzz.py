@@ -443,8 +443,13 @@ def _feeds_are_counted_exactly(feed: tuple[str, list[tuple[float, str, bytes]]])
     want = Counter()
     newest, last_valid = -math.inf, None
     for stamp, verdict, payload in items:
-        if verdict == VALID and name in ORDERED and stamp <= newest:
-            verdict = "out_of_order"
+        if verdict == VALID and name in ORDERED and newest > -math.inf:
+            # Time stands still, so the topic's time line is the newest valid stamp: one more
+            # than inputs.stamp_window_s away is off it, one not newer is out of order.
+            if abs(stamp - newest) > STRICT.inputs.stamp_window_s:
+                verdict = "off_time_line"
+            elif stamp <= newest:
+                verdict = "out_of_order"
         if verdict == VALID:
             newest, last_valid = stamp, payload
         want[verdict] += 1
@@ -455,8 +460,10 @@ def _feeds_are_counted_exactly(feed: tuple[str, list[tuple[float, str, bytes]]])
         "received": len(items),
         "valid": want[VALID],
         "undecodable": want[UNDECODABLE],
-        "invalid": want[INVALID] + want["out_of_order"],
+        "invalid": want[INVALID] + want["out_of_order"] + want["off_time_line"],
         "out_of_order": want["out_of_order"],
+        "off_time_line": want["off_time_line"],
+        "time_lines": 0,
     }
     latest = stream.latest()
     if last_valid is None:
@@ -464,7 +471,7 @@ def _feeds_are_counted_exactly(feed: tuple[str, list[tuple[float, str, bytes]]])
     else:
         assert latest is not None and latest.value == _as_reported(decode(stream.kind, last_valid))
         assert latest.seq == want[VALID]
-    if want[UNDECODABLE] + want[INVALID] + want["out_of_order"]:
+    if want[UNDECODABLE] + want[INVALID] + want["out_of_order"] + want["off_time_line"]:
         assert stream.last_problem
     # The same figures reach diagnostics, where an operator reads them.
     rt = Runtime(_stubs(), inputs, _NullOutputs(), SPEC, STRICT, clock=clock)

@@ -121,6 +121,18 @@ CMD_VEL_MODES = ("off", "twist", "twist-stamped")
 
 
 @dataclass(frozen=True)
+class InputsConfig:
+    """How far a sensor stamp may stray from its topic's time line (pew_runtime.node.inputs)."""
+
+    # Real time: a scan, image or odometry stamp whose offset from the runtime's clock moved
+    # more than this from its topic's time line is refused (off_time_line). Not in lockstep.
+    stamp_window_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        _positive("inputs", self, "stamp_window_s")
+
+
+@dataclass(frozen=True)
 class NavigationConfig:
     """HL decisions and the commands the runtime publishes."""
 
@@ -341,6 +353,7 @@ class RuntimeConfig:
     models: ModelsConfig = field(default_factory=ModelsConfig)
     loops: LoopsConfig = field(default_factory=LoopsConfig)
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
+    inputs: InputsConfig = field(default_factory=InputsConfig)
     navigation: NavigationConfig = field(default_factory=NavigationConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     sensors: SensorsConfig = field(default_factory=SensorsConfig)

@@ -106,6 +106,13 @@ def limits(cfg: RuntimeConfig, spec: Spec) -> list[Limit]:
         watchdog("odom_timeout_s", t, t, "LL"),
         watchdog("stall_timeout_s", 1.5 * t, t, "LL"),  # a command is due every period
         watchdog("image_timeout_s", camera_t, camera_t, "camera"),
+        Limit(
+            "inputs.stamp_window_s",
+            0.1,
+            3600.0,
+            "s",
+            "a stamp this far off its topic's time line is refused",
+        ),
         Limit("navigation.pew_max_age_s", 0.0, MAX_PEW_AGE_S, "s", "", lo_open=True),
         Limit(
             "navigation.contact_distance_m",

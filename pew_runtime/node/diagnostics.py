@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 from pew_runtime.node.navigator import NavState
 from pew_runtime.wire.types import DiagnosticLevel, Diagnostics, DiagnosticStatus
+from pew_runtime.wire.validate import clip
 
 if TYPE_CHECKING:
     from pew_runtime.node.runtime import Runtime
@@ -113,8 +114,8 @@ def diagnostics_message(rt: Runtime) -> Diagnostics:
         DiagnosticStatus(
             name=DIAGNOSTIC_PREFIX + "navigation",
             level=level,
-            message=state + (f": {nav['reason']}" if nav["reason"] else ""),
-            values={k: _fmt(v) for k, v in nav.items()},
+            message=state + (f": {clip(nav['reason'])}" if nav["reason"] else ""),
+            values={k: clip(_fmt(v)) for k, v in nav.items()},
         )
     ]
     for name, stats in snap["loops"].items():
@@ -171,19 +172,23 @@ def diagnostics_message(rt: Runtime) -> Diagnostics:
             inputs[f"{name}_{key}"] = str(value)
         bad += counts["undecodable"] + counts["invalid"]
         if snap["last_problem"][name]:
-            inputs[f"{name}_last_problem"] = snap["last_problem"][name]
+            inputs[f"{name}_last_problem"] = clip(snap["last_problem"][name])
     inputs.update({k: str(v) for k, v in snap["counts"].items()})
     inputs.update({f"tf_{k}": str(v) for k, v in snap["tf"].items()})
     if rt.inputs.tf is not None and rt.inputs.tf.last_problem:
-        inputs["tf_last_problem"] = rt.inputs.tf.last_problem
+        inputs["tf_last_problem"] = clip(rt.inputs.tf.last_problem)
     if snap["last_error"]:
-        inputs["last_error"] = snap["last_error"]
+        inputs["last_error"] = clip(snap["last_error"])
+    level = DiagnosticLevel.WARN if bad or snap["counts"]["errors"] else DiagnosticLevel.OK
+    message = f"{bad} bad messages, {snap['counts']['errors']} errors"
+    if refused := snap["tf"].get("static_refused", 0):
+        # A peer tried to move a latched mount: the robot is not driven on it, but an operator
+        # must hear of it.
+        level = DiagnosticLevel.ERROR
+        message += f"; {refused} tf_static changes refused (latched)"
     statuses.append(
         DiagnosticStatus(
-            name=DIAGNOSTIC_PREFIX + "inputs",
-            level=DiagnosticLevel.WARN if bad or snap["counts"]["errors"] else DiagnosticLevel.OK,
-            message=f"{bad} bad messages, {snap['counts']['errors']} errors",
-            values=inputs,
+            name=DIAGNOSTIC_PREFIX + "inputs", level=level, message=message, values=inputs
         )
     )
     stamp = rt.now() if rt.sim else time.time()

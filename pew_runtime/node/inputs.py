@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 import math
 import threading
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
@@ -30,6 +31,7 @@ from pew_runtime.wire.validate import (
 )
 
 M = TypeVar("M")
+MAX_SOURCES = 16  # publishers whose order a stream keeps (least recently heard dropped first)
 
 
 @dataclass(frozen=True)
@@ -38,6 +40,16 @@ class Sample(Generic[M]):
     received: float  # runtime clock seconds when it arrived
     seq: int  # 1 for the first valid sample, +1 for each after
     order: int = 0  # arrival index across all streams of one Inputs (Stream.arrival_order)
+
+
+@dataclass
+class _TimeLine:
+    """A stream's time line: stamp minus arrival of its publisher's samples, that publisher,
+    and when it last sent a valid one."""
+
+    offset: float
+    source: str
+    last: float
 
 
 def _no_order(_: Any) -> int:
@@ -55,12 +67,24 @@ class Stream(Generic[M]):
     pull the LL above its rate: docs/results.md, "The LL rate under floods and odd lidars").
     Lockstep still answers every arrival (``arrivals``, ``wait_arrival``, ``last_decoded``).
 
-    With ``reorder_window_s`` a stamped sample no newer than the newest valid one (delivered
-    out of order, or a duplicate) is refused and counted as invalid (and in ``out_of_order``):
-    acting on it would act on old data as if it were fresh, since ages are arrival times. Once
-    the newest valid sample is older than the window, an older stamp starts a new time line
-    instead (a restarted sim bridge stamps from 0 again; a robot's clock stepped back), so a
-    stream never stays refused for longer than the window.
+    Time lines, per source and against the runtime's clock. With ``reorder_window_s`` a
+    stamped sample is checked against the stream's *time line*: the offset of stamps from the
+    runtime's clock (stamp minus arrival), set by the publisher that started the line and
+    followed as it drifts. With ``stamp_window_s`` a sample whose offset is further than that
+    from the line's is refused (``off_time_line``, counted as invalid) and touches nothing: a
+    peer stamping one hour ahead can neither be acted on nor make later sane data look old.
+    Order is kept per publisher (``source``: the rmw_zenoh attachment's GID, or zenoh's source
+    info; one anonymous source where a sample carries neither): a stamp no newer than the newest
+    valid one *of its own publisher* (delivered out of order, or a duplicate) is refused
+    (``out_of_order``), since ages are arrival times and acting on it would act on old data as
+    if it were fresh; another publisher's stamps never refuse it.
+
+    Once the line's publisher has sent nothing valid for ``reorder_window_s``, a sample off the
+    line, or one that goes back on its publisher's stamps, or one from another publisher starts
+    a *new time line* (a restarted sim bridge stamps from 0 again; a driver restarted; a clock
+    stepped): every publisher's order is forgotten, :attr:`time_lines` counts it and
+    :attr:`line_start_order` holds that sample's arrival number (the runtime clears the goal on
+    a new odometry line), so a stream never stays refused for longer than the window.
     """
 
     def __init__(
@@ -71,13 +95,21 @@ class Stream(Generic[M]):
         validate: Callable[[M], list[str]] | None = None,
         reorder_window_s: float | None = None,
         adapt: Callable[[M], M] | None = None,
+        stamp_window_s: float | None = None,
     ) -> None:
         self.name, self.kind, self._clock, self._validate = name, kind, clock, validate
         # Brings another sensor layout to the spec's before validation (sensor_adapt); raises
         # AdaptError when it cannot, which makes the message invalid with that reason.
         self._adapt = adapt
         self._reorder_window_s = reorder_window_s
+        self._stamp_window_s = stamp_window_s
         self.out_of_order = 0
+        self.off_time_line = 0
+        self._line: _TimeLine | None = None
+        # source -> (newest valid stamp, when it arrived); sources are wire data: bounded, LRU.
+        self._sources: OrderedDict[str, tuple[float, float]] = OrderedDict()
+        self.time_lines = 0  # new time lines after the first
+        self.line_start_order = 0  # arrival number of the sample that started the newest line
         self._cond = threading.Condition(threading.Lock())
         self._latest: Sample[M] | None = None
         self._last_decoded: M | None = None
@@ -100,7 +132,8 @@ class Stream(Generic[M]):
         self.last_order = 0
 
     # Called from zenoh's threads (or a test) ---------------------------------------------
-    def offer_bytes(self, payload: bytes | bytearray | memoryview) -> None:
+    def offer_bytes(self, payload: bytes | bytearray | memoryview, source: str = "") -> None:
+        """A payload as it came off the wire; ``source`` names its publisher (``""``: unknown)."""
         trace = self.trace
         if trace is not None:
             trace.begin()
@@ -113,13 +146,13 @@ class Stream(Generic[M]):
             return
         if trace is not None:
             trace.mark(DECODED)
-        self._offer(value, now, payload)
+        self._offer(value, now, payload, source)
 
-    def offer(self, value: M) -> None:
-        """An already decoded message (in-process feeds, tests)."""
-        self._offer(value, self._clock.now())
+    def offer(self, value: M, source: str = "") -> None:
+        """An already decoded message (in-process feeds, tests) from publisher ``source``."""
+        self._offer(value, self._clock.now(), source=source)
 
-    def _offer(self, value: M, now: float, payload: Any = None) -> None:
+    def _offer(self, value: M, now: float, payload: Any = None, source: str = "") -> None:
         if self._adapt is not None:
             try:
                 value = self._adapt(value)
@@ -133,9 +166,16 @@ class Stream(Generic[M]):
             problems += self._validate(value) if self._validate else []
         except Exception as exc:  # a validator tripping on odd content is still bad input
             problems = [f"validation failed: {exc}"]
-        self._store(value, now, problems, payload)
+        self._store(value, now, problems, payload, source)
 
-    def _store(self, value: M | None, now: float, problems: list[str], payload: Any = None) -> None:
+    def _store(
+        self,
+        value: M | None,
+        now: float,
+        problems: list[str],
+        payload: Any = None,
+        source: str = "",
+    ) -> None:
         with self._cond:
             self._arrivals += 1
             self._last_arrival = now
@@ -145,9 +185,8 @@ class Stream(Generic[M]):
                 self.last_problem = problems[0]
             else:
                 self._last_decoded = value
-                if not problems and (order := self._order_problem(value, now)):
+                if not problems and (order := self._time_line(value, now, source, arrival)):
                     problems = [order]
-                    self.out_of_order += 1
                 if problems:
                     self.invalid += 1
                     self.last_problem = "; ".join(problems)
@@ -162,18 +201,60 @@ class Stream(Generic[M]):
         if hook is not None and not problems and value is not None:
             hook(now)
 
-    def _order_problem(self, value: M, now: float) -> str:
-        """Why ``value`` is out of order ('' if it is not); the caller holds the lock."""
-        latest = self._latest
-        if self._reorder_window_s is None or latest is None:
+    def _time_line(self, value: M, now: float, source: str, arrival: int) -> str:
+        """Check ``value`` against the time line and its publisher's order ('' if it is
+        accepted, which records it); the caller holds the lock."""
+        window = self._reorder_window_s
+        stamp = getattr(value, "stamp", None)
+        if window is None or stamp is None:
             return ""
-        stamp, newest = getattr(value, "stamp", None), getattr(latest.value, "stamp", None)
-        if stamp is None or newest is None or stamp > newest:
+        offset, line = stamp - now, self._line
+        if line is None:
+            self._line = _TimeLine(offset, source, now)
+            self._accept(source, stamp, now)
             return ""
-        if now - latest.received > self._reorder_window_s:
-            return ""  # the newest is stale: a new time line (source restarted), not a reorder
-        what = "duplicate" if stamp == newest else "out of order"
-        return f"{what}: stamp {stamp:.9g} s, newest valid {newest:.9g} s"
+        line_quiet = now - line.last > window
+        off = self._stamp_window_s is not None and abs(offset - line.offset) > self._stamp_window_s
+        if off and not line_quiet:
+            self.off_time_line += 1
+            return (
+                f"off its time line: stamp {stamp:.9g} s is {offset - line.offset:+.6g} s from "
+                f"this topic's line (inputs.stamp_window_s = {self._stamp_window_s:g} s)"
+            )
+        newest = self._sources.get(source)
+        back = newest is not None and stamp <= newest[0]
+        if back and not (line_quiet or now - newest[1] > window):
+            self.out_of_order += 1
+            what = "duplicate" if stamp == newest[0] else "out of order"
+            return f"{what}: stamp {stamp:.9g} s, newest valid of its source {newest[0]:.9g} s"
+        if line_quiet and (off or back or source != line.source):
+            # The line's publisher went quiet and this one is not its continuation: a restart.
+            self._sources.clear()
+            self.time_lines += 1
+            self.line_start_order = arrival
+            line.source = source
+        elif back:
+            self._sources.pop(source, None)  # a quiet non-owner restarted: only its own order
+        if line_quiet:
+            line.source = source
+        if source == line.source:
+            line.offset, line.last = offset, now  # follows the publisher's drift
+        self._accept(source, stamp, now)
+        return ""
+
+    def _accept(self, source: str, stamp: float, now: float) -> None:
+        sources = self._sources
+        sources[source] = (stamp, now)
+        sources.move_to_end(source)
+        while len(sources) > MAX_SOURCES:
+            sources.popitem(last=False)
+
+    def restart_time_line(self) -> None:
+        """Forget the time line and every publisher's order: the next sample starts a new line
+        (lockstep, when the simulator's clock went back)."""
+        with self._cond:
+            self._line = None
+            self._sources.clear()
 
     # Read by the loops ----------------------------------------------------------------------
     def latest(self) -> Sample[M] | None:
@@ -224,6 +305,8 @@ class Stream(Generic[M]):
             "undecodable": self.decode_errors,
             "invalid": self.invalid,
             "out_of_order": self.out_of_order,  # included in invalid
+            "off_time_line": self.off_time_line,  # included in invalid
+            "time_lines": self.time_lines,  # new time lines after the first
         }
 
 
@@ -299,6 +382,10 @@ class Inputs:
         )
         image_adapter = ImageAdapter(spec.camera) if sensors.adapt else None
         image_check = image_adapter.problems if image_adapter else lambda m: validate_image(m, spec)
+        # In real time every sensor stamp must follow its topic's time line within
+        # inputs.stamp_window_s of the runtime's clock; in lockstep stamps are the simulator's
+        # time, which runs at any pace against ours, so only the order is kept.
+        window = None if config.sim.enabled else config.inputs.stamp_window_s
         return cls(
             scan=Stream(
                 "scan",
@@ -307,10 +394,18 @@ class Inputs:
                 lambda m: validate_scan(m, spec),
                 wd.scan_timeout_s,
                 adapt=scan_adapter,
+                stamp_window_s=window,
             ),
-            image=Stream("image", Image, clock, image_check, wd.image_timeout_s),
+            image=Stream(
+                "image", Image, clock, image_check, wd.image_timeout_s, stamp_window_s=window
+            ),
             odom=Stream(
-                "odom", Odometry, clock, lambda m: validate_odometry(m, spec), wd.odom_timeout_s
+                "odom",
+                Odometry,
+                clock,
+                lambda m: validate_odometry(m, spec),
+                wd.odom_timeout_s,
+                stamp_window_s=window,
             ),
             goal=Stream(
                 "goal",
@@ -347,6 +442,11 @@ class Inputs:
 
     def streams(self) -> dict[str, Stream[Any]]:
         return {s.name: s for s in (self.scan, self.image, self.odom, self.goal, self.clock)}
+
+    def restart_time_lines(self) -> None:
+        """Every stream starts a new time line with its next sample."""
+        for stream in self.streams().values():
+            stream.restart_time_line()
 
     def set_tap(self, tap: Callable[[str, bytes | bytearray | memoryview], None]) -> None:
         """Hand every input payload, as it arrives, to ``tap(topic, payload)`` (topic: scan,

@@ -23,15 +23,22 @@ them onto what the models expect, once per message, in the runtime's input path:
   Images without colour (mono8, 8UC1) or with an ambiguous channel order (8UC3, 8UC4), and
   empty images, are refused with the reason: the PEW model only knows RGB.
 
-Plans (index arrays) are built once per sensor layout and cached, so the per-message cost is a
-gather and a reduction (``benchmarks/bench_sensor_adapt.py`` measures it).
+Plans (index arrays) are built once per sensor layout and cached (the :data:`MAX_PLANS` most
+recently used layouts), so the per-message cost is a gather and a reduction
+(``benchmarks/bench_sensor_adapt.py`` measures it). Building a plan costs up to beams x spec
+beams (each spec beam no sensor beam falls on looks for its nearest one), so a scan whose
+product exceeds :data:`MAX_PLAN_CELLS` is refused before anything is built: a peer sending huge
+scans with a new layout every message gets a cheap refusal, not a plan per message.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass, replace
+from typing import Generic, TypeVar
 
 import numpy as np
 
@@ -43,6 +50,41 @@ COLOUR_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8")
 # Channel order that gives RGB, per encoding.
 _TO_RGB = {"rgb8": (0, 1, 2), "bgr8": (2, 1, 0), "rgba8": (0, 1, 2), "bgra8": (2, 1, 0)}
 _MAX_SCAN_BEAMS = 100_000  # a sane LaserScan; beyond it the plan itself would cost too much
+# Sensor beams x spec beams a resampling plan may cost (360 spec beams: ~11,600 sensor beams,
+# well above any 2D lidar's); the nearest-beam search runs in chunks of _PLAN_CHUNK cells.
+MAX_PLAN_CELLS = 1 << 22
+_PLAN_CHUNK = 1 << 18
+MAX_PLANS = 16  # sensor layouts whose plans are kept (least recently used dropped first)
+
+
+V = TypeVar("V")
+
+
+class _Lru(Generic[V]):
+    """A dict of at most ``size`` entries; the least recently used goes first (thread-safe)."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._items: OrderedDict[Hashable, V] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key: Hashable) -> V | None:
+        with self._lock:
+            value = self._items.get(key)
+            if value is not None:
+                self._items.move_to_end(key)
+            return value
+
+    def put(self, key: Hashable, value: V) -> V:
+        with self._lock:
+            self._items[key] = value
+            self._items.move_to_end(key)
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+            return value
+
+    def __len__(self) -> int:
+        return len(self._items)
 
 
 class AdaptError(ValueError):
@@ -95,12 +137,14 @@ class _ScanPlan:
         hit = np.zeros(beams, dtype=bool)
         hit[j[keep]] = True
         empty = np.nonzero(~hit)[0]
-        if len(empty):
-            phi = lidar.angle_min + lidar.angle_increment * empty
+        rows = max(1, _PLAN_CHUNK // n)  # spec beams per chunk: memory stays bounded
+        for lo in range(0, len(empty), rows):
+            part = empty[lo : lo + rows]
+            phi = lidar.angle_min + lidar.angle_increment * part
             diff = np.abs(_wrap(phi[:, None] - theta[None, :]))
             nearest = diff.argmin(axis=1)
-            covered = diff[np.arange(len(empty)), nearest] <= abs(inc) / 2.0 + 1e-9
-            pairs_bin.append(empty[covered])
+            covered = diff[np.arange(len(part)), nearest] <= abs(inc) / 2.0 + 1e-9
+            pairs_bin.append(part[covered])
             pairs_beam.append(nearest[covered])
         bins = np.concatenate(pairs_bin)
         src = np.concatenate(pairs_beam)
@@ -144,8 +188,14 @@ class ScanAdapter:
         self.resample = resample
         self._angle_min = float(np.float32(lidar.angle_min))
         self._inc = float(np.float32(lidar.angle_increment))
-        self._plans: dict[tuple[int, float, float, Mount], _ScanPlan] = {}
-        self._trig: dict[tuple[int, float, float, Mount], tuple[np.ndarray, np.ndarray]] = {}
+        # Keyed by layout fields from the wire: bounded, least recently used dropped first.
+        self._plans: _Lru[_ScanPlan] = _Lru(MAX_PLANS)
+        self._trig: _Lru[tuple[np.ndarray, np.ndarray]] = _Lru(MAX_PLANS)
+
+    @property
+    def cached_plans(self) -> int:
+        """Sensor layouts whose plans are cached (at most :data:`MAX_PLANS` of each kind)."""
+        return len(self._plans) + len(self._trig)
 
     def mount_for(self, frame_id: str) -> Mount:
         """The lidar's mount for a scan in ``frame_id``; AdaptError while ``mount_of`` does not
@@ -181,6 +231,11 @@ class ScanAdapter:
         inc, a0 = float(scan.angle_increment), float(scan.angle_min)
         if not 0 < n <= _MAX_SCAN_BEAMS:
             raise AdaptError(f"cannot adapt a scan of {n} beams")
+        if n * self.lidar.beams > MAX_PLAN_CELLS:
+            raise AdaptError(
+                f"a scan of {n} beams would cost a resampling plan of {n} x "
+                f"{self.lidar.beams} spec beams, more than {MAX_PLAN_CELLS:,} cells"
+            )
         if not (math.isfinite(inc) and math.isfinite(a0)) or inc == 0.0:
             raise AdaptError(f"cannot adapt a scan with angle_increment {inc} from angle_min {a0}")
         if abs(inc) * (n - 1) > 2.0 * math.pi + 1e-3:
@@ -194,9 +249,7 @@ class ScanAdapter:
         else:
             plan = self._plans.get(key)
             if plan is None:
-                if len(self._plans) > 16:  # a driver changing layout every scan: keep it bounded
-                    self._plans.clear()
-                plan = self._plans[key] = _ScanPlan(n, a0, inc, self.lidar, mount.yaw)
+                plan = self._plans.put(key, _ScanPlan(n, a0, inc, self.lidar, mount.yaw))
             out = plan.apply(ranges)
         return Scan(
             stamp=scan.stamp,
@@ -239,10 +292,8 @@ class ScanAdapter:
         n, a0, inc, mount = key
         trig = self._trig.get(key)
         if trig is None:
-            if len(self._trig) > 16:
-                self._trig.clear()
             theta = a0 + mount.yaw + inc * np.arange(n, dtype=np.float64)
-            trig = self._trig[key] = (np.cos(theta), np.sin(theta))
+            trig = self._trig.put(key, (np.cos(theta), np.sin(theta)))
         cos, sin = trig
         lidar = self.lidar
         out = np.full(lidar.beams, np.inf, dtype=np.float32)
@@ -299,7 +350,7 @@ class ImageAdapter:
 
     def __init__(self, camera: CameraSpec) -> None:
         self.camera = camera
-        self._plans: dict[tuple[int, int], _ImagePlan] = {}
+        self._plans: _Lru[_ImagePlan] = _Lru(8)  # keyed by sizes from the wire
 
     def problems(self, image: Image) -> list[str]:
         """Why this image cannot be adapted to the spec's camera; empty when it can."""
@@ -331,9 +382,7 @@ class ImageAdapter:
         h, w = image.height, image.width
         plan = self._plans.get((h, w))
         if plan is None:
-            if len(self._plans) > 8:
-                self._plans.clear()
-            plan = self._plans[(h, w)] = _ImagePlan(h, w, self.camera)
+            plan = self._plans.put((h, w), _ImagePlan(h, w, self.camera))
         data = image.data[plan.y0 : plan.y0 + plan.ch, plan.x0 : plan.x0 + plan.cw]
         out = _resample(_resample(data, 0, plan.rows), 1, plan.cols)
         # Channel order (and alpha dropped) on the small result: a gather at full size would

@@ -19,7 +19,7 @@ from pew_runtime.node.config import RuntimeConfig
 from pew_runtime.node.inputs import Inputs, Stream
 from pew_runtime.node.loops import MonotonicClock, TimeSource
 from pew_runtime.node.runtime import ModelLike, Runtime
-from pew_runtime.wire.rmw_zenoh import Graph, discover_type_hashes, rmw_keys
+from pew_runtime.wire.rmw_zenoh import Graph, discover_type_hashes, rmw_keys, sample_source
 from pew_runtime.wire.rmw_zenoh import Node as RmwNode
 from pew_runtime.wire.topics import TOPICS, Keys
 from pew_runtime.wire.transport import Publisher
@@ -63,7 +63,7 @@ def subscribe_inputs(inputs: Inputs, session: zenoh.Session, k: Keys) -> None:
         key = getattr(k, name)
 
         def on_sample(sample: zenoh.Sample, stream: Stream[Any] = stream) -> None:
-            stream.offer_bytes(sample.payload.to_bytes())
+            stream.offer_bytes(sample.payload.to_bytes(), _source(sample))
 
         inputs.add_closer(_undeclarer(session.declare_subscriber(key, on_sample)))
     tf = inputs.tf
@@ -86,6 +86,12 @@ def subscribe_inputs(inputs: Inputs, session: zenoh.Session, k: Keys) -> None:
             else:
                 sub = session.declare_subscriber(key, on_tf)
             inputs.add_closer(_undeclarer(sub))
+
+
+def _source(sample: zenoh.Sample) -> str:
+    """The sample's publisher (``rmw_zenoh.sample_source``), for per-publisher time lines."""
+    attachment = sample.attachment
+    return sample_source(None if attachment is None else attachment.to_bytes(), sample.source_info)
 
 
 def _undeclarer(sub: Any) -> Callable[[], None]:

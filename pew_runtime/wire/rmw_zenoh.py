@@ -142,6 +142,21 @@ def parse_attachment(data: bytes) -> tuple[int, int, bytes]:
     return seq, stamp, gid
 
 
+def sample_source(attachment: bytes | None, source_info: object = None) -> str:
+    """Who published a sample, as a short string: ``gid:<hex>`` from an rmw_zenoh attachment,
+    else ``zid:<zid>/<eid>`` from zenoh's source info, else ``""`` (unknown: a zenoh-bridge-ros2dds
+    sample carries neither). Wire data: a malformed attachment is just no GID."""
+    if attachment is not None:
+        try:
+            return "gid:" + parse_attachment(attachment)[2].hex()
+        except (ValueError, struct.error):
+            pass
+    source_id = getattr(source_info, "source_id", None)
+    if source_id is not None:
+        return f"zid:{source_id.zid}/{source_id.eid}"[:80]
+    return ""
+
+
 def rmw_keys(
     k: Keys, domain: int, types: Mapping[str, str], *, any_hash: bool, hashes: str = "rihs01"
 ) -> Keys:

@@ -25,6 +25,25 @@ TWIST_MARGIN = 1.5
 MAX_SCAN_PERIODS = 10.0
 
 
+MAX_TEXT = 256  # characters of any wire string copied into a reason, diagnostics or a log
+
+
+def clip(text: str, limit: int = MAX_TEXT) -> str:
+    """``text`` cut to ``limit`` characters, saying how long it was: a reason that quotes wire
+    data (a 4 MB ``frame_id``) stays small wherever it is copied."""
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... ({len(text)} characters)"
+
+
+def name(text: str, limit: int = 64) -> str:
+    """A wire name (a frame, an encoding) quoted for a reason: ``repr`` of at most ``limit``
+    characters of it, cut before quoting so a huge one costs nothing to format."""
+    if len(text) <= limit:
+        return repr(text)
+    return f"{text[:limit]!r}... ({len(text)} characters)"
+
+
 def validate_stamp(stamp: float) -> list[str]:
     """A stamp a reply can carry: finite and inside builtin_interfaces/Time's int32 seconds.
 
@@ -142,5 +161,5 @@ def validate_goal(goal: GoalPose, odom_frame: str | None) -> list[str]:
     ):
         problems.append(f"goal beyond {MAX_POSITION_M:g} m")
     if odom_frame is not None and goal.frame_id not in ("", odom_frame):
-        problems.append(f"goal frame {goal.frame_id!r}, expected {odom_frame!r} (tf off)")
+        problems.append(f"goal frame {name(goal.frame_id)}, expected {odom_frame!r} (tf off)")
     return problems
