@@ -36,6 +36,7 @@ from pew_runtime.node.tf_buffer import (
 from pew_runtime.wire.codec import decode, encode
 from pew_runtime.wire.rmw_zenoh import Attachment, sample_source
 from pew_runtime.wire.types import (
+    Clock,
     DiagnosticLevel,
     GoalPose,
     Image,
@@ -347,6 +348,11 @@ def test_the_static_pose_cache_is_bounded_whatever_frames_scans_name() -> None:
     for i in range(5_000):
         assert buf.static_pose("base_link", f"frame{i}") is None
     assert buf.counts()["static_cache"] <= MAX_STATIC_CACHE
+    adapter = ScanAdapter(SPEC.lidar, Mount(), lambda frame: None)
+    with pytest.raises(AdaptError, match="frame_id of 4000000 characters"):
+        adapter.mount_for("x" * 4_000_000)
+    buf.add([Transform(0.0, "base_link", "y" * 4_000_000)], static=True)
+    assert buf.counts()["frames"] == 1 and len(buf.last_problem) < 300
     assert buf.static_pose("base_link", "laser") == Pose2D(0.1, 0.0, 0.0)
 
 
@@ -394,3 +400,129 @@ def test_a_cost_bounded_scan_of_a_dense_lidar_is_still_adapted() -> None:
                 angle_increment=2 * math.pi / n, range_min=0.05, range_max=10.0)  # fmt: skip
     out = ScanAdapter(SPEC.lidar, Mount())(scan)
     assert len(out.ranges) == SPEC.lidar.beams and np.allclose(out.ranges, 2.0)
+
+
+# ----------------------------------------------------------------------------------------------
+# Time line resets drop the goal: lockstep clock back, odometry restarted, odometry backwards
+# ----------------------------------------------------------------------------------------------
+
+
+def lockstep_runtime() -> tuple[Runtime, Outputs, FakeClock]:
+    return runtime(RuntimeConfig.from_dict({"sim": {"enabled": True}}))
+
+
+def lockstep_step(rt: Runtime, t: float, ranges: np.ndarray = OPEN_ROOM) -> Any:
+    s = rt.inputs
+    t = round(t, 6)
+    s.clock.offer(Clock(t))
+    s.odom.offer(Odometry(t, 0.0, 0.0, 0.0))
+    s.image.offer(Image(t, np.zeros((128, 128, 3), np.uint8)))
+    s.scan.offer(Scan.for_spec(t, ranges, SPEC))
+    assert rt.sim_step(wait_s=0.0)
+    return rt.outputs.of("cmd_wheels")[-1][0]  # type: ignore[attr-defined]
+
+
+def test_a_sim_clock_jumping_back_starts_a_new_time_line_and_drops_the_goal() -> None:
+    """A simulator reset puts its clock back 50 s while every scan shows contact: no command
+    after the jump moves the robot, the goal is dropped (not driven on), nothing of the old
+    line counts as fresh, and a new goal on the new line drives again."""
+    rt, _, _ = lockstep_runtime()
+    rt.inputs.goal.offer(GoalPose(50.0, 4.0, 0.0))
+    driven = [moving(lockstep_step(rt, 50.0 + 0.1 * i)) for i in range(10)]
+    assert any(driven) and rt.state() == NavState.NAVIGATING
+    after = [moving(lockstep_step(rt, 0.1 * i, WALL)) for i in range(40)]
+    assert not any(after)
+    assert rt.state() == NavState.IDLE and "went back" in rt.nav.reason
+    assert rt.counts["time_line_resets"] == 1 and rt.nav.goal is None
+    # The old goal (stamped 50 s on the old line) is not taken again when sim time passes it.
+    rt.inputs.goal.offer(GoalPose(4.0, 4.0, 0.0))
+    cmds = [moving(lockstep_step(rt, 4.0 + 0.1 * i)) for i in range(10)]
+    assert any(cmds) and rt.state() == NavState.NAVIGATING
+
+
+def test_a_restarted_odometry_source_drops_the_goal_and_waits_for_a_new_one() -> None:
+    """Real time: the odometry's source restarts (a bridge restarted, stamps from 0 after 1.5 s
+    of silence) with no new episode: the robot stops, diagnostics say why, and it waits."""
+    rt, out, clock = runtime()
+    feed_robot(rt, clock, 1.5, stamp=lambda t: 1000.0 + t)
+    s = rt.inputs
+    for i in range(100):  # the restarted source, stamps from 0, from 2.0 s on
+        t = round(2.0 + 0.02 * i, 6)
+        odom = encode(Odometry(0.02 * i, 0.0, 0.0, 0.0))
+        clock.call_at(t, lambda m=odom: s.odom.offer_bytes(m, ROBOT))
+        if i % 5 == 0:
+            scan = encode(Scan.for_spec(0.02 * i, OPEN_ROOM, SPEC))
+            clock.call_at(t + 0.003, lambda m=scan: s.scan.offer_bytes(m, ROBOT))
+    run_until(rt, clock, 1.4)
+    assert rt.state() == NavState.NAVIGATING
+    run_until(rt, clock, 4.0)
+    assert s.odom.counts()["time_lines"] == 1
+    assert rt.state() == NavState.IDLE and "new time line" in rt.nav.reason
+    assert not any(moving(c) for c, t in out.of("cmd_wheels") if t >= 2.0)
+    nav = {x.name: x for x in rt.diagnostics_message().status}["pew_runtime: navigation"]
+    assert "new time line" in nav.message and rt.counts["goals_dropped"] == 1
+
+
+def test_odometry_stamps_running_backwards_stop_the_robot() -> None:
+    """Odometry whose stamps run backwards in small steps: refused as out of order, the robot
+    stops at the watchdog timeout, and the restarted line drops the goal: stop, not drive."""
+    rt, out, clock = runtime()
+    feed_robot(rt, clock, 4.0, stamp=lambda t: t if t < 1.0 else 2.0 - t)
+    run_until(rt, clock, 4.0)
+    late = [moving(c) for c, t in out.of("cmd_wheels") if t >= 1.0 + 0.5 + PERIOD]
+    assert late and not any(late)
+    assert rt.state() == NavState.IDLE and rt.counts["goals_dropped"] >= 1
+
+
+# ----------------------------------------------------------------------------------------------
+# Goals that cannot be brought to odom; strings from the wire; last_error
+# ----------------------------------------------------------------------------------------------
+
+
+def test_a_goal_with_no_transform_yet_stops_the_robot_instead_of_the_old_goal() -> None:
+    rt, out, clock = runtime()
+    feed_robot(rt, clock, 3.0)
+    clock.call_at(
+        1.0, lambda: rt.inputs.goal.offer_bytes(encode(GoalPose(1.0, 2.0, 0.0, frame_id="map")))
+    )
+    run_until(rt, clock, 0.9)
+    assert rt.state() == NavState.NAVIGATING
+    run_until(rt, clock, 2.0)
+    assert rt.state() == NavState.IDLE and "waiting for tf" in rt.nav.reason
+    assert not any(moving(c) for c, t in out.of("cmd_wheels") if t > 1.0 + PERIOD)
+    # Once map -> odom appears the waiting goal is taken.
+    tf_buf = rt.inputs.tf
+    assert tf_buf is not None
+    tf_buf.add([Transform(2.0, "map", "odom")], static=False)
+    run_until(rt, clock, 2.5)
+    assert rt.state() == NavState.NAVIGATING and rt.goals.frame == "map"
+
+
+def test_a_goal_with_a_huge_frame_id_keeps_diagnostics_small() -> None:
+    """One goal with a 4 MB frame_id: refused, and no diagnostics message grows with it."""
+    rt, _, clock = runtime()
+    feed_robot(rt, clock, 1.0, goal=None)
+    clock.call_at(
+        0.5,
+        lambda: rt.inputs.goal.offer_bytes(
+            encode(GoalPose(0.5, 2.0, 0.0, frame_id="x" * 4_000_000))
+        ),
+    )
+    run_until(rt, clock, 1.0)
+    assert rt.inputs.goal.counts()["invalid"] == 1
+    size = len(encode(rt.diagnostics_message()))
+    assert size < 20_000, size
+
+
+def test_the_ll_prewarm_never_writes_junk_into_last_error() -> None:
+    """Junk after a valid scan: the pre-warm decodes the newest valid scan, not the junk, and a
+    real error stays in last_error."""
+    rt, _, clock = runtime()
+    feed_robot(rt, clock, 1.0)
+    run_until(rt, clock, 1.0)
+    rt.faults.fault("ll", ValueError("a real one"), stop_robot=False)
+    for _ in range(20):
+        rt.inputs.scan.offer_bytes(b"\x00\x01\x00\x00junk")
+        rt.ll_prewarm()
+    assert rt.last_error == "ll: ValueError: a real one"
+    assert rt.counts["prewarm_errors"] == 0

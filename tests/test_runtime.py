@@ -658,7 +658,8 @@ def test_prewarm_is_a_dry_tick_that_changes_nothing() -> None:
 
     rt.models["ll"] = StubModel(broken)
     assert not rt.ll_prewarm()  # must not raise
-    assert rt.counts["prewarm_errors"] == 1 and "ll prewarm" in rt.last_error
+    assert rt.counts["prewarm_errors"] == 1 and "ll prewarm" in rt.faults.last_prewarm_error
+    assert rt.last_error == ""  # a warm-up is not a loop error
     assert len(out.sent) == before_sent and rt.nav.state == NavState.NAVIGATING
 
 

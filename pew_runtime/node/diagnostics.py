@@ -26,6 +26,8 @@ RUNTIME_COUNTS = (
     "zero_commands",
     "goal_repeats",
     "goals_waiting_for_tf",
+    "goals_dropped",
+    "time_line_resets",
     "stale_stops",
     "ll_ticks_without_new_scan",
     "scans_skipped",
@@ -94,6 +96,7 @@ def snapshot(rt: Runtime) -> dict[str, Any]:
         "counts": dict(rt.counts),
         "tf": {} if rt.inputs.tf is None else rt.inputs.tf.counts(),
         "last_error": rt.last_error,
+        "prewarm_last_error": rt.faults.last_prewarm_error,
         "sim": {
             "enabled": rt.sim,
             "pew_ticks": rt.lockstep.pew_schedule.ticks,
@@ -179,6 +182,8 @@ def diagnostics_message(rt: Runtime) -> Diagnostics:
         inputs["tf_last_problem"] = clip(rt.inputs.tf.last_problem)
     if snap["last_error"]:
         inputs["last_error"] = clip(snap["last_error"])
+    if snap["prewarm_last_error"]:
+        inputs["prewarm_last_error"] = clip(snap["prewarm_last_error"])
     level = DiagnosticLevel.WARN if bad or snap["counts"]["errors"] else DiagnosticLevel.OK
     message = f"{bad} bad messages, {snap['counts']['errors']} errors"
     if refused := snap["tf"].get("static_refused", 0):

@@ -22,6 +22,7 @@ class FaultGuard:
     ) -> None:
         self._counts, self._fail_goal, self._commands = counts, fail_goal, commands
         self.last_error = ""
+        self.last_prewarm_error = ""  # the LL pre-warm's own (a warm-up, not a loop's error)
 
     def fault(self, where: str, exc: BaseException, *, stop_robot: bool) -> None:
         """Count an error; with ``stop_robot`` (LL, HL) also fail the goal and command zero."""

@@ -1,18 +1,25 @@
 """Goal intake: ``goal_pose`` messages -> the navigator's goal in the odometry frame.
 
 Repeats of the same goal are recognised, goals in another frame wait for (and then follow) their
-transform, and in lockstep a goal waits for the step it belongs to.
+transform, and in lockstep a goal waits for the step it belongs to. A goal that cannot be brought
+to the odometry frame yet stops the robot (the previous goal is dropped, not driven on), and a
+new odometry time line (a driver or bridge restarted, odometry reset) drops the goal: the robot
+stops, diagnostics say why, and the next goal that arrives after it is taken.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 
 from pew_runtime.contract.navigation import TIME_EPS_S
-from pew_runtime.node.inputs import Stream
+from pew_runtime.node.inputs import Sample, Stream
 from pew_runtime.node.navigator import Navigator, NavState
 from pew_runtime.node.tf_buffer import TfBuffer
 from pew_runtime.wire.types import GoalPose
+from pew_runtime.wire.validate import name
 
 
 class GoalIntake:
@@ -26,8 +33,12 @@ class GoalIntake:
         nav: Navigator,
         counts: dict[str, int],
         sim: bool,
+        odom: Stream[Any] | None = None,
     ) -> None:
+        """``odom``: the odometry stream whose new time lines drop the goal."""
         self._stream, self._tf, self._odom_frame = stream, tf, odom_frame
+        self._odom = odom
+        self._odom_lines = 0
         self.nav, self._counts, self.sim = nav, counts, sim
         self._seq = 0
         self._key: tuple[float, float, float, str] | None = None
@@ -50,6 +61,14 @@ class GoalIntake:
         while the last scan of the previous episode is being answered; taking the goal then
         would plan the new episode's first subgoal from the old episode's pose.
         """
+        odom = self._odom
+        if odom is not None and odom.time_lines != self._odom_lines:
+            self._odom_lines, start = odom.time_lines, odom.line_start_order
+            self.clear(
+                "odometry started a new time line (its driver or the bridge restarted, or its "
+                "clock stepped): goal dropped, waiting for a new one",
+                keep=lambda g: g.order > start,
+            )
         goal = self._stream.latest()
         if goal is None or goal.seq == self._seq:
             self._follow_frame()
@@ -70,12 +89,28 @@ class GoalIntake:
             if self._waiting != key:  # (a repeat of the same goal is the same goal)
                 self._waiting = key
                 self._counts["goals_waiting_for_tf"] += 1
+                if self.nav.goal is not None:
+                    # A new goal was asked for: driving on to the old one would go where
+                    # nobody asks any more. Stop until this one can be taken.
+                    self.nav.clear(self.problem)
+                    self.frame = ""
             return False
         self._seq, self._key, self.problem = goal.seq, key, ""
+        self._waiting = None
         self.frame = goal.value.frame_id
         self._raw = (goal.value.x, goal.value.y)
         self.nav.set_goal(xy)
         return True
+
+    def clear(self, reason: str, keep: Callable[[Sample[GoalPose]], bool]) -> None:
+        """Drop the goal (``Navigator.clear``) with ``reason``; the newest goal message counts
+        as taken unless ``keep(sample)`` says it belongs to the new time line."""
+        self._counts["goals_dropped"] += 1
+        self.nav.clear(reason)
+        self.frame, self._key, self._waiting = "", None, None
+        latest = self._stream.latest()
+        if latest is not None and not keep(latest):
+            self._seq = latest.seq
 
     def _in_odom(self, goal: GoalPose) -> np.ndarray | None:
         """The goal in the odometry frame, through TF if it was given in another frame; None
@@ -87,7 +122,7 @@ class GoalIntake:
         pose = None if tf is None else tf.lookup(odom, goal.frame_id)
         if pose is None:
             self.problem = (
-                f"goal in frame {goal.frame_id!r}: no transform to {odom!r} yet; waiting for tf"
+                f"goal in frame {name(goal.frame_id)}: no transform to {odom!r} yet; waiting for tf"
             )
             return None
         return np.array(pose.apply(goal.x, goal.y))

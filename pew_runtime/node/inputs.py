@@ -122,7 +122,9 @@ class Stream(Generic[M]):
         # Called with the arrival time after every valid arrival, in the thread that
         # delivered it (outside the lock); the runtime runs claimed LL ticks from it.
         self.on_arrival: Callable[[float], None] | None = None
-        self.last_payload: bytes | bytearray | memoryview | None = None  # for a dry decode
+        # The newest valid sample's payload (the LL pre-warm decodes it again: a warm-up on the
+        # kind of bytes the next tick decodes, never on junk).
+        self.last_payload: bytes | bytearray | memoryview | None = None
         self.trace: TickTrace | None = None  # stage timestamps (loops.ll_trace_file)
         # Shared by the streams of one Inputs (``Inputs.arrival``): every arrival, good or
         # bad, takes the next number, so lockstep can order a goal against the scan of a step
@@ -138,7 +140,6 @@ class Stream(Generic[M]):
         if trace is not None:
             trace.begin()
         now = self._clock.now()
-        self.last_payload = payload
         try:
             value = decode(self.kind, payload)
         except DecodeError as exc:
@@ -193,6 +194,8 @@ class Stream(Generic[M]):
                 else:
                     self.valid += 1
                     self._latest = Sample(value, now, self.valid, arrival)
+                    if payload is not None:
+                        self.last_payload = payload
             self._cond.notify_all()
         if self.trace is not None:
             self.trace.mark(STORED)

@@ -51,6 +51,10 @@ class SteppedRuntime(Protocol):
         """Take a new goal, if one arrived before the scan numbered ``scan_order``."""
         ...
 
+    def new_time_line(self, reason: str, now: float) -> None:
+        """The sim clock went back: drop the goal; nothing of the old line is fresh."""
+        ...
+
     def decision_due(self, now: float) -> bool: ...
 
     def decide(self, now: float) -> None:
@@ -129,6 +133,7 @@ class Lockstep:
         self._zeroed_at = -math.inf  # the clock stamp of the sim watchdog's last stop
         self._first_clock: float | None = None
         self._image_stamps: list[float] = []
+        self._last_now: float | None = None  # the previous step's time
 
     def step(self, wait_s: float = 0.1) -> bool:
         """Handle the next scan in lockstep (or, with none within ``wait_s``, the sim-time
@@ -152,6 +157,9 @@ class Lockstep:
         now = scan.stamp
         self.commands.answer_stamp = now  # so that even a fault's zero command answers this scan
         counts["sim_steps"] += 1
+        if self._last_now is not None and now < self._last_now - TIME_EPS_S:
+            self._restart(now)
+        self._last_now = now
         sync_until = self.clock.now() + self.config.sim.sync_timeout_s
         # The bridge publishes a step's odometry (and image) before its scan; wait for them in
         # case they travel slower, so what a step sees never depends on arrival timing.
@@ -186,6 +194,22 @@ class Lockstep:
         except Exception as exc:
             faults.fault("ll", exc, stop_robot=True)
         return True
+
+    def _restart(self, now: float) -> None:
+        """The simulator's clock went back (a reset): a new time line. Every stream takes its
+        next sample as the start of a new line, nothing stamped on the old one counts as fresh
+        (commands are zero until new data comes), and the goal is dropped."""
+        last = self._last_now
+        self.inputs.restart_time_lines()
+        self.pew_schedule.restart()
+        self.hl_schedule.restart()
+        self._image_stamps = []
+        self._zeroed_at, self._first_clock = -math.inf, None
+        self.rt.new_time_line(
+            f"sim clock went back from {last:.6g} s to {now:.6g} s (a simulator reset): goal "
+            "dropped, waiting for a new one",
+            now,
+        )
 
     def _wait_image(self, now: float, until: float) -> None:
         """Wait for the image of the current camera period. A bridge with

@@ -82,6 +82,13 @@ class Navigator:
         self.state, self.reason, self.subgoal = NavState.NAVIGATING, "", None
         self.counts["goals"] += 1
 
+    def clear(self, reason: str) -> None:
+        """Drop the goal (idle, stopped) with ``reason``: its coordinates no longer mean what
+        they meant (a new time line, a goal that cannot be brought to odom yet)."""
+        if self.goal is not None or self.state == NavState.NAVIGATING:
+            self.goal_version += 1  # an HL decision under way for the old goal is dropped
+        self.state, self.reason, self.goal, self.subgoal = NavState.IDLE, reason, None, None
+
     def fail(self, reason: str) -> None:
         if self.state == NavState.NAVIGATING:
             self.state, self.reason, self.subgoal = NavState.FAILED, reason, None

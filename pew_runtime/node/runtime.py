@@ -46,7 +46,12 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from pew_runtime.contract.navigation import decode_action, greedy_allowed, turn_back_setting
+from pew_runtime.contract.navigation import (
+    TIME_EPS_S,
+    decode_action,
+    greedy_allowed,
+    turn_back_setting,
+)
 from pew_runtime.contract.observation import (
     LLObservationBuffer,
     clean_ranges,
@@ -178,7 +183,13 @@ class Runtime:
         # (goal version, action) of the HL's last decision: the turn-back rule's "previous".
         self._hl_last: tuple[int, int] = (-1, -1)
         self.goals = GoalIntake(
-            inputs.goal, inputs.tf, config.navigation.odom_frame, self.nav, self.counts, self.sim
+            inputs.goal,
+            inputs.tf,
+            config.navigation.odom_frame,
+            self.nav,
+            self.counts,
+            self.sim,
+            odom=inputs.odom,
         )
         self._ll_scan_seq = 0
         self._pew_image_seq = 0
@@ -208,6 +219,14 @@ class Runtime:
         # (a robot's clock may be offset from ours, so its stamps are not ages).
         return now - (sample.value.stamp if self.sim else sample.received)
 
+    def _stale(self, what: str, sample: Sample[Any], now: float, timeout: float) -> str:
+        """Why ``sample`` is not fresh at ``now`` ('' if it is). A sample stamped after the sim
+        clock belongs to a time line the clock has left (it went back): never fresh."""
+        age = self._age(sample, now)
+        if age < -TIME_EPS_S:
+            return f"{what} stamped {-age:.2f} s after the clock (another time line)"
+        return f"{what} {age:.2f} s old" if age > timeout else ""
+
     def inputs_now(self, now: float) -> tuple[Sample[Scan] | None, Sample[Odometry] | None, str]:
         """Newest valid scan and odometry, and why they cannot be used ('' if they can)."""
         wd = self.config.watchdog
@@ -215,13 +234,22 @@ class Runtime:
         problem = ""
         if scan is None:
             problem = "no valid scan yet"
-        elif (age := self._age(scan, now)) > wd.scan_timeout_s:
-            problem = f"scan {age:.2f} s old"
+        else:
+            problem = self._stale("scan", scan, now, wd.scan_timeout_s)
         if odom is None:
             problem = problem or "no valid odometry yet"
-        elif (age := self._age(odom, now)) > wd.odom_timeout_s:
-            problem = problem or f"odometry {age:.2f} s old"
+        else:
+            problem = problem or self._stale("odometry", odom, now, wd.odom_timeout_s)
         return scan, odom, problem
+
+    def new_time_line(self, reason: str, now: float) -> None:
+        """The sim clock went back (lockstep): nothing from the old time line is fresh, the
+        goal is dropped (a goal stamped after ``now`` was the old line's), PEW values too."""
+        self.counts["time_line_resets"] += 1
+        with self._lock:
+            self.goals.clear(reason, keep=lambda g: g.value.stamp <= now + TIME_EPS_S)
+            self._pew = None
+            self._hl_last = (-1, -1)
 
     def _infer(self, role: str, **inputs: np.ndarray) -> dict[str, np.ndarray]:
         t0 = time.perf_counter()
@@ -236,7 +264,8 @@ class Runtime:
 
     @property
     def last_error(self) -> str:
-        """The newest error a loop caught (``faults``), or a prewarm's or the trace's."""
+        """The newest error a loop caught (``faults``), or the trace's; never the pre-warm's
+        (``faults.last_prewarm_error``)."""
         return self.faults.last_error
 
     @property
@@ -323,11 +352,11 @@ class Runtime:
 
     def ll_prewarm(self) -> bool:
         """A dry LL tick on the newest inputs, a moment before the next scan is due: the same
-        decode, contact check, observation, network and encode as the tick, nothing published
-        or changed. On a shared or power-saving CPU the caches go cold within milliseconds of
-        idling, and a cold tick costs several times a warm one (docs/results.md, "The cold LL
-        tick"). Returns whether the next tick will run the LL network (False: nothing worth
-        keeping warm). Never raises."""
+        decode (of the newest valid scan's payload), contact check, observation, network and
+        encode as the tick, nothing published or changed. On a shared or power-saving CPU the
+        caches go cold within milliseconds of idling, and a cold tick costs several times a warm
+        one (docs/results.md, "The cold LL tick"). Returns whether the next tick will run the LL
+        network (False: nothing worth keeping warm). Never raises."""
         try:
             payload = self.inputs.scan.last_payload
             if payload is not None:
@@ -344,8 +373,9 @@ class Runtime:
             encode(WheelCommand(stamp=scan.value.stamp, left=float(out.flat[0]), right=0.0))
             return True
         except Exception as exc:  # a warm-up must never cost a tick; count it and carry on
+            # Kept apart from last_error: the tick itself reports what really goes wrong.
             self.counts["prewarm_errors"] += 1
-            self.faults.last_error = f"ll prewarm: {type(exc).__name__}: {exc}"
+            self.faults.last_prewarm_error = f"ll prewarm: {type(exc).__name__}: {exc}"
             return False
 
     def _on_scan_arrival(self, arrival: float) -> None:
@@ -428,10 +458,10 @@ class Runtime:
             return  # an hl-lidar set: nothing to perceive
         image, scan = self.inputs.image.latest(), self.inputs.scan.latest()
         wd = self.config.watchdog
-        if image is None or self._age(image, now) > wd.image_timeout_s:
+        if image is None or self._stale("image", image, now, wd.image_timeout_s):
             self.counts["pew_skipped"] += 1
             return
-        if scan is None or self._age(scan, now) > wd.scan_timeout_s:
+        if scan is None or self._stale("scan", scan, now, wd.scan_timeout_s):
             self.counts["pew_skipped"] += 1
             return
         if self._pew_image_seq:
@@ -466,7 +496,8 @@ class Runtime:
             self.nav.end_subgoal(pose, now)
             if self.nav.subgoal is not None:
                 return
-            stale = self._pew is None or now - self._pew[1] > self.config.navigation.pew_max_age_s
+            pew_age = math.inf if self._pew is None else now - self._pew[1]
+            stale = not -TIME_EPS_S <= pew_age <= self.config.navigation.pew_max_age_s
             if self.uses_pew and stale:
                 self.counts["hl_waiting_for_pew"] += 1
                 return

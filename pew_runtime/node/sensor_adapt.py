@@ -44,6 +44,7 @@ import numpy as np
 
 from pew_runtime.contract.spec import CameraSpec, LidarSpec
 from pew_runtime.wire.types import Image, Scan
+from pew_runtime.wire.validate import MAX_FRAME_ID
 
 _ANGLE_TOL = 1e-4  # rad, as messages.validate_scan: float32 wire fields and driver rounding
 COLOUR_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8")
@@ -202,6 +203,10 @@ class ScanAdapter:
         know it yet (the robot is not driven on a scan read in an unknown orientation)."""
         if self.mount != _CENTRE or self._mount_of is None:
             return self.mount
+        if len(frame_id) > MAX_FRAME_ID:  # no frame is named so; never a cache key either
+            raise AdaptError(
+                f"scan frame_id of {len(frame_id)} characters (at most {MAX_FRAME_ID})"
+            )
         mount = self._mount_of(frame_id)
         if mount is None:
             raise AdaptError(

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 from pew_runtime.wire.codec import decode
 from pew_runtime.wire.types import DecodeError, TFMessage, Transform
-from pew_runtime.wire.validate import clip, name
+from pew_runtime.wire.validate import MAX_FRAME_ID, clip, name
 
 MAX_FRAMES = 256  # a robot's tree has tens; beyond this a publisher is misbehaving
 # Transforms kept per moving frame whatever their stamps (10 s of a 100 Hz publisher): bounds
@@ -118,6 +118,8 @@ class TfBuffer:
         parent, child = name(t.frame_id), name(t.child_frame_id)
         if not t.frame_id or not t.child_frame_id or t.frame_id == t.child_frame_id:
             return f"transform {parent} -> {child}: needs two frames"
+        if max(len(t.frame_id), len(t.child_frame_id)) > MAX_FRAME_ID:
+            return f"transform {parent} -> {child}: a frame name over {MAX_FRAME_ID} characters"
         if not all(math.isfinite(v) for v in (t.x, t.y, t.yaw, t.stamp)):
             return f"transform {parent} -> {child} not finite"
         if _strip(t.child_frame_id) not in self._parent and len(self._parent) >= MAX_FRAMES:

@@ -26,6 +26,7 @@ MAX_SCAN_PERIODS = 10.0
 
 
 MAX_TEXT = 256  # characters of any wire string copied into a reason, diagnostics or a log
+MAX_FRAME_ID = 256  # characters of a frame name: tf2 frames are short words ("base_link")
 
 
 def clip(text: str, limit: int = MAX_TEXT) -> str:
@@ -160,6 +161,10 @@ def validate_goal(goal: GoalPose, odom_frame: str | None) -> list[str]:
         goal.y, -MAX_POSITION_M, MAX_POSITION_M
     ):
         problems.append(f"goal beyond {MAX_POSITION_M:g} m")
-    if odom_frame is not None and goal.frame_id not in ("", odom_frame):
+    if len(goal.frame_id) > MAX_FRAME_ID:
+        problems.append(
+            f"goal frame_id of {len(goal.frame_id)} characters (at most {MAX_FRAME_ID})"
+        )
+    elif odom_frame is not None and goal.frame_id not in ("", odom_frame):
         problems.append(f"goal frame {name(goal.frame_id)}, expected {odom_frame!r} (tf off)")
     return problems
