@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 from pew_runtime.node.navigator import NavState
 from pew_runtime.wire.types import DiagnosticLevel, Diagnostics, DiagnosticStatus
+from pew_runtime.wire.validate import clip
 
 if TYPE_CHECKING:
     from pew_runtime.node.runtime import Runtime
@@ -25,6 +26,8 @@ RUNTIME_COUNTS = (
     "zero_commands",
     "goal_repeats",
     "goals_waiting_for_tf",
+    "goals_dropped",
+    "time_line_resets",
     "stale_stops",
     "ll_ticks_without_new_scan",
     "scans_skipped",
@@ -93,6 +96,7 @@ def snapshot(rt: Runtime) -> dict[str, Any]:
         "counts": dict(rt.counts),
         "tf": {} if rt.inputs.tf is None else rt.inputs.tf.counts(),
         "last_error": rt.last_error,
+        "prewarm_last_error": rt.faults.last_prewarm_error,
         "sim": {
             "enabled": rt.sim,
             "pew_ticks": rt.lockstep.pew_schedule.ticks,
@@ -113,8 +117,8 @@ def diagnostics_message(rt: Runtime) -> Diagnostics:
         DiagnosticStatus(
             name=DIAGNOSTIC_PREFIX + "navigation",
             level=level,
-            message=state + (f": {nav['reason']}" if nav["reason"] else ""),
-            values={k: _fmt(v) for k, v in nav.items()},
+            message=state + (f": {clip(nav['reason'])}" if nav["reason"] else ""),
+            values={k: clip(_fmt(v)) for k, v in nav.items()},
         )
     ]
     for name, stats in snap["loops"].items():
@@ -171,19 +175,25 @@ def diagnostics_message(rt: Runtime) -> Diagnostics:
             inputs[f"{name}_{key}"] = str(value)
         bad += counts["undecodable"] + counts["invalid"]
         if snap["last_problem"][name]:
-            inputs[f"{name}_last_problem"] = snap["last_problem"][name]
+            inputs[f"{name}_last_problem"] = clip(snap["last_problem"][name])
     inputs.update({k: str(v) for k, v in snap["counts"].items()})
     inputs.update({f"tf_{k}": str(v) for k, v in snap["tf"].items()})
     if rt.inputs.tf is not None and rt.inputs.tf.last_problem:
-        inputs["tf_last_problem"] = rt.inputs.tf.last_problem
+        inputs["tf_last_problem"] = clip(rt.inputs.tf.last_problem)
     if snap["last_error"]:
-        inputs["last_error"] = snap["last_error"]
+        inputs["last_error"] = clip(snap["last_error"])
+    if snap["prewarm_last_error"]:
+        inputs["prewarm_last_error"] = clip(snap["prewarm_last_error"])
+    level = DiagnosticLevel.WARN if bad or snap["counts"]["errors"] else DiagnosticLevel.OK
+    message = f"{bad} bad messages, {snap['counts']['errors']} errors"
+    if refused := snap["tf"].get("static_refused", 0):
+        # A peer tried to move a latched mount: the robot is not driven on it, but an operator
+        # must hear of it.
+        level = DiagnosticLevel.ERROR
+        message += f"; {refused} tf_static changes refused (latched)"
     statuses.append(
         DiagnosticStatus(
-            name=DIAGNOSTIC_PREFIX + "inputs",
-            level=DiagnosticLevel.WARN if bad or snap["counts"]["errors"] else DiagnosticLevel.OK,
-            message=f"{bad} bad messages, {snap['counts']['errors']} errors",
-            values=inputs,
+            name=DIAGNOSTIC_PREFIX + "inputs", level=level, message=message, values=inputs
         )
     )
     stamp = rt.now() if rt.sim else time.time()
