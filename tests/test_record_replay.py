@@ -4,13 +4,15 @@ lockstep replay: a recorded demo replayed in this process gives the very same co
 from __future__ import annotations
 
 import json
+import signal
+import sys
 import time
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from helpers import wait_until
+from helpers import FakeRobot, nonzero, recorder, wait_until
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Reader
@@ -28,6 +30,7 @@ from pew_runtime.wire.transport import (
 from pew_runtime.wire.types import Scan, WheelCommand
 from sim_bridge.bridge import cli as bridge_cli
 from sim_bridge.stack.demo import main as demo_main
+from sim_bridge.stack.launch import Launcher
 
 pytestmark = pytest.mark.timeout(180)
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -119,3 +122,65 @@ def test_sim_record_writes_what_the_bridge_publishes(tmp_path: Path) -> None:
     with Reader(bag) as reader:
         scans = [raw for c, _, raw in reader.messages() if c.topic == "/rec/scan"]
     assert scans and bytes(scans[0]) == bytes(scans[-1])
+
+
+# pew-nav run with a file-size limit (RLIMIT_FSIZE): the bag's first 1 MiB chunk cannot be
+# written (EFBIG), exactly what a full disk or a filesystem's size limit does to it.
+_LIMITED = (
+    "import resource, runpy, sys; "
+    "resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[1]), int(sys.argv[1]))); "
+    "sys.argv = ['pew-nav', *sys.argv[2:]]; "
+    "runpy.run_module('pew_runtime.cli.dispatch', run_name='__main__')"
+)
+_FSIZE = 256 * 1024  # the sidecar and the child's log fit; the bag's first chunk does not
+
+
+def _inputs_status(msg):  # the runtime's "inputs" diagnostics status
+    return next(s for s in msg.status if s.name.endswith("inputs"))
+
+
+def test_a_bag_that_cannot_grow_stops_recording_not_control(tmp_path: Path) -> None:
+    port, ns = free_loopback_port(), "rec_full"
+    cfg = tmp_path / "dwa.toml"  # the classical controller: no model to load, drives at once
+    cfg.write_text('[navigation]\ncontroller = "dwa"\n')
+    bag = tmp_path / "bag"
+    argv = [sys.executable, "-c", _LIMITED, str(_FSIZE), "run", "--config", str(cfg)]
+    argv += ["--connect", f"tcp/127.0.0.1:{port}", "--ns", ns, "--record", str(bag)]
+    conf = zenoh_config(listen=bridge_listen(port), connect=[])
+    with Launcher() as launcher, open_session(conf) as session:
+        listen = recorder(session, ns)
+        with FakeRobot(session, ns) as robot:
+            runtime = launcher.start("pew-nav run", argv)
+            launcher.wait_for(lambda: listen["cmd_wheels"], "the runtime never commanded", 60)
+            robot.goal(2.0, 0.0)
+            launcher.wait_for(
+                lambda: any(nonzero(c) for _, c in listen["cmd_wheels"]), "never drove", 20
+            )
+            # 400 KB camera frames (junk to the runtime, counted invalid) fill the bag's
+            # first chunk within a second; until then the bag is only in memory.
+            robot.image_fn = lambda t: bytes(400_000)
+            launcher.wait_for(
+                lambda: "recording to" in runtime.output(), "the recording never failed", 20
+            )
+            failed_at = time.monotonic()
+            robot.image_fn = lambda t: b"junk"
+            # control goes on: fresh scans are taken, the robot keeps driving for 1.5 s
+            launcher.wait_for(
+                lambda: listen["cmd_wheels"][-1][0] > failed_at + 1.5, "commands stopped", 20
+            )
+            after = [c for t, c in listen["cmd_wheels"] if t > failed_at + 0.6]
+            assert after and all(nonzero(c) for c in after), "the robot stopped"
+            launcher.wait_for(
+                lambda: any(t > failed_at + 0.2 for t, _ in listen["diagnostics"]),
+                "no diagnostics",
+                10,
+            )
+            status = _inputs_status(listen["diagnostics"][-1][1])
+            assert status.values["errors"] == "1", status.values
+            assert status.values["last_error"].startswith("recording: OSError"), status.values
+            assert status.values["scan_valid"] != "0"
+            assert launcher.stop(runtime, 15, signal.SIGINT) == 0
+        log = runtime.output()  # the launcher's logs go with it
+        assert log.count("recording to") == 1 and "Traceback" not in log, log
+        assert "File too large" in log and "1 errors" in log, log
+        assert len(log) < 5000, "the log grew"

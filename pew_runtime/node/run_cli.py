@@ -25,6 +25,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -38,9 +39,10 @@ from pew_runtime.contract.roles import LIDAR_ROLES, PEW_HRL_ROLES
 from pew_runtime.contract.spec import Spec
 from pew_runtime.node.config import ConfigError, RuntimeConfig, load_config
 from pew_runtime.node.config_limits import check_limits
+from pew_runtime.node.runtime import Runtime
 from pew_runtime.node.zenoh_checks import checked_zenoh_config
 from pew_runtime.node.zenoh_runtime import zenoh_runtime
-from pew_runtime.wire.bag import INPUT_ROLES, BagRecorder, stack_topics
+from pew_runtime.wire.bag import INPUT_ROLES, BagError, BagRecorder, stack_topics
 from pew_runtime.wire.rmw_zenoh import TypeHashError
 from pew_runtime.wire.transport import check_network_rule, open_session
 from pew_runtime.wire.types import Twist, TwistStamped
@@ -190,6 +192,9 @@ def run(args: argparse.Namespace) -> int:
     except TypeHashError as exc:  # zenoh.type_hash = "auto" and the robot did not say
         print(f"{PROG}: error: zenoh.type_hash auto: {exc}", file=sys.stderr)
         return 1
+    except BagError as exc:  # --record could not even start its bag: nothing was published
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 1
     finally:
         sys.setswitchinterval(previous_interval)
         for tid, was in previous_cpus.items():
@@ -254,6 +259,8 @@ def _serve(
         recorder = _recorder(session, record, cfg, spec) if record is not None else None
         tap = recorder.write if recorder is not None else None
         runtime = zenoh_runtime(session, models, spec, cfg, tap=tap)
+        if recorder is not None:
+            recorder.on_failure = _recording_failed(runtime, record)
         if runtime.hl_role is not None:
             print(f"{PROG}: turn-back rule {runtime.turn_back_reason}", file=sys.stderr, flush=True)
         if isinstance(models.get("ll"), ShieldedModel):
@@ -287,6 +294,22 @@ def _serve(
                 time.sleep(0.05)  # the final zero's local delivery to the recorder
                 recorder.close()
     return status, runtime.snapshot()
+
+
+def _recording_failed(runtime: Runtime, path: Path) -> Callable[[BaseException], None]:
+    """What a failed ``--record`` does: one error in diagnostics (``errors``, ``last_error``)
+    and one line on stderr; the runtime's control goes on without its recording."""
+
+    def on_failure(exc: BaseException) -> None:
+        runtime.faults.fault("recording", exc, stop_robot=False)
+        print(
+            f"{PROG}: error: recording to {path} stopped ({type(exc).__name__}: {exc}); "
+            "the runtime goes on without it",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return on_failure
 
 
 def _recorder(session: zenoh.Session, path: Path, cfg: RuntimeConfig, spec: Spec) -> BagRecorder:

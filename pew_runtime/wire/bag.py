@@ -7,6 +7,11 @@ RIHS01 type hashes), so ``ros2 bag info/play``, mcap-ros2-support and Foxglove r
 read a bag recorded on the robot. Topic names are the ROS names of the keys (``/robot0/scan``).
 Log times are the recorder's wall clock (ns since the epoch), in arrival order.
 
+A recorder never stops what feeds it: when the bag cannot grow (disk full, a file-size limit)
+or its writer fails in any other way, recording ends at that message, the failure goes once to
+``on_failure`` (default: one line on stderr), and every later :meth:`BagRecorder.write` returns
+at once, so the runtime's inputs, which hand their payloads to it, keep flowing.
+
 Beside them ``pew_nav.json`` keeps what a replay needs: the runtime's resolved config and the
 key of every recorded topic with its role (``scan``, ``cmd_wheels``, ...). rosbag2 ignores
 other files in a bag directory; the same JSON is also in ``metadata.yaml``'s ``custom_data``.
@@ -15,9 +20,10 @@ other files in a bag directory; the same JSON is also in ``metadata.yaml``'s ``c
 from __future__ import annotations
 
 import json
+import sys
 import threading
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -103,8 +109,16 @@ def ros_topic(key: str) -> str:
     return "/" + key
 
 
+def _print_failure(path: Path, exc: BaseException) -> None:
+    print(f"recording to {path} stopped: {type(exc).__name__}: {exc}", file=sys.stderr)
+
+
 class BagRecorder:
-    """Subscribe to ``topics`` on ``session`` and write them to a new bag at ``path``."""
+    """Subscribe to ``topics`` on ``session`` and write them to a new bag at ``path``.
+
+    ``on_failure(exc)`` is called once, outside the recorder's lock, when the bag cannot be
+    written any more (:attr:`failure` then holds the error); it may be set after construction.
+    """
 
     def __init__(
         self,
@@ -113,6 +127,7 @@ class BagRecorder:
         topics: list[BagTopic],
         extra: Mapping[str, Any] | None = None,
         tapped: frozenset[str] = frozenset(),
+        on_failure: Callable[[BaseException], None] | None = None,
     ) -> None:
         """``tapped``: roles not subscribed here but handed to :meth:`write` by their consumer
         (the runtime's inputs, ``Inputs.set_tap``), so the bag holds them in the order the
@@ -123,8 +138,9 @@ class BagRecorder:
         if not self.path.parent.is_dir():
             raise BagError(f"--record {self.path}: no directory {self.path.parent}")
         self._lock = threading.Lock()
+        self.on_failure = on_failure
+        self.failure: BaseException | None = None
         self._writer = Writer(self.path, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
-        self._writer.open()
         self._closed = False
         self.counts: dict[str, int] = {}
         sidecar = {
@@ -132,8 +148,13 @@ class BagRecorder:
             "topics": [{"role": t.role, "key": t.key, "type": t.ros_type} for t in topics],
             **(extra or {}),
         }
-        self._writer.set_custom_data("pew_nav", json.dumps(sidecar, sort_keys=True))
-        (self.path / SIDECAR).write_text(json.dumps(sidecar, indent=2, sort_keys=True) + "\n")
+        try:
+            self._writer.open()
+            self._writer.set_custom_data("pew_nav", json.dumps(sidecar, sort_keys=True))
+            text = json.dumps(sidecar, indent=2, sort_keys=True) + "\n"
+            (self.path / SIDECAR).write_text(text)
+        except OSError as exc:
+            raise BagError(f"--record {self.path}: cannot write the bag: {exc}") from exc
         self._connections = {}
         for t in topics:
             qos = LATCHED_QOS if t.role in LATCHED_ROLES else DEFAULT_QOS
@@ -153,27 +174,54 @@ class BagRecorder:
         connection = self._by_role.get(role)
         if connection is None:
             return
+        self._write(role, connection, payload)
+
+    def _write(self, role: str, connection: Any, payload: bytes | bytearray | memoryview) -> None:
         with self._lock:
             if self._closed:
                 return
-            self._writer.write(connection, time.time_ns(), bytes(payload))
-            self.counts[role] += 1
+            try:
+                self._writer.write(connection, time.time_ns(), bytes(payload))
+            except Exception as exc:  # disk full, EFBIG, ...: the recording ends, nothing else
+                failed = self._end_after(exc)
+            else:
+                self.counts[role] += 1
+                return
+        self._report(failed)
+
+    def _end_after(self, exc: BaseException) -> BaseException:
+        """Under the lock: stop recording for good after ``exc``. The writer is closed once
+        so the file is let go of; on a full disk that close fails too, and the bag then
+        lacks its summary (the messages flushed before the failure stay readable)."""
+        self._closed = True
+        self.failure = exc
+        try:
+            self._writer.close()
+        except Exception:  # the same full disk; the failure that counts is ``exc``
+            pass
+        return exc
+
+    def _report(self, exc: BaseException) -> None:
+        report = self.on_failure
+        try:
+            if report is None:
+                _print_failure(self.path, exc)
+            else:
+                report(exc)
+        except Exception:  # reporting must never reach whoever handed the message over
+            pass
 
     def _on_sample(self, topic: BagTopic) -> Any:
         connection = self._connections[topic.key]
 
         def on_sample(sample: zenoh.Sample) -> None:
-            payload = sample.payload.to_bytes()
-            with self._lock:
-                if self._closed:
-                    return
-                self._writer.write(connection, time.time_ns(), payload)
-                self.counts[topic.role] += 1
+            self._write(topic.role, connection, sample.payload.to_bytes())
 
         return on_sample
 
     def close(self) -> None:
-        """Stop recording and finish the files (metadata.yaml is written here)."""
+        """Stop recording and finish the files (metadata.yaml is written here); a failure to
+        finish them goes to ``on_failure`` like any other, it is not raised."""
         for sub in self._subscribers:
             try:
                 sub.undeclare()
@@ -183,7 +231,13 @@ class BagRecorder:
             if self._closed:
                 return
             self._closed = True
-            self._writer.close()
+            try:
+                self._writer.close()
+            except Exception as exc:  # a full disk at the last write
+                self.failure = failed = exc
+            else:
+                return
+        self._report(failed)
 
     def __enter__(self) -> BagRecorder:
         return self
