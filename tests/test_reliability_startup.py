@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
 import shutil
 import sys
 import threading
@@ -187,6 +188,26 @@ def manifest_escapes(good: Path, tmp: Path) -> list[str]:
 def spec_not_utf8(good: Path, tmp: Path) -> list[str]:
     (tmp / "s.json").write_bytes(b"\xff{")
     return _config(f'spec_file = "{tmp / "s.json"}"\n')(good, tmp)
+
+
+def config_fifo(good: Path, tmp: Path) -> list[str]:
+    # Opening a FIFO for reading waits for a writer: without O_NONBLOCK the start hangs.
+    path = tmp / "fifo.toml"
+    os.mkfifo(path)
+    return ["--models", str(good), "--config", str(path)]
+
+
+def config_too_large(good: Path, tmp: Path) -> list[str]:
+    path = tmp / "big.toml"
+    path.write_text("# padding\n" * 220_000)  # 2.1 MiB of comments: valid TOML
+    return ["--models", str(good), "--config", str(path)]
+
+
+def manifest_dev_zero(good: Path, tmp: Path) -> list[str]:
+    root = _copy_models(good, tmp / "m")
+    (root / MANIFEST_NAME).unlink()
+    (root / MANIFEST_NAME).symlink_to("/dev/zero")
+    return ["--models", str(root)]
 
 
 def control(good: Path, tmp: Path) -> list[str]:
@@ -379,6 +400,38 @@ CASES = [
         _manifest_entry(file="/etc/hostname"),
         1,
         "models entry file '/etc/hostname' is outside",
+    ),
+    # Named files are regular files under 1 MiB: /dev/zero would be read until memory ran out.
+    Case(
+        "config_dev_zero",
+        _args("--config", "/dev/zero"),
+        2,
+        "config /dev/zero is not a regular file (a character device)",
+    ),
+    Case(
+        "spec_file_dev_zero",
+        _config('spec_file = "/dev/zero"\n'),
+        2,
+        "spec_file /dev/zero is not a regular file (a character device)",
+    ),
+    Case(
+        "zenoh_config_dev_zero",
+        _args("--zenoh-config", "/dev/zero"),
+        2,
+        "zenoh.config_file /dev/zero is not a regular file (a character device)",
+    ),
+    Case("config_fifo", config_fifo, 2, "fifo.toml is not a regular file (a FIFO)"),
+    Case(
+        "config_too_large",
+        config_too_large,
+        2,
+        "big.toml is 2.1 MiB, more than the 1.0 MiB allowed",
+    ),
+    Case(
+        "manifest_dev_zero",
+        manifest_dev_zero,
+        1,
+        "manifest.json is not a regular file (a character device)",
     ),
 ]
 

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import onnxruntime as ort
 
+from pew_runtime.cli.files import UserFileError, read_user_text
 from pew_runtime.contract.roles import EXPORTED_ROLES, PEW_HRL_ROLES
 from pew_runtime.contract.spec import Spec, SpecError
 
@@ -332,10 +333,12 @@ def file_sha256(path: Path) -> str:
 def read_manifest(directory: str | Path) -> dict[str, Any]:
     """The ``manifest.json`` of an export directory, checked for shape, not yet for files."""
     path = Path(directory) / MANIFEST_NAME
-    if not path.is_file():
+    if not path.exists():
         raise ModelError(f"no {MANIFEST_NAME} in {directory}; run 'pew-nav export' first")
     try:
-        manifest = json.loads(path.read_text())
+        manifest = json.loads(read_user_text(path))
+    except UserFileError as exc:
+        raise ModelError(f"{path} {exc}") from None
     except (OSError, ValueError) as exc:
         raise ModelError(f"{path} is not readable JSON: {exc}") from exc
     if not isinstance(manifest, dict) or not isinstance(manifest.get("models"), list):

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_type_hints
 
+from pew_runtime.cli.files import UserFileError, read_user_text
 from pew_runtime.contract.dwa import DWAConfig
 from pew_runtime.contract.navigation import DECISIONS
 from pew_runtime.contract.spec import DEFAULT_SPEC, Spec, SpecError
@@ -397,7 +398,9 @@ class RuntimeConfig:
             return DEFAULT_SPEC
         path = Path(self.spec_file)
         try:
-            return Spec.from_json(path.read_text())
+            return Spec.from_json(read_user_text(path))
+        except UserFileError as exc:
+            raise ConfigError(f"spec_file {path} {exc}") from None
         except OSError as exc:
             raise ConfigError(f"spec_file {path}: {exc.strerror or exc}") from exc
         except UnicodeDecodeError as exc:
@@ -479,7 +482,9 @@ def load_config(path: str | Path | None) -> RuntimeConfig:
         return RuntimeConfig()
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(read_user_text(path))
+    except UserFileError as exc:
+        raise ConfigError(f"config {path} {exc}") from None
     except OSError as exc:
         raise ConfigError(f"cannot read config {path}: {exc.strerror or exc}") from exc
     except UnicodeDecodeError as exc:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import zenoh
 
+from pew_runtime.cli.files import UserFileError, read_user_text
 from pew_runtime.node.config import ConfigError, ZenohConfig
 from pew_runtime.wire.transport import zenoh_config
 
@@ -45,10 +46,12 @@ def checked_zenoh_config(z: ZenohConfig) -> zenoh.Config:
     _check_endpoints("zenoh.listen", z.listen)
     if z.config_file is not None:
         path = Path(z.config_file)
-        if not path.is_file():
+        if not path.exists():
             raise ConfigError(f"zenoh.config_file {path}: no such file")
         try:
-            path.read_text(encoding="utf-8")
+            read_user_text(path)
+        except UserFileError as exc:
+            raise ConfigError(f"zenoh.config_file {path} {exc}") from None
         except (OSError, UnicodeDecodeError) as exc:
             raise ConfigError(f"zenoh.config_file {path}: cannot be read as text: {exc}") from None
     try:

@@ -39,6 +39,7 @@ from rosbags.interfaces import (
 )
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
+from pew_runtime.cli.files import UserFileError, read_user_text
 from pew_runtime.wire.ros import TYPESTORE
 from pew_runtime.wire.topics import Keys
 
@@ -257,11 +258,15 @@ def read_bag(path: str | Path) -> tuple[dict[str, Any], Iterator[BagMessage]]:
     """The sidecar (config, topics) and the bag's messages in log-time order."""
     path = Path(path)
     try:
-        sidecar = json.loads((path / SIDECAR).read_text())
+        sidecar = json.loads(read_user_text(path / SIDECAR))
+    except UserFileError as exc:
+        raise BagError(f"{path}/{SIDECAR} {exc}") from None
     except OSError as exc:
         raise BagError(f"{path}: no {SIDECAR} (not recorded by pew-nav --record?)") from exc
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise BagError(f"{path}/{SIDECAR}: not valid JSON: {exc}") from exc
+    if not isinstance(sidecar, dict):
+        raise BagError(f"{path}/{SIDECAR}: not a JSON object")
     roles = {ros_topic(t["key"]): t["role"] for t in sidecar.get("topics", [])}
 
     def messages() -> Iterator[BagMessage]:

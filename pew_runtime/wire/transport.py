@@ -24,6 +24,7 @@ from typing import Any, Generic, TypeVar
 
 import zenoh
 
+from pew_runtime.cli.files import read_user_text
 from pew_runtime.wire.codec import decode, encode
 from pew_runtime.wire.types import DecodeError, Message
 
@@ -87,6 +88,8 @@ def zenoh_config(
     applied only where the file left zenoh's default in place. Pointing the robot at a real
     network is then the user's explicit choice. A value in the file equal to zenoh's default is
     indistinguishable from an absent one, so it is overridden by ours (the safe direction).
+    The file is read as data (:func:`~pew_runtime.cli.files.read_user_text`: a regular file of
+    at most 1 MiB); a ``.yaml`` one is then handed to zenoh to parse.
     """
     if mode not in ("peer", "client", "router"):
         raise ValueError(f"zenoh mode must be peer, client or router, got {mode!r}")
@@ -96,7 +99,11 @@ def zenoh_config(
         for key, value in values.items():
             conf.insert_json5(key, json.dumps(value))
         return conf
-    conf = zenoh.Config.from_file(str(config_file))
+    text = read_user_text(config_file)
+    if Path(config_file).suffix in (".yaml", ".yml"):
+        conf = zenoh.Config.from_file(str(config_file))
+    else:
+        conf = zenoh.Config.from_json5(text)
     pristine = zenoh.Config()
     for key, value in values.items():
         if conf.get_json(key) == pristine.get_json(key):

@@ -24,6 +24,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from pew_runtime.cli.files import read_user_text
 from sim_bridge.worlds.catalog import load_world
 from sim_bridge.worlds.floorplan import World
 from sim_bridge.worlds.ros_map import load_ros_map, parse_map_yaml
@@ -74,7 +75,7 @@ def network_world(value: str | int, maps: Sequence[str | Path]) -> World:
     if path is None:  # the same words whether the file exists elsewhere or not at all
         raise WorldAccessError(refused)
     try:
-        cfg = parse_map_yaml(path.read_text(encoding="utf-8"), path)
+        cfg = parse_map_yaml(read_user_text(path), path)
         image = Path(str(cfg["image"]))
         image = image if image.is_absolute() else path.parent / image
         if not _within(image, roots):

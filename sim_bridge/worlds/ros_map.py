@@ -7,6 +7,7 @@ rectangles (:func:`merge_cells`). pew-nav's world frame puts the image's lower-l
 
 from __future__ import annotations
 
+import io
 import math
 import os
 from collections.abc import Sequence
@@ -15,10 +16,13 @@ from typing import Any
 
 import numpy as np
 
+from pew_runtime.cli.files import UserFileError, read_user_bytes, read_user_text
 from sim_bridge.worlds.floorplan import Box, World
 from sim_bridge.worlds.geometry import WALL_HEIGHT, Rect, box_from_rect
 
 MAP_MODES = ("trinary", "scale")
+# A map's image: 256 MiB holds a 16k x 16k PGM (800 m square at 5 cm cells).
+MAX_MAP_IMAGE_BYTES = 256 << 20
 
 
 def parse_map_yaml(text: str, path: Path) -> dict[str, Any]:
@@ -87,7 +91,7 @@ def parse_map_yaml(text: str, path: Path) -> dict[str, Any]:
 
 def _read_pgm(path: Path) -> np.ndarray:
     """A P5 (binary) or P2 (ASCII) PGM as floats in [0, 1], row 0 at the top."""
-    data = path.read_bytes()
+    data = read_user_bytes(path, MAX_MAP_IMAGE_BYTES)
     magic = data[:2]
     if magic not in (b"P5", b"P2"):
         raise ValueError(f"{path}: not a PGM (magic {magic!r})")
@@ -121,7 +125,7 @@ def _read_image(path: Path) -> np.ndarray:
         return _read_pgm(path)
     from PIL import Image
 
-    with Image.open(path) as image:
+    with Image.open(io.BytesIO(read_user_bytes(path, MAX_MAP_IMAGE_BYTES))) as image:
         rgb = np.asarray(image.convert("RGB"), dtype=np.float64)
     return rgb.mean(axis=2) / 255.0
 
@@ -176,7 +180,9 @@ def load_ros_map(yaml_path: str | os.PathLike[str]) -> World:
     """
     path = Path(yaml_path)
     try:
-        text = path.read_text()
+        text = read_user_text(path)
+    except UserFileError as exc:
+        raise ValueError(f"ROS map {path} {exc}") from None
     except OSError as exc:
         raise ValueError(f"cannot read ROS map {path}: {exc.strerror}") from exc
     cfg = parse_map_yaml(text, path)
@@ -187,6 +193,8 @@ def load_ros_map(yaml_path: str | os.PathLike[str]) -> World:
         image_path = path.parent / image_path
     try:
         grey = _read_image(image_path)
+    except UserFileError as exc:
+        raise ValueError(f"{path}: its image {image_path} {exc}") from None
     except OSError as exc:
         raise ValueError(
             f"{path}: cannot read its image {image_path}: {exc.strerror or exc}"
