@@ -12,13 +12,16 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from helpers import FakeRobot, nonzero, recorder, wait_until
+from helpers import OPEN_ROOM, FakeRobot, nonzero, recorder, wait_until
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Reader
 
 from pew_runtime.contract.spec import DEFAULT_SPEC
 from pew_runtime.node import replay_cli
+from pew_runtime.node.config import RuntimeConfig
+from pew_runtime.wire.bag import BagRecorder, stack_topics
+from pew_runtime.wire.codec import encode
 from pew_runtime.wire.topics import keys
 from pew_runtime.wire.transport import (
     Publisher,
@@ -184,3 +187,53 @@ def test_a_bag_that_cannot_grow_stops_recording_not_control(tmp_path: Path) -> N
         assert log.count("recording to") == 1 and "Traceback" not in log, log
         assert "File too large" in log and "1 errors" in log, log
         assert len(log) < 5000, "the log grew"
+
+
+def _crafted_bag(path: Path, runtime_config: dict) -> Path:
+    """A bag as pew-nav run writes one, with ``runtime_config`` as its recorded config and a
+    few scans and commands."""
+    topics = stack_topics(keys("robot0"), None)
+    extra = {"recorded_by": "pew-nav run", "runtime_config": runtime_config}
+    extra["spec"] = DEFAULT_SPEC.to_json()
+    roles = frozenset(t.role for t in topics)
+    with open_session(zenoh_config(listen=[], connect=[])) as session:
+        with BagRecorder(session, path, topics, extra, tapped=roles) as bag:
+            for i in range(5):
+                bag.write("scan", encode(Scan.for_spec(0.1 * i, OPEN_ROOM, DEFAULT_SPEC)))
+                bag.write("cmd_wheels", encode(WheelCommand(0.1 * i, 0.0, 0.0)))
+    return path
+
+
+def test_replay_takes_no_path_from_a_recordings_config(tmp_path: Path, capsys) -> None:
+    victim = tmp_path / "precious.txt"
+    victim.write_text("keep me\n")
+    recorded = RuntimeConfig().to_dict()
+    recorded["loops"]["ll_trace_file"] = str(victim)  # would be overwritten at the replay's end
+    recorded["spec_file"] = "/dev/zero"
+    recorded["zenoh"]["config_file"] = "/dev/zero"
+    recorded["loops"]["cpus"] = [0]
+    recorded["watchdog"]["scan_timeout_s"] = 0.3  # a setting that decides commands: taken
+    bag = _crafted_bag(tmp_path / "bag", recorded)
+    assert replay_cli.main([str(bag), "--models", str(MODELS)]) in (0, 1)
+    assert victim.read_text() == "keep me\n"
+    out = capsys.readouterr()
+    result = json.loads(out.out)
+    assert result["steps"] == 5
+    assert {"loops.ll_trace_file", "spec_file", "zenoh.config_file", "loops.cpus"} <= set(
+        result["ignored_settings"]
+    )
+    assert "loops.ll_trace_file" in out.err and "Traceback" not in out.err
+    cfg, ignored = replay_cli.replayed_config(recorded)
+    assert cfg.loops.ll_trace_file is None and cfg.spec_file is None and cfg.loops.cpus == ()
+    assert cfg.zenoh == RuntimeConfig().zenoh
+    assert cfg.watchdog.scan_timeout_s == 0.3
+    assert "watchdog.scan_timeout_s" not in ignored
+
+
+def test_a_replayed_setting_is_still_checked(tmp_path: Path, capsys) -> None:
+    recorded = {"watchdog": {"scan_timeout_s": -1.0}, "loops": {"x" * 10_000: 1}}
+    bag = _crafted_bag(tmp_path / "bag", recorded)
+    assert replay_cli.main([str(bag), "--models", str(MODELS)]) == 2
+    err = capsys.readouterr().err
+    assert "watchdog.scan_timeout_s must be a finite number > 0" in err
+    assert len(err) < 1000 and "Traceback" not in err

@@ -3,12 +3,19 @@
     pew-nav replay BAG --models DIR [--json F]
 
 ``BAG`` is a directory written by ``pew-nav run|sim|demo --record``. The runtime is built from
-the recording's own config and spec (``pew_nav.json`` in the bag) with ``sim.enabled`` on, in
-this process and without zenoh: every recorded scan, image, odometry, goal, clock and TF message
+the recording's own spec and the settings of its config that decide commands
+(``pew_nav.json`` in the bag; :data:`REPLAYED_SETTINGS`) with ``sim.enabled`` on, in this process
+and without zenoh: every recorded scan, image, odometry, goal, clock and TF message
 is offered in the recorded order, and after each scan one lockstep step runs (PEW and HL if due,
 then the LL), exactly as ``pew-nav run --sim-time`` does. Odometry and images stamped no later
 than a scan but recorded just after it (they can overtake each other on the wire) are offered
 before that scan's step, as the lockstep runtime waits for them.
+
+A bag is data from elsewhere: of its recorded config only the settings in
+:data:`REPLAYED_SETTINGS` are taken (numbers, switches and frame names that decide the commands;
+none names a file, a CPU, an endpoint or a topic, or changes what is written where), each
+checked as ``pew-nav run`` checks it; every other recorded value is left at its default and
+named in the JSON's ``ignored_settings`` (the ones that differ from the default).
 
 Each recorded ``cmd_wheels`` that answered a scan is paired with the replay's answer to the same
 scan stamp. The JSON (stdout, and ``--json F``)::
@@ -55,6 +62,46 @@ from pew_runtime.wire.types import (
 )
 
 PROG = "pew-nav replay"
+# What a replay takes from a recording's config: the settings that decide the commands. Not
+# here, so never taken from a bag: spec_file, loops.ll_trace_file (paths), loops.cpus /
+# pew_cpus / gil_switch_interval_s (this process), models.* (the --models given here), zenoh.*,
+# topics.* and navigation.cmd_* (endpoints, keys and outputs), sim.* (set by the replay).
+MAX_NAME_CHARS, MAX_IGNORED_NAMES = 100, 50  # of the ignored settings a replay reports
+REPLAYED_SETTINGS: dict[str, frozenset[str]] = {
+    "": frozenset({"namespace"}),
+    "loops": frozenset({"pew_rate_hz", "hl_rate_hz"}),
+    "watchdog": frozenset(
+        {"scan_timeout_s", "odom_timeout_s", "image_timeout_s", "stall_timeout_s", "long_timeouts"}
+    ),
+    "navigation": frozenset(
+        {
+            "pew_max_age_s",
+            "contact_distance_m",
+            "odom_frame",
+            "controller",
+            "shield",
+            "no_turn_back",
+            "decisions",
+        }
+    ),
+    "sensors": frozenset({"adapt", "mount", "lidar_x", "lidar_y", "lidar_yaw"}),
+    "tf": frozenset({"enabled", "buffer_s", "base_frame"}),
+    "dwa": frozenset(
+        {
+            "wheel_accel",
+            "wheel_samples",
+            "horizon_s",
+            "step_s",
+            "margin",
+            "clearance_cap",
+            "heading",
+            "progress",
+            "clearance",
+            "speed",
+            "sector_points",
+        }
+    ),
+}
 STREAM_ROLES = {"scan": Scan, "image": Image, "odom": Odometry, "goal": GoalPose, "clock": Clock}
 LOOKAHEAD_ROLES = ("odom", "image")  # what a lockstep step waits for after its scan
 _EPS_S = 1e-6
@@ -83,6 +130,35 @@ def _stamp(message: BagMessage) -> float | None:
         return None
 
 
+def replayed_config(recorded: Any) -> tuple[RuntimeConfig, list[str]]:
+    """The config a replay runs: :data:`REPLAYED_SETTINGS` taken from ``recorded`` (a
+    recording's ``runtime_config``), everything else the default; and the dotted names of the
+    recorded settings left out whose value differs from the default."""
+    if not isinstance(recorded, dict):
+        raise ConfigError(f"runtime_config must be a table, got {type(recorded).__name__}")
+    default = RuntimeConfig().to_dict()
+    taken: dict[str, Any] = {}
+    ignored: list[str] = []
+    for key, value in recorded.items():
+        if isinstance(default.get(key), dict) and isinstance(value, dict):
+            allowed = REPLAYED_SETTINGS.get(key, frozenset())
+            section = {k: v for k, v in value.items() if k in allowed}
+            if section:
+                taken[key] = section
+            ignored += [
+                f"{key}.{k}"
+                for k, v in value.items()
+                if k not in allowed and v != default[key].get(k)
+            ]
+        elif key in REPLAYED_SETTINGS[""]:
+            taken[key] = value
+        elif value != default.get(key):
+            ignored.append(str(key))
+    # names from the file: bounded, as anything else read from it
+    names = sorted(name[:MAX_NAME_CHARS] for name in ignored)
+    return RuntimeConfig.from_dict(taken), names[:MAX_IGNORED_NAMES]
+
+
 def replay_bag(path: str | Path, models_dir: str | Path) -> dict[str, Any]:
     """Replay ``path`` with the models in ``models_dir``; the comparison as a dict."""
     # the same role choice and safety layer as pew-nav run
@@ -92,10 +168,11 @@ def replay_bag(path: str | Path, models_dir: str | Path) -> dict[str, Any]:
     try:
         # A bag the runtime recorded carries its config and spec; one the bridge recorded
         # (pew-nav sim --record) only its namespace: then the defaults, as pew-nav run has.
+        ignored: list[str] = []
         if "runtime_config" in sidecar:
-            cfg = RuntimeConfig.from_dict(sidecar["runtime_config"])
+            cfg, ignored = replayed_config(sidecar["runtime_config"])
         else:
-            cfg = RuntimeConfig(namespace=sidecar.get("namespace", "robot0"))
+            cfg, _ = replayed_config({"namespace": sidecar.get("namespace", "robot0")})
         spec = Spec.from_json(sidecar["spec"]) if "spec" in sidecar else DEFAULT_SPEC
     except (ConfigError, SpecError) as exc:
         raise BagError(f"{path}: its recorded config or spec is refused: {exc}") from exc
@@ -145,7 +222,8 @@ def replay_bag(path: str | Path, models_dir: str | Path) -> dict[str, Any]:
         steps += 1
     rt.stop()
     replayed = [m for topic, m in outputs.sent if topic == "cmd_wheels"]
-    return {"bag": str(path), "steps": steps, **compare(recorded, replayed)}
+    result = {"bag": str(path), "steps": steps, **compare(recorded, replayed)}
+    return {**result, "ignored_settings": ignored}
 
 
 def compare(recorded: list[WheelCommand], replayed: list[WheelCommand]) -> dict[str, Any]:
@@ -192,6 +270,9 @@ def _main(argv: list[str] | None) -> int:
     except (BagError, ModelError) as exc:
         error(PROG, exc)
         return 2
+    if result["ignored_settings"]:
+        names = ", ".join(result["ignored_settings"])
+        print(f"{PROG}: note: settings of the recording not replayed: {names}", file=sys.stderr)
     text = json.dumps(result, indent=2)
     print(text)
     if args.json is not None:
