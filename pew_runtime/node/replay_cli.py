@@ -38,6 +38,8 @@ import dataclasses
 import json
 import math
 import sys
+from collections import deque
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -104,17 +106,21 @@ REPLAYED_SETTINGS: dict[str, frozenset[str]] = {
 }
 STREAM_ROLES = {"scan": Scan, "image": Image, "odom": Odometry, "goal": GoalPose, "clock": Clock}
 LOOKAHEAD_ROLES = ("odom", "image")  # what a lockstep step waits for after its scan
+# How far past a scan the replay looks for them: a recording has a few odometry messages and
+# at most an image between two scans.
+LOOKAHEAD_MESSAGES, LOOKAHEAD_BYTES = 1000, 64 << 20
 _EPS_S = 1e-6
 
 
 class _Outputs:
-    """What the replayed runtime publishes, kept in order."""
+    """The replayed runtime's wheel commands, kept in order (its other outputs are dropped)."""
 
     def __init__(self) -> None:
-        self.sent: list[tuple[str, Message]] = []
+        self.commands: list[WheelCommand] = []
 
     def put(self, topic: str, msg: Message) -> None:
-        self.sent.append((topic, msg))
+        if topic == "cmd_wheels" and isinstance(msg, WheelCommand):
+            self.commands.append(msg)
 
     def close(self) -> None:
         pass
@@ -159,6 +165,28 @@ def replayed_config(recorded: Any) -> tuple[RuntimeConfig, list[str]]:
     return RuntimeConfig.from_dict(taken), names[:MAX_IGNORED_NAMES]
 
 
+def _look_ahead(ahead: deque[list[Any]], source: Iterator[BagMessage]) -> Iterator[list[Any]]:
+    """The entries after the current scan up to the next scan: those already in ``ahead``,
+    then more pulled from ``source`` into it, until a scan, the end, or the look-ahead's
+    bounds (a bag without a next scan is not read whole into memory)."""
+    held = sum(len(entry[0].payload) for entry in ahead)
+    i = 0
+    while True:
+        if i == len(ahead):
+            if len(ahead) >= LOOKAHEAD_MESSAGES or held >= LOOKAHEAD_BYTES:
+                return
+            later = next(source, None)
+            if later is None:
+                return
+            ahead.append([later, False])
+            held += len(later.payload)
+        entry = ahead[i]
+        i += 1
+        if entry[0].role == "scan":
+            return
+        yield entry
+
+
 def replay_bag(path: str | Path, models_dir: str | Path) -> dict[str, Any]:
     """Replay ``path`` with the models in ``models_dir``; the comparison as a dict."""
     # the same role choice and safety layer as pew-nav run
@@ -192,38 +220,56 @@ def replay_bag(path: str | Path, models_dir: str | Path) -> dict[str, Any]:
             inputs.tf.offer_bytes(message.payload, message.role == "tf_static")
 
     recorded: list[WheelCommand] = []
-    items = list(messages)
-    fed = [False] * len(items)
+    try:
+        steps = _feed(rt, messages, offer, recorded)
+    finally:
+        rt.stop()
+    result = {"bag": str(path), "steps": steps, **compare(recorded, outputs.commands)}
+    return {**result, "ignored_settings": ignored}
+
+
+def _feed(
+    rt: Runtime,
+    source: Iterator[BagMessage],
+    offer: Callable[[BagMessage], None],
+    recorded: list[WheelCommand],
+) -> int:
+    """Offer every message of ``source`` in order, one lockstep step after each scan, and
+    collect the recorded commands in ``recorded``; the number of steps. Messages are
+    streamed: only the look-ahead after a scan is held ([message, fed] entries)."""
+    inputs = (*rt.inputs.streams(), "tf", "tf_static")
+    ahead: deque[list[Any]] = deque()
     steps = 0
-    for i, message in enumerate(items):
+    while True:
+        if ahead:
+            message, fed = ahead.popleft()
+        else:
+            message, fed = next(source, None), False
+            if message is None:
+                break
         if message.role == "cmd_wheels":
             try:
                 recorded.append(decode(WheelCommand, message.payload))
             except DecodeError:
                 pass
             continue
-        if fed[i] or message.role not in (*streams, "tf", "tf_static"):
+        if fed or message.role not in inputs:
             continue
         offer(message)
         if message.role != "scan":
             continue
         stamp = _stamp(message)
         if stamp is not None:
-            for j in range(i + 1, len(items)):
-                later = items[j]
-                if later.role == "scan":
-                    break
-                if later.role in LOOKAHEAD_ROLES and not fed[j]:
+            for entry in _look_ahead(ahead, source):
+                later = entry[0]
+                if later.role in LOOKAHEAD_ROLES and not entry[1]:
                     later_stamp = _stamp(later)
                     if later_stamp is not None and later_stamp <= stamp + _EPS_S:
                         offer(later)
-                        fed[j] = True
+                        entry[1] = True
         rt.sim_step(wait_s=0.0)
         steps += 1
-    rt.stop()
-    replayed = [m for topic, m in outputs.sent if topic == "cmd_wheels"]
-    result = {"bag": str(path), "steps": steps, **compare(recorded, replayed)}
-    return {**result, "ignored_settings": ignored}
+    return steps
 
 
 def compare(recorded: list[WheelCommand], replayed: list[WheelCommand]) -> dict[str, Any]:

@@ -37,9 +37,10 @@ from rosbags.interfaces import (
     QosReliability,
     QosTime,
 )
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2 import StoragePlugin, Writer
 
 from pew_runtime.cli.files import UserFileError, read_user_text
+from pew_runtime.wire.mcap_read import McapError, McapMessages
 from pew_runtime.wire.ros import TYPESTORE
 from pew_runtime.wire.topics import Keys
 
@@ -255,7 +256,10 @@ class BagMessage:
 
 
 def read_bag(path: str | Path) -> tuple[dict[str, Any], Iterator[BagMessage]]:
-    """The sidecar (config, topics) and the bag's messages in log-time order."""
+    """The sidecar (config, topics) and the bag's messages in the order they were recorded,
+    streamed one at a time from its one ``.mcap`` file with every chunk and record bounded
+    (:mod:`pew_runtime.wire.mcap_read`); a bag over a limit or damaged raises
+    :class:`BagError` when the iteration reaches it."""
     path = Path(path)
     try:
         sidecar = json.loads(read_user_text(path / SIDECAR))
@@ -267,16 +271,24 @@ def read_bag(path: str | Path) -> tuple[dict[str, Any], Iterator[BagMessage]]:
         raise BagError(f"{path}/{SIDECAR}: not valid JSON: {exc}") from exc
     if not isinstance(sidecar, dict):
         raise BagError(f"{path}/{SIDECAR}: not a JSON object")
-    roles = {ros_topic(t["key"]): t["role"] for t in sidecar.get("topics", [])}
+    topics = sidecar.get("topics", [])
+    if not isinstance(topics, list) or not all(
+        isinstance(t, dict) and isinstance(t.get("key"), str) and isinstance(t.get("role"), str)
+        for t in topics
+    ):
+        raise BagError(f"{path}/{SIDECAR}: 'topics' must be a list of {{key, role}} objects")
+    roles = {ros_topic(t["key"]): t["role"] for t in topics}
+    files = sorted(path.glob("*.mcap"))
+    if len(files) != 1:
+        raise BagError(f"{path}: expected one .mcap file, found {len(files)}")
 
     def messages() -> Iterator[BagMessage]:
         try:
-            with Reader(path) as reader:
-                for connection, stamp, raw in reader.messages():
-                    role = roles.get(connection.topic)
-                    if role is not None:
-                        yield BagMessage(role, stamp, bytes(raw))
-        except Exception as exc:  # rosbags raises its own types for damaged bags
-            raise BagError(f"{path}: cannot read the bag: {exc}") from exc
+            for message in McapMessages(files[0], frozenset(roles)):
+                yield BagMessage(roles[message.topic], message.log_time_ns, message.data)
+        except McapError as exc:
+            raise BagError(f"cannot read the bag: {exc}") from None
+        except OSError as exc:
+            raise BagError(f"{path}: cannot read the bag: {exc}") from None
 
     return sidecar, messages()
