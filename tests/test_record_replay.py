@@ -110,7 +110,7 @@ def test_replay_refuses_what_is_not_a_recording(tmp_path: Path, capsys) -> None:
 def test_sim_record_writes_what_the_bridge_publishes(tmp_path: Path) -> None:
     port = free_loopback_port()
     bag = tmp_path / "sim_bag"
-    config = SimpleNamespace(ns="rec", port=port)
+    config = SimpleNamespace(ns="rec", port=port, zenoh_credentials_file=None)
     k = keys("rec")
     with open_session(zenoh_config(listen=bridge_listen(port), connect=[])) as bridge:
         pub = Publisher(bridge, k.scan)

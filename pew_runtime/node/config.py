@@ -299,6 +299,9 @@ class ZenohConfig:
     connect: tuple[str, ...] = (BRIDGE_ENDPOINT,)  # the bridge / robot router
     listen: tuple[str, ...] = (EPHEMERAL_ENDPOINT,)
     config_file: str | None = None  # a zenoh JSON5 file; its values win over these
+    # This process's zenoh login, one line "user:password" (transport/auth/usrpwd; with
+    # configs/zenoh-secure.json5). None: the config file's, if any.
+    credentials_file: str | None = None
     # "bridge": keys as zenoh-bridge-ros2dds carries topics (robot0/scan). "rmw_zenoh": as
     # rmw_zenoh does (<domain>/<topic>/<type>/<hash>, liveliness tokens, attachments).
     key_layout: str = "bridge"

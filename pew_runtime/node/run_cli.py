@@ -2,6 +2,7 @@
 
     pew-nav run --models models/ [--config FILE.toml] [--ns NS] [--sim-time]
                 [--connect tcp/127.0.0.1:7447 ...] [--listen EP ...] [--zenoh-config FILE]
+                [--zenoh-credentials FILE]
                 [--cmd-vel twist|twist-stamped|off] [--no-cmd-wheels] [--record BAG]
                 [--duration S] [--print-config]
 
@@ -64,6 +65,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--zenoh-config", type=Path, help="zenoh JSON5 config; its values win")
     p.add_argument(
+        "--zenoh-credentials",
+        type=Path,
+        metavar="FILE",
+        help="this process's zenoh login, one line user:password (configs/zenoh-secure.json5)",
+    )
+    p.add_argument(
         "--cmd-vel",
         choices=("twist", "twist-stamped", "off"),
         help="body velocity on cmd_vel (default: config, off)",
@@ -94,6 +101,8 @@ def resolve_config(args: argparse.Namespace) -> RuntimeConfig:
             zenoh_cfg = dataclasses.replace(zenoh_cfg, listen=tuple(args.listen))
         if args.zenoh_config:
             zenoh_cfg = dataclasses.replace(zenoh_cfg, config_file=str(args.zenoh_config))
+        if getattr(args, "zenoh_credentials", None):
+            zenoh_cfg = dataclasses.replace(zenoh_cfg, credentials_file=str(args.zenoh_credentials))
         changes: dict[str, Any] = {"zenoh": zenoh_cfg}
         if args.ns is not None:
             changes["namespace"] = args.ns

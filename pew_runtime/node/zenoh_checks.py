@@ -17,7 +17,7 @@ import zenoh
 
 from pew_runtime.cli.files import UserFileError, read_user_text
 from pew_runtime.node.config import ConfigError, ZenohConfig
-from pew_runtime.wire.transport import zenoh_config
+from pew_runtime.wire.transport import read_credentials, zenoh_config
 
 ENDPOINT_FORM = "<protocol>/<address>[?<metadata>][#<config>], e.g. tcp/127.0.0.1:7447"
 
@@ -54,8 +54,23 @@ def checked_zenoh_config(z: ZenohConfig) -> zenoh.Config:
             raise ConfigError(f"zenoh.config_file {path} {exc}") from None
         except (OSError, UnicodeDecodeError) as exc:
             raise ConfigError(f"zenoh.config_file {path}: cannot be read as text: {exc}") from None
+    if z.credentials_file is not None:
+        try:
+            read_credentials(z.credentials_file)
+        except UserFileError as exc:
+            raise ConfigError(f"zenoh.credentials_file {z.credentials_file} {exc}") from None
+        except OSError as exc:
+            raise ConfigError(
+                f"zenoh.credentials_file {z.credentials_file}: {exc.strerror or exc}"
+            ) from None
+        except (ValueError, UnicodeDecodeError):
+            raise ConfigError(
+                f"zenoh.credentials_file {z.credentials_file} must hold one line 'user:password'"
+            ) from None
     try:
-        return zenoh_config(z.mode, z.listen, z.connect, z.config_file)
+        return zenoh_config(
+            z.mode, z.listen, z.connect, z.config_file, credentials_file=z.credentials_file
+        )
     except (zenoh.ZError, OSError, ValueError) as exc:
         where = f"zenoh.config_file {z.config_file}" if z.config_file else "zenoh settings"
         raise ConfigError(f"{where} is not a valid zenoh config: {_reason(exc)}") from None

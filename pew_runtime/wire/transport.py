@@ -81,6 +81,7 @@ def zenoh_config(
     config_file: str | Path | None = None,
     *,
     low_latency: bool = False,
+    credentials_file: str | Path | None = None,
 ) -> zenoh.Config:
     """Build a session config obeying the network rule (loopback endpoints, no multicast).
 
@@ -90,10 +91,37 @@ def zenoh_config(
     indistinguishable from an absent one, so it is overridden by ours (the safe direction).
     The file is read as data (:func:`~pew_runtime.cli.files.read_user_text`: a regular file of
     at most 1 MiB); a ``.yaml`` one is then handed to zenoh to parse.
+
+    ``credentials_file``: this process's zenoh user name and password (one line,
+    ``user:password``, as in zenoh's dictionary files), set as ``transport/auth/usrpwd/user`` and
+    ``password`` over the config file's (``configs/zenoh-secure.json5`` shares its rules and
+    dictionary among processes that each log in as themselves).
     """
     if mode not in ("peer", "client", "router"):
         raise ValueError(f"zenoh mode must be peer, client or router, got {mode!r}")
     values = _defaults(mode, listen, connect, low_latency)
+    conf = _config_from(config_file, values)
+    if credentials_file is not None:
+        user, password = read_credentials(credentials_file)
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
+    return conf
+
+
+MAX_CREDENTIALS_BYTES = 4096
+
+
+def read_credentials(path: str | Path) -> tuple[str, str]:
+    """``(user, password)`` from a file of one line ``user:password`` (ValueError otherwise;
+    the message never quotes the file's contents)."""
+    lines = [line for line in read_user_text(path, MAX_CREDENTIALS_BYTES).splitlines() if line]
+    user, sep, password = lines[0].partition(":") if len(lines) == 1 else ("", "", "")
+    if not sep or not user or not password or user != user.strip():
+        raise ValueError(f"credentials file {path} must hold one line 'user:password'")
+    return user, password
+
+
+def _config_from(config_file: str | Path | None, values: dict[str, Any]) -> zenoh.Config:
     if config_file is None:
         conf = zenoh.Config()
         for key, value in values.items():

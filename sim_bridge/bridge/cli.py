@@ -1,7 +1,8 @@
 """``pew-nav sim``: run the pybullet robot bridge over zenoh (protocol: docs/bridge.md).
 
     pew-nav sim --world NAME | --seed N [--ns NS] [--lockstep] [--gui] [--port 7447] [--maps DIR]
-                [--zenoh-config FILE] [--start x,y,yaw --goal x,y | --goal x,y]
+                [--zenoh-config FILE] [--zenoh-credentials FILE]
+                [--start x,y,yaw --goal x,y | --goal x,y]
                 [--physics pybullet|kinematic] [--camera-every-step]
 
 Runs until SIGINT or SIGTERM, then stops the robot and closes its session. Usage errors print
@@ -81,6 +82,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=BRIDGE_PORT, help="listen on 127.0.0.1:PORT")
     p.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config (wins over ours)")
     p.add_argument(
+        "--zenoh-credentials",
+        metavar="FILE",
+        help="the bridge's zenoh login, one line user:password (configs/zenoh-secure.json5)",
+    )
+    p.add_argument(
         "--maps",
         action="append",
         default=[],
@@ -128,6 +134,7 @@ def _config(args: argparse.Namespace) -> BridgeConfig:
             ns=args.ns,
             port=args.port,
             zenoh_config_file=args.zenoh_config,
+            zenoh_credentials_file=args.zenoh_credentials,
             lockstep=args.lockstep,
             gui=args.gui,
             start=start,
@@ -156,8 +163,13 @@ def _recording(path: Path | None, config: BridgeConfig) -> Iterator[None]:
 
     topics = stack_topics(keys(config.ns), None)
     extra = {"recorded_by": PROG, "namespace": config.ns}
+    connect = [f"tcp/127.0.0.1:{config.port}"]
+    if config.zenoh_credentials_file is None:
+        conf = zenoh_config(connect=connect)
+    else:  # a secured bridge is the router: the recorder logs in as its client, listens nowhere
+        conf = zenoh_config("client", [], connect, credentials_file=config.zenoh_credentials_file)
     with (
-        open_session(zenoh_config(connect=[f"tcp/127.0.0.1:{config.port}"])) as session,
+        open_session(conf) as session,
         BagRecorder(session, path, topics, extra),
     ):
         yield

@@ -24,6 +24,7 @@ class BridgeConfig:
     ns: str = "robot0"
     port: int = BRIDGE_PORT
     zenoh_config_file: str | None = None
+    zenoh_credentials_file: str | None = None  # one line user:password (usrpwd login)
     lockstep: bool = False
     gui: bool = False
     start: tuple[float, float, float] | None = None  # with goal: an episode from launch

@@ -143,7 +143,10 @@ class Bridge:
     def _open(self) -> None:
         cfg = self.config
         conf = zenoh_config(
-            listen=bridge_listen(cfg.port), connect=[], config_file=cfg.zenoh_config_file
+            listen=bridge_listen(cfg.port),
+            connect=[],
+            config_file=cfg.zenoh_config_file,
+            credentials_file=cfg.zenoh_credentials_file,
         )
         self._session = self._stack.enter_context(open_session(conf))
         # Lockstep must lose nothing (a dropped scan would cost a 1 s timeout and break
