@@ -3,12 +3,19 @@
     pew-nav replay BAG --models DIR [--json F]
 
 ``BAG`` is a directory written by ``pew-nav run|sim|demo --record``. The runtime is built from
-the recording's own config and spec (``pew_nav.json`` in the bag) with ``sim.enabled`` on, in
-this process and without zenoh: every recorded scan, image, odometry, goal, clock and TF message
+the recording's own spec and the settings of its config that decide commands
+(``pew_nav.json`` in the bag; :data:`REPLAYED_SETTINGS`) with ``sim.enabled`` on, in this process
+and without zenoh: every recorded scan, image, odometry, goal, clock and TF message
 is offered in the recorded order, and after each scan one lockstep step runs (PEW and HL if due,
 then the LL), exactly as ``pew-nav run --sim-time`` does. Odometry and images stamped no later
 than a scan but recorded just after it (they can overtake each other on the wire) are offered
 before that scan's step, as the lockstep runtime waits for them.
+
+A bag is data from elsewhere: of its recorded config only the settings in
+:data:`REPLAYED_SETTINGS` are taken (numbers, switches and frame names that decide the commands;
+none names a file, a CPU, an endpoint or a topic, or changes what is written where), each
+checked as ``pew-nav run`` checks it; every other recorded value is left at its default and
+named in the JSON's ``ignored_settings`` (the ones that differ from the default).
 
 Each recorded ``cmd_wheels`` that answered a scan is paired with the replay's answer to the same
 scan stamp. The JSON (stdout, and ``--json F``)::
@@ -31,6 +38,8 @@ import dataclasses
 import json
 import math
 import sys
+from collections import deque
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -55,19 +64,63 @@ from pew_runtime.wire.types import (
 )
 
 PROG = "pew-nav replay"
+# What a replay takes from a recording's config: the settings that decide the commands. Not
+# here, so never taken from a bag: spec_file, loops.ll_trace_file (paths), loops.cpus /
+# pew_cpus / gil_switch_interval_s (this process), models.* (the --models given here), zenoh.*,
+# topics.* and navigation.cmd_* (endpoints, keys and outputs), sim.* (set by the replay).
+MAX_NAME_CHARS, MAX_IGNORED_NAMES = 100, 50  # of the ignored settings a replay reports
+REPLAYED_SETTINGS: dict[str, frozenset[str]] = {
+    "": frozenset({"namespace"}),
+    "loops": frozenset({"pew_rate_hz", "hl_rate_hz"}),
+    "watchdog": frozenset(
+        {"scan_timeout_s", "odom_timeout_s", "image_timeout_s", "stall_timeout_s", "long_timeouts"}
+    ),
+    "navigation": frozenset(
+        {
+            "pew_max_age_s",
+            "contact_distance_m",
+            "odom_frame",
+            "controller",
+            "shield",
+            "no_turn_back",
+            "decisions",
+        }
+    ),
+    "sensors": frozenset({"adapt", "mount", "lidar_x", "lidar_y", "lidar_yaw"}),
+    "tf": frozenset({"enabled", "buffer_s", "base_frame"}),
+    "dwa": frozenset(
+        {
+            "wheel_accel",
+            "wheel_samples",
+            "horizon_s",
+            "step_s",
+            "margin",
+            "clearance_cap",
+            "heading",
+            "progress",
+            "clearance",
+            "speed",
+            "sector_points",
+        }
+    ),
+}
 STREAM_ROLES = {"scan": Scan, "image": Image, "odom": Odometry, "goal": GoalPose, "clock": Clock}
 LOOKAHEAD_ROLES = ("odom", "image")  # what a lockstep step waits for after its scan
+# How far past a scan the replay looks for them: a recording has a few odometry messages and
+# at most an image between two scans.
+LOOKAHEAD_MESSAGES, LOOKAHEAD_BYTES = 1000, 64 << 20
 _EPS_S = 1e-6
 
 
 class _Outputs:
-    """What the replayed runtime publishes, kept in order."""
+    """The replayed runtime's wheel commands, kept in order (its other outputs are dropped)."""
 
     def __init__(self) -> None:
-        self.sent: list[tuple[str, Message]] = []
+        self.commands: list[WheelCommand] = []
 
     def put(self, topic: str, msg: Message) -> None:
-        self.sent.append((topic, msg))
+        if topic == "cmd_wheels" and isinstance(msg, WheelCommand):
+            self.commands.append(msg)
 
     def close(self) -> None:
         pass
@@ -83,6 +136,57 @@ def _stamp(message: BagMessage) -> float | None:
         return None
 
 
+def replayed_config(recorded: Any) -> tuple[RuntimeConfig, list[str]]:
+    """The config a replay runs: :data:`REPLAYED_SETTINGS` taken from ``recorded`` (a
+    recording's ``runtime_config``), everything else the default; and the dotted names of the
+    recorded settings left out whose value differs from the default."""
+    if not isinstance(recorded, dict):
+        raise ConfigError(f"runtime_config must be a table, got {type(recorded).__name__}")
+    default = RuntimeConfig().to_dict()
+    taken: dict[str, Any] = {}
+    ignored: list[str] = []
+    for key, value in recorded.items():
+        if isinstance(default.get(key), dict) and isinstance(value, dict):
+            allowed = REPLAYED_SETTINGS.get(key, frozenset())
+            section = {k: v for k, v in value.items() if k in allowed}
+            if section:
+                taken[key] = section
+            ignored += [
+                f"{key}.{k}"
+                for k, v in value.items()
+                if k not in allowed and v != default[key].get(k)
+            ]
+        elif key in REPLAYED_SETTINGS[""]:
+            taken[key] = value
+        elif value != default.get(key):
+            ignored.append(str(key))
+    # names from the file: bounded, as anything else read from it
+    names = sorted(name[:MAX_NAME_CHARS] for name in ignored)
+    return RuntimeConfig.from_dict(taken), names[:MAX_IGNORED_NAMES]
+
+
+def _look_ahead(ahead: deque[list[Any]], source: Iterator[BagMessage]) -> Iterator[list[Any]]:
+    """The entries after the current scan up to the next scan: those already in ``ahead``,
+    then more pulled from ``source`` into it, until a scan, the end, or the look-ahead's
+    bounds (a bag without a next scan is not read whole into memory)."""
+    held = sum(len(entry[0].payload) for entry in ahead)
+    i = 0
+    while True:
+        if i == len(ahead):
+            if len(ahead) >= LOOKAHEAD_MESSAGES or held >= LOOKAHEAD_BYTES:
+                return
+            later = next(source, None)
+            if later is None:
+                return
+            ahead.append([later, False])
+            held += len(later.payload)
+        entry = ahead[i]
+        i += 1
+        if entry[0].role == "scan":
+            return
+        yield entry
+
+
 def replay_bag(path: str | Path, models_dir: str | Path) -> dict[str, Any]:
     """Replay ``path`` with the models in ``models_dir``; the comparison as a dict."""
     # the same role choice and safety layer as pew-nav run
@@ -92,10 +196,11 @@ def replay_bag(path: str | Path, models_dir: str | Path) -> dict[str, Any]:
     try:
         # A bag the runtime recorded carries its config and spec; one the bridge recorded
         # (pew-nav sim --record) only its namespace: then the defaults, as pew-nav run has.
+        ignored: list[str] = []
         if "runtime_config" in sidecar:
-            cfg = RuntimeConfig.from_dict(sidecar["runtime_config"])
+            cfg, ignored = replayed_config(sidecar["runtime_config"])
         else:
-            cfg = RuntimeConfig(namespace=sidecar.get("namespace", "robot0"))
+            cfg, _ = replayed_config({"namespace": sidecar.get("namespace", "robot0")})
         spec = Spec.from_json(sidecar["spec"]) if "spec" in sidecar else DEFAULT_SPEC
     except (ConfigError, SpecError) as exc:
         raise BagError(f"{path}: its recorded config or spec is refused: {exc}") from exc
@@ -115,37 +220,56 @@ def replay_bag(path: str | Path, models_dir: str | Path) -> dict[str, Any]:
             inputs.tf.offer_bytes(message.payload, message.role == "tf_static")
 
     recorded: list[WheelCommand] = []
-    items = list(messages)
-    fed = [False] * len(items)
+    try:
+        steps = _feed(rt, messages, offer, recorded)
+    finally:
+        rt.stop()
+    result = {"bag": str(path), "steps": steps, **compare(recorded, outputs.commands)}
+    return {**result, "ignored_settings": ignored}
+
+
+def _feed(
+    rt: Runtime,
+    source: Iterator[BagMessage],
+    offer: Callable[[BagMessage], None],
+    recorded: list[WheelCommand],
+) -> int:
+    """Offer every message of ``source`` in order, one lockstep step after each scan, and
+    collect the recorded commands in ``recorded``; the number of steps. Messages are
+    streamed: only the look-ahead after a scan is held ([message, fed] entries)."""
+    inputs = (*rt.inputs.streams(), "tf", "tf_static")
+    ahead: deque[list[Any]] = deque()
     steps = 0
-    for i, message in enumerate(items):
+    while True:
+        if ahead:
+            message, fed = ahead.popleft()
+        else:
+            message, fed = next(source, None), False
+            if message is None:
+                break
         if message.role == "cmd_wheels":
             try:
                 recorded.append(decode(WheelCommand, message.payload))
             except DecodeError:
                 pass
             continue
-        if fed[i] or message.role not in (*streams, "tf", "tf_static"):
+        if fed or message.role not in inputs:
             continue
         offer(message)
         if message.role != "scan":
             continue
         stamp = _stamp(message)
         if stamp is not None:
-            for j in range(i + 1, len(items)):
-                later = items[j]
-                if later.role == "scan":
-                    break
-                if later.role in LOOKAHEAD_ROLES and not fed[j]:
+            for entry in _look_ahead(ahead, source):
+                later = entry[0]
+                if later.role in LOOKAHEAD_ROLES and not entry[1]:
                     later_stamp = _stamp(later)
                     if later_stamp is not None and later_stamp <= stamp + _EPS_S:
                         offer(later)
-                        fed[j] = True
+                        entry[1] = True
         rt.sim_step(wait_s=0.0)
         steps += 1
-    rt.stop()
-    replayed = [m for topic, m in outputs.sent if topic == "cmd_wheels"]
-    return {"bag": str(path), "steps": steps, **compare(recorded, replayed)}
+    return steps
 
 
 def compare(recorded: list[WheelCommand], replayed: list[WheelCommand]) -> dict[str, Any]:
@@ -192,6 +316,9 @@ def _main(argv: list[str] | None) -> int:
     except (BagError, ModelError) as exc:
         error(PROG, exc)
         return 2
+    if result["ignored_settings"]:
+        names = ", ".join(result["ignored_settings"])
+        print(f"{PROG}: note: settings of the recording not replayed: {names}", file=sys.stderr)
     text = json.dumps(result, indent=2)
     print(text)
     if args.json is not None:

@@ -2,6 +2,7 @@
 
     pew-nav run --models models/ [--config FILE.toml] [--ns NS] [--sim-time]
                 [--connect tcp/127.0.0.1:7447 ...] [--listen EP ...] [--zenoh-config FILE]
+                [--zenoh-credentials FILE]
                 [--cmd-vel twist|twist-stamped|off] [--no-cmd-wheels] [--record BAG]
                 [--duration S] [--print-config]
 
@@ -25,6 +26,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -38,9 +40,10 @@ from pew_runtime.contract.roles import LIDAR_ROLES, PEW_HRL_ROLES
 from pew_runtime.contract.spec import Spec
 from pew_runtime.node.config import ConfigError, RuntimeConfig, load_config
 from pew_runtime.node.config_limits import check_limits
+from pew_runtime.node.runtime import Runtime
 from pew_runtime.node.zenoh_checks import checked_zenoh_config
 from pew_runtime.node.zenoh_runtime import zenoh_runtime
-from pew_runtime.wire.bag import INPUT_ROLES, BagRecorder, stack_topics
+from pew_runtime.wire.bag import INPUT_ROLES, BagError, BagRecorder, stack_topics
 from pew_runtime.wire.rmw_zenoh import TypeHashError
 from pew_runtime.wire.transport import check_network_rule, open_session
 from pew_runtime.wire.types import Twist, TwistStamped
@@ -61,6 +64,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--listen", action="append", metavar="EP", help="zenoh endpoint to listen on (repeat)"
     )
     p.add_argument("--zenoh-config", type=Path, help="zenoh JSON5 config; its values win")
+    p.add_argument(
+        "--zenoh-credentials",
+        type=Path,
+        metavar="FILE",
+        help="this process's zenoh login, one line user:password (configs/zenoh-secure.json5)",
+    )
     p.add_argument(
         "--cmd-vel",
         choices=("twist", "twist-stamped", "off"),
@@ -92,6 +101,8 @@ def resolve_config(args: argparse.Namespace) -> RuntimeConfig:
             zenoh_cfg = dataclasses.replace(zenoh_cfg, listen=tuple(args.listen))
         if args.zenoh_config:
             zenoh_cfg = dataclasses.replace(zenoh_cfg, config_file=str(args.zenoh_config))
+        if getattr(args, "zenoh_credentials", None):
+            zenoh_cfg = dataclasses.replace(zenoh_cfg, credentials_file=str(args.zenoh_credentials))
         changes: dict[str, Any] = {"zenoh": zenoh_cfg}
         if args.ns is not None:
             changes["namespace"] = args.ns
@@ -190,6 +201,9 @@ def run(args: argparse.Namespace) -> int:
     except TypeHashError as exc:  # zenoh.type_hash = "auto" and the robot did not say
         print(f"{PROG}: error: zenoh.type_hash auto: {exc}", file=sys.stderr)
         return 1
+    except BagError as exc:  # --record could not even start its bag: nothing was published
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 1
     finally:
         sys.setswitchinterval(previous_interval)
         for tid, was in previous_cpus.items():
@@ -254,6 +268,8 @@ def _serve(
         recorder = _recorder(session, record, cfg, spec) if record is not None else None
         tap = recorder.write if recorder is not None else None
         runtime = zenoh_runtime(session, models, spec, cfg, tap=tap)
+        if recorder is not None:
+            recorder.on_failure = _recording_failed(runtime, record)
         if runtime.hl_role is not None:
             print(f"{PROG}: turn-back rule {runtime.turn_back_reason}", file=sys.stderr, flush=True)
         if isinstance(models.get("ll"), ShieldedModel):
@@ -287,6 +303,22 @@ def _serve(
                 time.sleep(0.05)  # the final zero's local delivery to the recorder
                 recorder.close()
     return status, runtime.snapshot()
+
+
+def _recording_failed(runtime: Runtime, path: Path) -> Callable[[BaseException], None]:
+    """What a failed ``--record`` does: one error in diagnostics (``errors``, ``last_error``)
+    and one line on stderr; the runtime's control goes on without its recording."""
+
+    def on_failure(exc: BaseException) -> None:
+        runtime.faults.fault("recording", exc, stop_robot=False)
+        print(
+            f"{PROG}: error: recording to {path} stopped ({type(exc).__name__}: {exc}); "
+            "the runtime goes on without it",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return on_failure
 
 
 def _recorder(session: zenoh.Session, path: Path, cfg: RuntimeConfig, spec: Spec) -> BagRecorder:
