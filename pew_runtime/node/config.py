@@ -473,10 +473,13 @@ def _build(cls: type, data: Any, prefix: str) -> Any:
         raise ConfigError(str(exc)) from exc
 
 
-def load_config(path: str | Path | None) -> RuntimeConfig:
-    """Read a TOML file (None: all defaults). Raises :class:`ConfigError` with the reason."""
+def load_config(path: str | Path | None, base: dict[str, Any] | None = None) -> RuntimeConfig:
+    """Read a TOML file (None: all defaults). Raises :class:`ConfigError` with the reason.
+
+    ``base`` (a robot profile's tables, ``pew_runtime.node.robot_profiles``) lies under the
+    file: the file's keys win, key by key within each table."""
     if path is None:
-        return RuntimeConfig()
+        return RuntimeConfig() if base is None else RuntimeConfig.from_dict(base)
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -486,7 +489,20 @@ def load_config(path: str | Path | None) -> RuntimeConfig:
         raise ConfigError(f"config {path} is not UTF-8 text (byte {exc.start})") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config {path} is not valid TOML: {exc}") from exc
+    if base is not None:
+        data = _layered(base, data)
     try:
         return RuntimeConfig.from_dict(data)
     except ConfigError as exc:
         raise ConfigError(f"config {path}: {exc}") from exc
+
+
+def _layered(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` on top of ``base``: tables merge key by key, any other value of ``over`` wins."""
+    out = dict(base)
+    for key, value in over.items():
+        below = out.get(key)
+        out[key] = (
+            _layered(below, value) if isinstance(value, dict) and isinstance(below, dict) else value
+        )
+    return out

@@ -1,14 +1,15 @@
 """``pew-nav run``: load the model set, open zenoh, run the runtime until SIGINT or SIGTERM.
 
-    pew-nav run --models models/ [--config FILE.toml] [--ns NS] [--sim-time]
+    pew-nav run --models models/ [--robot NAME|list] [--config FILE.toml] [--ns NS] [--sim-time]
                 [--connect tcp/127.0.0.1:7447 ...] [--listen EP ...] [--zenoh-config FILE]
                 [--cmd-vel twist|twist-stamped|off] [--no-cmd-wheels] [--record BAG]
                 [--duration S] [--print-config]
 
 The models are loaded and checked against the spec before any zenoh session opens, so a robot
 given the wrong models publishes nothing at all and exits 1 with the reason. Command-line
-options override the config file. On SIGINT, SIGTERM, ``--duration`` or any failure the loops
-stop and a zero wheel command is the last message sent before the session closes.
+options override the config file, and the config file a robot profile (``--robot``). On
+SIGINT, SIGTERM, ``--duration`` or any failure the loops stop and a zero wheel command is the
+last message sent before the session closes.
 
 Exit status: 0 after a clean stop, 1 when the models are refused or the runtime failed,
 2 for a bad command line or config.
@@ -36,6 +37,7 @@ from pew_runtime.contract.dwa import DWAModel, ShieldedModel
 from pew_runtime.contract.models import ModelError, load_model_set, read_manifest
 from pew_runtime.contract.roles import LIDAR_ROLES, PEW_HRL_ROLES
 from pew_runtime.contract.spec import Spec
+from pew_runtime.node import robot_profiles
 from pew_runtime.node.config import ConfigError, RuntimeConfig, load_config
 from pew_runtime.node.config_limits import check_limits
 from pew_runtime.node.zenoh_checks import checked_zenoh_config
@@ -52,6 +54,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog=PROG, description="Run the onboard runtime (PEW -> HL -> LL over zenoh).")
     p.add_argument("--models", type=Path, help="model directory written by 'pew-nav export'")
     p.add_argument("--config", type=Path, help="runtime config (TOML); see docs/runtime.md")
+    p.add_argument(
+        "--robot",
+        metavar="NAME",
+        help="a shipped robot profile under --config (e.g. tb4-jazzy); 'list' lists them",
+    )
     p.add_argument("--ns", help="namespace of the robot's keys (default: config, robot0)")
     p.add_argument("--sim-time", action="store_true", help="lockstep: time from the clock topic")
     p.add_argument(
@@ -82,9 +89,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def resolve_config(args: argparse.Namespace) -> RuntimeConfig:
-    """The config file (or defaults) with the command line's overrides applied."""
+    """The config file (or defaults) over the robot profile, if any, with the command line's
+    overrides applied."""
     try:
-        cfg = load_config(args.config)
+        robot = getattr(args, "robot", None)
+        base = robot_profiles.read(robot)[0] if robot else None
+        cfg = load_config(args.config, base)
         zenoh_cfg = cfg.zenoh
         if args.connect:
             zenoh_cfg = dataclasses.replace(zenoh_cfg, connect=tuple(args.connect))
@@ -110,6 +120,10 @@ def resolve_config(args: argparse.Namespace) -> RuntimeConfig:
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "robot", None) == "list":
+        for name in robot_profiles.names():
+            print(f"{name}: {robot_profiles.read(name)[1].description}")
+        return 0
     cfg = resolve_config(args)
     if args.print_config:
         print(cfg.to_toml(), end="")
@@ -164,9 +178,10 @@ def run(args: argparse.Namespace) -> int:
         stop.set()
 
     files = ", ".join(f"{role}={m.path.name}" for role, m in models.items())
+    robot = f"robot profile {args.robot}, " if getattr(args, "robot", None) else ""
     print(
-        f"{PROG}: namespace {cfg.namespace!r}, models {files}, connect {list(cfg.zenoh.connect)}"
-        f", sim-time {'on' if cfg.sim.enabled else 'off'}",
+        f"{PROG}: {robot}namespace {cfg.namespace!r}, models {files}, connect "
+        f"{list(cfg.zenoh.connect)}, sim-time {'on' if cfg.sim.enabled else 'off'}",
         file=sys.stderr,
         flush=True,
     )
