@@ -216,6 +216,10 @@ class SensorsConfig:
 
     # Resample other lidar layouts and convert/resize other images; false: refuse them.
     adapt: bool = True
+    # Whether the robot has a camera. false (a TurtleBot3 Burger): the runtime drives the
+    # lidar-only HL (hl-lidar, no PEW) and subscribes no image; a model set without one is
+    # refused at start.
+    camera: bool = True
     # Where the lidar's mount on base_link comes from. "tf": tf_static base_link -> the scan's
     # frame (a scan in base_link itself needs none), unless lidar_x/y/yaw below set one; a scan
     # in a frame whose mount is not known yet is refused, never read as if centred. "config":

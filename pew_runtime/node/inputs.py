@@ -269,6 +269,7 @@ class Inputs:
     # Converts and resizes images for the PEW model (None: images must be the spec's already).
     image_adapter: ImageAdapter | None = None
     tf: TfBuffer | None = None  # tf + tf_static (None: tf.enabled = false)
+    camera: bool = True  # sensors.camera: false, the image stream is never subscribed
 
     @classmethod
     def create(cls, spec: Spec, config: RuntimeConfig, clock: TimeSource) -> Inputs:
@@ -321,6 +322,7 @@ class Inputs:
             clock=Stream("clock", Clock, clock),
             image_adapter=image_adapter,
             tf=tf,
+            camera=sensors.camera,
         )
 
     def __post_init__(self) -> None:

@@ -100,7 +100,9 @@ def replay_bag(path: str | Path, models_dir: str | Path) -> dict[str, Any]:
     except (ConfigError, SpecError) as exc:
         raise BagError(f"{path}: its recorded config or spec is refused: {exc}") from exc
     cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, enabled=True))
-    models = load_model_set(Path(models_dir), spec, model_roles(Path(models_dir)), threads=1)
+    models = load_model_set(
+        Path(models_dir), spec, model_roles(Path(models_dir), cfg.sensors.camera), threads=1
+    )
     models = with_safety_layer(models, spec, cfg)
     clock = MonotonicClock()
     inputs = Inputs.create(spec, cfg, clock)

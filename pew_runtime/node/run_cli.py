@@ -155,10 +155,12 @@ def run(args: argparse.Namespace) -> int:
         if dwa:  # the classical controller needs no model file (a --models DIR is ignored)
             models: dict[str, Any] = {"ll": DWAModel(spec, cfg.dwa)}
         else:
+            roles, why = choose_hl(args.models, cfg.sensors.camera)
+            print(f"{PROG}: HL {roles[-2]} ({why})", file=sys.stderr, flush=True)
             models = load_model_set(
                 args.models,
                 spec,
-                model_roles(args.models),
+                roles,
                 threads=cfg.models.threads,
                 dtype=cfg.models.dtype,
                 spin=cfg.models.spin,
@@ -231,11 +233,28 @@ def _pin_threads(cpus: set[int]) -> dict[int, set[int]]:
     return previous
 
 
-def model_roles(directory: Path) -> tuple[str, ...]:
-    """The roles to load: pew + hl + ll when the manifest lists an ``hl`` model (the paper's
-    method; it wins when both are listed), else hl-lidar + ll (the ablation without PEW)."""
+def model_roles(directory: Path, camera: bool = True) -> tuple[str, ...]:
+    """The roles to load (:func:`choose_hl`)."""
+    return choose_hl(directory, camera)[0]
+
+
+def choose_hl(directory: Path, camera: bool = True) -> tuple[tuple[str, ...], str]:
+    """The roles to load and why: pew + hl + ll when the manifest lists an ``hl`` model and
+    the robot has a camera (the paper's method; it wins when both are listed), else hl-lidar +
+    ll (the lidar-only HL, no PEW). A robot without a camera (``sensors.camera = false``) and a
+    model set without hl-lidar: :class:`ModelError`, before anything is loaded."""
     listed = {entry["role"] for entry in read_manifest(directory)["models"]}
-    return LIDAR_ROLES if "hl" not in listed and "hl-lidar" in listed else PEW_HRL_ROLES
+    if not camera:
+        if "hl-lidar" not in listed:
+            raise ModelError(
+                f"sensors.camera = false needs the lidar-only HL (role hl-lidar), and "
+                f"{directory}/manifest.json lists {sorted(listed)}; export one "
+                "(pew-nav export) or give the robot a camera"
+            )
+        return LIDAR_ROLES, "sensors.camera = false: no camera, so no PEW"
+    if "hl" not in listed and "hl-lidar" in listed:
+        return LIDAR_ROLES, "the model set has no PEW HL (role hl)"
+    return PEW_HRL_ROLES, "the camera's PEW values and the lidar"
 
 
 def with_safety_layer(models: dict[str, Any], spec: Spec, cfg: RuntimeConfig) -> dict[str, Any]:

@@ -118,10 +118,16 @@ class Runtime:
         *,
         clock: TimeSource | None = None,
     ) -> None:
-        # The HL role decides the set: "hl" needs a PEW model, "hl-lidar" needs none.
-        roles = LIDAR_ROLES if "hl-lidar" in models and "hl" not in models else ROLES
+        # The HL role decides the set: "hl" needs a PEW model (and a camera), "hl-lidar" none.
+        lidar_only = not config.sensors.camera or "hl" not in models
+        roles = LIDAR_ROLES if "hl-lidar" in models and lidar_only else ROLES
         if config.navigation.controller == "dwa":
             roles = DWA_ROLES
+        elif not config.sensors.camera and "hl-lidar" not in models:
+            raise ValueError(
+                "sensors.camera = false needs the lidar-only HL (role hl-lidar), and the "
+                f"models given are {sorted(models)}"
+            )
         missing = [r for r in roles if r not in models]
         if missing:
             raise ValueError(

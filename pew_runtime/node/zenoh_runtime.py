@@ -60,6 +60,8 @@ def subscribe_inputs(inputs: Inputs, session: zenoh.Session, k: Keys) -> None:
     """Feed every stream of ``inputs`` (and its TF buffer) from ``session`` under keys ``k``;
     ``inputs.close()`` undeclares the subscribers."""
     for name, stream in inputs.streams().items():
+        if name == "image" and not inputs.camera:
+            continue  # sensors.camera = false: no image is awaited, none is taken
         key = getattr(k, name)
 
         def on_sample(sample: zenoh.Sample, stream: Stream[Any] = stream) -> None:
@@ -126,9 +128,10 @@ def zenoh_runtime(
 
 def _rmw_zenoh_layout(session: zenoh.Session, config: RuntimeConfig, k: Keys) -> tuple[Any, ...]:
     """Input keys (any type hash), output keys (ours) and the liveliness tokens."""
-    nav = config.navigation
+    nav, camera = config.navigation, config.sensors.camera
     cmd_vel = {"twist": Twist.ROS_TYPE, "twist-stamped": TwistStamped.ROS_TYPE}.get(nav.cmd_vel)
-    inputs = {r: TOPICS[r][1].ROS_TYPE for r in ("scan", "image", "odom", "goal", "clock")}
+    roles = [r for r in ("scan", "image", "odom", "goal", "clock") if r != "image" or camera]
+    inputs = {r: TOPICS[r][1].ROS_TYPE for r in roles}
     if config.tf.enabled:
         inputs |= {r: TFMessage.ROS_TYPE for r in ("tf", "tf_static")}
     outputs = {r: TOPICS[r][1].ROS_TYPE for r in ("subgoal", "pew_values", "diagnostics")}
