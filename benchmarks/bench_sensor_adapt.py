@@ -9,7 +9,8 @@ the layout's plan) of:
 * images: rgb8 at the spec's size (pass-through), bgr8 at the spec's size, rgba8 640x480,
   rgb8 640x480, bgr8 1280x720, rgb8 64x64 (enlarged).
 
-Scans are adapted in zenoh's callback, on the LL's path; images in the PEW tick (5 Hz).
+Scans are adapted in zenoh's callback, on the LL's path; images on the camera's thread
+(pew_runtime.node.camera).
 
 Run: ``.venv/bin/python benchmarks/bench_sensor_adapt.py [--repeats 2000]``
 """

@@ -30,6 +30,7 @@ from pew_runtime.wire.topics import keys
 from pew_runtime.wire.transport import LatestValue, Publisher
 from pew_runtime.wire.types import (
     Clock,
+    CompressedImage,
     DiagnosticLevel,
     Diagnostics,
     DiagnosticStatus,
@@ -260,6 +261,7 @@ def sample_messages() -> list[Any]:
             ],
         ),
         Clock(stamp=8.125),
+        CompressedImage(stamp=3.75, data=rng.integers(0, 256, 300, dtype=np.uint8), format="png"),
     ]
 
 

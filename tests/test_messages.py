@@ -20,6 +20,7 @@ from pew_runtime.wire.topics import keys, validate_namespace
 from pew_runtime.wire.types import (
     WHEEL_JOINT_NAMES,
     Clock,
+    CompressedImage,
     DecodeError,
     Diagnostics,
     EncodeError,
@@ -86,6 +87,7 @@ TOP_TEXT = {
         "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\n"
         "uint8 is_bigendian\nuint32 step\nuint8[] data"
     ),
+    "sensor_msgs/msg/CompressedImage": "std_msgs/Header header\nstring format\nuint8[] data",
     "nav_msgs/msg/Odometry": (
         "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/PoseWithCovariance pose\n"
         "geometry_msgs/TwistWithCovariance twist"
@@ -144,6 +146,8 @@ def expected_fields(msg: Any) -> dict[str, Any]:
             "step": 384,
             "data": msg.data.reshape(-1),
         }
+    if isinstance(msg, CompressedImage):
+        return {"stamp": msg.stamp, "header.frame_id": "camera", "format": "png", "data": msg.data}
     if isinstance(msg, Odometry | GoalPose):
         half = msg.yaw / 2
         prefix = "pose.pose." if isinstance(msg, Odometry) else "pose."

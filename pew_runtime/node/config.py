@@ -207,6 +207,7 @@ class SimConfig:
 
 
 MOUNT_SOURCES = ("tf", "config")
+IMAGE_TRANSPORTS = ("raw", "compressed")
 
 
 @dataclass(frozen=True)
@@ -220,6 +221,12 @@ class SensorsConfig:
     # lidar-only HL (hl-lidar, no PEW) and subscribes no image; a model set without one is
     # refused at start.
     camera: bool = True
+    # "raw": sensor_msgs/Image on topics.image. "compressed": sensor_msgs/CompressedImage (JPEG
+    # or PNG, image_transport's ".../compressed"), decoded with Pillow on the camera's thread.
+    image_transport: str = "raw"
+    # Images (raw, or as a compressed one's header declares) above this many pixels are refused
+    # before they are converted or decoded; compressed payloads above 4 bytes a pixel as well.
+    image_max_pixels: int = 4096 * 4096
     # Where the lidar's mount on base_link comes from. "tf": tf_static base_link -> the scan's
     # frame (a scan in base_link itself needs none), unless lidar_x/y/yaw below set one; a scan
     # in a frame whose mount is not known yet is refused, never read as if centred. "config":
@@ -237,6 +244,11 @@ class SensorsConfig:
                 raise ConfigError(f"sensors.{name} must be finite and within 10, got {value!r}")
         if not self.adapt and self.lidar_mount() != Mount():
             raise ConfigError("sensors.lidar_x/y/yaw need sensors.adapt = true")
+        if self.image_transport not in IMAGE_TRANSPORTS:
+            raise ConfigError(
+                f"sensors.image_transport must be one of {', '.join(IMAGE_TRANSPORTS)}, "
+                f"got {self.image_transport!r}"
+            )
         if self.mount not in MOUNT_SOURCES:
             raise ConfigError(
                 f"sensors.mount must be one of {', '.join(MOUNT_SOURCES)}, got {self.mount!r}"

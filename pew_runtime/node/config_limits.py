@@ -133,6 +133,7 @@ def limits(cfg: RuntimeConfig, spec: Spec) -> list[Limit]:
         Limit("sensors.lidar_x", -10.0, 10.0, "m", "a mount on the robot"),
         Limit("sensors.lidar_y", -10.0, 10.0, "m", "a mount on the robot"),
         Limit("sensors.lidar_yaw", -2 * math.pi, 2 * math.pi, "rad", ""),
+        Limit("sensors.image_max_pixels", 1, 1 << 28, "", "a 4K frame is 8.3 M; 1 << 28 = 268 M"),
         Limit("tf.buffer_s", 0.0, 60.0, "s", "moving transforms kept", lo_open=True),
         Limit("zenoh.domain_id", 0, 232, "", "ROS 2's valid domain IDs"),
         Limit("zenoh.type_hash_wait_s", 0.1, 60.0, "s", "the robot's tokens, asked for once"),

@@ -29,6 +29,7 @@ RUNTIME_COUNTS = (
     "ll_ticks_without_new_scan",
     "scans_skipped",
     "images_skipped",
+    "image_conversion_errors",  # images the camera's thread could not decode or convert
     "pew_skipped",
     "hl_waiting_for_pew",
     "stalls",

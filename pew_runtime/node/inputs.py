@@ -14,13 +14,22 @@ from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
 from pew_runtime.contract.spec import Spec
+from pew_runtime.node.camera import compressed_check
 from pew_runtime.node.config import RuntimeConfig
 from pew_runtime.node.loops import TimeSource
 from pew_runtime.node.sensor_adapt import AdaptError, ImageAdapter, Mount, ScanAdapter
 from pew_runtime.node.tf_buffer import TfBuffer
 from pew_runtime.node.tick_trace import DECODED, STORED, TickTrace
 from pew_runtime.wire.codec import decode
-from pew_runtime.wire.types import Clock, DecodeError, GoalPose, Image, Odometry, Scan
+from pew_runtime.wire.types import (
+    Clock,
+    CompressedImage,
+    DecodeError,
+    GoalPose,
+    Image,
+    Odometry,
+    Scan,
+)
 from pew_runtime.wire.validate import (
     validate_goal,
     validate_image,
@@ -260,7 +269,7 @@ class Inputs:
     """The runtime's input streams; ``zenoh_runtime.subscribe_inputs`` binds them to zenoh keys."""
 
     scan: Stream[Scan]
-    image: Stream[Image]
+    image: Stream[Image] | Stream[CompressedImage]  # sensors.image_transport
     odom: Stream[Odometry]
     goal: Stream[GoalPose]
     clock: Stream[Clock]
@@ -288,11 +297,12 @@ class Inputs:
                 pose = tf.static_pose(base, frame)
                 return None if pose is None else Mount(pose.x, pose.y, pose.yaw)
 
-        # Other lidar layouts are resampled in the callback (cheap); images are converted in
-        # the PEW tick (far costlier at camera resolutions, so never on the scan's callback
-        # thread; docs/results.md, "Sensor adaptation"), so the callback only refuses the images
-        # that cannot be adapted. The lidar's mount comes from the config or else from tf_static
-        # (base_link -> the scan's frame).
+        # Other lidar layouts are resampled in the callback (cheap); images are converted (and
+        # compressed ones decoded) on the camera's thread (pew_runtime.node.camera: far costlier
+        # at camera resolutions, so never in a callback or a tick; docs/results.md, "Sensor
+        # adaptation"), so the callback only refuses the images that cannot be adapted. The
+        # lidar's mount comes from the config or else from tf_static (base_link -> the scan's
+        # frame).
         # The adapter also brings every scan's readings to REP 117's terms (0.0 from an LDS is
         # no return); ``sensors.adapt = false`` only stops it resampling other layouts.
         scan_adapter = ScanAdapter(
@@ -309,7 +319,17 @@ class Inputs:
                 wd.scan_timeout_s,
                 adapt=scan_adapter,
             ),
-            image=Stream("image", Image, clock, image_check, wd.image_timeout_s),
+            image=(
+                Stream("image", Image, clock, image_check, wd.image_timeout_s)
+                if sensors.image_transport == "raw"
+                else Stream(  # decoded on the camera's thread (pew_runtime.node.camera)
+                    "image",
+                    CompressedImage,
+                    clock,
+                    compressed_check(sensors.image_max_pixels),
+                    wd.image_timeout_s,
+                )
+            ),
             odom=Stream(
                 "odom", Odometry, clock, lambda m: validate_odometry(m, spec), wd.odom_timeout_s
             ),

@@ -38,6 +38,7 @@ from pew_runtime.contract.models import ModelError, load_model_set, read_manifes
 from pew_runtime.contract.roles import LIDAR_ROLES, PEW_HRL_ROLES
 from pew_runtime.contract.spec import Spec
 from pew_runtime.node import robot_profiles
+from pew_runtime.node.camera import CameraSetupError, require_pillow
 from pew_runtime.node.config import ConfigError, RuntimeConfig, load_config
 from pew_runtime.node.config_limits import check_limits
 from pew_runtime.node.zenoh_checks import checked_zenoh_config
@@ -45,7 +46,7 @@ from pew_runtime.node.zenoh_runtime import zenoh_runtime
 from pew_runtime.wire.bag import INPUT_ROLES, BagRecorder, stack_topics
 from pew_runtime.wire.rmw_zenoh import TypeHashError
 from pew_runtime.wire.transport import check_network_rule, open_session
-from pew_runtime.wire.types import Twist, TwistStamped
+from pew_runtime.wire.types import CompressedImage, Twist, TwistStamped
 
 PROG = "pew-nav run"
 
@@ -144,6 +145,11 @@ def run(args: argparse.Namespace) -> int:
                 f"loops.{name} {sorted(wanted)}: this process may only run on CPUs "
                 f"{sorted(allowed)}"
             )
+    if cfg.sensors.camera and cfg.sensors.image_transport == "compressed":
+        try:
+            require_pillow()
+        except CameraSetupError as exc:
+            raise UsageError(str(exc)) from exc
     try:
         spec = cfg.spec()
         # every numeric setting in its range (docs/runtime.md, "Valid ranges")
@@ -326,6 +332,11 @@ def _serve(
 def _recorder(session: zenoh.Session, path: Path, cfg: RuntimeConfig, spec: Spec) -> BagRecorder:
     cmd_vel = {"twist": Twist.ROS_TYPE, "twist-stamped": TwistStamped.ROS_TYPE}
     topics = stack_topics(cfg.keys(), cmd_vel.get(cfg.navigation.cmd_vel))
+    if cfg.sensors.image_transport == "compressed":  # the image topic carries JPEG/PNG
+        topics = [
+            dataclasses.replace(t, ros_type=CompressedImage.ROS_TYPE) if t.role == "image" else t
+            for t in topics
+        ]
     extra = {"recorded_by": PROG, "runtime_config": cfg.to_dict(), "spec": spec.to_json()}
     return BagRecorder(session, path, topics, extra, tapped=INPUT_ROLES)
 

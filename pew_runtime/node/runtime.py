@@ -58,6 +58,7 @@ from pew_runtime.contract.observation import (
 from pew_runtime.contract.roles import DWA_ROLES, LIDAR_ROLES, PEW_HRL_ROLES
 from pew_runtime.contract.spec import Spec
 from pew_runtime.node import diagnostics
+from pew_runtime.node.camera import Camera
 from pew_runtime.node.commands import ZERO, CommandOutput, Outputs
 from pew_runtime.node.config import RuntimeConfig
 from pew_runtime.node.config_limits import check_limits
@@ -66,7 +67,7 @@ from pew_runtime.node.faults import FaultGuard
 from pew_runtime.node.goals import GoalIntake
 from pew_runtime.node.inputs import Inputs, Sample
 from pew_runtime.node.lockstep import Lockstep
-from pew_runtime.node.loop_threads import BACKGROUND_NICE, LoopThreads
+from pew_runtime.node.loop_threads import BACKGROUND_NICE, LoopThreads, lower_thread_priority
 from pew_runtime.node.loops import (
     Alignment,
     MidpointPhase,
@@ -188,6 +189,15 @@ class Runtime:
         )
         self._ll_scan_seq = 0
         self._pew_image_seq = 0
+        # Images converted for the PEW model off the ticks (a thread of their own once started).
+        self.camera = Camera(
+            inputs.image,
+            spec.camera,
+            inputs.image_adapter,
+            config.sensors.image_max_pixels,
+            self.clock,
+            self.counts,
+        )
         self.commands = CommandOutput(
             outputs, spec, config.navigation, self.counts, self.clock, self.sim
         )
@@ -432,7 +442,9 @@ class Runtime:
     def pew_tick(self, now: float) -> None:
         if not self.uses_pew:
             return  # an hl-lidar set: nothing to perceive
-        image, scan = self.inputs.image.latest(), self.inputs.scan.latest()
+        # Converted on the camera's thread already (this tick only takes the array), or here
+        # where no such thread runs (lockstep, ticks driven by hand).
+        image, scan = self.camera.frame(), self.inputs.scan.latest()
         wd = self.config.watchdog
         if image is None or self._age(image, now) > wd.image_timeout_s:
             self.counts["pew_skipped"] += 1
@@ -444,9 +456,7 @@ class Runtime:
             self.counts["images_skipped"] += max(0, image.seq - self._pew_image_seq - 1)
         self._pew_image_seq = image.seq
         occupancy = occupancy_view(scan.value.ranges, self.spec.lidar, self.spec.occupancy)
-        adapter = self.inputs.image_adapter
-        data = adapter.rgb(image.value) if adapter else np.ascontiguousarray(image.value.data)
-        rgb = data[None]
+        rgb = image.value.data[None]
         values = np.asarray(self._infer("pew", rgb=rgb, occupancy=occupancy[None])["pew"][0])
         if values.shape != (self.spec.subgoals.n_grid, 5) or not np.all(np.isfinite(values)):
             raise ValueError(f"PEW model gave values of shape {values.shape} (or not finite)")
@@ -608,6 +618,14 @@ class Runtime:
             self.inputs.scan.on_arrival = self._on_scan_arrival
             self.inputs.scan.trace = self._tick_trace
             threads.spawn("ll", ll_body)
+            if self.uses_pew:
+
+                def camera_body() -> None:
+                    lower_thread_priority(BACKGROUND_NICE)  # the LL path preempts it
+                    self.camera.run(self._stop)
+
+                self.camera.threaded = True  # from now on no tick converts an image
+                threads.spawn("camera", camera_body)
             if not self.decide_at_subgoal_end:  # else PEW and HL run inside control_tick
                 pew_cpus = self.config.loops.pew_cpus
                 threads.run_loop(

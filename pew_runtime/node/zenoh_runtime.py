@@ -23,7 +23,14 @@ from pew_runtime.wire.rmw_zenoh import Graph, discover_type_hashes, rmw_keys
 from pew_runtime.wire.rmw_zenoh import Node as RmwNode
 from pew_runtime.wire.topics import TOPICS, Keys
 from pew_runtime.wire.transport import Publisher
-from pew_runtime.wire.types import Message, TFMessage, Twist, TwistStamped, WheelCommand
+from pew_runtime.wire.types import (
+    CompressedImage,
+    Message,
+    TFMessage,
+    Twist,
+    TwistStamped,
+    WheelCommand,
+)
 
 OUTPUT_TOPICS = ("cmd_wheels", "cmd_vel", "subgoal", "pew_values", "diagnostics")
 
@@ -132,6 +139,8 @@ def _rmw_zenoh_layout(session: zenoh.Session, config: RuntimeConfig, k: Keys) ->
     cmd_vel = {"twist": Twist.ROS_TYPE, "twist-stamped": TwistStamped.ROS_TYPE}.get(nav.cmd_vel)
     roles = [r for r in ("scan", "image", "odom", "goal", "clock") if r != "image" or camera]
     inputs = {r: TOPICS[r][1].ROS_TYPE for r in roles}
+    if camera and config.sensors.image_transport == "compressed":
+        inputs["image"] = CompressedImage.ROS_TYPE
     if config.tf.enabled:
         inputs |= {r: TFMessage.ROS_TYPE for r in ("tf", "tf_static")}
     outputs = {r: TOPICS[r][1].ROS_TYPE for r in ("subgoal", "pew_values", "diagnostics")}

@@ -21,6 +21,7 @@ from pew_runtime.wire.types import (
     IMAGE_CHANNELS,
     WHEEL_JOINT_NAMES,
     Clock,
+    CompressedImage,
     DecodeError,
     Diagnostics,
     DiagnosticStatus,
@@ -162,6 +163,20 @@ def _image_from_ros(r: Any) -> Image:
         data=rows.reshape(height, width, channels),
         encoding=r.encoding,
         frame_id=r.header.frame_id,
+    )
+
+
+def _compressed_to_ros(m: CompressedImage) -> Any:
+    return _T[CompressedImage.ROS_TYPE](
+        header=_header(m.stamp, m.frame_id),
+        format=m.format,
+        data=_as_array(m.data, np.uint8, "CompressedImage.data", ndim=1),
+    )
+
+
+def _compressed_from_ros(r: Any) -> CompressedImage:
+    return CompressedImage(
+        stamp=_stamp(r.header), data=r.data, format=r.format, frame_id=r.header.frame_id
     )
 
 
@@ -399,6 +414,7 @@ class _Codec:
 _CODECS: dict[type, _Codec] = {
     Scan: _Codec(_scan_to_ros, _scan_from_ros),
     Image: _Codec(_image_to_ros, _image_from_ros),
+    CompressedImage: _Codec(_compressed_to_ros, _compressed_from_ros),
     Odometry: _Codec(_odometry_to_ros, _odometry_from_ros),
     GoalPose: _Codec(_goal_to_ros, _goal_from_ros),
     WheelCommand: _Codec(_wheels_to_ros, _wheels_from_ros),

@@ -138,6 +138,19 @@ class Image(_ArrayEq):
 
 
 @dataclass(eq=False)
+class CompressedImage(_ArrayEq):
+    """sensor_msgs/msg/CompressedImage: one JPEG or PNG file as ``data`` (bytes,) uint8;
+    ``format`` as image_transport writes it ("jpeg", "bgr8; jpeg compressed bgr8", "png")."""
+
+    ROS_TYPE: ClassVar[str] = "sensor_msgs/msg/CompressedImage"
+
+    stamp: float
+    data: np.ndarray
+    format: str = "jpeg"
+    frame_id: str = "camera"
+
+
+@dataclass(eq=False)
 class Odometry(_ArrayEq):
     """nav_msgs/msg/Odometry reduced to the plane: pose (x, y, yaw) in ``frame_id``, twist
     (vx, vy, wz) in ``child_frame_id``. On the wire yaw is a quaternion about z."""
@@ -310,6 +323,7 @@ class Clock(_ArrayEq):
 Message = (
     Scan
     | Image
+    | CompressedImage
     | Odometry
     | GoalPose
     | WheelCommand
