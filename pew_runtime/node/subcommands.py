@@ -6,3 +6,8 @@ run = Command("run the onboard runtime", "runtime", "pew_runtime.node.run_cli:ma
 replay = Command(
     "replay a recorded bag in lockstep, compare", "runtime", "pew_runtime.node.replay_cli:main"
 )
+doctor = Command(
+    "listen to a live robot and check it against a profile / config",
+    "runtime",
+    "pew_runtime.node.doctor:main",
+)
