@@ -220,6 +220,7 @@ class SimConfig:
 
 
 MOUNT_SOURCES = ("tf", "config")
+IMAGE_TRANSPORTS = ("raw", "compressed")
 
 
 @dataclass(frozen=True)
@@ -229,6 +230,16 @@ class SensorsConfig:
 
     # Resample other lidar layouts and convert/resize other images; false: refuse them.
     adapt: bool = True
+    # Whether the robot has a camera. false (a TurtleBot3 Burger): the runtime drives the
+    # lidar-only HL (hl-lidar, no PEW) and subscribes no image; a model set without one is
+    # refused at start.
+    camera: bool = True
+    # "raw": sensor_msgs/Image on topics.image. "compressed": sensor_msgs/CompressedImage (JPEG
+    # or PNG, image_transport's ".../compressed"), decoded with Pillow on the camera's thread.
+    image_transport: str = "raw"
+    # Images (raw, or as a compressed one's header declares) above this many pixels are refused
+    # before they are converted or decoded; compressed payloads above 4 bytes a pixel as well.
+    image_max_pixels: int = 4096 * 4096
     # Where the lidar's mount on base_link comes from. "tf": tf_static base_link -> the scan's
     # frame (a scan in base_link itself needs none), unless lidar_x/y/yaw below set one; a scan
     # in a frame whose mount is not known yet is refused, never read as if centred. "config":
@@ -246,6 +257,11 @@ class SensorsConfig:
                 raise ConfigError(f"sensors.{name} must be finite and within 10, got {value!r}")
         if not self.adapt and self.lidar_mount() != Mount():
             raise ConfigError("sensors.lidar_x/y/yaw need sensors.adapt = true")
+        if self.image_transport not in IMAGE_TRANSPORTS:
+            raise ConfigError(
+                f"sensors.image_transport must be one of {', '.join(IMAGE_TRANSPORTS)}, "
+                f"got {self.image_transport!r}"
+            )
         if self.mount not in MOUNT_SOURCES:
             raise ConfigError(
                 f"sensors.mount must be one of {', '.join(MOUNT_SOURCES)}, got {self.mount!r}"
@@ -492,10 +508,13 @@ def _build(cls: type, data: Any, prefix: str) -> Any:
         raise ConfigError(str(exc)) from exc
 
 
-def load_config(path: str | Path | None) -> RuntimeConfig:
-    """Read a TOML file (None: all defaults). Raises :class:`ConfigError` with the reason."""
+def load_config(path: str | Path | None, base: dict[str, Any] | None = None) -> RuntimeConfig:
+    """Read a TOML file (None: all defaults). Raises :class:`ConfigError` with the reason.
+
+    ``base`` (a robot profile's tables, ``pew_runtime.node.robot_profiles``) lies under the
+    file: the file's keys win, key by key within each table."""
     if path is None:
-        return RuntimeConfig()
+        return RuntimeConfig() if base is None else RuntimeConfig.from_dict(base)
     path = Path(path)
     try:
         data = tomllib.loads(read_user_text(path))
@@ -507,7 +526,20 @@ def load_config(path: str | Path | None) -> RuntimeConfig:
         raise ConfigError(f"config {path} is not UTF-8 text (byte {exc.start})") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config {path} is not valid TOML: {exc}") from exc
+    if base is not None:
+        data = _layered(base, data)
     try:
         return RuntimeConfig.from_dict(data)
     except ConfigError as exc:
         raise ConfigError(f"config {path}: {exc}") from exc
+
+
+def _layered(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` on top of ``base``: tables merge key by key, any other value of ``over`` wins."""
+    out = dict(base)
+    for key, value in over.items():
+        below = out.get(key)
+        out[key] = (
+            _layered(below, value) if isinstance(value, dict) and isinstance(below, dict) else value
+        )
+    return out

@@ -1,6 +1,6 @@
 """``pew-nav run``: load the model set, open zenoh, run the runtime until SIGINT or SIGTERM.
 
-    pew-nav run --models models/ [--config FILE.toml] [--ns NS] [--sim-time]
+    pew-nav run --models models/ [--robot NAME|list] [--config FILE.toml] [--ns NS] [--sim-time]
                 [--connect tcp/127.0.0.1:7447 ...] [--listen EP ...] [--zenoh-config FILE]
                 [--zenoh-credentials FILE]
                 [--cmd-vel twist|twist-stamped|off] [--no-cmd-wheels] [--record BAG]
@@ -8,8 +8,9 @@
 
 The models are loaded and checked against the spec before any zenoh session opens, so a robot
 given the wrong models publishes nothing at all and exits 1 with the reason. Command-line
-options override the config file. On SIGINT, SIGTERM, ``--duration`` or any failure the loops
-stop and a zero wheel command is the last message sent before the session closes.
+options override the config file, and the config file a robot profile (``--robot``). On
+SIGINT, SIGTERM, ``--duration`` or any failure the loops stop and a zero wheel command is the
+last message sent before the session closes.
 
 Exit status: 0 after a clean stop, 1 when the models are refused or the runtime failed,
 2 for a bad command line or config.
@@ -38,6 +39,8 @@ from pew_runtime.contract.dwa import DWAModel, ShieldedModel
 from pew_runtime.contract.models import ModelError, load_model_set, read_manifest
 from pew_runtime.contract.roles import LIDAR_ROLES, PEW_HRL_ROLES
 from pew_runtime.contract.spec import Spec
+from pew_runtime.node import robot_profiles
+from pew_runtime.node.camera import CameraSetupError, require_pillow
 from pew_runtime.node.config import ConfigError, RuntimeConfig, load_config
 from pew_runtime.node.config_limits import check_limits
 from pew_runtime.node.runtime import Runtime
@@ -46,7 +49,7 @@ from pew_runtime.node.zenoh_runtime import zenoh_runtime
 from pew_runtime.wire.bag import INPUT_ROLES, BagError, BagRecorder, stack_topics
 from pew_runtime.wire.rmw_zenoh import TypeHashError
 from pew_runtime.wire.transport import check_network_rule, open_session
-from pew_runtime.wire.types import Twist, TwistStamped
+from pew_runtime.wire.types import CompressedImage, Twist, TwistStamped
 
 PROG = "pew-nav run"
 
@@ -55,6 +58,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog=PROG, description="Run the onboard runtime (PEW -> HL -> LL over zenoh).")
     p.add_argument("--models", type=Path, help="model directory written by 'pew-nav export'")
     p.add_argument("--config", type=Path, help="runtime config (TOML); see docs/runtime.md")
+    p.add_argument(
+        "--robot",
+        metavar="NAME",
+        help="a shipped robot profile under --config (e.g. tb4-jazzy); 'list' lists them",
+    )
     p.add_argument("--ns", help="namespace of the robot's keys (default: config, robot0)")
     p.add_argument("--sim-time", action="store_true", help="lockstep: time from the clock topic")
     p.add_argument(
@@ -91,9 +99,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def resolve_config(args: argparse.Namespace) -> RuntimeConfig:
-    """The config file (or defaults) with the command line's overrides applied."""
+    """The config file (or defaults) over the robot profile, if any, with the command line's
+    overrides applied."""
     try:
-        cfg = load_config(args.config)
+        robot = getattr(args, "robot", None)
+        base = robot_profiles.read(robot)[0] if robot else None
+        cfg = load_config(args.config, base)
         zenoh_cfg = cfg.zenoh
         if args.connect:
             zenoh_cfg = dataclasses.replace(zenoh_cfg, connect=tuple(args.connect))
@@ -121,6 +132,10 @@ def resolve_config(args: argparse.Namespace) -> RuntimeConfig:
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "robot", None) == "list":
+        for name in robot_profiles.names():
+            print(f"{name}: {robot_profiles.read(name)[1].description}")
+        return 0
     cfg = resolve_config(args)
     if args.print_config:
         print(cfg.to_toml(), end="")
@@ -141,6 +156,11 @@ def run(args: argparse.Namespace) -> int:
                 f"loops.{name} {sorted(wanted)}: this process may only run on CPUs "
                 f"{sorted(allowed)}"
             )
+    if cfg.sensors.camera and cfg.sensors.image_transport == "compressed":
+        try:
+            require_pillow()
+        except CameraSetupError as exc:
+            raise UsageError(str(exc)) from exc
     try:
         spec = cfg.spec()
         # every numeric setting in its range (docs/runtime.md, "Valid ranges")
@@ -152,10 +172,12 @@ def run(args: argparse.Namespace) -> int:
         if dwa:  # the classical controller needs no model file (a --models DIR is ignored)
             models: dict[str, Any] = {"ll": DWAModel(spec, cfg.dwa)}
         else:
+            roles, why = choose_hl(args.models, cfg.sensors.camera)
+            print(f"{PROG}: HL {roles[-2]} ({why})", file=sys.stderr, flush=True)
             models = load_model_set(
                 args.models,
                 spec,
-                model_roles(args.models),
+                roles,
                 threads=cfg.models.threads,
                 dtype=cfg.models.dtype,
                 spin=cfg.models.spin,
@@ -175,9 +197,10 @@ def run(args: argparse.Namespace) -> int:
         stop.set()
 
     files = ", ".join(f"{role}={m.path.name}" for role, m in models.items())
+    robot = f"robot profile {args.robot}, " if getattr(args, "robot", None) else ""
     print(
-        f"{PROG}: namespace {cfg.namespace!r}, models {files}, connect {list(cfg.zenoh.connect)}"
-        f", sim-time {'on' if cfg.sim.enabled else 'off'}",
+        f"{PROG}: {robot}namespace {cfg.namespace!r}, models {files}, connect "
+        f"{list(cfg.zenoh.connect)}, sim-time {'on' if cfg.sim.enabled else 'off'}",
         file=sys.stderr,
         flush=True,
     )
@@ -230,11 +253,28 @@ def _pin_threads(cpus: set[int]) -> dict[int, set[int]]:
     return previous
 
 
-def model_roles(directory: Path) -> tuple[str, ...]:
-    """The roles to load: pew + hl + ll when the manifest lists an ``hl`` model (the paper's
-    method; it wins when both are listed), else hl-lidar + ll (the ablation without PEW)."""
+def model_roles(directory: Path, camera: bool = True) -> tuple[str, ...]:
+    """The roles to load (:func:`choose_hl`)."""
+    return choose_hl(directory, camera)[0]
+
+
+def choose_hl(directory: Path, camera: bool = True) -> tuple[tuple[str, ...], str]:
+    """The roles to load and why: pew + hl + ll when the manifest lists an ``hl`` model and
+    the robot has a camera (the paper's method; it wins when both are listed), else hl-lidar +
+    ll (the lidar-only HL, no PEW). A robot without a camera (``sensors.camera = false``) and a
+    model set without hl-lidar: :class:`ModelError`, before anything is loaded."""
     listed = {entry["role"] for entry in read_manifest(directory)["models"]}
-    return LIDAR_ROLES if "hl" not in listed and "hl-lidar" in listed else PEW_HRL_ROLES
+    if not camera:
+        if "hl-lidar" not in listed:
+            raise ModelError(
+                f"sensors.camera = false needs the lidar-only HL (role hl-lidar), and "
+                f"{directory}/manifest.json lists {sorted(listed)}; export one "
+                "(pew-nav export) or give the robot a camera"
+            )
+        return LIDAR_ROLES, "sensors.camera = false: no camera, so no PEW"
+    if "hl" not in listed and "hl-lidar" in listed:
+        return LIDAR_ROLES, "the model set has no PEW HL (role hl)"
+    return PEW_HRL_ROLES, "the camera's PEW values and the lidar"
 
 
 def with_safety_layer(models: dict[str, Any], spec: Spec, cfg: RuntimeConfig) -> dict[str, Any]:
@@ -324,6 +364,11 @@ def _recording_failed(runtime: Runtime, path: Path) -> Callable[[BaseException],
 def _recorder(session: zenoh.Session, path: Path, cfg: RuntimeConfig, spec: Spec) -> BagRecorder:
     cmd_vel = {"twist": Twist.ROS_TYPE, "twist-stamped": TwistStamped.ROS_TYPE}
     topics = stack_topics(cfg.keys(), cmd_vel.get(cfg.navigation.cmd_vel))
+    if cfg.sensors.image_transport == "compressed":  # the image topic carries JPEG/PNG
+        topics = [
+            dataclasses.replace(t, ros_type=CompressedImage.ROS_TYPE) if t.role == "image" else t
+            for t in topics
+        ]
     extra = {"recorded_by": PROG, "runtime_config": cfg.to_dict(), "spec": spec.to_json()}
     return BagRecorder(session, path, topics, extra, tapped=INPUT_ROLES)
 
