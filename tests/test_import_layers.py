@@ -65,6 +65,7 @@ def test_every_subcommand_is_registered() -> None:
         "eval",
         "export",
         "bench",
+        "doctor",
         "train pipeline",
     }
 

@@ -173,7 +173,6 @@ def run(args: argparse.Namespace) -> int:
             models: dict[str, Any] = {"ll": DWAModel(spec, cfg.dwa)}
         else:
             roles, why = choose_hl(args.models, cfg.sensors.camera)
-            print(f"{PROG}: HL {roles[-2]} ({why})", file=sys.stderr, flush=True)
             models = load_model_set(
                 args.models,
                 spec,
@@ -183,6 +182,8 @@ def run(args: argparse.Namespace) -> int:
                 spin=cfg.models.spin,
             )
             models = with_safety_layer(models, spec, cfg)
+            # Said once the set is accepted: a refused set gets its one error line only.
+            print(f"{PROG}: HL {roles[-2]} ({why})", file=sys.stderr, flush=True)
     except ModelError as exc:
         print(f"{PROG}: error: models refused, nothing started: {exc}", file=sys.stderr)
         return 1
