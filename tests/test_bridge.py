@@ -398,7 +398,9 @@ def test_reset_with_start_and_goal_and_status() -> None:
         assert status.pose[2] == pytest.approx(0.5, abs=0.02)
         assert wait_until(lambda: bool(goals.messages))
         goal = goals.messages[0]
-        assert (goal.x, goal.y, goal.stamp) == (4.0, 2.0, reply.stamp)
+        # In lockstep the goal goes out one period before the episode's clock starts.
+        assert (goal.x, goal.y) == (4.0, 2.0)
+        assert goal.stamp == pytest.approx(reply.stamp - 0.1, abs=1e-9)
         assert wait_until(lambda: bool(raw))
         started = ep.EpisodeStatus.from_json(raw[0])
         assert started.episode == 1 and started.state is ep.EpisodeState.RUNNING

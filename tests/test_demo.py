@@ -1,7 +1,11 @@
 """The demo drives the shipped models through bridge + runtime processes over loopback zenoh."""
 
 import json
+import multiprocessing
+import os
 from pathlib import Path
+
+import pytest
 
 from sim_bridge.stack.demo import ENDED, main
 
@@ -55,3 +59,35 @@ def test_demo_hands_its_runtime_config_to_the_runtime(tmp_path, capsys):
     argv = ["--world", "test-b", "--distance", "2-3", "--models", str(MODELS)]
     assert main([*argv, "--runtime-config", str(bad), "--png", str(tmp_path / "d.png")]) == 1
     assert "navigation.shield" in capsys.readouterr().err
+
+
+def _spin() -> None:
+    while True:
+        pass
+
+
+@pytest.mark.slow
+def test_a_lockstep_demo_repeats_bit_for_bit_beside_a_cpu_hog(tmp_path):
+    """Lockstep means the same run every time: the same command gives the same subgoals, path
+    and sim time, quiet or with every core busy (wall-clock timing must reach no decision)."""
+
+    def run(name: str) -> dict:
+        out = tmp_path / f"{name}.json"
+        argv = ["--world", "test-c", "--distance", "8-10", "--seed", "0", "--models", str(MODELS)]
+        assert main([*argv, "--json", str(out), "--png", str(tmp_path / f"{name}.png")]) == 0
+        result = json.loads(out.read_text())
+        result.pop("wall_s")
+        return result
+
+    quiet = run("quiet")
+    hogs = [multiprocessing.Process(target=_spin, daemon=True) for _ in range(os.cpu_count() or 2)]
+    for hog in hogs:
+        hog.start()
+    try:
+        loaded = [run(f"loaded-{i}") for i in range(3)]
+    finally:
+        for hog in hogs:
+            hog.terminate()
+    assert quiet["outcome"] in ENDED and len(quiet["subgoals"]) > 3
+    for result in loaded:
+        assert result == quiet

@@ -203,10 +203,10 @@ def _decision_steps(decisions: str, lidar_only: bool = False) -> tuple[list[int]
     )
     clock = FakeClock()
     rt = Runtime(models, Inputs.create(SPEC, cfg, clock), _Outputs(), SPEC, cfg, clock=clock)
-    rt.inputs.goal.offer(GoalPose(0.0, 4.0, 0.0))
+    rt.inputs.goal.offer(GoalPose(0.0, 4.0, 0.0))  # taken at the first step stamped after it
     steps = []
     for step in range(8):
-        t = round(0.1 * step, 6)
+        t = round(0.1 * (step + 1), 6)
         rt.inputs.clock.offer(Clock(t))
         rt.inputs.odom.offer(Odometry(t, 0.1 * step, 2.0, 0.0))
         if not lidar_only:

@@ -203,11 +203,13 @@ def _through_runtime(room: NavWorld, policy, actions: list[int]) -> tuple[list, 
         return end
 
     rt.nav.end_subgoal = recorded  # type: ignore[method-assign]
+    # As the bridge does: the goal goes out one step before the episode's first (lockstep takes
+    # a goal from the first step stamped after it).
     rt.inputs.goal.offer(GoalPose(0.0, GOAL[0], GOAL[1]))
     pose, wheels = np.array(START, np.float64), np.zeros(2)
     dt = SPEC.control.ll_period_s
     for step in range(int(HLEnvConfig().episode_time_s / dt)):
-        t = round(step * dt, 9)
+        t = round((step + 1) * dt, 9)
         v, w = wheels_to_body(wheels, SPEC)
         rt.inputs.clock.offer(Clock(t))
         rt.inputs.odom.offer(Odometry(t, pose[0], pose[1], pose[2], vx=float(v), wz=float(w)))

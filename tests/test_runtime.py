@@ -276,9 +276,10 @@ def lockstep_episode(models: dict[str, Any], steps: int = 40) -> tuple[list, dic
     outputs = MemoryOutputs(clock)
     rt = Runtime(models, Inputs.create(SPEC, cfg, clock), outputs, SPEC, cfg, clock=clock)
     inputs, pose, rng = rt.inputs, np.zeros(3), np.random.default_rng(3)
+    # In lockstep a goal is taken from the first step stamped after it.
     inputs.goal.offer(GoalPose(0.0, 4.0, 1.0))
     for step in range(steps):
-        t = round(step * 0.1, 6)
+        t = round((step + 1) * 0.1, 6)
         inputs.clock.offer(Clock(t))
         inputs.odom.offer(Odometry(t, *pose))
         if step % 2 == 0:
@@ -296,10 +297,47 @@ def test_lockstep_answers_every_scan_once_and_is_deterministic(models: dict[str,
     second, _ = lockstep_episode(models)
     assert first == second  # byte for byte, subgoals and PEW values included
     cmds = [decode(WheelCommand, b) for topic, b in first if topic == "cmd_wheels"]
-    assert [c.stamp for c in cmds] == [round(i * 0.1, 6) for i in range(40)]
+    assert [c.stamp for c in cmds] == [round(i * 0.1, 6) for i in range(1, 41)]
     assert any(nonzero(c) for c in cmds)
     assert snap["sim"]["hl_ticks"] == 20 and snap["sim"]["pew_ticks"] == 20  # every 2 LL ticks
     assert snap["counts"]["sim_odom_unsynced"] == 0 and snap["counts"]["errors"] == 0
+
+
+def test_lockstep_takes_a_goal_the_same_whether_it_arrives_before_or_after_its_scan(
+    models: dict[str, Any],
+) -> None:
+    """The bridge sends an episode's goal just before a scan with the goal's stamp, and zenoh
+    keeps no order across keys: the runtime may see that scan first. Either way the goal is
+    taken at the next step, so the whole episode's output is the same byte for byte."""
+
+    def episode(goal_first: bool) -> list[tuple[str, bytes]]:
+        clock = FakeClock()
+        cfg = dataclasses.replace(
+            RuntimeConfig(), sim=dataclasses.replace(RuntimeConfig().sim, enabled=True)
+        )
+        outputs = MemoryOutputs(clock)
+        rt = Runtime(models, Inputs.create(SPEC, cfg, clock), outputs, SPEC, cfg, clock=clock)
+        inputs, pose = rt.inputs, np.zeros(3)
+        goal = GoalPose(0.0, 4.0, 1.0)
+        for step in range(12):
+            t = round(step * 0.1, 6)
+            inputs.clock.offer(Clock(t))
+            inputs.odom.offer(Odometry(t, *pose))
+            inputs.image.offer(Image(t, np.full((128, 128, 3), 90, np.uint8)))
+            if step == 0 and goal_first:
+                inputs.goal.offer(goal)
+            inputs.scan.offer(Scan.for_spec(t, OPEN_ROOM, SPEC))
+            if step == 0 and not goal_first:
+                inputs.goal.offer(goal)  # overtaken by the scan on the wire
+            assert rt.sim_step(wait_s=0.0)
+            v, w = wheels_to_body(np.array(outputs.of("cmd_wheels")[-1][0].velocity), SPEC)
+            pose = pose + np.array([v * math.cos(pose[2]), v * math.sin(pose[2]), w]) * 0.1
+        return [(topic, encode(msg)) for topic, msg, _ in outputs.sent]
+
+    before, after = episode(goal_first=True), episode(goal_first=False)
+    assert before == after
+    commands = [decode(WheelCommand, b) for topic, b in before if topic == "cmd_wheels"]
+    assert not nonzero(commands[0]) and any(nonzero(c) for c in commands[1:])
 
 
 # ----------------------------------------------------------------------------------------------

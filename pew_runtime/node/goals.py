@@ -56,9 +56,12 @@ class GoalIntake:
         episode's goal every second (with its original stamp) for runtimes started late, and
         a repeat must not restart navigation or throw away the current subgoal.
 
-        In lockstep a goal stamped after ``now`` (the step's scan) waits for its step: the
-        bridge stamps an episode's goal with the episode's first scan, and a reset can land
-        while the last scan of the previous episode is being answered; taking the goal then
+        In lockstep a goal is taken from the first step stamped after it: the bridge sends an
+        episode's goal just before a scan with the goal's stamp, and zenoh keeps no order
+        across keys, so at that scan's step the goal may or may not have arrived; one step
+        later it has (the bridge waited for that step's answer). Which step takes the goal is
+        then the same in every run. A goal stamped after ``now`` waits as well: a reset can land
+        while the last scan of the previous episode is being answered, and taking the goal then
         would plan the new episode's first subgoal from the old episode's pose.
         """
         odom = self._odom
@@ -73,8 +76,8 @@ class GoalIntake:
         if goal is None or goal.seq == self._seq:
             self._follow_frame()
             return False
-        if self.sim and now is not None and goal.value.stamp > now + TIME_EPS_S:
-            return False
+        if self.sim and now is not None and goal.value.stamp > now - TIME_EPS_S:
+            return False  # its own step or later: the next step after its stamp takes it
         if self.sim and goal.order > self.scan_order:
             return False  # arrived after this step's scan: the next step takes it
         key = (goal.value.stamp, goal.value.x, goal.value.y, goal.value.frame_id)

@@ -42,6 +42,9 @@ class Episode:
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)
     goal: tuple[float, float] | None = None
     start_time: float = 0.0
+    # What the episode's goal_pose carries: the instant it went out (in lockstep one period
+    # before start_time, see Episodes.begin), the same in every repeat.
+    goal_stamp: float = 0.0
     end_time: float | None = None
     time_limit_s: float = DEFAULT_TIME_LIMIT_S
     path_length_m: float = 0.0
@@ -164,6 +167,7 @@ class Episodes:
         self._was_colliding = False
         # Physics steps in one control period (a lockstep period; the settling after a reset).
         self.steps_per_period = max(1, round(self._spec.control.ll_period_s / self.sim.time_step))
+        self.period_s = self.steps_per_period * self.sim.time_step
 
     # ------------------------------------------------------------------------------ state
     @property
@@ -290,6 +294,7 @@ class Episodes:
             start=task.start,
             goal=task.goal,
             start_time=self.now,
+            goal_stamp=self.now,
             time_limit_s=limit,
         )
         self._started()
@@ -301,8 +306,17 @@ class Episodes:
             euclidean_m=task.euclidean_m,
             geodesic_m=task.geodesic_m,
             time_limit_s=limit,
-            stamp=self.stamp(),
+            stamp=wire_stamp(self.now + (self.period_s if self._config.lockstep else 0.0)),
         )
+
+    def begin(self) -> None:
+        """Lockstep: the runtime has answered the episode's first scan, which went out right
+        after its goal. Zenoh keeps no order across keys, so the runtime may have seen that scan
+        before or after the goal; it takes a goal only from the step after the goal's stamp, and
+        this period at rest is that step's prelude: the episode's clock starts after it, when the
+        goal has had a whole exchange to arrive. Every run of an episode then starts alike."""
+        self._settle()
+        self._episode.start_time = self.now
 
     def _settle(self) -> None:
         """One control period at rest after placing the robot: it lands on its wheels, and the

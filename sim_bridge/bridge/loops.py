@@ -229,7 +229,13 @@ class LockstepLoop(SimLoop):
     physics: the lockstep contract.
 
     A reset is noticed by the episode id changing while the loop waits, which voids the scan.
+    The answer to a new episode's first scan only starts it (:meth:`Episodes.begin`).
     """
+
+    _greeting = False  # the next answered scan is a new episode's first
+
+    def episode_started(self) -> None:
+        self._greeting = True
 
     def run(self) -> None:
         episodes = self._episodes
@@ -239,6 +245,11 @@ class LockstepLoop(SimLoop):
             answered, command = self._await_answer(stamp)
             if not answered:
                 continue  # stopped, or a reset voided this scan: publish the new state
+            if self._greeting:
+                self._greeting = False
+                episodes.begin()
+                self._stats.periods += 1
+                continue
             episodes.drive(command)
             for _ in range(episodes.steps_per_period):
                 episodes.step()

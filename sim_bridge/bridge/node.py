@@ -291,7 +291,7 @@ class Bridge:
         ep = self.episodes.episode
         assert ep.goal is not None
         # The episode's start stamp every time: same stamp and position = the same goal.
-        self._pub_goal.put(GoalPose(wire_stamp(ep.start_time), ep.goal[0], ep.goal[1]))
+        self._pub_goal.put(GoalPose(wire_stamp(ep.goal_stamp), ep.goal[0], ep.goal[1]))
 
     def _maybe_diagnostics(self) -> None:
         if time.monotonic() - self._diag_wall >= self.config.diagnostics_period_s:

@@ -221,8 +221,9 @@ class ResetRequest:
 
 @dataclass(frozen=True)
 class ResetReply:
-    """What episode the bridge started. ``stamp`` is the sim time the episode began at (the
-    stamp of its ``goal_pose``); ``geodesic_m`` is null when the goal is unreachable."""
+    """What episode the bridge started. ``stamp`` is the sim time the episode's clock starts at
+    (the stamp of its ``goal_pose``; in lockstep one period later, see ``Episodes.begin``);
+    ``geodesic_m`` is null when the goal is unreachable."""
 
     episode: int
     world: str
