@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from helpers import stub_models
 
 from pew_runtime.contract.spec import DEFAULT_SPEC
 from pew_runtime.node.config import RuntimeConfig
@@ -85,27 +86,11 @@ class WallOutputs(Outputs):
             self.sent.append((topic, msg, time.monotonic()))
 
 
-class Stub:
-    def __init__(self, fn: Callable[..., dict[str, np.ndarray]]) -> None:
-        self.fn = fn
-
-    def run(self, **inputs: np.ndarray) -> dict[str, np.ndarray]:
-        return self.fn(**inputs)
-
-
-def stubs() -> dict[str, Stub]:
-    return {
-        "pew": Stub(lambda rgb, occupancy: {"pew": np.full((1, 9, 5), 0.5, np.float32)}),
-        "hl": Stub(lambda obs: {"action": np.array([4]), "q_values": np.zeros((1, 23))}),
-        "ll": Stub(lambda obs: {"wheel_speeds": np.array([[3.0, 3.0]], np.float32)}),
-    }
-
-
 def runtime(cfg: RuntimeConfig | None = None) -> tuple[Runtime, Outputs, FakeClock]:
     clock = FakeClock()
     cfg = cfg or RuntimeConfig()
     out = Outputs(clock)
-    rt = Runtime(stubs(), Inputs.create(SPEC, cfg, clock), out, SPEC, cfg, clock=clock)
+    rt = Runtime(stub_models(), Inputs.create(SPEC, cfg, clock), out, SPEC, cfg, clock=clock)
     return rt, out, clock
 
 
@@ -295,7 +280,7 @@ def test_the_control_loop_keeps_its_rate_under_a_tf_flood() -> None:
     cfg = RuntimeConfig()
     clock = MonotonicClock()
     out = WallOutputs()
-    rt = Runtime(stubs(), Inputs.create(SPEC, cfg, clock), out, SPEC, cfg, clock=clock)
+    rt = Runtime(stub_models(), Inputs.create(SPEC, cfg, clock), out, SPEC, cfg, clock=clock)
     stop = threading.Event()
     tf_buf = rt.inputs.tf
     assert tf_buf is not None
