@@ -418,10 +418,10 @@ class RuntimeConfig:
         top, sections = [], []
         for key, value in self.to_dict().items():
             if isinstance(value, dict):
-                lines = [f"{k} = {_toml_value(v)}" for k, v in value.items() if v is not None]
+                lines = [f"{k} = {toml_value(v)}" for k, v in value.items() if v is not None]
                 sections.append(f"[{key}]\n" + "\n".join(lines))
             elif value is not None:
-                top.append(f"{key} = {_toml_value(value)}")
+                top.append(f"{key} = {toml_value(value)}")
         return "\n".join(top) + "\n\n" + "\n\n".join(sections) + "\n"
 
     def spec(self) -> Spec:
@@ -441,11 +441,12 @@ class RuntimeConfig:
             raise ConfigError(f"spec_file {path}: {exc}") from exc
 
 
-def _toml_value(value: Any) -> str:
+def toml_value(value: Any) -> str:
+    """One config value as TOML (bool, number, string, list)."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
     if isinstance(value, str):
         return json.dumps(value)  # a JSON string is a valid TOML basic string
     return repr(value)

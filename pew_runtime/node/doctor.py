@@ -2,16 +2,21 @@
 needs of it, as the config (and robot profile) says it should be.
 
     pew-nav doctor [--robot NAME] [--config FILE.toml] [--connect EP ...] [--ns NS]
-                   [--listen-s S] [--sim-time]
+                   [--listen-s S] [--sim-time] [--write FILE]
 
 Per expected topic: whether it is seen, its rate, its message type (decoded as the config's
 type) and, with ``zenoh.key_layout = "rmw_zenoh"``, the type hash in its key against what the
 config publishes with (``zenoh.type_hash``); its frame_ids against the profile's. Then whether
 ``tf_static`` gives the lidar's mount (``base_link -> <scan frame>``, compared with the
 profile's), the clock source (a ``clock`` topic means sim time), and with rmw_zenoh which
-``cmd_vel`` type the base subscribes. One ``PASS``/``FAIL``/``NOTE`` line per check; exit 1
-when a required check fails (the robot would not drive, or would drive wrongly), 0 otherwise,
-2 for a bad command line or config. It publishes nothing and declares no liveliness token.
+``cmd_vel`` type the base subscribes. One ``PASS``/``FAIL``/``NOTE`` line per check.
+
+Then, from everything it heard in the layout (not only the configured keys:
+``pew_runtime.node.doctor_config``), the runtime config that would work for that robot, printed
+as TOML (and saved with ``--write FILE``, never over an existing file), or one ``MISSING`` line
+per piece it could not find. Exit 1 when a required check fails (the robot would not drive, or
+would drive wrongly, with the config given) or a piece is missing, 0 otherwise, 2 for a bad
+command line or config. It publishes nothing and declares no liveliness token.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ import zenoh.ext as zenoh_ext
 from pew_runtime.cli.args import Parser, UsageError, guard
 from pew_runtime.node import robot_profiles
 from pew_runtime.node.config import ConfigError, RuntimeConfig
+from pew_runtime.node.doctor_config import Discovery, Proposal, propose
 from pew_runtime.node.run_cli import resolve_config
 from pew_runtime.node.tf_buffer import TfBuffer
 from pew_runtime.node.zenoh_checks import checked_zenoh_config
@@ -40,6 +46,7 @@ from pew_runtime.wire.rmw_zenoh import (
     NO_TYPE_HASH,
     TypeHashError,
     data_key,
+    dds_type_name,
     robot_type_hashes,
     type_hash,
 )
@@ -70,6 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-config", type=Path, help="zenoh JSON5 config; its values win")
     p.add_argument("--sim-time", action="store_true", help="expect a clock topic (lockstep)")
     p.add_argument("--listen-s", type=float, default=3.0, help="how long to listen (s)")
+    p.add_argument(
+        "--write", type=Path, metavar="FILE", help="save the runtime config built (a new file)"
+    )
     return p
 
 
@@ -133,6 +143,8 @@ def expected_topics(cfg: RuntimeConfig) -> dict[str, tuple[type, bool]]:
 def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.listen_s) and 0 < args.listen_s <= 60):
         raise UsageError(f"--listen-s must be in (0, 60] s, got {args.listen_s}")
+    if args.write is not None and (args.write.exists() or not args.write.parent.is_dir()):
+        raise UsageError(f"--write {args.write}: must be a new file in an existing directory")
     args.cmd_vel, args.no_cmd_wheels = None, False  # what resolve_config reads of run's options
     cfg = resolve_config(args)
     expected = robot_profiles.read(args.robot)[1] if args.robot else None
@@ -144,7 +156,8 @@ def run(args: argparse.Namespace) -> int:
     k = cfg.keys()
     topics = expected_topics(cfg)
     seen = {role: Seen(kind.ROS_TYPE, kind) for role, (kind, _) in topics.items()}
-    tf = TfBuffer(cfg.tf.buffer_s)
+    found = Discovery(rmw, cfg.zenoh.domain_id)
+    statics: dict[str, TfBuffer] = {}  # tf_static topic -> its transforms
     print(
         f"{PROG}: {'robot profile ' + args.robot + ', ' if args.robot else ''}namespace "
         f"{cfg.namespace!r}, layout {cfg.zenoh.key_layout}, connect {list(cfg.zenoh.connect)}, "
@@ -167,19 +180,38 @@ def run(args: argparse.Namespace) -> int:
                 s.offer(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic() - t0)
 
             subs.append(session.declare_subscriber(key_of(role, s.ros_type), on_sample))
+        wide = f"{cfg.zenoh.domain_id}/**" if rmw else "**"
+
+        def on_any(sample: zenoh.Sample) -> None:
+            found.offer(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic() - t0)
+
+        subs.append(session.declare_subscriber(wide, on_any))
         static_count = [0]
+        lock = threading.Lock()
 
         def on_static(sample: zenoh.Sample) -> None:
-            static_count[0] += 1
-            tf.offer_bytes(sample.payload.to_bytes(), True)
+            key = str(sample.key_expr)
+            topic = key.split("/", 1)[1].rsplit("/", 2)[0] if rmw else key
+            with lock:
+                static_count[0] += 1
+                if topic not in statics and len(statics) < MAX_FRAMES:
+                    statics[topic] = TfBuffer(cfg.tf.buffer_s)
+                buffer = statics.get(topic)
+            if buffer is not None:
+                buffer.offer_bytes(sample.payload.to_bytes(), True)
 
         if cfg.tf.enabled:
+            # Every tf_static under the layout, not only the configured one, so a robot whose
+            # tf_static lies elsewhere (not namespaced) is found; asked for history, so the
+            # publisher's cache of what was sent before the doctor started is heard.
+            static_key = (
+                f"{cfg.zenoh.domain_id}/**/tf_static/{dds_type_name(TFMessage.ROS_TYPE)}/*"
+                if rmw
+                else "**/tf_static"
+            )
             subs.append(
                 zenoh_ext.declare_advanced_subscriber(
-                    session,
-                    key_of("tf_static", TFMessage.ROS_TYPE),
-                    on_static,
-                    history=LATE_JOINER_HISTORY,
+                    session, static_key, on_static, history=LATE_JOINER_HISTORY
                 )
             )
         if rmw:
@@ -190,7 +222,38 @@ def run(args: argparse.Namespace) -> int:
         time.sleep(max(0.0, args.listen_s - (time.monotonic() - t0)))
         for sub in subs:
             sub.undeclare()
-    return _report(cfg, expected, topics, seen, tf, static_count[0], tokens, rmw, own)
+    with lock:
+        statics = dict(statics)
+    tf = statics.get(k.tf_static) or TfBuffer(cfg.tf.buffer_s)
+    status = _report(cfg, expected, topics, seen, tf, static_count[0], tokens, rmw, own)
+    proposal = propose(cfg, expected, found, statics, tokens, own)
+    return _print_proposal(proposal, args.write) or status
+
+
+def _print_proposal(proposal: Proposal, write: Path | None) -> int:
+    """Print the runtime config built (and save it with ``--write``), or each missing piece;
+    1 when pieces are missing, else 0."""
+    for note in proposal.notes:
+        print(f"NOTE {note}", flush=True)
+    if proposal.toml is None:
+        for piece in proposal.missing:
+            print(f"MISSING {piece}", flush=True)
+        print(
+            f"{PROG}: no working runtime config: {len(proposal.missing)} missing piece(s)"
+            + (f"; {write} not written" if write is not None else ""),
+            flush=True,
+        )
+        return 1
+    print(f"{PROG}: a runtime config that works for the robot heard:", flush=True)
+    print(proposal.toml, end="", flush=True)
+    if write is not None:
+        try:
+            with write.open("x", encoding="utf-8") as f:  # "x": never over an existing file
+                f.write(proposal.toml)
+        except OSError as exc:
+            raise UsageError(f"--write {write}: {exc.strerror or exc}") from exc
+        print(f"{PROG}: wrote {write} (pew-nav run --config {write})", flush=True)
+    return 0
 
 
 def _report(
