@@ -12,6 +12,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import yaml
 from helpers import OPEN_ROOM, FakeRobot, nonzero, recorder, wait_until
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
@@ -20,7 +21,7 @@ from rosbags.rosbag2 import Reader
 from pew_runtime.contract.spec import DEFAULT_SPEC
 from pew_runtime.node import replay_cli
 from pew_runtime.node.config import RuntimeConfig
-from pew_runtime.wire.bag import BagRecorder, stack_topics
+from pew_runtime.wire.bag import BagError, BagRecorder, stack_topics
 from pew_runtime.wire.codec import encode
 from pew_runtime.wire.topics import keys
 from pew_runtime.wire.transport import (
@@ -189,7 +190,7 @@ def test_a_bag_that_cannot_grow_stops_recording_not_control(tmp_path: Path) -> N
         assert len(log) < 5000, "the log grew"
 
 
-def _crafted_bag(path: Path, runtime_config: dict) -> Path:
+def _crafted_bag(path: Path, runtime_config: dict, ros_distro: str | None = None) -> Path:
     """A bag as pew-nav run writes one, with ``runtime_config`` as its recorded config and a
     few scans and commands."""
     topics = stack_topics(keys("robot0"), None)
@@ -197,7 +198,7 @@ def _crafted_bag(path: Path, runtime_config: dict) -> Path:
     extra["spec"] = DEFAULT_SPEC.to_json()
     roles = frozenset(t.role for t in topics)
     with open_session(zenoh_config(listen=[], connect=[])) as session:
-        with BagRecorder(session, path, topics, extra, tapped=roles) as bag:
+        with BagRecorder(session, path, topics, extra, tapped=roles, ros_distro=ros_distro) as bag:
             for i in range(5):
                 bag.write("scan", encode(Scan.for_spec(0.1 * i, OPEN_ROOM, DEFAULT_SPEC)))
                 bag.write("cmd_wheels", encode(WheelCommand(0.1 * i, 0.0, 0.0)))
@@ -237,3 +238,44 @@ def test_a_replayed_setting_is_still_checked(tmp_path: Path, capsys) -> None:
     err = capsys.readouterr().err
     assert "watchdog.scan_timeout_s must be a finite number > 0" in err
     assert len(err) < 1000 and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    ("layout", "type_hash", "robot", "distro"),
+    [
+        ("rmw_zenoh", "rihs01", None, "jazzy"),
+        ("rmw_zenoh", "none", None, "humble"),
+        ("bridge", "rihs01", "tb3-burger-humble", "humble"),
+        ("bridge", "rihs01", None, None),  # nothing says: rosbags' word stays
+        ("rmw_zenoh", "auto", None, None),
+    ],
+)
+def test_a_bag_names_the_robots_ros_distro(
+    layout: str, type_hash: str, robot: str | None, distro: str | None, tmp_path: Path
+) -> None:
+    """metadata.yaml's ros_distro is the robot's (from its profile, else from the rmw_zenoh
+    type hashes), and every topic keeps its RIHS01 type_description_hash; rosbags and the mcap
+    package both still read the bag."""
+    from pew_runtime.node.run_cli import bag_ros_distro
+    from pew_runtime.wire.ros import TYPESTORE
+
+    cfg = RuntimeConfig.from_dict({"zenoh": {"key_layout": layout, "type_hash": type_hash}})
+    assert bag_ros_distro(cfg, robot) == distro
+    bag = _crafted_bag(tmp_path / "bag", RuntimeConfig().to_dict(), distro)
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["ros_distro"] == (distro or "rosbags")
+    topics = [t["topic_metadata"] for t in info["topics_with_message_count"]]
+    hashes = {t["name"]: t for t in topics}
+    scan = hashes["/robot0/scan"]
+    assert scan["type_description_hash"] == TYPESTORE.hash_rihs01("sensor_msgs/msg/LaserScan")
+    assert all(t["type_description_hash"].startswith("RIHS01_") for t in hashes.values())
+    with Reader(bag) as reader:
+        assert sum(1 for c, _, _ in reader.messages() if c.topic == "/robot0/scan") == 5
+    with (bag / "bag.mcap").open("rb") as f:
+        decoded = [m for _, _, m in make_reader(f).iter_messages(topics=["/robot0/scan"])]
+    assert len(decoded) == 5
+
+
+def test_a_bad_distro_name_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(BagError, match="ros_distro must be a distro name"):
+        _crafted_bag(tmp_path / "bag", {}, "jazzy\n  evil: 1")

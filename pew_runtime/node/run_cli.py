@@ -218,7 +218,10 @@ def run(args: argparse.Namespace) -> int:
     # session opens: zenoh's and the runtime's threads, created later, inherit it.
     previous_cpus = _pin_threads(cpus) if cpus else {}
     try:
-        status, snap = _serve(conf, models, spec, cfg, stop, reason, args.duration, record)
+        distro = bag_ros_distro(cfg, getattr(args, "robot", None))
+        status, snap = _serve(
+            conf, models, spec, cfg, stop, reason, args.duration, record, ros_distro=distro
+        )
     except zenoh.ZError as exc:  # e.g. a listen endpoint already taken
         print(f"{PROG}: error: zenoh session failed: {exc}", file=sys.stderr)
         return 1
@@ -300,13 +303,16 @@ def _serve(
     reason: list[str],
     duration: float | None,
     record: Path | None = None,
+    ros_distro: str | None = None,
 ) -> tuple[int, dict[str, Any]]:
     """Run until ``stop``, ``duration`` or a dead loop; the final zero goes out on every path."""
     status = 0
     with open_session(conf) as session:
         # The recorder subscribes first, so it holds every message the runtime acts on, and
         # closes last, after the final zero command.
-        recorder = _recorder(session, record, cfg, spec) if record is not None else None
+        recorder = None
+        if record is not None:
+            recorder = _recorder(session, record, cfg, spec, ros_distro)
         tap = recorder.write if recorder is not None else None
         runtime = zenoh_runtime(session, models, spec, cfg, tap=tap)
         if recorder is not None:
@@ -362,7 +368,23 @@ def _recording_failed(runtime: Runtime, path: Path) -> Callable[[BaseException],
     return on_failure
 
 
-def _recorder(session: zenoh.Session, path: Path, cfg: RuntimeConfig, spec: Spec) -> BagRecorder:
+def bag_ros_distro(cfg: RuntimeConfig, robot: str | None) -> str | None:
+    """The ROS 2 distro a ``--record`` bag names in metadata.yaml: the robot profile's, else
+    what the rmw_zenoh layout's type hashes imply (RIHS01: "jazzy", the LTS that has them;
+    none: "humble"); None (rosbags' ``rosbags``) where nothing says (the bridge layout without
+    a profile, ``zenoh.type_hash = "auto"``)."""
+    if robot:
+        distro = robot_profiles.read(robot)[1].distro
+        if distro:
+            return distro
+    if cfg.zenoh.key_layout == "rmw_zenoh":
+        return {"rihs01": "jazzy", "none": "humble"}.get(cfg.zenoh.type_hash)
+    return None
+
+
+def _recorder(
+    session: zenoh.Session, path: Path, cfg: RuntimeConfig, spec: Spec, ros_distro: str | None
+) -> BagRecorder:
     cmd_vel = {"twist": Twist.ROS_TYPE, "twist-stamped": TwistStamped.ROS_TYPE}
     topics = stack_topics(cfg.keys(), cmd_vel.get(cfg.navigation.cmd_vel))
     if cfg.sensors.image_transport == "compressed":  # the image topic carries JPEG/PNG
@@ -371,7 +393,7 @@ def _recorder(session: zenoh.Session, path: Path, cfg: RuntimeConfig, spec: Spec
             for t in topics
         ]
     extra = {"recorded_by": PROG, "runtime_config": cfg.to_dict(), "spec": spec.to_json()}
-    return BagRecorder(session, path, topics, extra, tapped=INPUT_ROLES)
+    return BagRecorder(session, path, topics, extra, tapped=INPUT_ROLES, ros_distro=ros_distro)
 
 
 def main(argv: list[str] | None = None) -> int:

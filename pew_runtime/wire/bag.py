@@ -12,6 +12,14 @@ or its writer fails in any other way, recording ends at that message, the failur
 ``on_failure`` (default: one line on stderr), and every later :meth:`BagRecorder.write` returns
 at once, so the runtime's inputs, which hand their payloads to it, keep flowing.
 
+``metadata.yaml`` says which ROS 2 distro the robot ran (``ros_distro``) when the recorder is
+told (``ros_distro="jazzy"``); rosbags' writer writes ``rosbags`` there, and the recorder
+rewrites that one line after the writer closed. Each topic's ``type_description_hash`` (its
+RIHS01) is rosbags' own. Not written: the MCAP channels' ``topic_type_hash`` metadata that
+rosbag2's own MCAP plugin adds (rosbags' MCAP writer gives a channel ``offered_qos_profiles``
+only and no way to add to it), and the MCAP file's embedded copy of the metadata keeps
+``ros_distro: rosbags``; ``ros2 bag info`` reads ``metadata.yaml``.
+
 Beside them ``pew_nav.json`` keeps what a replay needs: the runtime's resolved config and the
 key of every recorded topic with its role (``scan``, ``cmd_wheels``, ...). rosbag2 ignores
 other files in a bag directory; the same JSON is also in ``metadata.yaml``'s ``custom_data``.
@@ -20,6 +28,7 @@ other files in a bag directory; the same JSON is also in ``metadata.yaml``'s ``c
 from __future__ import annotations
 
 import json
+import re
 import sys
 import threading
 import time
@@ -76,6 +85,8 @@ def _qos(depth: int, durability: QosDurability) -> Qos:
 DEFAULT_QOS = _qos(10, QosDurability.VOLATILE)
 LATCHED_QOS = _qos(1, QosDurability.TRANSIENT_LOCAL)
 LATCHED_ROLES = frozenset({"tf_static"})
+ROSBAGS_DISTRO_LINE = "  ros_distro: rosbags"  # what rosbags' writer puts in metadata.yaml
+_DISTRO = re.compile(r"[a-z][a-z0-9_]{0,31}")
 
 
 class BagError(ValueError):
@@ -130,10 +141,15 @@ class BagRecorder:
         extra: Mapping[str, Any] | None = None,
         tapped: frozenset[str] = frozenset(),
         on_failure: Callable[[BaseException], None] | None = None,
+        ros_distro: str | None = None,
     ) -> None:
         """``tapped``: roles not subscribed here but handed to :meth:`write` by their consumer
         (the runtime's inputs, ``Inputs.set_tap``), so the bag holds them in the order the
-        runtime received them, which is what a bit-exact replay needs."""
+        runtime received them, which is what a bit-exact replay needs. ``ros_distro``: the
+        robot's ROS 2 distro ("humble", "jazzy") for metadata.yaml; None keeps rosbags'."""
+        if ros_distro is not None and not _DISTRO.fullmatch(ros_distro):
+            raise BagError(f"ros_distro must be a distro name like 'jazzy', got {ros_distro!r}")
+        self.ros_distro = ros_distro
         self.path = Path(path)
         if self.path.exists():
             raise BagError(f"--record {self.path}: already exists (a bag is a new directory)")
@@ -235,11 +251,27 @@ class BagRecorder:
             self._closed = True
             try:
                 self._writer.close()
+                self._set_distro()
             except Exception as exc:  # a full disk at the last write
                 self.failure = failed = exc
             else:
                 return
         self._report(failed)
+
+    def _set_distro(self) -> None:
+        """metadata.yaml's ``ros_distro`` line, rosbags' ``rosbags``, as :attr:`ros_distro`
+        (rewritten whole through a temporary file, so a failure leaves rosbags' file)."""
+        if self.ros_distro is None:
+            return
+        meta = self.path / "metadata.yaml"
+        lines = meta.read_text("utf-8").split("\n")
+        at = [i for i, line in enumerate(lines) if line == ROSBAGS_DISTRO_LINE]
+        if len(at) != 1:
+            raise BagError(f"{meta}: no single '{ROSBAGS_DISTRO_LINE.strip()}' line to set")
+        lines[at[0]] = f"  ros_distro: {self.ros_distro}"
+        tmp = meta.with_suffix(".yaml.tmp")
+        tmp.write_text("\n".join(lines), "utf-8")
+        tmp.replace(meta)
 
     def __enter__(self) -> BagRecorder:
         return self
