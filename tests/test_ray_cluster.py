@@ -198,3 +198,65 @@ def test_a_ray_run_resumes_from_its_checkpoint(ray_local, tmp_path):
     buffer = resumed["train_state"]["buffer"]
     assert len(buffer["rewards"]) == 800
     np.testing.assert_array_equal(buffer["obs"][:400], first["train_state"]["buffer"]["obs"])
+
+
+def test_the_by_hand_token_steps_work_as_documented(tmp_path):
+    """docs/cluster.md's token steps with the pinned Ray, without starting any node (a head
+    node's ports are not loopback-only): `ray get-auth-token --generate` makes
+    ~/.ray/auth_token (owner-only), and a driver or node given RAY_AUTH_TOKEN_PATH to a copy
+    reads the same token."""
+    import os
+    import subprocess
+
+    ray_cli = Path(sys.executable).with_name("ray")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_AUTH")}
+    env["HOME"] = str(tmp_path / "head")
+    made = subprocess.run(
+        [str(ray_cli), "get-auth-token", "--generate"], env=env, capture_output=True, text=True
+    )
+    assert made.returncode == 0, made.stderr
+    token_file = tmp_path / "head" / ".ray" / "auth_token"
+    assert token_file.read_text().strip() == made.stdout.strip() != ""
+    assert token_file.stat().st_mode & 0o077 == 0
+    copy = tmp_path / "driver_token"
+    copy.write_text(token_file.read_text())
+    env["HOME"] = str(tmp_path / "driver")  # no ~/.ray here: only the variable names it
+    read = subprocess.run(
+        [str(ray_cli), "get-auth-token"],
+        env={**env, "RAY_AUTH_TOKEN_PATH": str(copy)},
+        capture_output=True,
+        text=True,
+    )
+    assert read.returncode == 0 and read.stdout.strip() == made.stdout.strip(), read.stderr
+    missing = subprocess.run(
+        [str(ray_cli), "get-auth-token"], env=env, capture_output=True, text=True
+    )
+    assert missing.returncode != 0 and "No authentication token found" in missing.stderr
+
+
+def test_a_driver_without_the_token_gets_one_line(monkeypatch):
+    """Ray 2.61 refuses a driver with no token before connecting (AuthenticationError); the
+    command says so in one line naming Ray's fix, as for an unreachable address."""
+    ray = ray_cluster.import_ray(local=False)
+    from ray.exceptions import AuthenticationError
+
+    # Ray 2.61's message for a client with no token (its TOKEN_AUTH_ERROR_MESSAGE)
+    refused = (
+        "Token authentication is enabled on this client, but it has no token or the cluster "
+        "has token authentication disabled. To connect to a cluster with token authentication, "
+        "run `ray get-auth-token` on the head node and copy the token to ~/.ray/auth_token on "
+        "this machine, or to a file that RAY_AUTH_TOKEN_PATH points to."
+    )
+
+    def refuse(*args, **kwargs):
+        raise AuthenticationError(refused)
+
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", refuse)
+    with pytest.raises(ray_cluster.ClusterError) as info:
+        with ray_cluster.ray_session("auto"):
+            pass
+    message = str(info.value)
+    assert message.startswith("cannot connect to the Ray cluster at auto: Token authentication")
+    assert "ray get-auth-token" in message and "RAY_AUTH_TOKEN_PATH" in message
+    assert "\n" not in message
