@@ -104,8 +104,8 @@ def _parser() -> argparse.ArgumentParser:
         "--draw",
         choices=DRAW_PICKS,
         default="first",
-        help="with --trajectories: each cell's first episodes, or the first ones some method "
-        "failed (collision or timeout)",
+        help="with --trajectories: each cell's first episodes, the first ones some method "
+        "failed (collision or timeout), or the timeouts that revisited places most",
     )
     p.add_argument(
         "--draw-count", type=int, default=2, help="with --trajectories: episodes drawn per cell"

@@ -137,6 +137,71 @@ def behaviour_counts(actions: Sequence[int], ends: Sequence[str], spec: Spec) ->
     }
 
 
+LOOP_CELL_M = 0.5  # the grid that tells a place revisited from one passed through once
+PROGRESS_M = 0.25  # a subgoal farther from the goal than the last by more than this goes back
+STILL_PROGRESSING_S = 10.0  # a timeout whose best distance came this recently was still going
+NEAR_GOAL_M = 1.0  # a timeout that ended this close to the goal was nearly there
+LOOPING_REVISITS = 5  # a timeout with this many cell revisits went round in circles
+TIMEOUT_CAUSES = ("near-goal", "still-progressing", "looping", "stuck")
+
+
+def looping_measures(
+    trajectory: Sequence[Sequence[float]],
+    subgoals: Sequence[Sequence[float]],
+    goal: Sequence[float],
+    time_s: float,
+) -> dict[str, float | int]:
+    """How much an episode went round in circles, from the positions it passed (one per
+    control tick) and the grid subgoals it chose.
+
+    ``cell_revisits``: entries into a ``LOOP_CELL_M`` cell the robot had been in and left
+    before; ``backward_subgoals``: subgoals farther from the goal than the one before by more
+    than ``PROGRESS_M``; ``best_distance_m``: the closest it came to the goal;
+    ``time_since_best_s``: how long before the end that was (from the position's index: one
+    position per tick, so a rotation in place counts as time too).
+    """
+    xy = np.asarray(trajectory, dtype=np.float64).reshape(-1, 2)
+    g = np.asarray(goal[:2], dtype=np.float64)
+    if len(xy) == 0:
+        return {}
+    cells = np.floor(xy / LOOP_CELL_M).astype(np.int64)
+    changes = np.flatnonzero(np.any(cells[1:] != cells[:-1], axis=1)) + 1
+    entered = [tuple(cells[0])] + [tuple(cells[i]) for i in changes]
+    seen: set[tuple[int, ...]] = set()
+    revisits = 0
+    for cell in entered:
+        revisits += cell in seen
+        seen.add(cell)
+    distance = np.hypot(*(xy - g).T)
+    best = int(np.argmin(distance))
+    sub = np.asarray(subgoals, dtype=np.float64).reshape(-1, 2)
+    sub_distance = np.hypot(*(sub - g).T)
+    backward = int(np.sum(np.diff(sub_distance) > PROGRESS_M)) if len(sub) > 1 else 0
+    steps = max(len(xy) - 1, 1)
+    return {
+        "cell_revisits": int(revisits),
+        "backward_subgoals": backward,
+        "best_distance_m": float(distance[best]),
+        "time_since_best_s": float(time_s * (len(xy) - 1 - best) / steps),
+    }
+
+
+def timeout_cause(record: dict[str, Any]) -> str | None:
+    """Why a timed-out episode ran out of time (None for other outcomes or without measures):
+    ``near-goal`` (ended within ``NEAR_GOAL_M``), ``still-progressing`` (its best distance came
+    in the last ``STILL_PROGRESSING_S``), ``looping`` (``LOOPING_REVISITS`` or more cell
+    revisits) or ``stuck`` (none of these: it stood or crept without coming back)."""
+    if record.get("outcome") != "timeout" or "cell_revisits" not in record:
+        return None
+    if record.get("end_distance_m", math.inf) <= NEAR_GOAL_M:
+        return "near-goal"
+    if record["time_since_best_s"] <= STILL_PROGRESSING_S:
+        return "still-progressing"
+    if record["cell_revisits"] >= LOOPING_REVISITS:
+        return "looping"
+    return "stuck"
+
+
 def episode_record(eps: EpisodeSet, episode: Episode, raw: dict[str, Any]) -> dict[str, Any]:
     """The report's record of one episode (coordinates in the map's frame for map worlds);
     ``raw`` is what the env or the runtime run returned."""
@@ -162,4 +227,9 @@ def episode_record(eps: EpisodeSet, episode: Episode, raw: dict[str, Any]) -> di
     if trajectory:  # where the episode ended: tells a timeout next to the goal from a lost one
         end = np.asarray(trajectory[-1][:2], dtype=np.float64)
         rec["end_distance_m"] = float(np.hypot(*(end - np.asarray(episode.goal[:2]))))
+        rec.update(
+            looping_measures(trajectory, raw.get("subgoals", ()), episode.goal, raw["time_s"])
+        )
+        if (cause := timeout_cause(rec)) is not None:
+            rec["timeout_cause"] = cause
     return rec

@@ -25,7 +25,7 @@ from pew_runtime.contract.spec import DEFAULT_SPEC, Spec
 from sim_bridge.grid.actuation import named_actuation
 from sim_bridge.worlds.splits import expand_entries
 from training.envs.base import Task
-from training.envs.episodes import EpisodeSet, build_episode_set, episode_record
+from training.envs.episodes import TIMEOUT_CAUSES, EpisodeSet, build_episode_set, episode_record
 from training.envs.flat import FlatEnvConfig, FlatNavVecEnv
 from training.envs.hl import HLEnvConfig, HLVecEnv, check_collision_margin
 from training.envs.perception import NoPerception, PewLabelPerception, model_perception
@@ -253,6 +253,8 @@ def run_tasks(env: Any, policy: Any, tasks: Sequence[Task], bar: tqdm | None = N
 
 
 BEHAVIOUR = ("decisions", "rotation_decisions", "turn_reversals", "abandoned_subgoals")
+# How much episodes went round in circles (training.envs.episodes.looping_measures).
+LOOPING = ("cell_revisits", "backward_subgoals", "time_since_best_s")
 
 
 def summarise(records: list[dict], spec: Spec = DEFAULT_SPEC) -> dict[str, Any]:
@@ -287,10 +289,13 @@ def summarise(records: list[dict], spec: Spec = DEFAULT_SPEC) -> dict[str, Any]:
         "mean_path_length_m": float(np.mean([r["path_length_m"] for r in records])),
         "mean_time_s": float(np.mean([r["time_s"] for r in records])),
     }
-    for key in BEHAVIOUR:
+    for key in (*BEHAVIOUR, *LOOPING):
         values = [r[key] for r in records if r.get(key) is not None]
         if len(values) == n:
             out[f"mean_{key}"] = float(np.mean(values))
+    causes = [r["timeout_cause"] for r in records if "timeout_cause" in r]
+    if causes:
+        out["timeout_causes"] = {c: causes.count(c) for c in TIMEOUT_CAUSES if c in causes}
     return out
 
 

@@ -13,9 +13,10 @@ import numpy as np
 
 from sim_bridge.worlds.catalog import load_world
 from sim_bridge.worlds.draw import draw_world
+from training.envs.episodes import TIMEOUT_CAUSES, looping_measures
 
 # Which episodes of a cell --trajectories draws (drawn_episodes).
-DRAW_PICKS = ("first", "failures")
+DRAW_PICKS = ("first", "failures", "looping")
 METHOD_TITLES = {
     "pew-hrl": "Ours (PEW-HRL)",
     "ddpg-flat": "Continuous space [2]",
@@ -99,7 +100,7 @@ def markdown_tables(report: dict[str, Any]) -> str:
         if len(present) > 1 and set(present) != set(methods):
             out += [f"### {title}", "", success_table(report, present), ""]
     out += [success_table(report, methods), "", metrics_table(report)]
-    for extra in (comparisons_table(report), seed_table(report)):
+    for extra in (looping_table(report), comparisons_table(report), seed_table(report)):
         if extra:
             out += [extra]
     return "\n".join(out)
@@ -161,6 +162,29 @@ def metrics_table(report: dict[str, Any]) -> str:
                 opt(r, k)
                 for k in ("decisions", "rotation_decisions", "turn_reversals", "abandoned_subgoals")
             )
+            + " |"
+        )
+    return "\n".join(out) + "\n"
+
+
+def looping_table(report: dict[str, Any]) -> str:
+    """Per row: how much its episodes went round in circles (means per episode) and why its
+    timeouts ran out of time (``training.envs.episodes.timeout_cause``); empty without them."""
+    rows = [r for r in report["results"] if "mean_cell_revisits" in r]
+    if not rows:
+        return ""
+    out = [
+        "| method | seed | world | bin | timeouts | cell revisits | backward subgoals | "
+        "s since best | " + " | ".join(TIMEOUT_CAUSES) + " |",
+        "|---|---|---|---|---|---|---|---|" + "---|" * len(TIMEOUT_CAUSES),
+    ]
+    for r in rows:
+        causes = r.get("timeout_causes", {})
+        out.append(
+            f"| {r['method']} | {r.get('model_seed', '-')} | {r['world']} | {r['bin']} | "
+            f"{round(r['timeout_rate'] * r['n'])} | {r['mean_cell_revisits']:.1f} | "
+            f"{r['mean_backward_subgoals']:.1f} | {r['mean_time_since_best_s']:.1f} | "
+            + " | ".join(str(causes.get(c, 0)) for c in TIMEOUT_CAUSES)
             + " |"
         )
     return "\n".join(out) + "\n"
@@ -251,14 +275,25 @@ def _file_stem(name: str) -> str:
 
 def drawn_episodes(raw: dict, methods: Sequence[str], cell: tuple[int, int], pick: str, n: int):
     """Indices of the episodes of one (world entry, bin) cell to draw: the first ``n``, or with
-    ``pick="failures"`` the first ``n`` that some method did not arrive in (every method drives
-    the same episodes, so index ``e`` is one start and goal for all of them)."""
+    ``pick="failures"`` the first ``n`` that some method did not arrive in, or with
+    ``pick="looping"`` the ``n`` timeouts with the most cell revisits (every method drives the
+    same episodes, so index ``e`` is one start and goal for all of them)."""
     if pick not in DRAW_PICKS:
         raise ValueError(f"pick must be one of {', '.join(DRAW_PICKS)}, got {pick!r}")
     records = [raw.get((m, *cell), []) for m in methods]
     count = max((len(r) for r in records), default=0)
     if pick == "first":
         return list(range(min(n, count)))
+    if pick == "looping":  # the timeouts that came back to the same places most often
+        revisits = {}
+        for r in records:
+            for e, rec in enumerate(r):
+                if rec["outcome"] == "timeout":
+                    m = looping_measures(
+                        rec["trajectory"], rec.get("subgoals", ()), rec["goal"], 0.0
+                    )
+                    revisits[e] = max(revisits.get(e, 0), m["cell_revisits"])
+        return sorted(revisits, key=lambda e: (-revisits[e], e))[:n]
     failed = [
         e for e in range(count) if any(e < len(r) and r[e]["outcome"] != "arrived" for r in records)
     ]
