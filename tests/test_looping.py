@@ -6,6 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from pew_runtime.contract.navigation import (
+    MAX_VISIT_CELLS,
+    VISIT_CELL_M,
+    VisitMemory,
+    grid_points,
+    visit_penalised,
+)
+from pew_runtime.contract.spec import DEFAULT_SPEC
 from training.envs.episodes import looping_measures, timeout_cause
 from training.evaluation.evaluate import summarise
 from training.evaluation.report import looping_table
@@ -69,3 +77,33 @@ def test_a_cell_summarises_and_tabulates_the_looping() -> None:
     report = {"results": [{"method": "pew-hrl", "world": "val", "bin": "8-10", **row}]}
     table = looping_table(report)
     assert "| pew-hrl | - | val | 8-10 | 1 | 10.0 | 2.0 | 40.0 | 0 | 0 | 1 | 0 |" in table
+
+
+def test_the_visit_memory_counts_entries_not_ticks_and_stays_bounded() -> None:
+    memory = VisitMemory()
+    for x in np.linspace(0.1, 0.4, 10):  # ten ticks inside one cell: one entry
+        memory.add(float(x), 0.1)
+    memory.add(0.7, 0.1)  # the next cell
+    memory.add(0.2, 0.1)  # back: the first cell entered a second time
+    assert memory.entries(np.array([[0.3, 0.3], [0.6, 0.4], [5.0, 5.0]])).tolist() == [2, 1, 0]
+    for i in range(MAX_VISIT_CELLS + 10):  # a long drive forgets its oldest cells
+        memory.add(i * VISIT_CELL_M + 0.1, 50.0)
+    assert memory.entries(np.array([[0.3, 0.3]]))[0] == 0
+    memory.reset()
+    assert memory.entries(np.array([[0.7, 0.1]]))[0] == 0
+
+
+def test_visited_subgoals_lose_value_and_rotations_keep_theirs() -> None:
+    n_grid = DEFAULT_SPEC.subgoals.n_grid
+    q = np.linspace(0.0, 1.0, DEFAULT_SPEC.subgoals.n_actions)
+    q[0] = 2.0  # the best action: a grid subgoal...
+    entries = np.zeros(n_grid)
+    entries[0] = 3  # ...in a place entered three times
+    scored = visit_penalised(q, entries, 1.0, DEFAULT_SPEC)
+    spread = q.max() - q.min()
+    assert scored[0] == pytest.approx(2.0 - spread * (1 - 2**-3))
+    np.testing.assert_array_equal(scored[1:], q[1:])  # unvisited and rotations unchanged
+    assert scored.argmax() != 0
+    np.testing.assert_array_equal(visit_penalised(q, entries, 0.0, DEFAULT_SPEC), q)
+    points = grid_points(np.array([1.0, 2.0, 0.0]), DEFAULT_SPEC)
+    assert points.shape == (n_grid, 2) and np.all(points[:, 0] > 1.0)  # all in front of it

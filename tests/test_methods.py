@@ -234,6 +234,23 @@ def test_no_turn_back_leaves_no_turn_reversals(models, tmp_path):
     assert counts[False] > 0, "the untrained ci HL should reverse some turns without the rule"
 
 
+def test_visit_memory_changes_the_choices_and_is_reported(models, tmp_path, capsys):
+    """--visit-memory lowers the Q of visited places: the same episodes go otherwise, the report
+    says the weight, and it is refused where it cannot run (through the runtime)."""
+    argv = ["--methods", "hl-lidar", "--worlds", "test-b", "--bins", "2-5", "--episodes", "6"]
+    argv += ["--models", str(models), "--episode-time", "30"]
+    paths = {}
+    for weight in ("0", "2"):
+        paths[weight] = tmp_path / f"w{weight}.json"
+        assert eval_main([*argv, "--json", str(paths[weight]), "--visit-memory", weight]) == 0
+    plain, memory = (json.loads(paths[w].read_text()) for w in ("0", "2"))
+    assert "visit_memory" not in plain["config"] and memory["config"]["visit_memory"] == 2.0
+    paths = [[e["path_length_m"] for e in rep["results"][0]["episodes"]] for rep in (plain, memory)]
+    assert paths[0] != paths[1]
+    assert eval_main([*argv, "--visit-memory", "1", "--through-runtime"]) != 0
+    assert "in-process only" in capsys.readouterr().err
+
+
 def test_a_collision_margin_ends_near_misses_as_collisions(models, tmp_path, capsys):
     """--collision-margin counts a robot that far from an occupied cell as collided, on the same
     episodes, for HL and flat methods alike; a negative margin is refused."""

@@ -65,6 +65,14 @@ def _parser() -> argparse.ArgumentParser:
         "(navigation.turn_back_mask; a policy trained with it gets it unasked; not with --ray)",
     )
     p.add_argument(
+        "--visit-memory",
+        type=float,
+        default=0.0,
+        metavar="W",
+        help="HL methods, in-process: lower each grid subgoal's Q by W x the Q spread for the "
+        "places the robot has been (navigation.visit_penalised; 0 = the paper's memoryless HL)",
+    )
+    p.add_argument(
         "--collision-margin",
         type=float,
         default=0.0,
@@ -281,6 +289,7 @@ def _main(argv: list[str] | None) -> int:
             model_seeds=_model_seeds(args.models_seeds, methods),
             dwa=_dwa_params(args.dwa_config),
             no_turn_back=args.no_turn_back,
+            visit_memory=args.visit_memory,
             collision_margin_m=args.collision_margin,
             actuation=args.actuation,
             shield=args.shield,
@@ -292,6 +301,10 @@ def _main(argv: list[str] | None) -> int:
             raise ValueError("--shield does not run with --ray")
         if args.no_turn_back and args.ray is not None:
             raise ValueError("--no-turn-back does not run with --ray")
+        if args.visit_memory and (args.ray is not None or args.through_runtime):
+            raise ValueError(
+                "--visit-memory runs in-process only (not with --ray or through the runtime)"
+            )
         if args.through_runtime:
             report, raw = _through_runtime(cfg, args)
         elif args.ray is not None:

@@ -158,6 +158,64 @@ def greedy_allowed(q_values: np.ndarray, previous: np.ndarray, spec: Spec) -> np
 
 
 # ------------------------------------------------------------------------------------------
+# Memory of the places visited
+
+
+VISIT_CELL_M = 0.5  # the grid that tells a place revisited from one passed through once
+MAX_VISIT_CELLS = 16384  # 4,096 m^2 of distinct cells; beyond it the longest unvisited go
+
+
+class VisitMemory:
+    """How often the robot has entered each ``VISIT_CELL_M`` cell of its frame since the goal
+    was set (leaving a cell and coming back counts again): the memory the paper's HL lacks.
+    Bounded: past ``MAX_VISIT_CELLS`` cells the one entered longest ago is forgotten."""
+
+    def __init__(self, cell_m: float = VISIT_CELL_M) -> None:
+        self.cell_m = cell_m
+        self._counts: dict[tuple[int, int], int] = {}
+        self._last: tuple[int, int] | None = None
+
+    def reset(self) -> None:
+        self._counts.clear()
+        self._last = None
+
+    def add(self, x: float, y: float) -> None:
+        cell = (math.floor(x / self.cell_m), math.floor(y / self.cell_m))
+        if cell == self._last:
+            return
+        self._last = cell
+        counts = self._counts
+        counts[cell] = counts.pop(cell, 0) + 1  # re-inserted: the newest entry
+        if len(counts) > MAX_VISIT_CELLS:
+            del counts[next(iter(counts))]
+
+    def entries(self, points: np.ndarray) -> np.ndarray:
+        """(n,) how often the robot entered the cell of each of ``points`` (n, 2)."""
+        cells = np.floor(np.asarray(points, dtype=np.float64) / self.cell_m).astype(np.int64)
+        return np.array([self._counts.get((int(i), int(j)), 0) for i, j in cells], np.float64)
+
+
+def visit_penalised(
+    q_values: np.ndarray, entries: np.ndarray, weight: float, spec: Spec
+) -> np.ndarray:
+    """One row of Q values with each grid subgoal lowered by ``weight`` x the row's Q spread x
+    ``1 - 2 ** -entries`` of its cell (``entries`` per grid subgoal, :meth:`VisitMemory.entries`):
+    a place entered once costs half the weight, one entered often nearly all of it, so the HL
+    prefers subgoals it has not been to once the ones it has stop paying. Rotations keep theirs."""
+    q = np.array(q_values, dtype=np.float64).reshape(-1)
+    n_grid = spec.subgoals.n_grid
+    spread = float(q.max() - q.min())
+    q[:n_grid] -= weight * spread * (1.0 - np.exp2(-np.asarray(entries, dtype=np.float64)))
+    return q
+
+
+def grid_points(pose: np.ndarray, spec: Spec) -> np.ndarray:
+    """(n_grid, 2) the grid subgoals of a robot at ``pose`` (x, y, yaw), in its frame."""
+    grid, _ = _tables(spec)
+    return to_world_frame(np.asarray(pose, dtype=np.float64), grid)
+
+
+# ------------------------------------------------------------------------------------------
 # Ends
 
 

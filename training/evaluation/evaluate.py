@@ -20,7 +20,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from pew_runtime.contract.navigation import greedy_allowed
+from pew_runtime.contract.navigation import (
+    VisitMemory,
+    greedy_allowed,
+    grid_points,
+    turn_back_mask,
+    visit_penalised,
+)
 from pew_runtime.contract.spec import DEFAULT_SPEC, Spec
 from sim_bridge.grid.actuation import named_actuation
 from sim_bridge.worlds.splits import expand_entries
@@ -70,6 +76,9 @@ class EvalConfig:
     torch_threads: int = 1
     # HL methods: no rotation right after one the other way (navigation.turn_back_mask)
     no_turn_back: bool = False
+    # HL methods: lower each grid subgoal's Q by this weight for the places already visited
+    # (pew_runtime.contract.navigation.visit_penalised); 0 = the paper's memoryless HL.
+    visit_memory: float = 0.0
     # > 0: a collision already this near an occupied cell (HLEnvConfig.collision_margin_m)
     collision_margin_m: float = 0.0
     # in-process: how wheel commands become motion (sim_bridge.grid.actuation.ACTUATIONS)
@@ -138,6 +147,42 @@ def _masked_q_policy(path: Path, env: HLVecEnv, spec: Spec) -> Any:
     def act(obs: np.ndarray) -> np.ndarray:
         q = net(torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))).numpy()
         return greedy_allowed(q, env.last_action, spec)
+
+    return act
+
+
+def _memory_q_policy(path: Path, env: HLVecEnv, spec: Spec, weight: float, rule: bool) -> Any:
+    """Greedy over Q values lowered for the places each slot's robot has visited this episode
+    (``visit_penalised``), after the turn-back rule's mask when ``rule``. Each slot's memory
+    follows its trajectory (one position per control tick) and starts anew with its episode."""
+    net, _, _ = load_checkpoint(path)
+    n = env.cfg.n_envs
+    memories = [VisitMemory() for _ in range(n)]
+    followed: list[tuple[int, int]] = [(-1, 0)] * n  # (id of the trajectory list, positions read)
+
+    @torch.no_grad()
+    def act(obs: np.ndarray) -> np.ndarray:
+        q = net(torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))).numpy()
+        if rule:
+            q = np.where(turn_back_mask(env.last_action, spec), q, -np.inf)
+        actions = np.empty(len(q), dtype=np.int64)
+        for k in range(len(q)):
+            trajectory, memory = env.trajectories[k], memories[k]
+            ident, read = followed[k]
+            if ident != id(trajectory) or read > len(trajectory):
+                memory.reset()
+                read = 0
+            for x, y in trajectory[read:]:
+                memory.add(x, y)
+            followed[k] = (id(trajectory), len(trajectory))
+            row = q[k]
+            allowed = np.isfinite(row)
+            entries = memory.entries(grid_points(env.poses[k], spec))
+            scored = visit_penalised(
+                np.where(allowed, row, row[allowed].min()), entries, weight, spec
+            )
+            actions[k] = int(np.where(allowed, scored, -np.inf).argmax())
+        return actions
 
     return act
 
@@ -225,6 +270,9 @@ def make_env(
     env = HLVecEnv(env_cfg, ll, perception, spec, worlds=worlds)
     # A policy trained under the rule acts under it (its checkpoint's config says so).
     trained_with_rule = read_checkpoint(policy_path).get("config", {}).get("no_turn_back", False)
+    if cfg.visit_memory > 0:
+        rule = cfg.no_turn_back or trained_with_rule
+        return env, _memory_q_policy(policy_path, env, spec, cfg.visit_memory, rule)
     if cfg.no_turn_back or trained_with_rule:
         return env, _masked_q_policy(policy_path, env, spec)
     return env, _q_policy(policy_path)
@@ -444,6 +492,8 @@ def report_config(cfg: EvalConfig, spec: Spec) -> dict[str, Any]:
         out["model_seeds"] = {m: list(d) for m, d in cfg.model_seeds.items()}
     if cfg.no_turn_back:
         out["no_turn_back"] = True
+    if cfg.visit_memory:
+        out["visit_memory"] = cfg.visit_memory
     if cfg.collision_margin_m:
         out["collision_margin_m"] = cfg.collision_margin_m
     if cfg.actuation != "ideal":
