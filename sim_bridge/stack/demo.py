@@ -32,7 +32,7 @@ from sim_bridge.bridge.protocol import (
     episode_status,
     reset_episode,
 )
-from sim_bridge.stack.launch import BRIDGE_READY, Launcher, pew_nav
+from sim_bridge.stack.launch import BRIDGE_READY, LOCKSTEP_TIMEOUT_S, Launcher, pew_nav
 from sim_bridge.worlds.catalog import load_world
 from sim_bridge.worlds.draw import draw_world
 from sim_bridge.worlds.ros_map import map_from_world
@@ -148,7 +148,7 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
             raise FileNotFoundError(f"no runtime config {args.runtime_config}")
         runtime += ["--config", str(args.runtime_config)]
     if not args.realtime:
-        bridge.append("--lockstep")
+        bridge += ["--lockstep", "--lockstep-timeout", str(LOCKSTEP_TIMEOUT_S)]
         runtime.append("--sim-time")
     if args.record is not None:
         runtime += ["--record", str(args.record)]

@@ -46,6 +46,10 @@ from pew_runtime.wire.types import DecodeError
 
 TAIL_CHARS = 800  # of a failed child's log, in its error
 BRIDGE_READY = "listening on tcp/"  # what pew-nav sim prints once its session is open
+# Wall seconds a lockstep bridge started by the stack waits for an answer before it applies zero
+# wheels (pew-nav sim --lockstep-timeout). A live runtime answers in milliseconds, but a timeout
+# changes the episode, so on a busy machine the run would no longer repeat: be generous.
+LOCKSTEP_TIMEOUT_S = 10.0
 
 
 class LaunchError(RuntimeError):

@@ -53,7 +53,13 @@ from sim_bridge.bridge.protocol import (
     reset_episode,
     sim_keys,
 )
-from sim_bridge.stack.launch import BRIDGE_READY, Launcher, LaunchError, pew_nav
+from sim_bridge.stack.launch import (
+    BRIDGE_READY,
+    LOCKSTEP_TIMEOUT_S,
+    Launcher,
+    LaunchError,
+    pew_nav,
+)
 from sim_bridge.worlds.splits import entry_worlds
 from training.envs.base import Task
 from training.envs.episodes import build_episode_set
@@ -68,9 +74,6 @@ RUNTIME_METHODS = {
 }
 PHYSICS = ("kinematic", "pybullet")
 CAMERA = ("every-step", "spec")
-# Wall seconds the bridge waits for an answer before it applies zero wheels. A live runtime
-# answers in milliseconds; a timeout would change the episode, so be generous on a busy box.
-LOCKSTEP_TIMEOUT_S = 10.0
 EPISODE_WALL_LIMIT_S = 900.0  # one episode, at worst (120 s sim at ~1.5x real time)
 START_TIMEOUT_S = 90.0
 # Diagnostics counters kept per method: what would explain a disagreement (a bridge command
