@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from shield_reference import ReferenceShield, load_pairs
 
 from pew_runtime.contract.dwa import DWAController, ShieldedModel
 from pew_runtime.contract.spec import Spec
@@ -62,8 +63,75 @@ def test_the_one_command_check_agrees_with_the_window_rule_it_shortcuts() -> Non
     wr[:200] = wl[:200]  # straight lines: the small-turn branch
     fast = ctrl._admissible(beams, wl, wr)
     full = ctrl._arcs(beams, wl[:, None], wr[:, None]).ok[:, 0]
+    one = np.array([ctrl.admits(b, lw, rw) for b, lw, rw in zip(beams, wl, wr, strict=True)])
     np.testing.assert_array_equal(fast, full)
+    np.testing.assert_array_equal(one, full)
     assert 0.2 < fast.mean() < 0.9  # both outcomes well represented
+
+
+@pytest.fixture(scope="module")
+def recorded() -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """The recorded (observation, command) pairs and the reference's decisions on them."""
+    obs, commands, learned = load_pairs()
+    return obs, commands, {**ReferenceShield(SPEC).decide(obs, commands), "learned": learned}
+
+
+def test_the_recorded_pairs_cover_every_decision(recorded) -> None:
+    obs, _, ref = recorded
+    n_scans = len(np.unique(obs, axis=0))
+    assert len(obs) >= 2000 and n_scans >= 200
+    assert 0.2 < ref["kept"][ref["learned"]].mean() < 0.9  # the shipped LL's own commands
+    assert ref["kept"].sum() >= 500 and (ref["choice"] >= 0).sum() >= 300
+    assert ref["stuck"].sum() >= 50  # boxed in: the turn in place
+
+
+def test_the_one_command_check_decides_as_the_reference_on_recorded_pairs(recorded) -> None:
+    obs, commands, ref = recorded
+    ctrl = DWAController(SPEC)
+    one = np.array([ctrl.admits(o[:NB], *c) for o, c in zip(obs, commands, strict=True)])
+    np.testing.assert_array_equal(one, ref["kept"])
+    batched = ctrl._admissible(obs[:, :NB].astype(np.float64), *commands.T.astype(np.float64))
+    np.testing.assert_array_equal(batched, ref["kept"])
+
+
+class _Replay:
+    """A stand-in LL model that proposes the recorded command given to it."""
+
+    path = Path("replay.onnx")
+
+    def __init__(self) -> None:
+        self.command = np.zeros((1, 2), np.float32)
+
+    def run(self, **inputs: np.ndarray) -> dict[str, np.ndarray]:
+        return {"wheel_speeds": self.command.copy()}
+
+
+def _decisions_hold(out: np.ndarray, obs: np.ndarray, ref: dict[str, np.ndarray]) -> None:
+    """``out`` is what the reference gives, within float32 rounding, with the same window
+    candidate chosen wherever a refused command was replaced by one."""
+    np.testing.assert_allclose(out, ref["wheels"], rtol=0, atol=1e-4)
+    _, wl, wr = ReferenceShield(SPEC).window(np.asarray(obs, np.float64))
+    gap = (wl - out[:, :1]) ** 2 + (wr - out[:, 1:]) ** 2
+    replaced = ref["choice"] >= 0
+    np.testing.assert_array_equal(gap[replaced].argmin(axis=1), ref["choice"][replaced])
+
+
+def test_the_shield_replaces_as_the_reference_on_recorded_pairs(recorded) -> None:
+    """Both the batched shield (the evaluation's) and the runtime's batch-1 wrapper give the
+    reference's command: the proposal where admissible, the same nearest candidate where
+    not, the same turn in place where boxed in."""
+    obs, commands, ref = recorded
+    ctrl = DWAController(SPEC)
+    _decisions_hold(ctrl.shield(obs, commands), obs, ref)
+    replay = _Replay()
+    model = ShieldedModel(replay, SPEC)
+    out = np.empty_like(commands)
+    for i, (o, c) in enumerate(zip(obs, commands, strict=True)):
+        replay.command[0] = c
+        got = model.run(obs=o[None])["wheel_speeds"]
+        assert got.dtype == np.float32 and got.shape == (1, 2)
+        out[i] = got[0]
+    _decisions_hold(out, obs, ref)
 
 
 def test_boxed_in_turns_toward_the_open_side() -> None:

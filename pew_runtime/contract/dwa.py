@@ -101,8 +101,18 @@ class ShieldedModel:
 
     def run(self, **inputs: np.ndarray) -> dict[str, np.ndarray]:
         out = dict(self.model.run(**inputs))
-        wheels = self.controller.shield(inputs["obs"], out["wheel_speeds"])
-        out["wheel_speeds"] = wheels.astype(np.float32)
+        obs, proposed = np.asarray(inputs["obs"]), np.asarray(out["wheel_speeds"])
+        ctrl = self.controller
+        # Batch 1, the robot's case: a command the check admits goes out as the model gave it.
+        if np.ndim(obs) == 2 and np.shape(obs)[0] == 1 and np.shape(proposed) == (1, 2):
+            if ctrl.admits(obs[0, : ctrl.spec.lidar.policy_beams], *proposed[0]):
+                out["wheel_speeds"] = np.asarray(proposed, dtype=np.float32)
+            else:
+                rows = np.asarray(obs, dtype=np.float64)
+                fixed = ctrl._replace(rows, np.asarray(proposed, dtype=np.float64))
+                out["wheel_speeds"] = fixed.astype(np.float32)
+            return out
+        out["wheel_speeds"] = ctrl.shield(obs, proposed).astype(np.float32)
         return out
 
     def __getattr__(self, name: str) -> Any:
@@ -140,10 +150,19 @@ class DWAController:
         first = lidar.angle_min + np.arange(lidar.policy_beams) * group * lidar.angle_increment
         self._angles = (first[:, None] + offsets[None, :] * lidar.angle_increment).ravel()
         self._cos, self._sin = np.cos(self._angles)[None, :], np.sin(self._angles)[None, :]
+        # The same directions as (2, sectors, points per sector) for one scan's points in one
+        # broadcast product (the one-command check below).
+        self._trig = np.stack([np.cos(self._angles), np.sin(self._angles)]).reshape(
+            2, lidar.policy_beams, self.cfg.sector_points
+        )
         self._n_beams = lidar.policy_beams
         self._steps = max(1, round(self.cfg.horizon_s / self.cfg.step_s))
+        self._t = self.cfg.step_s * np.arange(1, self._steps + 1)
         self._r, self._sep = robot.wheel_radius, robot.wheel_separation
         self._v_top = robot.max_linear_speed
+        self._body = robot.body_radius
+        self._near = 0.999 * lidar.range_max
+        self._brake = 2.0 * robot.wheel_radius * self.cfg.wheel_accel
 
     def _obstacles(self, beams: np.ndarray) -> np.ndarray:
         """(R, k, 2) lidar points in the robot frame per row; sectors with no return are put
@@ -233,33 +252,73 @@ class DWAController:
         # Most commands pass: judge each proposal's own arc first, and roll the whole window out
         # only for the rows it fails (a point beyond an arc's reach never changes whether the
         # arc is admissible, so this gives what judging everything at once gives).
-        bad = ~self._admissible(rows[:, :nb], prop[:, 0], prop[:, 1])
+        if len(rows) == 1:
+            bad = np.array([not self.admits(rows[0, :nb], prop[0, 0], prop[0, 1])])
+        else:
+            bad = ~self._admissible(rows[:, :nb], prop[:, 0], prop[:, 1])
         if bad.any():
-            rows, prop = rows[bad], prop[bad]
-            current = self._current(rows)
-            wl, wr = self._window(current)
-            ok = self._arcs(rows[:, :nb], wl, wr).ok
-            gap = (wl - prop[:, :1]) ** 2 + (wr - prop[:, 1:]) ** 2
-            best = np.where(ok, gap, np.inf).argmin(axis=1)
-            idx = np.arange(len(rows))
-            fixed = np.stack([wl[idx, best], wr[idx, best]], axis=1)
-            stuck = ~ok.any(axis=1)
-            if stuck.any():
-                fixed[stuck] = self._turn_away(rows[:, :nb], current)[stuck]
-            out[bad] = fixed
+            out[bad] = self._replace(rows[bad], prop[bad])
         return out.reshape(np.shape(wheels))
+
+    def _replace(self, rows: np.ndarray, prop: np.ndarray) -> np.ndarray:
+        """(R, 2) replacements for refused proposals (R, 2) on float64 observation rows: the
+        admissible window candidate nearest in wheel speeds, else the turn in place."""
+        nb = self._n_beams
+        current = self._current(rows)
+        wl, wr = self._window(current)
+        ok = self._arcs(rows[:, :nb], wl, wr).ok
+        gap = (wl - prop[:, :1]) ** 2 + (wr - prop[:, 1:]) ** 2
+        best = np.where(ok, gap, np.inf).argmin(axis=1)
+        idx = np.arange(len(rows))
+        fixed = np.stack([wl[idx, best], wr[idx, best]], axis=1)
+        stuck = ~ok.any(axis=1)
+        if stuck.any():
+            fixed[stuck] = self._turn_away(rows[:, :nb], current)[stuck]
+        return fixed
 
     def _admissible(self, beams: np.ndarray, wl: np.ndarray, wr: np.ndarray) -> np.ndarray:
         """(R,) whether each row's one command (wl, wr) passes :meth:`_arcs`' rule, by the
-        same rollout and rule without its bookkeeping for many candidates: the shield's common
-        case, run every LL tick, where a dozen numpy calls fewer matter (docs/results.md, "The
-        safety layer's cost per LL call")."""
+        same rollout and rule without its bookkeeping for many candidates (the batched
+        shield; one row goes to :meth:`admits`)."""
         v, x, y, _ = self._rollout(wl, wr)  # arcs (R, T)
         pts = self._obstacles(beams)  # every point: those out of reach cannot be the nearest
         dx = x.astype(np.float32)[:, :, None] - pts[:, None, :, 0]
         dy = y.astype(np.float32)[:, :, None] - pts[:, None, :, 1]
         nearest = (dx * dx + dy * dy).min(axis=(1, 2)).astype(np.float64)
         return self._admits(v, np.sqrt(nearest) - self.spec.robot.body_radius)
+
+    def admits(self, beams: np.ndarray, wl: float, wr: float) -> bool:
+        """Whether DWA admits the one command (wl, wr) rad/s against one row of policy beams
+        (nb,): :meth:`_arcs`' rule for a single arc, the shield's check on every LL tick.
+
+        The same arithmetic as the batched rule, step for step (float64 rollout and braking,
+        float32 points and squared distances), in about a dozen numpy calls on arrays of a
+        few hundred elements and Python floats for the scalars: at batch 1 each numpy call
+        costs far more than its arithmetic, so the count of calls is the cost. The sectors'
+        directions and the rollout's sample times are tables built once per controller.
+        """
+        wl, wr = float(wl), float(wr)
+        r = np.asarray(beams, dtype=np.float64) * self.spec.lidar.range_max
+        r = np.where(np.isfinite(r) & (r < self._near), r, _FAR_M)
+        pts = (r[:, None] * self._trig).astype(np.float32).reshape(2, -1)  # (2, K) x, y
+        v = self._r * (wl + wr) / 2.0
+        w = self._r * (wr - wl) / self._sep
+        arc = np.empty((2, self._steps))  # x, y at each step of the constant-velocity arc
+        if abs(w) < 1e-6:
+            np.multiply(v, self._t, out=arc[0])
+            arc[1] = 0.0
+        else:
+            theta = w * self._t
+            np.sin(theta, out=arc[0])
+            np.cos(theta, out=arc[1])
+            np.subtract(1.0, arc[1], out=arc[1])
+            arc *= v
+            arc /= w
+        d = arc.astype(np.float32)[:, :, None] - pts[:, None, :]  # (2, T, K)
+        d *= d
+        approach = math.sqrt(float((d[0] + d[1]).min())) - self._body
+        ahead = max(v, 0.0)
+        return approach > self.cfg.margin and approach - ahead * ahead / self._brake > 0.0
 
     def _turn_away(self, beams: np.ndarray, current: np.ndarray) -> np.ndarray:
         """Boxed in: turn in place toward the side with more room, at the window's edge."""
