@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from shield_reference import ReferenceShield, load_pairs
 
-from pew_runtime.contract.dwa import DWAController, ShieldedModel
+from pew_runtime.contract.dwa import DWAConfig, DWAController, ShieldedModel
 from pew_runtime.contract.spec import Spec
 
 SPEC = Spec()
@@ -106,32 +106,48 @@ class _Replay:
         return {"wheel_speeds": self.command.copy()}
 
 
-def _decisions_hold(out: np.ndarray, obs: np.ndarray, ref: dict[str, np.ndarray]) -> None:
+def _decisions_hold(
+    out: np.ndarray, obs: np.ndarray, ref: dict[str, np.ndarray], cfg: DWAConfig | None = None
+) -> None:
     """``out`` is what the reference gives, within float32 rounding, with the same window
     candidate chosen wherever a refused command was replaced by one."""
     np.testing.assert_allclose(out, ref["wheels"], rtol=0, atol=1e-4)
-    _, wl, wr = ReferenceShield(SPEC).window(np.asarray(obs, np.float64))
+    _, wl, wr = ReferenceShield(SPEC, cfg).window(np.asarray(obs, np.float64))
     gap = (wl - out[:, :1]) ** 2 + (wr - out[:, 1:]) ** 2
     replaced = ref["choice"] >= 0
     np.testing.assert_array_equal(gap[replaced].argmin(axis=1), ref["choice"][replaced])
 
 
 def test_the_shield_replaces_as_the_reference_on_recorded_pairs(recorded) -> None:
-    """Both the batched shield (the evaluation's) and the runtime's batch-1 wrapper give the
-    reference's command: the proposal where admissible, the same nearest candidate where
-    not, the same turn in place where boxed in."""
+    """The batched shield (the evaluation's) gives the reference's command: the proposal
+    where admissible, the same nearest candidate where not, the turn in place where boxed
+    in."""
     obs, commands, ref = recorded
-    ctrl = DWAController(SPEC)
-    _decisions_hold(ctrl.shield(obs, commands), obs, ref)
+    _decisions_hold(DWAController(SPEC).shield(obs, commands), obs, ref)
+
+
+@pytest.mark.parametrize(
+    "params",
+    [{}, {"margin": 0.6, "clearance_cap": 0.1}, {"wheel_accel": 2.0, "clearance_cap": 0.1}],
+    ids=["defaults", "margin-beyond-clearance-cap", "braking-beyond-clearance-cap"],
+)
+def test_the_runtime_wrapper_decides_as_the_reference_one_pair_at_a_time(params) -> None:
+    """ShieldedModel at batch 1, as the runtime calls it, on every recorded pair. With a
+    margin or a braking distance beyond the clearance cap, points beyond the cap decide too:
+    the window's rule must not drop them."""
+    cfg = DWAConfig(**params)
+    obs, commands, _ = load_pairs()
+    ref = ReferenceShield(SPEC, cfg).decide(obs, commands)
+    assert ref["kept"].any() and (ref["choice"] >= 0).any()
     replay = _Replay()
-    model = ShieldedModel(replay, SPEC)
+    model = ShieldedModel(replay, SPEC, cfg)
     out = np.empty_like(commands)
     for i, (o, c) in enumerate(zip(obs, commands, strict=True)):
         replay.command[0] = c
         got = model.run(obs=o[None])["wheel_speeds"]
         assert got.dtype == np.float32 and got.shape == (1, 2)
         out[i] = got[0]
-    _decisions_hold(out, obs, ref)
+    _decisions_hold(out, obs, ref, cfg)
 
 
 def test_boxed_in_turns_toward_the_open_side() -> None:

@@ -161,8 +161,19 @@ class DWAController:
         self._r, self._sep = robot.wheel_radius, robot.wheel_separation
         self._v_top = robot.max_linear_speed
         self._body = robot.body_radius
+        self._rmax = lidar.range_max
         self._near = 0.999 * lidar.range_max
         self._brake = 2.0 * robot.wheel_radius * self.cfg.wheel_accel
+        self._u = np.linspace(0.0, 1.0, self.cfg.wheel_samples)
+        # A point farther than this from the robot is farther from every sample of every arc
+        # than any rule below looks (the margin, the braking distance at top speed, the
+        # clearance cap), so dropping it changes no verdict (a centimetre spare for float32).
+        self._reach_m = (
+            self._v_top * self.cfg.horizon_s
+            + robot.body_radius
+            + max(self.cfg.clearance_cap, self.cfg.margin, self._v_top**2 / self._brake)
+            + 0.01
+        )
 
     def _obstacles(self, beams: np.ndarray) -> np.ndarray:
         """(R, k, 2) lidar points in the robot frame per row; sectors with no return are put
@@ -199,14 +210,13 @@ class DWAController:
     def _arcs(self, beams: np.ndarray, wl: np.ndarray, wr: np.ndarray) -> _Arcs:
         """Roll every (R, C) wheel speed candidate out as a constant-velocity arc and measure
         its closest approach to the row's lidar points."""
-        cfg, spec = self.cfg, self.spec
+        spec = self.spec
         v, x, y, theta = self._rollout(wl, wr)  # arcs (R, C, T)
         pts = self._obstacles(beams)  # (R, K, 2)
         # Only points an arc can come near matter: keep each row's nearest ones up to the
         # largest count any row has within reach (rectangular arrays, a third of the work).
-        reach_m = self._v_top * cfg.horizon_s + spec.robot.body_radius + cfg.clearance_cap
         r2 = (pts * pts).sum(axis=2)
-        keep = max(1, int((r2 < reach_m * reach_m).sum(axis=1).max()))
+        keep = max(1, int((r2 < self._reach_m * self._reach_m).sum(axis=1).max()))
         order = np.argsort(r2, axis=1)[:, :keep]
         pts = np.take_along_axis(pts, order[..., None], axis=1)
         px, py = x.astype(np.float32)[..., None], y.astype(np.float32)[..., None]
@@ -263,6 +273,8 @@ class DWAController:
     def _replace(self, rows: np.ndarray, prop: np.ndarray) -> np.ndarray:
         """(R, 2) replacements for refused proposals (R, 2) on float64 observation rows: the
         admissible window candidate nearest in wheel speeds, else the turn in place."""
+        if len(rows) == 1:
+            return self._replace_one(rows[0], float(prop[0, 0]), float(prop[0, 1]))[None]
         nb = self._n_beams
         current = self._current(rows)
         wl, wr = self._window(current)
@@ -292,15 +304,13 @@ class DWAController:
         (nb,): :meth:`_arcs`' rule for a single arc, the shield's check on every LL tick.
 
         The same arithmetic as the batched rule, step for step (float64 rollout and braking,
-        float32 points and squared distances), in about a dozen numpy calls on arrays of a
-        few hundred elements and Python floats for the scalars: at batch 1 each numpy call
-        costs far more than its arithmetic, so the count of calls is the cost. The sectors'
-        directions and the rollout's sample times are tables built once per controller.
+        float32 points and squared distances), in about twenty numpy calls on arrays of at most
+        a couple of thousand elements and Python floats for the scalars: at batch 1 a numpy
+        call costs far more than its arithmetic, so the count of calls is the cost. The
+        sectors' directions and the rollout's sample times are tables built once.
         """
         wl, wr = float(wl), float(wr)
-        r = np.asarray(beams, dtype=np.float64) * self.spec.lidar.range_max
-        r = np.where(np.isfinite(r) & (r < self._near), r, _FAR_M)
-        pts = (r[:, None] * self._trig).astype(np.float32).reshape(2, -1)  # (2, K) x, y
+        _, pts = self._points(beams)
         v = self._r * (wl + wr) / 2.0
         w = self._r * (wr - wl) / self._sep
         arc = np.empty((2, self._steps))  # x, y at each step of the constant-velocity arc
@@ -319,6 +329,44 @@ class DWAController:
         approach = math.sqrt(float((d[0] + d[1]).min())) - self._body
         ahead = max(v, 0.0)
         return approach > self.cfg.margin and approach - ahead * ahead / self._brake > 0.0
+
+    def _points(self, beams: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One row of policy beams (nb,) -> each point's range (K,) float64 and the points
+        (2, K) float32, x and y in the robot frame: :meth:`_obstacles` for one row."""
+        r = np.multiply(beams, self._rmax, dtype=np.float64)
+        r = np.where(np.isfinite(r) & (r < self._near), r, _FAR_M)
+        pts = (r[:, None] * self._trig).astype(np.float32).reshape(2, -1)
+        return np.repeat(r, self.cfg.sector_points), pts
+
+    def _replace_one(self, row: np.ndarray, pl: float, pr: float) -> np.ndarray:
+        """:meth:`_replace` for one float64 observation row and its refused proposal
+        (pl, pr): the same window, rule and choice, as (2,) wheel speeds, with the window's
+        candidates as an (S, S) grid and only the points within reach of some arc."""
+        nb, top = self._n_beams, self.spec.robot.max_wheel_speed
+        reach = self.cfg.wheel_accel * self.spec.control.ll_period_s
+        current = self._current(row[None])[0]
+        opts = []
+        for c in (float(current[0]), float(current[1])):
+            lo, hi = max(-top, c - reach), min(top, c + reach)
+            opts.append(lo + (hi - lo) * self._u)
+        wl = np.repeat(opts[0], len(self._u))  # candidate i * S + j: left i, right j
+        wr = np.tile(opts[1], len(self._u))
+        v, x, y, _ = self._rollout(wl, wr)  # (C,), (C, T)
+        r, pts = self._points(row[:nb])
+        pts = pts[:, r < self._reach_m]
+        if pts.shape[1]:
+            arc = np.stack([x, y]).astype(np.float32)  # (2, C, T)
+            d = arc[..., None] - pts[:, None, None, :]  # (2, C, T, k)
+            d *= d
+            nearest = (d[0] + d[1]).min(axis=(1, 2)).astype(np.float64)
+            ok = self._admits(v, np.sqrt(nearest) - self._body)
+        else:  # nothing within reach of any arc
+            ok = np.ones(len(wl), dtype=bool)
+        if not ok.any():
+            return self._turn_away(row[None, :nb], current[None])[0]
+        gap = (wl - pl) ** 2 + (wr - pr) ** 2
+        best = int(np.where(ok, gap, np.inf).argmin())
+        return np.array([wl[best], wr[best]])
 
     def _turn_away(self, beams: np.ndarray, current: np.ndarray) -> np.ndarray:
         """Boxed in: turn in place toward the side with more room, at the window's edge."""
