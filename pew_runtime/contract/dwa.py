@@ -164,7 +164,9 @@ class DWAController:
         self._rmax = lidar.range_max
         self._near = 0.999 * lidar.range_max
         self._brake = 2.0 * robot.wheel_radius * self.cfg.wheel_accel
-        self._u = np.linspace(0.0, 1.0, self.cfg.wheel_samples)
+        u = np.linspace(0.0, 1.0, self.cfg.wheel_samples)  # _window's, as tables per wheel
+        self._u_left = np.repeat(u, self.cfg.wheel_samples)
+        self._u_right = np.tile(u, self.cfg.wheel_samples)
         # A point farther than this from the robot is farther from every sample of every arc
         # than any rule below looks (the margin, the braking distance at top speed, the
         # clearance cap), so dropping it changes no verdict (a centimetre spare for float32).
@@ -263,9 +265,10 @@ class DWAController:
         # only for the rows it fails (a point beyond an arc's reach never changes whether the
         # arc is admissible, so this gives what judging everything at once gives).
         if len(rows) == 1:
-            bad = np.array([not self.admits(rows[0, :nb], prop[0, 0], prop[0, 1])])
-        else:
-            bad = ~self._admissible(rows[:, :nb], prop[:, 0], prop[:, 1])
+            if not self.admits(rows[0, :nb], prop[0, 0], prop[0, 1]):
+                out = self._replace(rows, prop)
+            return out.reshape(np.shape(wheels))
+        bad = ~self._admissible(rows[:, :nb], prop[:, 0], prop[:, 1])
         if bad.any():
             out[bad] = self._replace(rows[bad], prop[bad])
         return out.reshape(np.shape(wheels))
@@ -311,6 +314,7 @@ class DWAController:
         """
         wl, wr = float(wl), float(wr)
         _, pts = self._points(beams)
+        pts = pts.reshape(2, -1)
         v = self._r * (wl + wr) / 2.0
         w = self._r * (wr - wl) / self._sep
         arc = np.empty((2, self._steps))  # x, y at each step of the constant-velocity arc
@@ -331,39 +335,60 @@ class DWAController:
         return approach > self.cfg.margin and approach - ahead * ahead / self._brake > 0.0
 
     def _points(self, beams: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One row of policy beams (nb,) -> each point's range (K,) float64 and the points
-        (2, K) float32, x and y in the robot frame: :meth:`_obstacles` for one row."""
+        """One row of policy beams (nb,) -> each sector's range (nb,) float64 and its points
+        (2, nb, sector_points) float32, x and y in the robot frame: :meth:`_obstacles` for
+        one row."""
         r = np.multiply(beams, self._rmax, dtype=np.float64)
         r = np.where(np.isfinite(r) & (r < self._near), r, _FAR_M)
-        pts = (r[:, None] * self._trig).astype(np.float32).reshape(2, -1)
-        return np.repeat(r, self.cfg.sector_points), pts
+        return r, (r[:, None] * self._trig).astype(np.float32)
 
     def _replace_one(self, row: np.ndarray, pl: float, pr: float) -> np.ndarray:
         """:meth:`_replace` for one float64 observation row and its refused proposal
-        (pl, pr): the same window, rule and choice, as (2,) wheel speeds, with the window's
-        candidates as an (S, S) grid and only the points within reach of some arc."""
-        nb, top = self._n_beams, self.spec.robot.max_wheel_speed
-        reach = self.cfg.wheel_accel * self.spec.control.ll_period_s
-        current = self._current(row[None])[0]
-        opts = []
-        for c in (float(current[0]), float(current[1])):
+        (pl, pr), as (2,) wheel speeds: the same window, rule and choice with the batched
+        path's arithmetic, in fewer numpy calls (the window from tables, the arcs written
+        into one array) and only the points that can come near some arc."""
+        nb, top, cfg = self._n_beams, self.spec.robot.max_wheel_speed, self.cfg
+        reach = cfg.wheel_accel * self.spec.control.ll_period_s
+        current, window = [], []
+        for c, u in ((float(row[nb + 2]), self._u_left), (float(row[nb + 3]), self._u_right)):
+            c = 0.0 if math.isnan(c) else min(max(c, -top), top)  # _current's rule
             lo, hi = max(-top, c - reach), min(top, c + reach)
-            opts.append(lo + (hi - lo) * self._u)
-        wl = np.repeat(opts[0], len(self._u))  # candidate i * S + j: left i, right j
-        wr = np.tile(opts[1], len(self._u))
-        v, x, y, _ = self._rollout(wl, wr)  # (C,), (C, T)
-        r, pts = self._points(row[:nb])
-        pts = pts[:, r < self._reach_m]
-        if pts.shape[1]:
-            arc = np.stack([x, y]).astype(np.float32)  # (2, C, T)
-            d = arc[..., None] - pts[:, None, None, :]  # (2, C, T, k)
+            current.append(c)
+            window.append(lo + (hi - lo) * u)  # _window's candidates, left i * S + right j
+        wl, wr = window
+        v = self._r * (wl + wr) / 2.0
+        w = self._r * (wr - wl) / self._sep
+        small = np.abs(w) < 1e-6
+        straight = small.any()
+        arc = np.empty((2, len(wl), self._steps))  # _rollout's x, y (C, T)
+        theta = w[:, None] * self._t
+        np.sin(theta, out=arc[0])
+        np.cos(theta, out=arc[1])
+        np.subtract(1.0, arc[1], out=arc[1])
+        arc *= v[:, None]
+        arc /= np.where(small, 1.0, w)[:, None] if straight else w[:, None]
+        if straight:
+            arc[0, small] = v[small, None] * self._t
+            arc[1, small] = 0.0
+        arc = arc.astype(np.float32).reshape(2, 1, -1)  # (2, 1, C*T)
+        # A point farther from every sample of every arc than the body, the margin and the
+        # largest braking distance decides nothing: only points inside the samples' bounding
+        # box grown by that much go into the distances (a centimetre spare for float32).
+        grow = self._body + max(cfg.margin, max(float(v.max()), 0.0) ** 2 / self._brake) + 0.01
+        _, pts = self._points(row[:nb])
+        pts = pts.reshape(2, -1, 1)  # (2, K, 1)
+        inside = (pts > arc.min(axis=2, keepdims=True) - grow).all(axis=0)
+        inside &= (pts < arc.max(axis=2, keepdims=True) + grow).all(axis=0)
+        inside = inside[:, 0]
+        if inside.any():
+            d = arc - pts[:, inside]  # (2, k, C*T): the long axis innermost
             d *= d
-            nearest = (d[0] + d[1]).min(axis=(1, 2)).astype(np.float64)
-            ok = self._admits(v, np.sqrt(nearest) - self._body)
-        else:  # nothing within reach of any arc
+            nearest = (d[0] + d[1]).min(axis=0).reshape(len(wl), -1).min(axis=1)
+            ok = self._admits(v, np.sqrt(nearest.astype(np.float64)) - self._body)
+        else:  # nothing near any arc
             ok = np.ones(len(wl), dtype=bool)
         if not ok.any():
-            return self._turn_away(row[None, :nb], current[None])[0]
+            return self._turn_away(row[None, :nb], np.array([current]))[0]
         gap = (wl - pl) ** 2 + (wr - pr) ** 2
         best = int(np.where(ok, gap, np.inf).argmin())
         return np.array([wl[best], wr[best]])
