@@ -3,7 +3,7 @@ check alone, and the LL wrapped in ``ShieldedModel`` (``navigation.shield = true
 as on the robot, interleaved call by call.
 
 Run: ``python benchmarks/bench_shield.py [--models models] [--calls 1000] [--runs 5]``; prints
-the CPU, then per kind of call the median over runs of each run's median and p99
+the CPU, then per kind of call the median over runs of each run's median, mean and p99
 microseconds per call:
 
 * ``ll``: the ONNX call alone;
@@ -13,7 +13,9 @@ microseconds per call:
   dynamic window rolled out for the nearest admissible candidate);
 * ``ll + shield``: ``ShieldedModel.run``, what the runtime's LL tick calls.
 
-Only the public calls are timed, so the same file times any version of the shield.
+Only the public calls are timed, so the same file times any version of the shield. The LL
+keeps about half the commands, so the median of ``ll + shield`` sits where the kept calls end
+and the replaced ones begin, and moves with small shifts of either; its mean does not.
 Observations are synthetic LL observations: returns 0.3-3 m away in half the beams (the rest
 at range), random subgoals within 2 m and random wheel speeds, so the check has points near
 every arc and refuses about half the commands.
@@ -56,26 +58,33 @@ def cpu_name() -> str:
 
 
 def one_run(plain, shielded: ShieldedModel, obs: np.ndarray) -> dict[str, list[float]]:
-    """Seconds per call of each kind, every observation once, the calls interleaved."""
+    """Seconds per call of each kind, every observation once. The calls for one observation
+    are interleaved in an order that rotates from one observation to the next, so that no
+    kind always runs on caches the one before it warmed."""
     ctrl = shielded.controller
+    commands = [plain.run(obs=row[None])["wheel_speeds"] for row in obs]
+    kept = [
+        np.array_equal(ctrl.shield(row[None], c), c) for row, c in zip(obs, commands, strict=True)
+    ]
     times: dict[str, list[float]] = {
         "ll": [],
         "check (kept)": [],
         "check + fallback": [],
         "ll + shield": [],
     }
-    for row in obs:
+    for i, (row, command, keeps) in enumerate(zip(obs, commands, kept, strict=True)):
         x = row[None]
-        t0 = time.perf_counter()
-        a = plain.run(obs=x)["wheel_speeds"]
-        t1 = time.perf_counter()
-        b = ctrl.shield(x, a)
-        t2 = time.perf_counter()
-        shielded.run(obs=x)
-        t3 = time.perf_counter()
-        times["ll"].append(t1 - t0)
-        times["check (kept)" if np.array_equal(a, b) else "check + fallback"].append(t2 - t1)
-        times["ll + shield"].append(t3 - t2)
+        for j in (i % 3, (i + 1) % 3, (i + 2) % 3):
+            t0 = time.perf_counter()
+            if j == 0:
+                plain.run(obs=x)
+            elif j == 1:
+                ctrl.shield(x, command)
+            else:
+                shielded.run(obs=x)
+            dt = time.perf_counter() - t0
+            kind = ("ll", "check (kept)" if keeps else "check + fallback", "ll + shield")[j]
+            times[kind].append(dt)
     return times
 
 
@@ -92,15 +101,21 @@ def main(argv: list[str] | None = None) -> int:
     runs = [one_run(plain, shielded, obs) for _ in range(args.runs)]
     print(f"CPU: {cpu_name()}; {args.runs} runs of {args.calls} calls, batch 1")
     med: dict[str, float] = {}
+    mean: dict[str, float] = {}
     for kind in runs[0]:
         medians = [float(np.median(r[kind])) * 1e6 for r in runs]
         p99s = [float(np.percentile(r[kind], 99)) * 1e6 for r in runs]
         med[kind] = float(np.median(medians))
+        mean[kind] = float(np.median([np.mean(r[kind]) * 1e6 for r in runs]))
         print(
             f"{kind:17s} median {med[kind]:7.1f} us (runs {min(medians):.1f}-{max(medians):.1f})"
-            f"   p99 {np.median(p99s):7.1f} us   calls per run {len(runs[0][kind])}"
+            f"   mean {mean[kind]:7.1f} us   p99 {np.median(p99s):7.1f} us"
+            f"   calls per run {len(runs[0][kind])}"
         )
-    print(f"shield adds {med['ll + shield'] - med['ll']:.1f} us per LL call (median)")
+    print(
+        f"shield adds {med['ll + shield'] - med['ll']:.1f} us per LL call (median), "
+        f"{mean['ll + shield'] - mean['ll']:.1f} us (mean)"
+    )
     return 0
 
 
