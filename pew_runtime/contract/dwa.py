@@ -150,8 +150,8 @@ class DWAController:
         first = lidar.angle_min + np.arange(lidar.policy_beams) * group * lidar.angle_increment
         self._angles = (first[:, None] + offsets[None, :] * lidar.angle_increment).ravel()
         self._cos, self._sin = np.cos(self._angles)[None, :], np.sin(self._angles)[None, :]
-        # The same directions as (2, sectors, points per sector) for one scan's points in one
-        # broadcast product (the one-command check below).
+        # The same directions as (2, sectors, points per sector): one scan's points in one
+        # broadcast product (the one-row paths below).
         self._trig = np.stack([np.cos(self._angles), np.sin(self._angles)]).reshape(
             2, lidar.policy_beams, self.cfg.sector_points
         )
@@ -168,10 +168,11 @@ class DWAController:
         self._u_left = np.repeat(u, self.cfg.wheel_samples)
         self._u_right = np.tile(u, self.cfg.wheel_samples)
         # A point farther than this from the robot is farther from every sample of every arc
-        # than any rule below looks (the margin, the braking distance at top speed, the
-        # clearance cap), so dropping it changes no verdict (a centimetre spare for float32).
+        # (the last at t[-1], which rounding can put past horizon_s) than any rule below looks
+        # (the margin, the braking distance at top speed, the clearance cap), so dropping it
+        # changes no verdict (a centimetre spare for float32).
         self._reach_m = (
-            self._v_top * self.cfg.horizon_s
+            self._v_top * self._t[-1]
             + robot.body_radius
             + max(self.cfg.clearance_cap, self.cfg.margin, self._v_top**2 / self._brake)
             + 0.01
