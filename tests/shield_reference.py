@@ -13,8 +13,9 @@ worlds at seeded poses, many close to a wall, turned into LL observations with s
 subgoals and wheel speeds; each observation carries the shipped LL's command for it
 (``models/ll.onnx``) and a seeded sweep over the wheel range with its edge cases (full speed
 ahead, straight lines, spins in place, standing still, the current speeds). Regenerate with
-``python tests/shield_reference.py`` (needs the simulator's extra: numba); the test itself
-reads the file only, so it runs on the runtime's base install.
+``PYTHONPATH=. python tests/shield_reference.py`` from the repository root (needs the
+simulator's numba; the same seed gives the same file); the test reads the file only, so it
+runs on the runtime's base install.
 """
 
 from __future__ import annotations
