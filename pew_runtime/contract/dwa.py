@@ -101,8 +101,18 @@ class ShieldedModel:
 
     def run(self, **inputs: np.ndarray) -> dict[str, np.ndarray]:
         out = dict(self.model.run(**inputs))
-        wheels = self.controller.shield(inputs["obs"], out["wheel_speeds"])
-        out["wheel_speeds"] = wheels.astype(np.float32)
+        obs, proposed = np.asarray(inputs["obs"]), np.asarray(out["wheel_speeds"])
+        ctrl = self.controller
+        # Batch 1, the robot's case: a command the check admits goes out as the model gave it.
+        if np.ndim(obs) == 2 and np.shape(obs)[0] == 1 and np.shape(proposed) == (1, 2):
+            if ctrl.admits(obs[0, : ctrl.spec.lidar.policy_beams], *proposed[0]):
+                out["wheel_speeds"] = np.asarray(proposed, dtype=np.float32)
+            else:
+                rows = np.asarray(obs, dtype=np.float64)
+                fixed = ctrl._replace(rows, np.asarray(proposed, dtype=np.float64))
+                out["wheel_speeds"] = fixed.astype(np.float32)
+            return out
+        out["wheel_speeds"] = ctrl.shield(obs, proposed).astype(np.float32)
         return out
 
     def __getattr__(self, name: str) -> Any:
@@ -140,10 +150,33 @@ class DWAController:
         first = lidar.angle_min + np.arange(lidar.policy_beams) * group * lidar.angle_increment
         self._angles = (first[:, None] + offsets[None, :] * lidar.angle_increment).ravel()
         self._cos, self._sin = np.cos(self._angles)[None, :], np.sin(self._angles)[None, :]
+        # The same directions as (2, sectors, points per sector): one scan's points in one
+        # broadcast product (the one-row paths below).
+        self._trig = np.stack([np.cos(self._angles), np.sin(self._angles)]).reshape(
+            2, lidar.policy_beams, self.cfg.sector_points
+        )
         self._n_beams = lidar.policy_beams
         self._steps = max(1, round(self.cfg.horizon_s / self.cfg.step_s))
+        self._t = self.cfg.step_s * np.arange(1, self._steps + 1)
         self._r, self._sep = robot.wheel_radius, robot.wheel_separation
         self._v_top = robot.max_linear_speed
+        self._body = robot.body_radius
+        self._rmax = lidar.range_max
+        self._near = 0.999 * lidar.range_max
+        self._brake = 2.0 * robot.wheel_radius * self.cfg.wheel_accel
+        u = np.linspace(0.0, 1.0, self.cfg.wheel_samples)  # _window's, as tables per wheel
+        self._u_left = np.repeat(u, self.cfg.wheel_samples)
+        self._u_right = np.tile(u, self.cfg.wheel_samples)
+        # A point farther than this from the robot is farther from every sample of every arc
+        # (the last at t[-1], which rounding can put past horizon_s) than any rule below looks
+        # (the margin, the braking distance at top speed, the clearance cap), so dropping it
+        # changes no verdict (a centimetre spare for float32).
+        self._reach_m = (
+            self._v_top * self._t[-1]
+            + robot.body_radius
+            + max(self.cfg.clearance_cap, self.cfg.margin, self._v_top**2 / self._brake)
+            + 0.01
+        )
 
     def _obstacles(self, beams: np.ndarray) -> np.ndarray:
         """(R, k, 2) lidar points in the robot frame per row; sectors with no return are put
@@ -180,14 +213,13 @@ class DWAController:
     def _arcs(self, beams: np.ndarray, wl: np.ndarray, wr: np.ndarray) -> _Arcs:
         """Roll every (R, C) wheel speed candidate out as a constant-velocity arc and measure
         its closest approach to the row's lidar points."""
-        cfg, spec = self.cfg, self.spec
+        spec = self.spec
         v, x, y, theta = self._rollout(wl, wr)  # arcs (R, C, T)
         pts = self._obstacles(beams)  # (R, K, 2)
         # Only points an arc can come near matter: keep each row's nearest ones up to the
         # largest count any row has within reach (rectangular arrays, a third of the work).
-        reach_m = self._v_top * cfg.horizon_s + spec.robot.body_radius + cfg.clearance_cap
         r2 = (pts * pts).sum(axis=2)
-        keep = max(1, int((r2 < reach_m * reach_m).sum(axis=1).max()))
+        keep = max(1, int((r2 < self._reach_m * self._reach_m).sum(axis=1).max()))
         order = np.argsort(r2, axis=1)[:, :keep]
         pts = np.take_along_axis(pts, order[..., None], axis=1)
         px, py = x.astype(np.float32)[..., None], y.astype(np.float32)[..., None]
@@ -233,33 +265,134 @@ class DWAController:
         # Most commands pass: judge each proposal's own arc first, and roll the whole window out
         # only for the rows it fails (a point beyond an arc's reach never changes whether the
         # arc is admissible, so this gives what judging everything at once gives).
+        if len(rows) == 1:
+            if not self.admits(rows[0, :nb], prop[0, 0], prop[0, 1]):
+                out = self._replace(rows, prop)
+            return out.reshape(np.shape(wheels))
         bad = ~self._admissible(rows[:, :nb], prop[:, 0], prop[:, 1])
         if bad.any():
-            rows, prop = rows[bad], prop[bad]
-            current = self._current(rows)
-            wl, wr = self._window(current)
-            ok = self._arcs(rows[:, :nb], wl, wr).ok
-            gap = (wl - prop[:, :1]) ** 2 + (wr - prop[:, 1:]) ** 2
-            best = np.where(ok, gap, np.inf).argmin(axis=1)
-            idx = np.arange(len(rows))
-            fixed = np.stack([wl[idx, best], wr[idx, best]], axis=1)
-            stuck = ~ok.any(axis=1)
-            if stuck.any():
-                fixed[stuck] = self._turn_away(rows[:, :nb], current)[stuck]
-            out[bad] = fixed
+            out[bad] = self._replace(rows[bad], prop[bad])
         return out.reshape(np.shape(wheels))
+
+    def _replace(self, rows: np.ndarray, prop: np.ndarray) -> np.ndarray:
+        """(R, 2) replacements for refused proposals (R, 2) on float64 observation rows: the
+        admissible window candidate nearest in wheel speeds, else the turn in place."""
+        if len(rows) == 1:
+            return self._replace_one(rows[0], float(prop[0, 0]), float(prop[0, 1]))[None]
+        nb = self._n_beams
+        current = self._current(rows)
+        wl, wr = self._window(current)
+        ok = self._arcs(rows[:, :nb], wl, wr).ok
+        gap = (wl - prop[:, :1]) ** 2 + (wr - prop[:, 1:]) ** 2
+        best = np.where(ok, gap, np.inf).argmin(axis=1)
+        idx = np.arange(len(rows))
+        fixed = np.stack([wl[idx, best], wr[idx, best]], axis=1)
+        stuck = ~ok.any(axis=1)
+        if stuck.any():
+            fixed[stuck] = self._turn_away(rows[:, :nb], current)[stuck]
+        return fixed
 
     def _admissible(self, beams: np.ndarray, wl: np.ndarray, wr: np.ndarray) -> np.ndarray:
         """(R,) whether each row's one command (wl, wr) passes :meth:`_arcs`' rule, by the
-        same rollout and rule without its bookkeeping for many candidates: the shield's common
-        case, run every LL tick, where a dozen numpy calls fewer matter (docs/results.md, "The
-        safety layer's cost per LL call")."""
+        same rollout and rule without its bookkeeping for many candidates (the batched
+        shield; one row goes to :meth:`admits`)."""
         v, x, y, _ = self._rollout(wl, wr)  # arcs (R, T)
         pts = self._obstacles(beams)  # every point: those out of reach cannot be the nearest
         dx = x.astype(np.float32)[:, :, None] - pts[:, None, :, 0]
         dy = y.astype(np.float32)[:, :, None] - pts[:, None, :, 1]
         nearest = (dx * dx + dy * dy).min(axis=(1, 2)).astype(np.float64)
         return self._admits(v, np.sqrt(nearest) - self.spec.robot.body_radius)
+
+    def admits(self, beams: np.ndarray, wl: float, wr: float) -> bool:
+        """Whether DWA admits the one command (wl, wr) rad/s against one row of policy beams
+        (nb,): :meth:`_arcs`' rule for a single arc, the shield's check on every LL tick.
+
+        The same arithmetic as the batched rule, step for step (float64 rollout and braking,
+        float32 points and squared distances), in about twenty numpy calls on arrays of at most
+        a couple of thousand elements and Python floats for the scalars: at batch 1 a numpy
+        call costs far more than its arithmetic, so the count of calls is the cost. The
+        sectors' directions and the rollout's sample times are tables built once.
+        """
+        wl, wr = float(wl), float(wr)
+        _, pts = self._points(beams)
+        pts = pts.reshape(2, -1)
+        v = self._r * (wl + wr) / 2.0
+        w = self._r * (wr - wl) / self._sep
+        arc = np.empty((2, self._steps))  # x, y at each step of the constant-velocity arc
+        if abs(w) < 1e-6:
+            np.multiply(v, self._t, out=arc[0])
+            arc[1] = 0.0
+        else:
+            theta = w * self._t
+            np.sin(theta, out=arc[0])
+            np.cos(theta, out=arc[1])
+            np.subtract(1.0, arc[1], out=arc[1])
+            arc *= v
+            arc /= w
+        d = arc.astype(np.float32)[:, :, None] - pts[:, None, :]  # (2, T, K)
+        d *= d
+        approach = math.sqrt(float((d[0] + d[1]).min())) - self._body
+        ahead = max(v, 0.0)
+        return approach > self.cfg.margin and approach - ahead * ahead / self._brake > 0.0
+
+    def _points(self, beams: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One row of policy beams (nb,) -> each sector's range (nb,) float64 and its points
+        (2, nb, sector_points) float32, x and y in the robot frame: :meth:`_obstacles` for
+        one row."""
+        r = np.multiply(beams, self._rmax, dtype=np.float64)
+        r = np.where(np.isfinite(r) & (r < self._near), r, _FAR_M)
+        return r, (r[:, None] * self._trig).astype(np.float32)
+
+    def _replace_one(self, row: np.ndarray, pl: float, pr: float) -> np.ndarray:
+        """:meth:`_replace` for one float64 observation row and its refused proposal
+        (pl, pr), as (2,) wheel speeds: the same window, rule and choice with the batched
+        path's arithmetic, in fewer numpy calls (the window from tables, the arcs written
+        into one array) and only the points that can come near some arc."""
+        nb, top, cfg = self._n_beams, self.spec.robot.max_wheel_speed, self.cfg
+        reach = cfg.wheel_accel * self.spec.control.ll_period_s
+        current, window = [], []
+        for c, u in ((float(row[nb + 2]), self._u_left), (float(row[nb + 3]), self._u_right)):
+            c = 0.0 if math.isnan(c) else min(max(c, -top), top)  # _current's rule
+            lo, hi = max(-top, c - reach), min(top, c + reach)
+            current.append(c)
+            window.append(lo + (hi - lo) * u)  # _window's candidates, left i * S + right j
+        wl, wr = window
+        v = self._r * (wl + wr) / 2.0
+        w = self._r * (wr - wl) / self._sep
+        small = np.abs(w) < 1e-6
+        straight = small.any()
+        arc = np.empty((2, len(wl), self._steps))  # _rollout's x, y (C, T)
+        theta = w[:, None] * self._t
+        np.sin(theta, out=arc[0])
+        np.cos(theta, out=arc[1])
+        np.subtract(1.0, arc[1], out=arc[1])
+        arc *= v[:, None]
+        arc /= np.where(small, 1.0, w)[:, None] if straight else w[:, None]
+        if straight:
+            arc[0, small] = v[small, None] * self._t
+            arc[1, small] = 0.0
+        arc = arc.astype(np.float32).reshape(2, 1, -1)  # (2, 1, C*T)
+        # A point farther from every sample of every arc than the body, the margin and the
+        # largest braking distance decides nothing: only points inside the samples' bounding
+        # box grown by that much go into the distances (a centimetre spare for float32).
+        grow = self._body + max(cfg.margin, max(float(v.max()), 0.0) ** 2 / self._brake) + 0.01
+        _, pts = self._points(row[:nb])
+        pts = pts.reshape(2, -1, 1)  # (2, K, 1)
+        inside = (pts > arc.min(axis=2, keepdims=True) - grow).all(axis=0)
+        inside &= (pts < arc.max(axis=2, keepdims=True) + grow).all(axis=0)
+        inside = inside[:, 0]
+        if inside.any():
+            d = arc - pts[:, inside]  # (2, k, C*T): the long axis innermost
+            d *= d
+            nearest = (d[0] + d[1]).min(axis=0).reshape(len(wl), -1).min(axis=1)
+            ok = self._admits(v, np.sqrt(nearest.astype(np.float64)) - self._body)
+        else:  # nothing near any arc
+            ok = np.ones(len(wl), dtype=bool)
+        if not ok.any():
+            return self._turn_away(row[None, :nb], np.array([current]))[0]
+        gap = (wl - pl) ** 2 + (wr - pr) ** 2
+        best = int(np.where(ok, gap, np.inf).argmin())
+        return np.array([wl[best], wr[best]])
 
     def _turn_away(self, beams: np.ndarray, current: np.ndarray) -> np.ndarray:
         """Boxed in: turn in place toward the side with more room, at the window's edge."""
