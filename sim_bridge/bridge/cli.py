@@ -26,6 +26,7 @@ from pew_runtime.wire.transport import BRIDGE_PORT
 from sim_bridge.bridge.config import PHYSICS, BridgeConfig
 from sim_bridge.bridge.node import Bridge
 from sim_bridge.bridge.protocol import DEFAULT_TIME_LIMIT_S
+from sim_bridge.worlds.access import MAP_SUFFIXES
 
 PROG = "pew-nav sim"
 
@@ -54,7 +55,8 @@ def _point(text: str) -> tuple[float, float]:
 def _from_map_frame(
     path: str, start: tuple[float, ...] | None, goal: tuple[float, float]
 ) -> tuple[tuple[float, ...] | None, tuple[float, float]]:
-    """A ROS map's --start/--goal are in the map's frame (as RViz shows them): to the world's."""
+    """A ROS map's --start/--goal are in the map's frame (as RViz shows them), an SDF world's in
+    the SDF world's frame: to pew-nav's world frame."""
     from sim_bridge.worlds.catalog import load_world
     from sim_bridge.worlds.ros_map import world_from_map
 
@@ -72,7 +74,9 @@ def _from_map_frame(
 def _parser() -> argparse.ArgumentParser:
     p = Parser(prog=PROG, description="Run the pybullet robot bridge over zenoh.")
     world = p.add_mutually_exclusive_group(required=True)
-    world.add_argument("--world", help="test world name, seed, or ROS map .yaml path")
+    world.add_argument(
+        "--world", help="test world name, seed, ROS map .yaml or Gazebo SDF .world/.sdf path"
+    )
     world.add_argument("--seed", type=int, help="generate the world of this seed")
     p.add_argument("--ns", default="robot0", help="key namespace (default robot0)")
     p.add_argument(
@@ -91,7 +95,8 @@ def _parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="DIR",
-        help="a directory whose ROS map files a sim/reset may name (repeat); without it a reset "
+        help="a directory whose ROS map and SDF world files a sim/reset may name (repeat); "
+        "without it a reset "
         "may name only test worlds and seeds",
     )
     p.add_argument("--start", type=_parse_pose, help="episode start pose (with --goal)")
@@ -126,7 +131,7 @@ def _config(args: argparse.Namespace) -> BridgeConfig:
     if not 0 < args.port < 65536:
         raise UsageError(f"--port must be 1-65535, got {args.port}")
     start, goal = args.start, args.goal
-    if args.world and args.world.lower().endswith((".yaml", ".yml")) and goal is not None:
+    if args.world and args.world.lower().endswith(MAP_SUFFIXES) and goal is not None:
         start, goal = _from_map_frame(args.world, start, goal)
     try:
         return BridgeConfig(

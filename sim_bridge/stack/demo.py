@@ -35,7 +35,7 @@ from sim_bridge.bridge.protocol import (
 from sim_bridge.stack.launch import BRIDGE_READY, LOCKSTEP_TIMEOUT_S, Launcher, pew_nav
 from sim_bridge.worlds.catalog import load_world
 from sim_bridge.worlds.draw import draw_world
-from sim_bridge.worlds.ros_map import map_from_world
+from sim_bridge.worlds.ros_map import has_map_frame, map_from_world
 
 ENDED = ("arrived", "collision", "timeout")
 
@@ -102,7 +102,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--world",
         default="test-c",
-        help="world name (test-c, val-03, ...), seed, or a ROS map .yaml (default test-c)",
+        help="world name (test-c, val-03, ...), seed, a ROS map .yaml or a Gazebo SDF .world "
+        "(default test-c)",
     )
     p.add_argument("--distance", type=_parse_band, default=(8.0, 10.0), help="start-goal band, m")
     p.add_argument("--seed", type=int, default=0, help="seeds the start/goal draw")
@@ -206,8 +207,9 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
         result = {
             "outcome": status.state,
             "world": str(args.world),
-            # In the map's own frame for a ROS map (its origin applied), else the world's.
-            "frame": "map" if world.meta.get("source") == "ros_map" else "world",
+            # In the file's own frame for a ROS map or SDF world (its origin applied), else the
+            # world's.
+            "frame": "map" if has_map_frame(world) else "world",
             "start": map_from_world(world, reply.start).tolist(),
             "goal": map_from_world(world, reply.goal).tolist(),
             "euclidean_m": reply.euclidean_m,

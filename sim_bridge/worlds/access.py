@@ -7,9 +7,10 @@ exists or quote its contents. A network request may name:
 * a named world (``test-a``, ``val-03``, ``procgen-test-12``; the val and procgen-test suites
   too, which ``pew-nav eval --through-runtime --worlds val`` needs) or a seed (``123``,
   ``"seed-123"``);
-* a ROS map file inside one of the directories the bridge was started with
-  (``pew-nav sim --maps DIR``, repeatable), by its name relative to such a directory or by a
-  path that resolves inside one; the image the YAML names must resolve inside one too.
+* a ROS map file (``.yaml``, ``.yml``) or a Gazebo SDF world (``.world``, ``.sdf``) inside one
+  of the directories the bridge was started with (``pew-nav sim --maps DIR``, repeatable), by
+  its name relative to such a directory or by a path that resolves inside one; the image a
+  map's YAML names must resolve inside one too (an SDF world reads no other file).
 
 Anything else is refused with one message that is the same whether or not the file exists, and
 no reply ever carries a file's contents: a map that cannot be loaded is reported to the client
@@ -28,9 +29,11 @@ from pew_runtime.cli.files import read_user_text
 from sim_bridge.worlds.catalog import load_world
 from sim_bridge.worlds.floorplan import World
 from sim_bridge.worlds.ros_map import load_ros_map, parse_map_yaml
+from sim_bridge.worlds.sdf_world import SDF_SUFFIXES, is_sdf_path, load_sdf_world
 from sim_bridge.worlds.splits import NAMED_WORLDS, TEST_WORLDS
 
-MAP_SUFFIXES = (".yaml", ".yml")
+# Every suffix of a world file a name may carry: ROS maps' and SDF worlds'.
+MAP_SUFFIXES = (".yaml", ".yml", *SDF_SUFFIXES)
 
 
 class WorldAccessError(ValueError):
@@ -75,6 +78,8 @@ def network_world(value: str | int, maps: Sequence[str | Path]) -> World:
     if path is None:  # the same words whether the file exists elsewhere or not at all
         raise WorldAccessError(refused)
     try:
+        if is_sdf_path(path):
+            return load_sdf_world(path)
         cfg = parse_map_yaml(read_user_text(path), path)
         image = Path(str(cfg["image"]))
         image = image if image.is_absolute() else path.parent / image
@@ -84,6 +89,6 @@ def network_world(value: str | int, maps: Sequence[str | Path]) -> World:
         return load_ros_map(path)
     except WorldAccessError:
         raise
-    except Exception as exc:  # malformed YAML, unreadable image: details stay on this machine
+    except Exception as exc:  # malformed file, unreadable image: details stay on this machine
         print(f"pew-nav sim: map {path} could not be loaded: {exc}", file=sys.stderr)
         raise WorldAccessError(f"map {text!r} could not be loaded") from None

@@ -3,10 +3,10 @@
     pew-nav world show NAME | --seed N [--png FILE] [--json]
     pew-nav world list [--json]
 
-NAME is a named world (``test-a``, ``val-03``, ``procgen-test-12``), a seed (``123``) or a ROS
-map YAML path. Usage errors print one ``pew-nav world: error: ...`` line on stderr and return
-2; a world that cannot be loaded or a picture that cannot be written returns 1, also with one
-line and no traceback.
+NAME is a named world (``test-a``, ``val-03``, ``procgen-test-12``), a seed (``123``), a ROS
+map YAML path or a Gazebo SDF world path (``.world``, ``.sdf``). Usage errors print one
+``pew-nav world: error: ...`` line on stderr and return 2; a world that cannot be loaded or a
+picture that cannot be written returns 1, also with one line and no traceback.
 """
 
 from __future__ import annotations
@@ -35,7 +35,9 @@ def _parser() -> argparse.ArgumentParser:
     parser = Parser(prog=PROG, description="Show, draw and list pew-nav worlds.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     show = sub.add_parser("show", help="summarise one world, optionally draw it")
-    show.add_argument("name", nargs="?", help="world name, seed, or ROS map .yaml path")
+    show.add_argument(
+        "name", nargs="?", help="world name, seed, ROS map .yaml or Gazebo SDF .world/.sdf path"
+    )
     show.add_argument("--seed", type=int, help="generate the world of this seed")
     show.add_argument("--png", metavar="FILE", help="write a picture of the world here")
     show.add_argument("--json", action="store_true", help="print describe() as JSON")

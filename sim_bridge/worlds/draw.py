@@ -17,7 +17,7 @@ import numpy as np
 from sim_bridge.worlds.floorplan import World
 from sim_bridge.worlds.geometry import COLORS, STRUCTURE_KINDS
 from sim_bridge.worlds.reachability import area_m2
-from sim_bridge.worlds.ros_map import map_from_world, map_origin
+from sim_bridge.worlds.ros_map import has_map_frame, map_from_world, map_origin
 from sim_bridge.worlds.splits import name_split, seed_split
 
 
@@ -53,17 +53,18 @@ def describe(world: World) -> dict[str, Any]:
 
 
 def _map_frame(world: World) -> dict[str, Any]:
-    """A ROS map's frame for ``describe``: where pew-nav's world (0, 0) lies in it (the YAML's
-    origin) and the known area's bounding box in map coordinates."""
-    if world.meta.get("source") != "ros_map":
+    """A ROS map's or SDF world's frame for ``describe``: where pew-nav's world (0, 0) lies in
+    it (the YAML's origin; the plan's corner in the SDF world) and the known area's bounding
+    box (an SDF world's whole plan) in map coordinates."""
+    if not has_map_frame(world):
         return {}
-    return {
-        "map_frame": {
-            "origin": [float(v) for v in map_origin(world)],
-            "known_box": [round(v, 6) for v in view_box(world)],
-            "mode": world.meta.get("mode", "trinary"),
-        }
+    frame: dict[str, Any] = {
+        "origin": [float(v) for v in map_origin(world)],
+        "known_box": [round(v, 6) for v in view_box(world)],
     }
+    if world.meta.get("source") == "ros_map":
+        frame["mode"] = world.meta.get("mode", "trinary")
+    return {"map_frame": frame}
 
 
 def _trajectory_parts(item: Any) -> tuple[np.ndarray, str, Any]:
@@ -180,17 +181,17 @@ def plot_world(
     ax.set_xticks(np.arange(math.ceil(x0), x1 + 1e-9, 1.0), minor=True)
     ax.set_yticks(np.arange(math.ceil(y0), y1 + 1e-9, 1.0), minor=True)
     ax.grid(which="minor", color=(0.9, 0.9, 0.9), linewidth=0.4)
-    frame = ", map frame" if world.meta.get("source") == "ros_map" else ""
+    frame = ", map frame" if has_map_frame(world) else ""
     ax.set_xlabel(f"x [m{frame}]")
     ax.set_ylabel(f"y [m{frame}]")
     return ax
 
 
 def view_box(world: World) -> tuple[float, float, float, float]:
-    """What a picture shows, in the map frame: the whole plan of a generated world, the known
-    cells' bounding box of a ROS map (its unknown border left out)."""
+    """What a picture shows, in the map frame: the whole plan of a generated world or an SDF
+    world, the known cells' bounding box of a ROS map (its unknown border left out)."""
     box = world.meta.get("known_box")
-    if world.meta.get("source") != "ros_map" or box is None:
+    if not has_map_frame(world) or box is None:
         return (0.0, 0.0, float(world.size_m[0]), float(world.size_m[1]))
     bx0, by0, bx1, by1 = box
     corners = map_from_world(world, [[bx0, by0], [bx1, by0], [bx1, by1], [bx0, by1]])

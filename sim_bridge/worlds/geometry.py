@@ -30,6 +30,8 @@ COLORS: dict[str, tuple[float, float, float]] = {
     "bed": (0.86, 0.52, 0.62),  # pink
     "box": (0.90, 0.76, 0.42),  # cardboard
     "pillar": (0.45, 0.50, 0.58),  # slate
+    "cylinder": (0.35, 0.62, 0.55),  # SDF world cylinders: teal
+    "sphere": (0.62, 0.45, 0.70),  # SDF world spheres: violet
 }
 STRUCTURE_KINDS = frozenset({"wall", "unknown"})  # not counted as obstacles by describe()
 

@@ -266,11 +266,22 @@ def save_ros_map(
     return path
 
 
+# World sources that come with a frame of their own, and the meta key of its origin.
+FRAME_ORIGIN_KEYS = {"ros_map": "ros_origin", "sdf": "sdf_origin"}
+
+
+def has_map_frame(world: World) -> bool:
+    """Whether the world was read from a file with its own frame (a ROS map, an SDF world)."""
+    return world.meta.get("source") in FRAME_ORIGIN_KEYS
+
+
 def map_origin(world: World) -> tuple[float, float, float]:
-    """(x, y, yaw) of the world frame's (0, 0) in the map frame; zeros for a generated world."""
-    if world.meta.get("source") != "ros_map":
+    """(x, y, yaw) of the world frame's (0, 0) in the map frame (a ROS map's or an SDF
+    world's own); zeros for a generated world."""
+    key = FRAME_ORIGIN_KEYS.get(world.meta.get("source", ""))
+    if key is None:
         return (0.0, 0.0, 0.0)
-    x, y, yaw = world.meta["ros_origin"]
+    x, y, yaw = world.meta[key]
     return (float(x), float(y), float(yaw))
 
 

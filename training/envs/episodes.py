@@ -1,9 +1,10 @@
 """The evaluation's episodes, keyed by world identity, and their per-episode records.
 
 An episode depends only on (seed, world identity, distance bin, episode index): a named world
-by its name, a procedural one by its seed, a ROS map by the SHA-256 of its YAML and image. So a
-cell gets the same episodes whatever else ``--worlds`` lists, in whatever order, and
-``--episodes 50`` is the first half of ``--episodes 100``. A suite entry (``val``,
+by its name, a procedural one by its seed, a ROS map by the SHA-256 of its YAML and image, an
+SDF world by the SHA-256 of its file. So a cell gets the same episodes whatever else
+``--worlds`` lists, in whatever order, and ``--episodes 50`` is the first half of
+``--episodes 100``. A suite entry (``val``,
 ``procgen-test``) pools its worlds: episode k runs in world ``k mod m`` as that world's episode
 ``k // m``, the same episode a run naming that world alone would give.
 """
@@ -33,7 +34,8 @@ _SEED_NAME = re.compile(r"(?:seed-)?(\d+)")
 
 
 def world_identity(world: World) -> str:
-    """``name:test-a``, ``seed:1234`` or ``map:<sha256 of yaml + image>``."""
+    """``name:test-a``, ``seed:1234``, ``map:<sha256 of yaml + image>`` or ``sdf:<sha256 of the
+    SDF file>``."""
     if world.name in NAMED_WORLDS:
         return f"name:{world.name}"
     if world.meta.get("source") == "ros_map":
@@ -41,6 +43,8 @@ def world_identity(world: World) -> str:
         for key in ("yaml", "image"):
             digest.update(Path(world.meta[key]).read_bytes())
         return f"map:{digest.hexdigest()}"
+    if world.meta.get("source") == "sdf":
+        return f"sdf:{world.meta['sha256']}"
     if world.seed is not None:
         return f"seed:{world.seed}"
     raise ValueError(f"world {world.name!r} has no identity (not named, seeded or a map file)")

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from sim_bridge.worlds.access import MAP_SUFFIXES
 from sim_bridge.worlds.catalog import load_world
 from sim_bridge.worlds.draw import draw_world
 from training.envs.episodes import TIMEOUT_CAUSES, looping_measures
@@ -269,7 +270,7 @@ def bar_chart(report: dict[str, Any], path: Path) -> None:
 def _file_stem(name: str) -> str:
     """A world entry as a file name: a map path contributes its stem only, so pictures land in
     the directory asked for (a path joined to an absolute map path would replace it)."""
-    stem = Path(name).stem if name.lower().endswith((".yaml", ".yml")) else name
+    stem = Path(name).stem if name.lower().endswith(MAP_SUFFIXES) else name
     return re.sub(r"[^A-Za-z0-9_.-]", "_", stem)
 
 
