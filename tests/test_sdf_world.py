@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pew_runtime.contract.spec import DEFAULT_SPEC
 from sim_bridge.bridge import cli as bridge_cli
 from sim_bridge.worlds import sdf_world
 from sim_bridge.worlds.access import WorldAccessError, network_world
@@ -20,9 +21,9 @@ from sim_bridge.worlds.cli import main as world_main
 from sim_bridge.worlds.floorplan import rasterize
 from sim_bridge.worlds.ros_map import map_from_world, world_from_map
 from sim_bridge.worlds.sdf_world import SdfWorldError, load_sdf_world
-from training.envs.episodes import world_identity
+from training.envs.episodes import build_episode_set, world_identity
 
-HEAD = '<?xml version="1.0"?>\n<sdf version="1.7"><world name="yard">\n'
+HEAD = '<?xml version="1.0"?>\n<sdf version="1.7"><world name="default">\n'
 TAIL = "</world></sdf>\n"
 GROUND = """<include><uri>model://ground_plane</uri></include>
 <include><uri>model://sun</uri></include>
@@ -71,7 +72,8 @@ def _sdf_xy(world, box) -> np.ndarray:
 
 def test_nested_poses_compose_for_box_cylinder_and_sphere(tmp_path: Path) -> None:
     world = load_world(_write(tmp_path, GROUND + NESTED))
-    assert world.meta["source"] == "sdf" and world.name == "yard"
+    assert world.meta["source"] == "sdf" and world.name == "yard"  # the file's, not "default"
+    assert world.meta["sdf_world_name"] == "default"
     # The box: outer (2, 1, pi/2) then inner (1, 0) lands at (2, 2), yaw pi/2 + 0.2; the link's
     # (0, 0.5) turned by that yaw moves it by 0.5 * (-sin, cos) of it.
     yaw_inner = math.pi / 2 + 0.2
@@ -120,7 +122,7 @@ def test_a_cylinder_on_its_side_is_its_rectangle(tmp_path: Path) -> None:
 
 
 def test_state_poses_override_model_poses(tmp_path: Path) -> None:
-    state = """<state world_name="yard"><sim_time>10 0</sim_time>
+    state = """<state world_name="default"><sim_time>10 0</sim_time>
       <model name="ball"><pose>5 -4 0.2 0 0 0</pose><scale>1 1 1</scale></model></state>"""
     world = load_world(_write(tmp_path, NESTED + state))
     np.testing.assert_allclose(_sdf_xy(world, _box(world, "sphere")), [5.0, -4.0], atol=1e-9)
@@ -229,7 +231,7 @@ def test_world_show_json_and_png(tmp_path: Path, capsys: pytest.CaptureFixture) 
     assert info["map_frame"]["origin"][:2] == pytest.approx(load_world(path).meta["sdf_origin"][:2])
     assert png.stat().st_size > 1000
     assert world_main(["show", str(_write(tmp_path, "<include><uri>x</uri></include>"))]) == 1
-    assert "<include> x in world 'yard'" in capsys.readouterr().err
+    assert "<include> x in world 'default'" in capsys.readouterr().err
 
 
 def test_sim_takes_start_and_goal_in_the_sdf_frame(tmp_path: Path) -> None:
@@ -251,6 +253,13 @@ def test_identity_is_the_files_hash_and_a_reset_may_name_only_worlds_in_maps(
     outside = _write(elsewhere, NESTED)
     assert world_identity(load_world(served)) == world_identity(load_world(outside))
     assert world_identity(load_world(served)).startswith("sdf:")
+    # pew-nav eval --worlds W.world: episodes drawn on the plan's free floor.
+    eps = build_episode_set([str(served)], [(1.0, 3.0)], 3, 0, DEFAULT_SPEC)
+    world, cell = eps.worlds[0], eps.cells[(0, 0)]
+    assert len(cell) == 3 and world.meta["source"] == "sdf"
+    for ep in cell:
+        assert all(0 < v < size for v, size in zip(ep.start[:2], world.size_m, strict=True))
+        assert 1.0 <= ep.geodesic
     assert network_world("yard.world", [maps]).meta["source"] == "sdf"
     for value, maps_dirs in ((str(outside), [maps]), ("yard.world", [])):
         with pytest.raises(WorldAccessError):

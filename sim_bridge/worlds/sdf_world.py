@@ -354,7 +354,7 @@ def parse_sdf_world(
     if len(worlds) != 1:
         raise reader.fail(f"expected one <world>, found {len(worlds)}")
     world_el = worlds[0]
-    wname = world_el.get("name", "") or path.stem
+    wname = world_el.get("name", "")
     state = _state_poses(reader, world_el)
     for inc in world_el.findall("include"):
         reader.include(inc, f"world {wname!r}")
@@ -431,7 +431,7 @@ def parse_sdf_world(
                 rec[key] = float(value)
         rec["footprint"] = [float(v) for v in rec["footprint"]]
     return World(
-        name=wname,
+        name=path.stem,  # Gazebo names most worlds "default": the file tells them apart
         seed=None,
         size_m=(width, height),
         boxes=tuple(boxes),
@@ -440,6 +440,7 @@ def parse_sdf_world(
             "path": str(path),
             "sha256": hashlib.sha256(data).hexdigest(),
             "sdf_version": version,
+            "sdf_world_name": wname,
             "sdf_origin": [ox, oy, 0.0],
             "known_box": [0.0, 0.0, width, height],
             "band_top_m": band_top,
