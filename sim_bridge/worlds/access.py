@@ -1,7 +1,7 @@
 """Which worlds a network client may ask the sim bridge for (``sim/reset``'s ``world``).
 
-A reset's ``world`` comes from the network, so it must not make the bridge read any YAML file
-on the machine (or the image file that YAML names), and no error reply may tell whether a file
+A reset's ``world`` comes from the network, so it must not make the bridge read any YAML or SDF
+file on the machine (or the image file that YAML names), and no error reply may tell whether a file
 exists or quote its contents. A network request may name:
 
 * a named world (``test-a``, ``val-03``, ``procgen-test-12``; the val and procgen-test suites
