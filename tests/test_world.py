@@ -359,5 +359,5 @@ def test_cli_as_a_module_fails_cleanly() -> None:
     assert result.stderr.strip().splitlines() == [
         "pew-nav world: error: unknown world 'atlantis': expected a named world (test-a, "
         "test-b, test-c, val-NN, procgen-test-NN, val-scan-NN, scan-test-NN), a non-negative "
-        "integer seed, or the path of a ROS map .yaml"
+        "integer seed, or the path of a ROS map .yaml or a Gazebo SDF .world/.sdf"
     ]
