@@ -30,6 +30,9 @@ RESULT_KEYS = {
 # HL methods also report their mean behaviour counts per episode.
 HL_KEYS = {"mean_decisions", "mean_rotation_decisions", "mean_turn_reversals"}
 HL_KEYS |= {"mean_abandoned_subgoals"}
+# Every method whose episodes carry a trajectory reports how much it looped (and, where it timed
+# out, its timeouts by cause).
+LOOP_KEYS = {"mean_cell_revisits", "mean_backward_subgoals", "mean_time_since_best_s"}
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +102,8 @@ def test_eval_writes_tables_json_png_and_trajectories(models, tmp_path):
     assert len(report["results"]) == 3
     for row in report["results"]:
         hl = HL_KEYS if row["method"] == "hl-lidar" else set()
-        assert set(row) == RESULT_KEYS | hl and len(row["episodes"]) == row["n"] == 2
+        assert set(row) - {"timeout_causes"} == RESULT_KEYS | LOOP_KEYS | hl
+        assert len(row["episodes"]) == row["n"] == 2
         assert abs(row["success_rate"] + row["collision_rate"] + row["timeout_rate"] - 1) < 1e-9
         lo, hi = row["success_ci95"]
         assert 0 <= lo <= row["success_rate"] <= hi <= 1
