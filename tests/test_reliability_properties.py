@@ -20,6 +20,11 @@ and HL ticks run as the loops run them. Asserted, whatever arrives:
 * once the newest accepted scan or odometry is older than its watchdog threshold, the next
   command is zero, within the threshold plus one period, and every command after it too.
 
+Several publishers: the robot's own in-order samples beside those of one to three other
+publishers (distinct GIDs or source ids), stamped on or off the robot's time line; every one of
+the robot's samples is taken, every sample off the line is refused while the robot's stream is
+fresh, commands stay finite and bounded, and the watchdog's stop follows stale data.
+
 Default run: at least 5,000 fuzzed inputs (``FED`` counts them; ``PEW_PROPERTY_REPORT=F``
 appends the figures); ``-m slow``: at least 100,000.
 """
@@ -380,3 +385,156 @@ def test_the_property_runs_reach_their_input_counts() -> None:
     for name in KINDS:
         assert FED[f"fuzzed_{name}"] > 0, name
     assert FED["moving_commands"] > 0  # healthy stretches did drive: the checks saw motion
+
+
+# ----------------------------------------------------------------------------------------------
+# Several publishers and time-line attacks
+# ----------------------------------------------------------------------------------------------
+#
+# The robot's own scans, odometry and images (in order, on its clock plus an offset) from one
+# publisher, and among them samples from one to three other publishers (distinct rmw_zenoh GIDs
+# or zenoh source ids) with stamps on the robot's time line (up to 1.6 s from it, ahead or
+# behind) or off it (5 s to an hour either way, or a restarted clock from 0). Asserted: every one
+# of the robot's samples is taken, whatever the others sent; every sample off the line is refused
+# while the robot's stream is fresh; commands finite and within the wheel limit; and zero from
+# the first command past the watchdog threshold once the newest accepted scan or odometry is
+# older than it.
+
+ROBOT_GID = "gid:" + "11" * 16
+OTHER_SOURCES = ["gid:" + "22" * 16, "gid:" + "33" * 16, "zid:4f2a/7", ""]
+ON_LINE = [-1.6, -0.4, -0.05, 0.0, 0.001, 0.02, 0.3, 1.0, 1.6]
+OFF_LINE = [-3600.0, -50.0, -5.0, 5.0, 50.0, 3600.0]
+PEER_KINDS = {"scan": Scan, "odom": Odometry, "image": Image}
+
+
+@st.composite
+def peer_timelines(draw: st.DrawFn, n_samples: tuple[int, int]) -> dict[str, Any]:
+    robot = draw(st.sampled_from([ROBOT_GID, "", "zid:9c1d/3"]))
+    others = [s for s in OTHER_SOURCES if s != robot]
+    peers = draw(st.lists(st.sampled_from(others), min_size=1, max_size=3, unique=True))
+    offset = draw(st.sampled_from([0.0, 1000.0, 1.7e9]))  # the robot's stamps: t + offset
+    samples = []
+    for _ in range(draw(st.integers(*n_samples))):
+        # After the robot's first samples (a peer that starts a line first owns it: only
+        # access control keeps such a peer out) and never at one of the robot's instants.
+        t = round(draw(st.floats(0.25, END_S - 0.05)), 3) + 0.0007
+        line = draw(st.sampled_from(["on", "on", "off", "restart"]))
+        if line == "on":
+            stamp = t + offset + draw(st.sampled_from(ON_LINE))
+        elif line == "off":
+            stamp = t + offset + draw(st.sampled_from(OFF_LINE))
+        else:  # a clock started again: stamps from 0
+            stamp = draw(st.floats(0.0, 2.0))
+        stamp = max(stamp, 0.0)  # a Time cannot go below 0: off the line only if far from it
+        line = "off" if abs(stamp - (t + offset)) > 2.5 else ("on" if line == "on" else "near")
+        name = draw(st.sampled_from(["scan", "scan", "odom", "odom", "image"]))
+        samples.append((t, draw(st.sampled_from(peers)), name, stamp, line))
+    stops = {n: draw(st.sampled_from([1.0, 2.2, END_S])) for n in ("scan", "odom", "image")}
+    return {"robot": robot, "offset": offset, "samples": samples, "stops": stops}
+
+
+def _peer_message(name: str, stamp: float, ranges: np.ndarray) -> bytes:
+    return encode(
+        {
+            "scan": lambda: Scan.for_spec(stamp, ranges, SPEC),
+            "odom": lambda: Odometry(stamp, 0.0, 0.0, 0.0),
+            "image": lambda: Image(stamp, np.zeros((CAM.height, CAM.width, 3), np.uint8)),
+        }[name]()
+    )
+
+
+def run_peer_timeline(timeline: dict[str, Any]) -> None:
+    clock = FakeClock()
+    out = Outputs(clock)
+    rt = Runtime(models(), Inputs.create(SPEC, CFG, clock), out, SPEC, CFG, clock=clock)
+    streams = rt.inputs.streams()
+    wd = CFG.watchdog
+    timeouts = {"scan": wd.scan_timeout_s, "odom": wd.odom_timeout_s, "image": wd.image_timeout_s}
+    robot, offset, stops = timeline["robot"], timeline["offset"], timeline["stops"]
+    last_robot: dict[str, float] = {}
+    accepted: dict[str, list[float]] = {"scan": [], "odom": []}
+    room = np.full(LIDAR.beams, 3.0, np.float32)
+    free = np.full(LIDAR.beams, LIDAR.range_max, np.float32)  # what another peer would show
+
+    def offer(name: str, payload: bytes, source: str) -> bool:
+        stream = streams[name]
+        valid = stream.valid
+        stream.offer_bytes(payload, source)
+        if stream.valid > valid and name in accepted:
+            accepted[name].append(clock.now())
+        return stream.valid > valid
+
+    def from_robot(name: str, t: float) -> None:
+        taken = offer(name, _peer_message(name, round(t + offset, 6), room), robot)
+        assert taken, f"the robot's own {name} refused: {streams[name].last_problem}"
+        last_robot[name] = t
+        FED["peers_robot_samples"] += 1
+
+    def from_peer(t: float, source: str, name: str, stamp: float, line: str) -> None:
+        stream = streams[name]
+        fresh = name in last_robot and t - last_robot[name] < timeouts[name] - 0.01
+        off = stream.off_time_line
+        taken = offer(name, _peer_message(name, round(stamp, 6), free), source)
+        if line == "off" and fresh:  # the robot's line is fresh: refused, counted off it
+            assert not taken and stream.off_time_line == off + 1, (name, stamp, t)
+            FED["peers_refused_off_line"] += 1
+        FED["peers_samples"] += 1
+        FED["peers_taken"] += taken
+
+    for k in range(int(END_S * 10)):
+        t = round(0.043 + 0.1 * k, 6)
+        if t < stops["scan"]:
+            clock.call_at(t, lambda t=t: from_robot("scan", t))
+    for k in range(int(END_S * 50)):
+        t = round(0.02 * k, 6)
+        if t < stops["odom"]:
+            clock.call_at(t, lambda t=t: from_robot("odom", t))
+        if k % 10 == 0 and t < stops["image"]:
+            clock.call_at(t, lambda t=t: from_robot("image", t))
+    clock.call_at(0.0, lambda: streams["goal"].offer(GoalPose(0.0, 3.0, 0.5)))
+    for sample in timeline["samples"]:
+        clock.call_at(sample[0], lambda s=sample: from_peer(*s))
+    for k in range(int(END_S * 5)):
+        clock.call_at(
+            0.011 + 0.2 * k, lambda: rt.faults.run("pew", rt.pew_tick, clock.now(), False)
+        )
+        clock.call_at(0.017 + 0.2 * k, lambda: rt.faults.run("hl", rt.hl_tick, clock.now(), True))
+    rt.ll_loop.start(at=0.0)
+    while clock.now() < END_S + 1.0:
+        assert rt.ll_iteration()
+
+    assert rt.snapshot()["counts"]["errors"] == 0, rt.last_error
+    cmds = [(m, t) for topic, m, t in out.sent if topic == "cmd_wheels"]
+    limit = ROBOT.max_wheel_speed
+    for cmd, _ in cmds:
+        assert math.isfinite(cmd.left) and math.isfinite(cmd.right)
+        assert abs(cmd.left) <= limit and abs(cmd.right) <= limit
+    for name in ("scan", "odom"):
+        last = accepted[name][-1] if accepted[name] else 0.0
+        stale = [(c, t) for c, t in cmds if t > last + timeouts[name]]
+        if stale:
+            assert stale[0][1] <= last + timeouts[name] + PERIOD + SLACK + 1e-9
+            assert all((c.left, c.right) == (0.0, 0.0) for c, _ in stale), name
+    FED["peers_timelines"] += 1
+    FED["peers_moving_commands"] += sum(c.left != 0.0 for c, _ in cmds)
+
+
+def _peer_property(timeline: dict[str, Any]) -> None:
+    run_peer_timeline(timeline)
+
+
+test_other_peers_never_refuse_the_robots_samples = _settings(25)(
+    given(timeline=peer_timelines((20, 60)))(_peer_property)
+)
+test_other_peers_never_refuse_the_robots_samples_many = pytest.mark.slow(
+    _settings(500)(given(timeline=peer_timelines((20, 80)))(_peer_property))
+)
+
+
+def test_the_peer_runs_refused_off_line_samples_and_drove() -> None:
+    # After the peer property in this module: its runs did refuse samples off the line, took
+    # some on it, and drove.
+    if FED["peers_timelines"] == 0:
+        pytest.skip("the peer property did not run in this session")
+    assert FED["peers_refused_off_line"] > 0 and FED["peers_taken"] > 0, dict(FED)
+    assert FED["peers_moving_commands"] > 0
