@@ -775,6 +775,10 @@ def _report(
     driving = healthy + [(robot.t0 + w["start_s"], robot.t0 + w["end_s"])
                          for w in windows if not w["stop"]]  # fmt: skip
     after_warm = [kib for t, kib in rss if robot.t0 + t >= t_start]
+    # Between the attacks: what stays once an attack is over (a leak shows here), as against
+    # the peak inside a window (one 4 MB message is briefly held several times over: zenoh's
+    # reassembled buffer, its bytes, the decoded string).
+    steady = [kib for t, kib in rss if any(a <= robot.t0 + t < b for a, b in healthy)]
     values = [v for c in cmds for v in c[1:]]
     with robot.lock:
         diag_sizes = [size for _, size, _ in robot.diags]
@@ -794,6 +798,9 @@ def _report(
         "rss_start_kib": rss_start,
         "rss_min_kib": min(after_warm, default=rss_start),
         "rss_max_kib": max(after_warm, default=rss_start),
+        "rss_between_attacks_min_kib": min(steady, default=rss_start),
+        "rss_between_attacks_max_kib": max(steady, default=rss_start),
+        "rss_samples_between_attacks": len(steady),
         "rss_kib": rss,
         "diagnostics_heard": len(diag_sizes),
         "diagnostics_max_bytes": max(diag_sizes, default=0),

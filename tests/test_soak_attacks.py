@@ -4,7 +4,8 @@ robot of our own that uses none of the runtime's code (``tests/outside_robot.py`
 The soak (``slow``) runs :data:`outside_robot.ATTACKS` round after round for
 ``PEW_ATTACK_SOAK_S`` seconds (default 600; at least one round) and checks: the command rate
 10 Hz within 1 % and no gap between two wheel commands over 250 ms outside the windows where the
-robot must stop; the runtime's VmRSS within 30 MB of its value after the warm-up; every command
+robot must stop; the runtime's VmRSS between the attacks within 30 MiB of its value after the
+warm-up (inside a window, 12 MiB more: three copies of the largest message sent); every command
 finite and within the wheel limit; the runtime's log under 20 KB; each diagnostics message under
 20 KB; and each attack window's verdict in the runtime's diagnostics counters. The figures go to
 ``PEW_ATTACK_SOAK_JSON`` when set.
@@ -48,7 +49,8 @@ from pew_runtime.wire.validate import validate_scan
 SOAK_S = float(os.environ.get("PEW_ATTACK_SOAK_S", "600"))
 RATE_TOLERANCE = 0.01
 MAX_GAP_S = 0.25  # the watchdog's stall bound
-RSS_BAND_KIB = 30 * 1024
+RSS_BAND_KIB = 30 * 1024  # between the attacks, against the value after the warm-up
+RSS_MESSAGE_KIB = 3 * 4 * 1024  # inside a window: the 4 MB goal, held three times over at most
 LOG_MAX_BYTES = 20_000
 DIAG_MAX_BYTES = 20_000
 PROJECT = {"pew_runtime", "sim_bridge", "training", "export", "benchmarks", "helpers"}
@@ -119,8 +121,11 @@ def test_every_attack_in_turn_against_one_runtime(tmp_path: Path) -> None:
     assert report["all_finite_within_limit"], report["max_abs_wheel"]
     assert report["bad_replies"] == 0
     start = report["rss_start_kib"]
-    band = (report["rss_min_kib"] - start, report["rss_max_kib"] - start)
-    assert max(abs(k) for k in band) <= RSS_BAND_KIB, band
+    steady = [report[f"rss_between_attacks_{m}_kib"] - start for m in ("min", "max")]
+    assert report["rss_samples_between_attacks"] >= 10
+    assert max(abs(k) for k in steady) <= RSS_BAND_KIB, steady
+    peak = report["rss_max_kib"] - start
+    assert peak <= RSS_BAND_KIB + RSS_MESSAGE_KIB, peak
     assert report["log_bytes"] < LOG_MAX_BYTES, report["log_tail"]
     assert report["diagnostics_max_bytes"] < DIAG_MAX_BYTES
     assert report["runtime_exit"] == 0, report["log_tail"]
