@@ -392,9 +392,9 @@ def periodic(rate_hz: float, until: float, send: Callable[[int], None]) -> threa
 class Attack:
     """One attack: ``run(ctx, start, end)`` sends it; ``verdict(before, after, sent, ctx)`` lists
     what is wrong with the runtime's counters (diagnostics before and after the window) given
-    what the attacker sent. ``stop``: the robot
-    must stand still from ``stop_after_s`` into the window (its gaps and rate are not bounded
-    there); otherwise it must keep driving at its rate."""
+    what the attacker sent. ``stop``: the robot must stand still from ``stop_after_s`` into the
+    window (its gaps and rate are not bounded there); otherwise it must keep driving at its
+    rate."""
 
     name: str
     run: Callable[[Ctx, float, float], None]
@@ -406,6 +406,8 @@ class Attack:
 
 @dataclasses.dataclass
 class Ctx:
+    """What an attack acts through; ``round`` varies its names and layouts between rounds."""
+
     robot: Robot
     attacker: Peer
     round: int = 0
