@@ -537,7 +537,9 @@ def _huge_goal(ctx: Ctx, start: float, end: float) -> None:
 
 def _huge_goal_verdict(b: dict, a: dict, sent: dict, ctx: Ctx) -> list[str]:
     p: list[str] = []
-    expect(p, delta(b, a, "goal_invalid") == 1, f"goal_invalid +{delta(b, a, 'goal_invalid')}")
+    # Refused by its size before decoding: counted as undecodable.
+    got = delta(b, a, "goal_undecodable")
+    expect(p, got == 1, f"goal_undecodable +{got}")
     nav = a["navigation_message"]
     expect(p, nav.startswith("navigating"), f"navigation {nav!r} (the goal must stand)")
     return p

@@ -484,7 +484,8 @@ def test_a_goal_with_no_transform_yet_stops_the_robot_instead_of_the_old_goal() 
 
 
 def test_a_goal_with_a_huge_frame_id_keeps_diagnostics_small() -> None:
-    """One goal with a 4 MB frame_id: refused, and no diagnostics message grows with it."""
+    """One goal with a 4 MB frame_id: refused by its size before it is decoded (never held as
+    the stream's last message), and no diagnostics message grows with it."""
     rt, _, clock = runtime()
     feed_robot(rt, clock, 1.0, goal=None)
     clock.call_at(
@@ -494,7 +495,9 @@ def test_a_goal_with_a_huge_frame_id_keeps_diagnostics_small() -> None:
         ),
     )
     run_until(rt, clock, 1.0)
-    assert rt.inputs.goal.counts()["invalid"] == 1
+    assert rt.inputs.goal.counts()["undecodable"] == 1
+    assert rt.inputs.goal.last_decoded is None
+    assert "too large" in rt.inputs.goal.last_problem
     size = len(encode(rt.diagnostics_message()))
     assert size < 20_000, size
 

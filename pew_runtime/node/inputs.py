@@ -61,6 +61,13 @@ class _TimeLine:
     last: float
 
 
+# Odometry, goals and the clock are a few hundred bytes (frame names at most 256 characters):
+# anything far longer is refused before decoding, so a peer's 4 MB goal costs no decode and
+# is never held as the stream's last message.
+SMALL_MESSAGE_BYTES = 65536
+CLOCK_MESSAGE_BYTES = 4096
+
+
 def _no_order(_: Any) -> int:
     return 0
 
@@ -105,8 +112,11 @@ class Stream(Generic[M]):
         reorder_window_s: float | None = None,
         adapt: Callable[[M], M] | None = None,
         stamp_window_s: float | None = None,
+        max_bytes: int | None = None,
     ) -> None:
         self.name, self.kind, self._clock, self._validate = name, kind, clock, validate
+        # A payload longer than this is refused before it is decoded (None: any length).
+        self._max_bytes = max_bytes
         # Brings another sensor layout to the spec's before validation (sensor_adapt); raises
         # AdaptError when it cannot, which makes the message invalid with that reason.
         self._adapt = adapt
@@ -149,6 +159,10 @@ class Stream(Generic[M]):
         if trace is not None:
             trace.begin()
         now = self._clock.now()
+        if self._max_bytes is not None and len(payload) > self._max_bytes:
+            size = f"{len(payload)} bytes, at most {self._max_bytes} for {self.kind.__name__}"
+            self._store(None, now, [f"undecodable: too large: {size}"], payload)
+            return
         try:
             value = decode(self.kind, payload)
         except DecodeError as exc:
@@ -431,14 +445,16 @@ class Inputs:
                 lambda m: validate_odometry(m, spec),
                 wd.odom_timeout_s,
                 stamp_window_s=window,
+                max_bytes=SMALL_MESSAGE_BYTES,
             ),
             goal=Stream(
                 "goal",
                 GoalPose,
                 clock,
                 _goal_validator(config.navigation.odom_frame, tf is not None),
+                max_bytes=SMALL_MESSAGE_BYTES,
             ),
-            clock=Stream("clock", Clock, clock),
+            clock=Stream("clock", Clock, clock, max_bytes=CLOCK_MESSAGE_BYTES),
             image_adapter=image_adapter,
             tf=tf,
             camera=sensors.camera,
