@@ -255,6 +255,33 @@ def test_visit_memory_changes_the_choices_and_is_reported(models, tmp_path, caps
     assert "in-process only" in capsys.readouterr().err
 
 
+def test_shielded_methods_are_rows_beside_the_paper_methods(models, tmp_path, capsys):
+    """``METHOD+shield`` is METHOD with the safety layer, as a row of its own: the same episodes
+    as ``--shield`` gives METHOD, beside the unshielded row; a method with no wheel commands to
+    check (DQN) has no shielded row."""
+    argv = ["--worlds", "test-b", "--bins", "2-5", "--episodes", "6", "--models", str(models)]
+    argv += ["--episode-time", "30"]
+    rows, shield_flag = tmp_path / "rows.json", tmp_path / "flag.json"
+    methods = "hl-lidar,hl-lidar+shield,ddpg-flat+shield"
+    assert eval_main([*argv, "--methods", methods, "--json", str(rows)]) == 0
+    assert (
+        eval_main(
+            [*argv, "--methods", "hl-lidar,ddpg-flat", "--shield", "--json", str(shield_flag)]
+        )
+        == 0
+    )
+    by_name = {r["method"]: r for r in json.loads(rows.read_text())["results"]}
+    flagged = {r["method"]: r for r in json.loads(shield_flag.read_text())["results"]}
+    assert set(by_name) == {"hl-lidar", "hl-lidar+shield", "ddpg-flat+shield"}
+    for name, base in (("hl-lidar+shield", "hl-lidar"), ("ddpg-flat+shield", "ddpg-flat")):
+        got = [(e["outcome"], e["path_length_m"]) for e in by_name[name]["episodes"]]
+        want = [(e["outcome"], e["path_length_m"]) for e in flagged[base]["episodes"]]
+        assert [o for o, _ in got] == [o for o, _ in want]
+        np.testing.assert_allclose([p for _, p in got], [p for _, p in want], atol=1e-9)
+    assert eval_main([*argv, "--methods", "ddqn-discrete+shield"]) != 0
+    assert "unknown method(s) ddqn-discrete+shield" in capsys.readouterr().err
+
+
 def test_a_collision_margin_ends_near_misses_as_collisions(models, tmp_path, capsys):
     """--collision-margin counts a robot that far from an occupied cell as collided, on the same
     episodes, for HL and flat methods alike; a negative margin is refused."""

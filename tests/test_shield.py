@@ -204,6 +204,11 @@ def test_evaluation_through_the_runtime_writes_the_shield_out_either_way() -> No
         assert runtime.dwa.margin == (0.03 if shield else RuntimeConfig().dwa.margin)
     dwa = runtime_config_text("dwa", EvalConfig(methods=("dwa",), worlds=("val-00",)), opts)
     assert RuntimeConfig.from_dict(tomllib.loads(dwa)).navigation.controller == "dwa"
+    # A METHOD+shield row runs METHOD with the shield whatever --shield says.
+    plain = EvalConfig(methods=("pew-hrl+shield",), worlds=("val-00",), dwa={"margin": 0.03})
+    row = tomllib.loads(runtime_config_text("pew-hrl+shield", plain, opts))
+    assert RuntimeConfig.from_dict(row).navigation.shield is True
+    assert RuntimeConfig.from_dict(row).dwa.margin == 0.03
 
 
 @pytest.mark.skipif(not (MODELS / "hl_lidar.pt").exists(), reason="needs the shipped models")

@@ -16,7 +16,16 @@ from pathlib import Path
 from pew_runtime.cli.args import Parser, guard
 from sim_bridge.grid.actuation import ACTUATIONS
 from training.cli_util import add_ray_option
-from training.evaluation.evaluate import CHECKPOINTS, LL_LOOPS, EvalConfig, evaluate, parse_bins
+from training.evaluation.evaluate import (
+    CHECKPOINTS,
+    LL_LOOPS,
+    SHIELD_SUFFIX,
+    SHIELDABLE,
+    EvalConfig,
+    evaluate,
+    is_known_method,
+    parse_bins,
+)
 from training.evaluation.report import DRAW_PICKS
 from training.evaluation.through_runtime import CAMERA, DECISIONS, PHYSICS, RUNTIME_METHODS
 
@@ -246,10 +255,11 @@ def _main(argv: list[str] | None) -> int:
         return _merge(args)
     try:
         methods = tuple(m for m in args.methods.split(",") if m)
-        unknown = [m for m in methods if m not in CHECKPOINTS]
+        unknown = [m for m in methods if not is_known_method(m)]
         if unknown:
             raise ValueError(
-                f"unknown method(s) {', '.join(unknown)}; known: {', '.join(CHECKPOINTS)}"
+                f"unknown method(s) {', '.join(unknown)}; known: {', '.join(CHECKPOINTS)}, "
+                f"and {', '.join(m + SHIELD_SUFFIX for m in SHIELDABLE)} (with the safety layer)"
             )
         if args.episodes <= 0:
             raise ValueError("--episodes must be positive")

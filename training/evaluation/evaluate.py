@@ -9,6 +9,7 @@ episode's record, so any two methods can be compared episode by episode (``eval_
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 from collections.abc import Sequence
@@ -51,6 +52,22 @@ CHECKPOINTS = {
     "dwa": {},  # classical: no checkpoint, parameters from --dwa-config (pew_runtime.contract.dwa)
 }
 METRICS = ("success_rate", "collision_rate", "timeout_rate", "spl", "sct")
+# ``METHOD+shield`` is a row of METHOD with the safety layer on, as the runtime deploys it by
+# default (its LL's, or the flat DDPG's, wheel commands pass DWA's check against the scan).
+SHIELD_SUFFIX = "+shield"
+SHIELDABLE = ("pew-hrl", "hl-lidar", "hl-lidar-rgb", "hl-oracle", "ddpg-flat")
+
+
+def split_method(name: str) -> tuple[str, bool]:
+    """(the method, whether its row runs with the safety layer) of a method name."""
+    if name.endswith(SHIELD_SUFFIX):
+        return name[: -len(SHIELD_SUFFIX)], True
+    return name, False
+
+
+def is_known_method(name: str) -> bool:
+    base, shielded = split_method(name)
+    return base in CHECKPOINTS and (not shielded or base in SHIELDABLE)
 
 
 # How the HL methods' LL and subgoal loop run (EvalConfig.ll_loop, --ll-loop).
@@ -219,8 +236,12 @@ def make_env(
     spec: Spec,
     models: Path | None = None,
 ) -> tuple[Any, Any]:
-    """(env, greedy policy) for one method on the evaluation worlds."""
+    """(env, greedy policy) for one method on the evaluation worlds (``METHOD+shield``: METHOD
+    with the safety layer)."""
     models = Path(cfg.models) if models is None else Path(models)
+    method, shielded = split_method(method)
+    if shielded:
+        cfg = dataclasses.replace(cfg, shield=True)
     if method == "dwa":
         env_cfg = FlatEnvConfig(
             n_envs=cfg.n_envs,
@@ -416,7 +437,7 @@ def split_warnings(eps: EpisodeSet, runs: list[tuple[str, int | None, Path | Non
     for method, _, models in runs:
         if models is None:
             continue
-        for part in CHECKPOINTS[method].values():
+        for part in CHECKPOINTS[split_method(method)[0]].values():
             path = models / part
             if path in seen or not path.exists():
                 continue

@@ -29,6 +29,14 @@ METHOD_TITLES = {
 }
 
 
+def method_title(method: str) -> str:
+    """A method's column title (``METHOD+shield``: METHOD's title, with the safety layer)."""
+    if method.endswith("+shield"):
+        base = method[: -len("+shield")]
+        return f"{METHOD_TITLES.get(base, base)} + shield"
+    return METHOD_TITLES.get(method, method)
+
+
 def write_json(report: dict[str, Any], path: Path) -> None:
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     Path(path).write_text(json.dumps(report, indent=1))
@@ -115,9 +123,7 @@ def success_table(report: dict[str, Any], methods: list[str]) -> str:
     cell = {(r["method"], r["world"], r["bin"]): r for r in rows}
     n = report["config"]["episodes"]
     out = [f"Success rate ({n} episodes per cell, 95% Wilson interval in brackets)", ""]
-    out.append(
-        "| Env | Target range | " + " | ".join(METHOD_TITLES.get(m, m) for m in methods) + " |"
-    )
+    out.append("| Env | Target range | " + " | ".join(method_title(m) for m in methods) + " |")
     out.append("|---|---|" + "---|" * len(methods))
     for w in worlds:
         for k, b in enumerate(bins):
@@ -253,7 +259,7 @@ def bar_chart(report: dict[str, Any], path: Path) -> None:
             for b in bins
         ]
         x = np.arange(len(bins)) + (k - (len(methods) - 1) / 2) * width
-        ax.bar(x, means, width, label=METHOD_TITLES.get(m, m))
+        ax.bar(x, means, width, label=method_title(m))
     ax.set_xticks(np.arange(len(bins)), [f"{b} m" for b in bins])
     ax.set_ylabel("success rate (mean over worlds)")
     ax.set_ylim(0, 1)

@@ -63,7 +63,13 @@ from sim_bridge.stack.launch import (
 from sim_bridge.worlds.splits import entry_worlds
 from training.envs.base import Task
 from training.envs.episodes import build_episode_set
-from training.evaluation.evaluate import CHECKPOINTS, EvalConfig, cell_row, report_config
+from training.evaluation.evaluate import (
+    CHECKPOINTS,
+    EvalConfig,
+    cell_row,
+    report_config,
+    split_method,
+)
 
 # The model sets ``pew-nav run`` drives (pew_runtime.node ROLES and LIDAR_ROLES):
 # which checkpoints of training.evaluation.evaluate.CHECKPOINTS each method exports to.
@@ -99,7 +105,7 @@ class RuntimeEvalOptions:
 
 def check_methods(methods: tuple[str, ...]) -> None:
     """ValueError naming every method the runtime cannot drive, and why."""
-    bad = [m for m in methods if m not in RUNTIME_METHODS]
+    bad = [m for m in methods if split_method(m)[0] not in RUNTIME_METHODS]
     if bad:
         raise ValueError(
             f"{', '.join(bad)} cannot run through the runtime: it drives "
@@ -115,6 +121,7 @@ def method_model_dir(models: Path, method: str, out: Path) -> Path:
     Refuses an ONNX file exported from another checkpoint than the ``.pt`` next to it (the
     in-process evaluation runs the ``.pt``): comparing two different policies says nothing.
     """
+    method = split_method(method)[0]  # METHOD+shield runs METHOD's models
     if not RUNTIME_METHODS[method]:  # a classical controller: nothing to export or check
         out.mkdir(parents=True, exist_ok=True)
         return out
@@ -239,14 +246,16 @@ class _Stack:
 def runtime_config_text(method: str, cfg: EvalConfig, opts: RuntimeEvalOptions) -> str:
     """The TOML the harness gives ``pew-nav run``: the in-process evaluation's rules, written
     out, so that a runtime default (the shield is on by default) never changes a table."""
+    method, shielded = split_method(method)
+    shield = cfg.shield or shielded
     text = f'[navigation]\ndecisions = "{opts.decisions}"\n'
     if method == "dwa":
         text += 'controller = "dwa"\n'
     elif cfg.no_turn_back:  # --no-turn-back; a policy trained with the rule gets it unasked
         text += "no_turn_back = true\n"
     if method != "dwa":  # the runtime's default is on; the paper's tables run without it
-        text += f"shield = {'true' if cfg.shield else 'false'}\n"
-    if method == "dwa" or cfg.shield:
+        text += f"shield = {'true' if shield else 'false'}\n"
+    if method == "dwa" or shield:
         text += "[dwa]\n" + "".join(f"{k} = {v!r}\n" for k, v in cfg.dwa.items())
     return text
 
