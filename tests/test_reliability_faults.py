@@ -119,6 +119,9 @@ def test_scans_stop_zero_within_threshold_then_resume_without_restart(
     live: tuple[Runtime, FakeRobot, Recorder],
 ) -> None:
     rt, robot, rec = live
+    # Counted from here: on a loaded machine a scan may already have come late once while the
+    # robot got going, which is a stale stop of its own.
+    stops_before = rt.snapshot()["counts"]["stale_stops"]
     robot.scans = False
     robot.wait_ticks(1)  # a scan being published right now still counts as the last one
     last_scan = robot.scan_times[-1][1]
@@ -131,7 +134,7 @@ def test_scans_stop_zero_within_threshold_then_resume_without_restart(
     # Stays stopped, still commanding.
     assert wait_until(lambda: len(commands_since(rec, first_zero)) >= 8, 5)
     assert not any(nonzero(c) for _, c in commands_since(rec, first_zero))
-    assert rt.snapshot()["counts"]["stale_stops"] == 1
+    assert rt.snapshot()["counts"]["stale_stops"] == stops_before + 1  # this outage: one stop
 
     resumed = time.monotonic()
     robot.scans = True
