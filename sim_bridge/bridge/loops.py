@@ -146,28 +146,8 @@ class RealtimeLoop(SimLoop):
     ``command_timeout_s`` wall seconds pass without one (``cmd_timeout_s``), which zeroes them,
     counted once per silence."""
 
-    def __init__(
-        self,
-        inbox: Inbox,
-        episodes: Episodes,
-        stats: BridgeStats,
-        *,
-        publish_due: Callable[[bool], float],
-        diagnostics: Callable[[], None],
-        answer: Callable[[Queries], None],
-        command_timeout_s: float,
-    ) -> None:
-        super().__init__(
-            inbox,
-            episodes,
-            stats,
-            publish_due=publish_due,
-            diagnostics=diagnostics,
-            answer=answer,
-            command_timeout_s=command_timeout_s,
-        )
-        self._last_command_wall: float | None = None  # None: no command since the last zeroing
-        self._reanchor = True
+    _last_command_wall: float | None = None  # None: no command since the last zeroing
+    _reanchor = True  # re-anchor sim time to the wall clock at the next step
 
     def episode_started(self) -> None:
         self._last_command_wall = None

@@ -15,6 +15,7 @@ from sim_bridge.worlds.access import MAP_SUFFIXES
 from sim_bridge.worlds.catalog import load_world
 from sim_bridge.worlds.draw import draw_world
 from training.envs.episodes import TIMEOUT_CAUSES, looping_measures
+from training.evaluation.evaluate import split_method
 
 # Which episodes of a cell --trajectories draws (drawn_episodes).
 DRAW_PICKS = ("first", "failures", "looping")
@@ -31,10 +32,9 @@ METHOD_TITLES = {
 
 def method_title(method: str) -> str:
     """A method's column title (``METHOD+shield``: METHOD's title, with the safety layer)."""
-    if method.endswith("+shield"):
-        base = method[: -len("+shield")]
-        return f"{METHOD_TITLES.get(base, base)} + shield"
-    return METHOD_TITLES.get(method, method)
+    base, shielded = split_method(method)
+    title = METHOD_TITLES.get(base, base)
+    return f"{title} + shield" if shielded else title
 
 
 def write_json(report: dict[str, Any], path: Path) -> None:
